@@ -1,0 +1,66 @@
+"""Input boxes and the map to and from the normalized space ``[-1, 1]^n`` that every learner uses."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .errors import ConfigError
+
+
+@dataclass(frozen=True)
+class InputBox:
+    """Per-dimension bounds of the input space ``A`` (paper Section II)."""
+
+    names: tuple[str, ...]
+    lower: tuple[float, ...]
+    upper: tuple[float, ...]
+
+    def __post_init__(self):
+        n = len(self.names)
+        if n == 0:
+            raise ConfigError("bounds", "an input box needs at least one dimension")
+        if len(self.lower) != n or len(self.upper) != n:
+            raise ConfigError("bounds", f"{n} names but {len(self.lower)} lower and {len(self.upper)} upper bounds")
+        for name, lo, hi in zip(self.names, self.lower, self.upper):
+            if not (np.isfinite(lo) and np.isfinite(hi) and lo < hi):
+                raise ConfigError(f"bounds.{name}", f"[{lo}, {hi}] is not an interval", "finite lower < upper")
+
+    @property
+    def dim(self) -> int:
+        return len(self.names)
+
+    @property
+    def lo(self) -> np.ndarray:
+        return np.asarray(self.lower, float)
+
+    @property
+    def hi(self) -> np.ndarray:
+        return np.asarray(self.upper, float)
+
+    def to_unit(self, a) -> np.ndarray:
+        """Physical inputs → ``[-1, 1]^n`` (affine; points outside the box map outside)."""
+        a = np.asarray(a, float)
+        return 2.0 * (a - self.lo) / (self.hi - self.lo) - 1.0
+
+    def from_unit(self, x) -> np.ndarray:
+        """``[-1, 1]^n`` → physical inputs."""
+        x = np.asarray(x, float)
+        return self.lo + (x + 1.0) * 0.5 * (self.hi - self.lo)
+
+    def contains(self, a, tol: float = 0.0) -> np.ndarray:
+        """Whether each row lies inside the box (with a relative tolerance on the unit scale)."""
+        x = np.atleast_2d(self.to_unit(a))
+        return np.all(np.abs(x) <= 1.0 + tol, axis=-1)
+
+    def uniform(self, n: int, rng: np.random.Generator) -> np.ndarray:
+        """``n`` uniform physical inputs, shape ``(n, dim)``."""
+        return self.from_unit(rng.uniform(-1.0, 1.0, size=(n, self.dim)))
+
+    def as_dict(self) -> dict:
+        return {"names": list(self.names), "lower": [float(v) for v in self.lower], "upper": [float(v) for v in self.upper]}
+
+    @classmethod
+    def from_dict(cls, data: dict) -> "InputBox":
+        return cls(tuple(data["names"]), tuple(float(v) for v in data["lower"]), tuple(float(v) for v in data["upper"]))

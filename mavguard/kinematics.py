@@ -1,0 +1,52 @@
+"""Euler angles and rates ↔ body rates (ZYX / yaw-pitch-roll convention, paper Section VII).
+
+    p = phi_dot - psi_dot sin(theta)
+    q = theta_dot cos(phi) + psi_dot cos(theta) sin(phi)
+    r = -theta_dot sin(phi) + psi_dot cos(theta) cos(phi)
+
+The inverse divides by cos(theta): it is singular at theta = ±pi/2, and we say so rather than
+return infinities. Every function broadcasts over arrays.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .errors import SingularAttitudeError
+
+#: How close to ±pi/2 the pitch may come before the Euler-rate map is refused (rad, ~0.06°).
+GIMBAL_MARGIN_RAD = 1e-3
+
+
+def euler_rates_to_body(phi, theta, phi_dot, theta_dot, psi_dot):
+    """Body rates ``(p, q, r)`` in rad/s from roll, pitch (rad) and the Euler rates (rad/s)."""
+    phi, theta = np.asarray(phi, float), np.asarray(theta, float)
+    sphi, cphi = np.sin(phi), np.cos(phi)
+    sth, cth = np.sin(theta), np.cos(theta)
+    p = phi_dot - psi_dot * sth
+    q = theta_dot * cphi + psi_dot * cth * sphi
+    r = -theta_dot * sphi + psi_dot * cth * cphi
+    return p, q, r
+
+
+def body_to_euler_rates(phi, theta, p, q, r, margin_rad: float = GIMBAL_MARGIN_RAD):
+    """Euler rates ``(phi_dot, theta_dot, psi_dot)`` from roll, pitch (rad) and body rates (rad/s).
+
+    Raises ``SingularAttitudeError`` if any pitch is within ``margin_rad`` of ±pi/2.
+    """
+    phi, theta = np.asarray(phi, float), np.asarray(theta, float)
+    cth = np.cos(theta)
+    bad = np.abs(cth) < np.sin(margin_rad)
+    if np.any(bad):
+        raise SingularAttitudeError(float(np.asarray(theta)[bad].flat[0]) if theta.ndim else float(theta), margin_rad)
+    sphi, cphi = np.sin(phi), np.cos(phi)
+    s_over_c = sphi * q + cphi * r  # = psi_dot cos(theta)
+    phi_dot = p + s_over_c * np.tan(theta)
+    theta_dot = q * cphi - r * sphi
+    psi_dot = s_over_c / cth
+    return phi_dot, theta_dot, psi_dot
+
+
+def wrap_pi(angle_rad):
+    """Wrap angles to [-pi, pi)."""
+    return (np.asarray(angle_rad, float) + np.pi) % (2.0 * np.pi) - np.pi
