@@ -1,0 +1,213 @@
+"""The model file: one trained envelope — SVM, critic, error statistics, and what produced them.
+
+Layout (all integers little-endian)::
+
+    b"MVGMODEL"  | u16 format version | u32 header length | header (UTF-8 JSON)
+                 | u64 payload length | payload (torch.save of a flat dict of tensors)
+                 | 32-byte SHA-256 of everything before it
+
+Loading executes nothing from the file: the header is JSON and the payload is read with
+``torch.load(..., weights_only=True)``; a wrong version, a truncated file or a checksum mismatch is
+refused with ``ModelFileError``. Inference is plain numpy, so the daemon's hot path never enters
+torch.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import io
+import json
+import struct
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .box import InputBox
+from .envelope import Envelope
+from .errors import ModelFileError
+
+MAGIC = b"MVGMODEL"
+FORMAT_VERSION = 1
+
+
+@dataclass
+class SVMParams:
+    """An RBF SVM in the normalized input space: ``s(x) = sum_i c_i exp(-gamma |x - sv_i|^2) + b``.
+
+    ``s >= 0`` means valid (label +1).
+    """
+
+    support_vectors: np.ndarray
+    dual_coef: np.ndarray
+    intercept: float
+    gamma: float
+
+    def decision(self, x_unit) -> np.ndarray:
+        x = np.atleast_2d(np.asarray(x_unit, float))
+        sv = self.support_vectors
+        # |x - sv|^2 = |x|^2 + |sv|^2 - 2 x.sv, clipped at 0 against round-off
+        d2 = (x * x).sum(1)[:, None] + (sv * sv).sum(1)[None, :] - 2.0 * x @ sv.T
+        np.maximum(d2, 0.0, out=d2)
+        return np.exp(-self.gamma * d2) @ self.dual_coef + self.intercept
+
+    @classmethod
+    def from_sklearn(cls, svc) -> "SVMParams":
+        """From a fitted binary ``sklearn.svm.SVC`` with an RBF kernel and classes ``[-1, +1]``."""
+        classes = list(svc.classes_)
+        if classes != [-1, 1]:
+            raise ValueError(f"expected classes [-1, 1] (invalid, valid), got {classes}")
+        gamma = float(svc._gamma)
+        return cls(np.array(svc.support_vectors_, float), np.array(svc.dual_coef_[0], float), float(svc.intercept_[0]), gamma)
+
+
+@dataclass
+class CriticParams:
+    """The critic ``Q_theta``: twin MLPs on the normalized input, prediction = min over twins of
+    ``mlp(x) * out_scale + out_mean`` (the estimated reward ``rbar``)."""
+
+    critics: list  # list of twins, each a list of (W (out, in), b (out,))
+    activation: str = "relu"
+    out_mean: float = 0.0
+    out_scale: float = 1.0
+
+    def reward(self, x_unit) -> np.ndarray:
+        x = np.atleast_2d(np.asarray(x_unit, float))
+        outs = []
+        for layers in self.critics:
+            h = x
+            for i, (w, b) in enumerate(layers):
+                h = h @ w.T + b
+                if i < len(layers) - 1:
+                    h = _ACTIVATIONS[self.activation](h)
+            outs.append(h[:, 0])
+        return np.min(outs, axis=0) * self.out_scale + self.out_mean
+
+    @classmethod
+    def from_export(cls, export: dict) -> "CriticParams":
+        critics = export.get("critics") or [export["layers"]]
+        twins = [[(np.asarray(w, float), np.asarray(b, float)) for w, b in layers] for layers in critics]
+        return cls(twins, export.get("activation", "relu"), float(export.get("out_mean", 0.0)), float(export.get("out_scale", 1.0)))
+
+
+_ACTIVATIONS = {
+    "relu": lambda h: np.maximum(h, 0.0),
+    "tanh": np.tanh,
+    "silu": lambda h: h / (1.0 + np.exp(-h)),
+    "elu": lambda h: np.where(h > 0, h, np.expm1(np.minimum(h, 0.0))),
+}
+
+
+@dataclass
+class EnvelopeModel:
+    """A trained envelope as the daemon and the evaluator use it. Inputs are physical units."""
+
+    box: InputBox
+    envelope: Envelope
+    svm: SVMParams
+    critic: CriticParams | None
+    error_stats: dict = field(default_factory=dict)
+    """Critic error statistics for eq. 16–17: ``mean_weighted_err``, ``sigma_err``, ``r_err_max``, ``n``."""
+    meta: dict = field(default_factory=dict)
+    """Problem, sampler, seed, runs, cost, training config; free-form JSON."""
+
+    def decision_function(self, a) -> np.ndarray:
+        """SVM decision value of physical inputs ``a`` ``(n, dim)``: ``>= 0`` is valid."""
+        return self.svm.decision(self.box.to_unit(a))
+
+    def predict_valid(self, a) -> np.ndarray:
+        return self.decision_function(a) >= 0.0
+
+    def critic_reward(self, a) -> np.ndarray:
+        """The critic's estimate ``rbar(a)`` of the reward ``-|f_hat(a)|``."""
+        if self.critic is None:
+            raise ModelFileError(self.meta.get("path", "model"), "this model has no critic (sampler without one)")
+        return self.critic.reward(self.box.to_unit(a))
+
+    # ------------------------------------------------------------------ serialization
+    def _tensors(self) -> dict:
+        t = {
+            "svm.support_vectors": self.svm.support_vectors,
+            "svm.dual_coef": self.svm.dual_coef,
+        }
+        if self.critic is not None:
+            for k, layers in enumerate(self.critic.critics):
+                for i, (w, b) in enumerate(layers):
+                    t[f"critic.{k}.{i}.weight"] = w
+                    t[f"critic.{k}.{i}.bias"] = b
+        return t
+
+    def _header(self) -> dict:
+        return {
+            "box": self.box.as_dict(),
+            "envelope": self.envelope.as_dict(),
+            "svm": {"intercept": self.svm.intercept, "gamma": self.svm.gamma},
+            "critic": None if self.critic is None else {
+                "twins": len(self.critic.critics),
+                "layers": len(self.critic.critics[0]),
+                "activation": self.critic.activation,
+                "out_mean": self.critic.out_mean,
+                "out_scale": self.critic.out_scale,
+            },
+            "error_stats": self.error_stats,
+            "meta": self.meta,
+        }
+
+
+def save_model(model: EnvelopeModel, path) -> Path:
+    """Write ``model`` to ``path`` (atomically: a partial file never replaces a good one)."""
+    import torch
+
+    path = Path(path)
+    header = json.dumps(model._header(), sort_keys=True, allow_nan=False).encode()
+    buf = io.BytesIO()
+    torch.save({k: torch.from_numpy(np.ascontiguousarray(v, dtype=np.float64)) for k, v in model._tensors().items()}, buf)
+    payload = buf.getvalue()
+    body = MAGIC + struct.pack("<HI", FORMAT_VERSION, len(header)) + header + struct.pack("<Q", len(payload)) + payload
+    data = body + hashlib.sha256(body).digest()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".part")
+    tmp.write_bytes(data)
+    tmp.replace(path)
+    return path
+
+
+def load_model(path) -> EnvelopeModel:
+    """Read a model file; refuse anything that is not exactly what ``save_model`` wrote."""
+    import torch
+
+    path = Path(path)
+    try:
+        data = path.read_bytes()
+    except OSError as exc:
+        raise ModelFileError(path, f"cannot read: {exc.strerror}") from None
+    fixed = len(MAGIC) + 6
+    if len(data) < fixed or data[: len(MAGIC)] != MAGIC:
+        raise ModelFileError(path, "not a mavguard model file (train one with `mavguard-train fit ... --out MODEL`)")
+    version, hlen = struct.unpack_from("<HI", data, len(MAGIC))
+    if version != FORMAT_VERSION:
+        raise ModelFileError(path, f"model format version {version}; this mavguard reads version {FORMAT_VERSION}: retrain or use a matching mavguard")
+    if len(data) < fixed + hlen + 8 + 32:
+        raise ModelFileError(path, f"truncated ({len(data)} bytes)")
+    (plen,) = struct.unpack_from("<Q", data, fixed + hlen)
+    end = fixed + hlen + 8 + plen
+    if len(data) != end + 32:
+        raise ModelFileError(path, f"truncated or padded: {len(data)} bytes where {end + 32} were written")
+    if hashlib.sha256(data[:end]).digest() != data[end:]:
+        raise ModelFileError(path, "checksum mismatch: the file was altered or damaged")
+    try:
+        header = json.loads(data[fixed: fixed + hlen])
+        tensors = torch.load(io.BytesIO(data[fixed + hlen + 8: end]), weights_only=True)
+        arrays = {k: v.numpy() for k, v in tensors.items()}
+        svm = SVMParams(arrays["svm.support_vectors"], arrays["svm.dual_coef"], float(header["svm"]["intercept"]), float(header["svm"]["gamma"]))
+        critic = None
+        if header["critic"] is not None:
+            c = header["critic"]
+            twins = [[(arrays[f"critic.{k}.{i}.weight"], arrays[f"critic.{k}.{i}.bias"]) for i in range(c["layers"])] for k in range(c["twins"])]
+            critic = CriticParams(twins, c["activation"], float(c["out_mean"]), float(c["out_scale"]))
+        model = EnvelopeModel(InputBox.from_dict(header["box"]), Envelope.from_dict(header["envelope"]), svm, critic,
+                              header.get("error_stats", {}), header.get("meta", {}))
+    except (KeyError, ValueError, TypeError, RuntimeError) as exc:
+        raise ModelFileError(path, f"inconsistent contents: {exc}") from None
+    model.meta["path"] = str(path)
+    return model
