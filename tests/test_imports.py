@@ -1,0 +1,148 @@
+"""The direction of imports (DESIGN.md "Layout and the direction of imports", STYLE.md "Shape of the tree").
+
+Every .py file is parsed with ``ast``, never imported, so a module that would misbehave on import
+is still checked, and lazy imports inside functions count as much as top-level ones.
+"""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+
+#: The pure core of mavguard: arrays in, arrays out; no sockets, clocks, event loops or MAVLink.
+CORE_REQUIRED = ("envelope", "kinematics", "box", "errors", "model")
+CORE_OPTIONAL = ("selector", "detector", "estimator", "monitor")
+CORE_FORBIDDEN = ("socket", "time", "asyncio", "selectors", "pymavlink")
+
+RULES = {
+    "mavguard": ("training", "sitl_mock"),
+    "sitl_mock": ("mavguard", "training"),
+}
+
+
+def module_name(path: Path, root: Path = REPO) -> str:
+    rel = path.relative_to(root).with_suffix("")
+    parts = list(rel.parts)
+    if parts[-1] == "__init__":
+        parts.pop()
+    return ".".join(parts)
+
+
+def imported_modules(source: str, module: str, is_package: bool = False) -> set[str]:
+    """Absolute names of every module ``source`` imports (``module`` is its dotted name)."""
+    tree = ast.parse(source)
+    package = module.split(".") if is_package else module.split(".")[:-1]
+    found: set[str] = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            found.update(alias.name for alias in node.names)
+        elif isinstance(node, ast.ImportFrom):
+            if node.level:
+                base = package[: len(package) - (node.level - 1)] if node.level > 1 else package
+                if node.level - 1 > len(package):
+                    base = []
+                prefix = ".".join(base)
+                target = ".".join(p for p in (prefix, node.module or "") if p)
+                if node.module is None:  # from . import x: x may be a module
+                    found.update(f"{target}.{alias.name}" if target else alias.name for alias in node.names)
+                found.add(target)
+            else:
+                found.add(node.module)
+                found.update(f"{node.module}.{alias.name}" for alias in node.names)
+        elif isinstance(node, ast.Call):
+            # importlib.import_module("x") / __import__("x") with a literal name
+            fn = node.func
+            name = fn.attr if isinstance(fn, ast.Attribute) else fn.id if isinstance(fn, ast.Name) else None
+            if name in ("import_module", "__import__") and node.args and isinstance(node.args[0], ast.Constant) \
+                    and isinstance(node.args[0].value, str):
+                found.add(node.args[0].value)
+    return {m for m in found if m}
+
+
+def violations(source: str, module: str, forbidden, is_package: bool = False) -> list[str]:
+    """The imports of ``source`` whose top-level package (or the module itself) is in ``forbidden``."""
+    bad = []
+    for name in sorted(imported_modules(source, module, is_package)):
+        if name.split(".")[0] in forbidden:
+            bad.append(name)
+    return bad
+
+
+def _py_files(package: str) -> list[Path]:
+    return sorted((REPO / package).rglob("*.py"))
+
+
+# ------------------------------------------------------------------------------ the checker itself
+
+
+@pytest.mark.parametrize("source, module, forbidden, expected", [
+    ("import socket\n", "mavguard.envelope", CORE_FORBIDDEN, ["socket"]),
+    ("import os, time\n", "mavguard.envelope", CORE_FORBIDDEN, ["time"]),
+    ("from time import monotonic\n", "mavguard.envelope", CORE_FORBIDDEN, ["time", "time.monotonic"]),
+    ("from pymavlink import mavutil\n", "mavguard.box", CORE_FORBIDDEN, ["pymavlink", "pymavlink.mavutil"]),
+    ("import pymavlink.dialects.v20.common as m\n", "mavguard.box", CORE_FORBIDDEN, ["pymavlink.dialects.v20.common"]),
+    ("def f():\n    import asyncio\n    return asyncio\n", "mavguard.kinematics", CORE_FORBIDDEN, ["asyncio"]),
+    ("import importlib\nimportlib.import_module('selectors')\n", "mavguard.errors", CORE_FORBIDDEN, ["selectors"]),
+    ("import timeit, datetime, numpy\n", "mavguard.envelope", CORE_FORBIDDEN, []),
+    ("from .errors import ConfigError\n", "mavguard.envelope", CORE_FORBIDDEN, []),
+    ("from training.problems import get_problem\n", "mavguard.cli", RULES["mavguard"], ["training.problems", "training.problems.get_problem"]),
+    ("from ..training import problems\n", "mavguard.cli", RULES["mavguard"], ["training"]),
+    ("from .. import sitl_mock\n", "mavguard.cli", RULES["mavguard"], ["sitl_mock"]),
+    ("from . import link\n", "mavguard.cli", RULES["mavguard"], []),
+    ("import mavguard.kinematics\n", "sitl_mock.vehicle", RULES["sitl_mock"], ["mavguard.kinematics"]),
+    ("from ..mavguard.envelope import Limit\n", "sitl_mock.vehicle", RULES["sitl_mock"], ["mavguard.envelope"]),
+    ("from . import physics\n", "sitl_mock", RULES["sitl_mock"], []),
+])
+def test_checker_catches_violations(source, module, forbidden, expected):
+    assert violations(source, module, forbidden, is_package="." not in module) == expected
+
+
+def test_checker_resolves_relative_imports():
+    assert imported_modules("from .errors import X\n", "mavguard.envelope") >= {"mavguard.errors"}
+    assert imported_modules("from . import box\n", "mavguard", is_package=True) >= {"mavguard.box"}
+    assert imported_modules("from ..x import y\n", "mavguard.sub.mod") >= {"mavguard.x"}
+    assert module_name(REPO / "mavguard" / "__init__.py") == "mavguard"
+    assert module_name(REPO / "mavguard" / "box.py") == "mavguard.box"
+
+
+# ------------------------------------------------------------------------------ the tree
+
+
+def test_core_modules_exist():
+    for name in CORE_REQUIRED:
+        assert (REPO / "mavguard" / f"{name}.py").is_file(), name
+
+
+@pytest.mark.parametrize("name", CORE_REQUIRED + CORE_OPTIONAL)
+def test_pure_core_has_no_io_imports(name):
+    path = REPO / "mavguard" / f"{name}.py"
+    if not path.exists():
+        assert name in CORE_OPTIONAL
+        pytest.skip(f"mavguard/{name}.py does not exist yet")
+    bad = violations(path.read_text(), f"mavguard.{name}", CORE_FORBIDDEN)
+    assert not bad, f"mavguard/{name}.py is pure core but imports {bad}"
+
+
+@pytest.mark.parametrize("package", sorted(RULES))
+def test_package_import_direction(package):
+    files = _py_files(package)
+    if package == "mavguard":
+        assert len(files) >= len(CORE_REQUIRED)  # the check is not vacuous
+    problems = {}
+    for path in files:
+        mod = module_name(path)
+        bad = violations(path.read_text(), mod, RULES[package], is_package=path.name == "__init__.py")
+        if bad:
+            problems[str(path.relative_to(REPO))] = bad
+    assert not problems, f"{package} must not import {RULES[package]}: {problems}"
+
+
+def test_every_file_parses():
+    files = _py_files("mavguard") + _py_files("training") + _py_files("sitl_mock")
+    assert files
+    for path in files:
+        ast.parse(path.read_text(), filename=str(path))
