@@ -85,7 +85,7 @@ def _check_range(value, meta, key: str):
         span = f"{'-inf' if lo is None else lo} .. {'inf' if hi is None else hi}"
         values = value if isinstance(value, (list, tuple)) else [value]
         for v in values:
-            if (lo is not None and v < lo) or (hi is not None and v > hi):
+            if (lo is not None and not v >= lo) or (hi is not None and not v <= hi):  # NaN is out of every range
                 raise ConfigError(key, f"{value!r} is out of range", span)
 
 

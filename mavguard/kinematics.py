@@ -49,4 +49,5 @@ def body_to_euler_rates(phi, theta, p, q, r, margin_rad: float = GIMBAL_MARGIN_R
 
 def wrap_pi(angle_rad):
     """Wrap angles to [-pi, pi)."""
-    return (np.asarray(angle_rad, float) + np.pi) % (2.0 * np.pi) - np.pi
+    w = (np.asarray(angle_rad, float) + np.pi) % (2.0 * np.pi) - np.pi
+    return w - 2.0 * np.pi * (w >= np.pi)  # just below -pi, the modulo rounds up to 2 pi: keep [-pi, pi)

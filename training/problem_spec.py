@@ -105,6 +105,8 @@ def _parse_output(out, n_qoi: int, qoi_names, a, eps) -> tuple[np.ndarray, float
             except KeyError as exc:
                 raise SimulatorError(f"simulator output lacks QoI {exc.args[0]!r}", a, eps) from None
     try:
+        if out is None or (isinstance(out, (list, tuple)) and any(v is None for v in out)):
+            raise TypeError("null QoI")  # numpy would silently turn null into NaN
         y = np.asarray(out, float).reshape(-1)
     except (TypeError, ValueError):
         raise SimulatorError(f"simulator returned {out!r}, not a list of {n_qoi} numbers", a, eps) from None
