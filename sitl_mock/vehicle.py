@@ -47,7 +47,8 @@ _GIMBAL_COS = 1e-6
 
 def wrap_pi(angle_rad: float) -> float:
     """Angle wrapped into [-pi, pi)."""
-    return (angle_rad + math.pi) % (2.0 * math.pi) - math.pi
+    wrapped = (angle_rad + math.pi) % (2.0 * math.pi) - math.pi
+    return wrapped - 2.0 * math.pi if wrapped >= math.pi else wrapped  # % can round up to 2 pi
 
 
 def quat_multiply(a: Quaternion, b: Quaternion) -> Quaternion:

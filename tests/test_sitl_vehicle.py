@@ -14,7 +14,7 @@ from sitl_mock.modes import heartbeat_mode, mode_from_command, mode_from_set_mod
 from sitl_mock.pilot import Pilot
 from sitl_mock.scenario import PilotConfig, StickKeyframe, VehicleConfig
 from sitl_mock.vehicle import (Vehicle, body_to_euler_rates, euler_from_quat, euler_to_body_rates,
-                               quat_from_euler)
+                               quat_from_euler, wrap_pi)
 
 DT = 0.001
 CENTRED = (0.0, 0.0, 0.0, 0.0)
@@ -58,6 +58,14 @@ def test_euler_rates_round_trip(roll, pitch, p, q, r):
 def test_quaternion_euler_round_trip(roll, pitch, yaw):
     assert euler_from_quat(quat_from_euler(roll, pitch, yaw)) == pytest.approx((roll, pitch, yaw),
                                                                                abs=1e-9)
+
+
+@given(st.floats(-1e3, 1e3) | st.sampled_from([math.pi, -math.pi, -math.pi - 4.4e-16,
+                                                math.nextafter(-math.pi, -4.0), 3 * math.pi]))
+def test_wrap_pi_stays_in_the_half_open_interval(a):
+    w = wrap_pi(a)
+    assert -math.pi <= w < math.pi
+    assert math.isclose(math.remainder(w - a, 2 * math.pi), 0.0, abs_tol=1e-9)
 
 
 def test_gimbal_lock_is_an_error_not_a_division_by_zero():
