@@ -1,0 +1,219 @@
+"""The outer loop of Algorithm 1, shared by every sampler: propose, run, observe, refit the SVM.
+
+One story, in the paper's order (Algorithm 1):
+
+    pool <- GenerateSamples(A)                           line 3
+    while SVM not converged and budget left:             line 4
+        for the sampler's inner loop:                    lines 5-18
+            a   <- sampler.propose()  (actor + eq. 13 for sac)
+            eps <- sampler.tolerance(a)  (eq. 12 for the adaptive ones)
+            y   <- SimulationRun(a, eps)                 line 10 (on an Executor, batched)
+            r   <- -|f_hat(y)|                           line 11, eq. 11
+            sampler.observe(a, r, eps)                   lines 12-17
+        SVM <- TrainClassifier(all runs, eps)            line 19
+        sampler.end_round()   (eq. 14 for sac)           lines 20-21
+
+Convergence (line 4): the share of a fixed check set whose predicted class changed since the last
+refit stays below ``converge_tol`` for ``converge_patience`` refits; or the run/cost budget is
+spent. Every run's noise comes from its own seeded stream (seed, run index), so results do not
+depend on the executor or on how runs are batched.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures as cf
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+
+from mavguard.model import CriticParams, EnvelopeModel
+
+from .pool import CandidatePool
+from .problems import Problem, RunResult, cost_of
+from .samplers import Sampler
+from .sac import SACConfig, StatelessSAC
+from .svm import ConstantClassifier, SVMConfig, fit_svm, svm_params
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """What a fit is asked to do."""
+
+    budget_runs: int = 100
+    """Stop after this many simulation runs."""
+    budget_cost: float | None = None
+    """Stop once the total cost reaches this (units of one run at eps_ref)."""
+    eps_ref: float = 0.05
+    """Reference tolerance sigma0 of the fixed-tolerance samplers (--noise)."""
+    pool_size: int = 20_000
+    """Candidate pool size (Algorithm 1, line 3)."""
+    check_size: int = 2_000
+    """Fixed uniform check set for the class-change convergence rule."""
+    converge_tol: float = 0.0
+    """Stop when at most this share of the check set changes class between refits (0: budget only)."""
+    converge_patience: int = 3
+    """... for this many consecutive refits."""
+    batch: int = 1
+    """Runs proposed at once (set to the executor's width to keep it busy)."""
+    svm: SVMConfig = field(default_factory=SVMConfig)
+    critic_steps: int = 3000
+    """Gradient steps for the post-hoc critic of samplers that train none themselves."""
+
+
+@dataclass
+class Context:
+    """What samplers may look at: the pool, the current classifier, the data so far."""
+
+    dim: int
+    pool: CandidatePool
+    rng: np.random.Generator
+    eps_ref: float
+    classifier: object = None
+    runs: int = 0
+    n_classes_seen: int = 0
+
+
+@dataclass
+class History:
+    x_unit: list = field(default_factory=list)
+    qois: list = field(default_factory=list)
+    f_hat: list = field(default_factory=list)
+    eps: list = field(default_factory=list)
+    cost: list = field(default_factory=list)
+    rbar_before: list = field(default_factory=list)
+    refits: list = field(default_factory=list)  # (runs, cost, changed_share)
+
+    def arrays(self):
+        return (np.asarray(self.x_unit), np.asarray(self.f_hat), np.asarray(self.eps), np.asarray(self.cost))
+
+
+@dataclass
+class FitResult:
+    model: EnvelopeModel
+    history: History
+    classifier: object
+    runs: int
+    cost: float
+
+
+def _run_batch(problem: Problem, a: np.ndarray, eps: np.ndarray, seeds, executor) -> RunResult:
+    if executor is None:
+        results = [problem.run(a[i:i + 1], eps[i:i + 1], np.random.default_rng(s)) for i, s in enumerate(seeds)]
+    else:
+        futs = [executor.submit(problem.run, a[i:i + 1], eps[i:i + 1], np.random.default_rng(s)) for i, s in enumerate(seeds)]
+        results = [f.result() for f in futs]
+    return RunResult(np.concatenate([r.qois for r in results]), np.concatenate([r.cost for r in results]))
+
+
+def fit(problem: Problem, sampler: Sampler, config: TrainConfig = TrainConfig(), seed: int = 0,
+        executor: cf.Executor | None = None, progress=None) -> FitResult:
+    """Train an envelope model on ``problem`` with ``sampler`` (Algorithm 1 for ``sac``)."""
+    root = np.random.SeedSequence(seed)
+    pool_ss, sampler_ss, check_ss = root.spawn(3)
+    ctx = Context(problem.dim, CandidatePool(problem.dim, config.pool_size, np.random.default_rng(pool_ss)),
+                  np.random.default_rng(sampler_ss), config.eps_ref)
+    check = np.random.default_rng(check_ss).uniform(-1, 1, size=(config.check_size, problem.dim))
+    hist = History()
+    sampler.start(ctx)
+    total_cost, last_labels, calm = 0.0, None, 0
+
+    def budget_left() -> int:
+        left = config.budget_runs - ctx.runs
+        if config.budget_cost is not None and total_cost >= config.budget_cost:
+            return 0
+        return left
+
+    while budget_left() > 0:  # line 4
+        for _ in range(max(1, sampler.round_size // config.batch)):  # lines 5-18
+            n = min(config.batch, budget_left())
+            if n <= 0:
+                break
+            x = sampler.propose(n, ctx)
+            eps = sampler.tolerance(x, ctx)
+            rbar = sampler.critic_estimate(x)
+            seeds = [[seed, 7, ctx.runs + i] for i in range(n)]
+            res = _run_batch(problem, problem.box.from_unit(x), eps, seeds, executor)  # line 10
+            f_hat = problem.envelope.f_hat(res.qois)
+            reward = -np.abs(np.nan_to_num(f_hat, nan=-1e3))  # eq. 11 (a NaN QoI is far outside)
+            for i in range(n):
+                hist.x_unit.append(x[i]); hist.qois.append(res.qois[i]); hist.f_hat.append(f_hat[i])
+                hist.eps.append(eps[i]); hist.cost.append(res.cost[i])
+                hist.rbar_before.append(np.nan if rbar is None else rbar[i])
+            ctx.runs += n
+            total_cost += float(res.cost.sum())
+            sampler.observe(x, reward, eps, ctx)
+        X, F, E, _ = hist.arrays()
+        valid = np.nan_to_num(F, nan=-1.0) >= 0
+        ctx.n_classes_seen = len(np.unique(valid))
+        svc = fit_svm(X, valid, E, config.eps_ref, config.svm)  # line 19
+        ctx.classifier = svc if svc is not None else ConstantClassifier(1 if valid.all() else -1)
+        sampler.end_round(ctx)  # lines 20-21
+        labels = ctx.classifier.decision_function(check) >= 0
+        changed = 1.0 if last_labels is None else float(np.mean(labels != last_labels))
+        last_labels = labels
+        hist.refits.append((ctx.runs, total_cost, changed))
+        if progress is not None:
+            progress(ctx.runs, total_cost, changed)
+        calm = calm + 1 if changed <= config.converge_tol else 0
+        if config.converge_tol > 0 and calm >= config.converge_patience:
+            break
+
+    critic = getattr(sampler, "sac", None)
+    if critic is None:  # samplers without a critic still ship one: the daemon needs rbar(a)
+        critic = _posthoc_critic(hist, problem.dim, seed, config.critic_steps)
+    model = _build_model(problem, sampler, config, seed, hist, ctx.classifier, critic, total_cost)
+    return FitResult(model, hist, ctx.classifier, ctx.runs, total_cost)
+
+
+def _posthoc_critic(hist: History, dim: int, seed: int, steps: int) -> StatelessSAC:
+    X, F, _, _ = hist.arrays()
+    sac = StatelessSAC(dim, SACConfig(steps_per_sample=max(1, steps // max(1, len(X)))), seed=seed)
+    sac.observe(X, -np.abs(np.nan_to_num(F, nan=-1e3)))  # steps_per_sample * len(X) ~ steps
+    return sac
+
+
+def error_stats(r: np.ndarray, rbar: np.ndarray, eps: np.ndarray) -> dict:
+    """Critic error statistics for the fault detector (eq. 16-17).
+
+    ``mean_weighted_err`` is eq. 17's ``sum(err_i / eps_i) / N``; ``mean_err`` and ``sigma_err``
+    are the plain error's mean and spread (the paper's N(mean, sigma_err) model, with which
+    ``d_e = k * sigma_err``); ``r_err_max`` is Theorem 2's maximum error seen in training.
+    """
+    err = np.abs(np.asarray(r) - np.asarray(rbar))
+    ok = np.isfinite(err)
+    err, eps = err[ok], np.asarray(eps)[ok]
+    if err.size == 0:
+        return {"n": 0}
+    return {
+        "n": int(err.size),
+        "mean_err": float(err.mean()),
+        "sigma_err": float(err.std()),
+        "r_err_max": float(err.max()),
+        "q95_err": float(np.quantile(err, 0.95)),
+        "mean_weighted_err": float(np.mean(err / eps)),
+        "sigma_weighted_err": float(np.std(err / eps)),
+    }
+
+
+def _build_model(problem, sampler, config, seed, hist, classifier, critic, total_cost) -> EnvelopeModel:
+    X, F, E, C = hist.arrays()
+    r = -np.abs(np.nan_to_num(F, nan=-1e3))
+    rbar = critic.predict_reward(X)
+    stats = error_stats(r, rbar, E)
+    before = np.asarray(hist.rbar_before, float)
+    stats["before_run"] = error_stats(r, before, E)  # out-of-sample: the estimate that set eps
+    cfg = asdict(config)
+    meta = {
+        "problem": problem.name,
+        "sampler": sampler.name,
+        "seed": int(seed),
+        "runs": int(len(X)),
+        "cost": float(total_cost),
+        "cost_monte_carlo": float(cost_of(E, config.eps_ref, "monte_carlo").sum()),
+        "cost_iterative": float(cost_of(E, config.eps_ref, "iterative").sum()),
+        "eps_ref": config.eps_ref,
+        "train_config": cfg,
+        "refits": [list(map(float, t)) for t in hist.refits],
+    }
+    return EnvelopeModel(problem.box, problem.envelope, svm_params(classifier, X, F >= 0),
+                         CriticParams.from_export(critic.export_critic()), stats, meta)
