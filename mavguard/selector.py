@@ -1,0 +1,261 @@
+"""The setpoint selector: is a requested input safe, and if not, which safe input is closest?
+
+Paper Section V.A: the SVM says which side of the boundary an input is on, the critic ``rbar``
+estimates how far (``|rbar| ~ |f_hat|``, eq. 11), and Theorem 2 trusts the side only where the
+critic's distance clears its maximum error ``r_err_max``. We certify an input ``a`` when
+
+1. it lies in the box the model was trained on (outside it the SVM extrapolates),
+2. the SVM calls it valid, and
+3. ``|rbar| >= error_bound`` at ``a`` *and along the segment from the anchor to ``a``* in the
+   controllable dimensions (``path_points`` points). The anchor is the fallback input (zero
+   rates), valid by construction. ``f_hat`` is continuous, so if the critic's distance never
+   drops below its error bound on the way from a valid point to ``a``, the truth cannot have
+   crossed the boundary there: this catches an SVM that is wrong far from the boundary, which
+   Theorem 2 at the single point ``a`` cannot. ``path_points = 0`` is Theorem 2 at ``a`` alone.
+
+``minimax`` mode (DESIGN.md): the candidates are the request, ``line_candidates`` points on the
+segment from the request to the anchor, and ``D`` perturbations ``request + N(0, sigma_alpha)`` of
+the controllable dimensions. Each is scored by its worst SVM decision over ``M`` perturbations
+``N(0, sigma_state)`` of the measured (non-controllable) dimensions plus the unperturbed state.
+Among certified candidates whose worst case is valid the closest to the request wins; else the
+certified one with the best worst case; else nothing (the caller sends its fallback).
+
+``paper`` mode is Algorithm 2 literally: among the ``D`` perturbations the SVM calls valid, the
+one of largest ``|rbar|`` if it beats the request's (eq. 15), returned only if the SVM calls it
+valid.
+
+Speed: the RBF kernel factorizes over the split into state and control dimensions,
+``k(x, sv) = k_s(x_s, sv_s) k_c(x_c, sv_c)``, so the ``n_candidates x (M + 1)`` decisions cost
+``(n_candidates + M + 1) x n_sv`` exponentials. Pure numpy; randomness comes in as a Generator.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+MODES = ("minimax", "paper")
+_CHUNK = 4  # candidates path-certified per batch, closest first
+
+
+@dataclass(frozen=True)
+class SelectorSettings:
+    """What the selector searches over and how strict it is (see the module docstring)."""
+
+    mode: str = "minimax"
+    candidates: int = 64
+    """D: random perturbations of the request's controllable dimensions."""
+    line_candidates: int = 8
+    """Points on the segment from the request to the anchor (minimax mode only)."""
+    sigma_alpha: float = 0.1
+    """Spread of the candidate perturbations, physical units of the controllable dimensions."""
+    state_perturbations: int = 6
+    """M: perturbations of the measured dimensions per candidate for the worst case."""
+    sigma_state: float = 0.02
+    """Spread of the state perturbations, physical units of the measured dimensions."""
+    path_points: int = 8
+    """Critic checks on the segment anchor → input; 0 checks the input alone (Theorem 2). The
+    spacing must stay below ``2 * error_bound / L`` for a margin that changes at rate ``L``
+    along the segment (quadrotor: ``L <= 2.3`` per unit of the segment)."""
+    error_bound: float = 0.0
+    """The critic's error bound ``r_err_max`` of Theorem 2, in reward units."""
+
+    def __post_init__(self):
+        if self.mode not in MODES:
+            raise ValueError(f"mode {self.mode!r} is not one of {MODES}")
+        for name in ("candidates", "line_candidates", "state_perturbations", "path_points"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"{name} must be >= 0")
+        for name in ("sigma_alpha", "sigma_state", "error_bound"):
+            if not (getattr(self, name) >= 0.0):
+                raise ValueError(f"{name} must be >= 0")
+
+
+@dataclass(frozen=True)
+class Check:
+    """How one input fares: the fast path of the filter."""
+
+    in_box: bool
+    decision: float
+    """SVM decision value (>= 0 is valid)."""
+    rbar: float
+    """Critic estimate at the input (NaN without a critic)."""
+    path_min: float
+    """Smallest ``|rbar|`` on the segment anchor → input (inf without a critic)."""
+    certified: bool
+
+
+@dataclass(frozen=True)
+class Selection:
+    """The selector's answer. ``a`` is ``None`` when no candidate could be certified."""
+
+    a: np.ndarray | None
+    kind: str
+    """``request``, ``closest``, ``best_worst_case``, ``paper`` or ``none``."""
+    distance: float
+    """Euclidean distance from the request in the controllable dimensions (physical units)."""
+    worst_case: float
+    """Worst SVM decision over the state perturbations (minimax) or the SVM decision (paper)."""
+    rbar: float
+    evaluated: int
+    """Candidates scored."""
+
+
+class Selector:
+    """Certifies inputs and picks safe replacements for one ``EnvelopeModel``.
+
+    ``controls`` are the input dimensions a setpoint may change (the rates); the others are the
+    measured state. ``anchor`` gives the controllable values of the fallback input, assumed
+    valid at every state (zero rates for the quadrotor).
+    """
+
+    def __init__(self, model, settings: SelectorSettings = SelectorSettings(), controls=(3, 4, 5), anchor=None):
+        self.model = model
+        self.settings = settings
+        dim = model.box.dim
+        self.controls = np.asarray(controls, int)
+        if self.controls.size == 0 or np.any(self.controls < 0) or np.any(self.controls >= dim):
+            raise ValueError(f"controls {list(controls)} must index the {dim} input dimensions")
+        self.states = np.setdiff1d(np.arange(dim), self.controls)
+        self.anchor = np.zeros(self.controls.size) if anchor is None else np.asarray(anchor, float)
+        svm = model.svm
+        sv = np.asarray(svm.support_vectors, float)
+        self._gamma = float(svm.gamma)
+        self._coef = np.asarray(svm.dual_coef, float)
+        self._b = float(svm.intercept)
+        self._sv_c, self._sv_s = sv[:, self.controls], sv[:, self.states]
+        self._sv_c2, self._sv_s2 = (self._sv_c ** 2).sum(1), (self._sv_s ** 2).sum(1)
+        self._lo, self._hi = model.box.lo, model.box.hi
+        self._critic = model.critic
+
+    # ------------------------------------------------------------------ building blocks
+    def _unit(self, a):
+        return 2.0 * (a - self._lo) / (self._hi - self._lo) - 1.0
+
+    def _kernel(self, x, sv, sv2):
+        d2 = (x * x).sum(1)[:, None] + sv2[None, :] - 2.0 * (x @ sv.T)
+        np.maximum(d2, 0.0, out=d2)
+        return np.exp(-self._gamma * d2)
+
+    def decisions(self, controls_unit, states_unit) -> np.ndarray:
+        """SVM decisions of every control row combined with every state row, ``(n_c, n_s)``."""
+        kc = self._kernel(controls_unit, self._sv_c, self._sv_c2)
+        ks = self._kernel(states_unit, self._sv_s, self._sv_s2)
+        return kc @ (self._coef[:, None] * ks.T) + self._b
+
+    def _in_box(self, a):
+        return np.all((a >= self._lo) & (a <= self._hi), axis=-1)
+
+    def _rbar_unit(self, x_unit):
+        return self._critic.reward(x_unit)
+
+    def path_min(self, a) -> np.ndarray:
+        """Smallest ``|rbar|`` on the segment anchor → each row of ``a`` (``(n,)``)."""
+        a = np.atleast_2d(np.asarray(a, float))
+        if self._critic is None:
+            return np.full(a.shape[0], np.inf)
+        k = self.settings.path_points
+        if k == 0:
+            return np.abs(self._rbar_unit(self._unit(a)))
+        s = np.arange(0, k + 1, dtype=float) / k  # includes the anchor (s = 0) and the input (s = 1)
+        pts = np.repeat(a[:, None, :], k + 1, axis=1)
+        delta = a[:, self.controls] - self.anchor
+        pts[:, :, self.controls] = self.anchor + s[None, :, None] * delta[:, None, :]
+        r = self._rbar_unit(self._unit(pts.reshape(-1, a.shape[1])))
+        return np.abs(r).reshape(a.shape[0], k + 1).min(axis=1)
+
+    def _certified(self, a) -> np.ndarray:
+        return self.path_min(a) >= self.settings.error_bound
+
+    # ------------------------------------------------------------------ the fast path
+    def check(self, a) -> Check:
+        """Certify one input (module docstring, 1–3)."""
+        a = np.asarray(a, float).reshape(-1)
+        in_box = bool(self._in_box(a))
+        decision = float(self.model.decision_function(a[None, :])[0])
+        rbar, pmin = float("nan"), float("nan")
+        if self._critic is not None:
+            rbar = float(self._rbar_unit(self._unit(a[None, :]))[0])
+            if in_box and decision >= 0.0:
+                pmin = min(abs(rbar), float(self.path_min(a[None, :])[0]))
+        else:
+            pmin = float("inf")
+        certified = in_box and decision >= 0.0 and pmin >= self.settings.error_bound
+        return Check(in_box, decision, rbar, pmin, bool(certified))
+
+    # ------------------------------------------------------------------ the selector
+    def select(self, a, rng: np.random.Generator) -> Selection:
+        """The safe input to send in place of request ``a`` (or ``Selection.a is None``)."""
+        a = np.asarray(a, float).reshape(-1)
+        if not np.all(np.isfinite(a)):
+            return Selection(None, "none", float("nan"), float("nan"), float("nan"), 0)
+        if self.settings.mode == "paper":
+            return self._select_paper(a, rng)
+        return self._select_minimax(a, rng)
+
+    def _candidates(self, a, rng, line: int) -> np.ndarray:
+        s = self.settings
+        c0 = a[self.controls]
+        rows = [c0[None, :]]
+        if line:
+            t = np.arange(1, line + 1, dtype=float) / (line + 1)
+            rows.append(c0 + t[:, None] * (self.anchor - c0))
+        if s.candidates:
+            rows.append(c0 + rng.normal(0.0, s.sigma_alpha, size=(s.candidates, c0.size)))
+        cand = np.repeat(a[None, :], sum(r.shape[0] for r in rows), axis=0)
+        cand[:, self.controls] = np.vstack(rows)
+        return cand
+
+    def _select_minimax(self, a, rng) -> Selection:
+        s = self.settings
+        cand = self._candidates(a, rng, s.line_candidates)
+        states = np.repeat(a[None, self.states], s.state_perturbations + 1, axis=0)
+        if s.state_perturbations:
+            states[1:] += rng.normal(0.0, s.sigma_state, size=(s.state_perturbations, self.states.size))
+        unit_c = self._unit(cand)
+        full_states = np.repeat(a[None, :], states.shape[0], axis=0)
+        full_states[:, self.states] = states
+        unit_s = self._unit(full_states)[:, self.states]
+        dec = self.decisions(unit_c[:, self.controls], unit_s)
+        nominal, worst = dec[:, 0], dec.min(axis=1)
+        dist = np.linalg.norm(cand[:, self.controls] - a[self.controls], axis=1)
+        eligible = self._in_box(cand) & (nominal >= 0.0)
+        robust = np.flatnonzero(eligible & (worst >= 0.0))
+        order = robust[np.argsort(dist[robust], kind="stable")]
+        pick = self._first_certified(cand, order)
+        if pick is not None:
+            kind = "request" if pick == 0 else "closest"
+        else:
+            rest = np.flatnonzero(eligible & (worst < 0.0))
+            pick = self._first_certified(cand, rest[np.argsort(-worst[rest], kind="stable")])
+            kind = "best_worst_case"
+        if pick is None:
+            return Selection(None, "none", float("nan"), float(worst.max()), float("nan"), len(cand))
+        rbar = float(self._rbar_unit(unit_c[pick: pick + 1])[0]) if self._critic is not None else float("nan")
+        return Selection(cand[pick].copy(), kind, float(dist[pick]), float(worst[pick]), rbar, len(cand))
+
+    def _first_certified(self, cand, order):
+        """First index in ``order`` that the path check certifies and the exact SVM confirms."""
+        for start in range(0, len(order), _CHUNK):
+            idx = order[start: start + _CHUNK]
+            ok = self._certified(cand[idx])
+            for i in idx[ok]:
+                # the factorized kernel rounds differently from the model's own decision: confirm
+                if self.model.decision_function(cand[i: i + 1])[0] >= 0.0:
+                    return int(i)
+        return None
+
+    def _select_paper(self, a, rng) -> Selection:
+        """Algorithm 2, lines 1–13, vectorized (strict ``>`` keeps the first maximum)."""
+        cand = self._candidates(a, rng, 0)
+        valid = self._in_box(cand) & (self.model.decision_function(cand) >= 0.0)
+        r = np.abs(self._rbar_unit(self._unit(cand))) if self._critic is not None else np.zeros(len(cand))
+        better = valid[1:] & (r[1:] > r[0])
+        pick = 1 + int(np.argmax(np.where(better, r[1:], -np.inf))) if better.any() else 0
+        if not valid[pick]:
+            return Selection(None, "none", float("nan"), float("nan"), float("nan"), len(cand))
+        dist = float(np.linalg.norm(cand[pick, self.controls] - a[self.controls]))
+        dec = float(self.model.decision_function(cand[pick: pick + 1])[0])
+        rbar = float(-r[pick]) if self._critic is not None else float("nan")
+        return Selection(cand[pick].copy(), "request" if pick == 0 else "paper", dist, dec, rbar, len(cand))

@@ -1,0 +1,118 @@
+"""Shared fixtures: a small trained quadrotor envelope model and free loopback ports.
+
+The model builder stands in for ``mavguard-train fit`` where a test only needs *a* model file: an
+RBF SVM on a few hundred uniform quadrotor inputs labelled by the noise-free truth, and a small MLP
+critic fitted to the true reward ``-|f_hat|``, both in the normalized input space. Seeded, so every
+run builds the same model.
+"""
+
+from __future__ import annotations
+
+import socket
+import warnings
+
+import numpy as np
+import pytest
+
+
+def build_quadrotor_model(path, seed: int = 0, n_near: int = 1000, n_uniform: int = 800, n_critic: int = 4000,
+                          critic_epochs: int = 200):
+    """Fit and save a quadrotor ``EnvelopeModel``; returns the model (also written to ``path``).
+
+    The SVM's training set is part uniform and part near the boundary (``|f_hat| < 0.1``), as an
+    active sampler would choose it; the critic is a 64x64 ReLU MLP fitted to ``-|f_hat|``.
+    """
+    from sklearn.exceptions import ConvergenceWarning
+    from sklearn.neural_network import MLPRegressor
+    from sklearn.svm import SVC
+
+    from mavguard.model import CriticParams, EnvelopeModel, SVMParams, save_model
+    from training.problems import get_problem
+
+    problem = get_problem("quadrotor")
+    box = problem.box
+    rng = np.random.default_rng(seed)
+    pool = box.uniform(40 * n_near, rng)
+    near = pool[np.abs(problem.true_margin(pool)) < 0.1][:n_near]
+    a = np.vstack([near, box.uniform(n_uniform, rng)])
+    labels = np.where(problem.true_valid(a), 1, -1)
+    svc = SVC(kernel="rbf", C=1000.0, gamma=0.5).fit(box.to_unit(a), labels)
+
+    a_c = box.uniform(n_critic, rng)
+    r_c = -np.abs(problem.true_margin(a_c))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ConvergenceWarning)
+        mlp = MLPRegressor(hidden_layer_sizes=(64, 64), activation="relu", max_iter=critic_epochs, batch_size=200,
+                           random_state=seed, learning_rate_init=2e-3, tol=0.0,
+                           n_iter_no_change=10**6).fit(box.to_unit(a_c), r_c)
+    layers = [(np.asarray(w, float).T.copy(), np.asarray(b, float).copy()) for w, b in zip(mlp.coefs_, mlp.intercepts_)]
+    critic = CriticParams([layers], activation="relu")
+
+    a_v = box.uniform(2000, rng)
+    err = np.abs(critic.reward(box.to_unit(a_v)) - (-np.abs(problem.true_margin(a_v))))
+    stats = {"mean_weighted_err": float(err.mean()), "sigma_err": float(err.std()),
+             "r_err_max": float(err.max()), "n": int(err.size)}
+    model = EnvelopeModel(box, problem.envelope, SVMParams.from_sklearn(svc), critic, stats,
+                          {"problem": "quadrotor", "sampler": "test-fixture", "seed": seed, "runs": int(len(a))})
+    save_model(model, path)
+    return model
+
+
+#: Bump when build_quadrotor_model changes, so a cached model file is rebuilt.
+MODEL_BUILDER_VERSION = 2
+
+
+@pytest.fixture(scope="session")
+def quadrotor_model_file(request):
+    """Path of a seeded quadrotor model file.
+
+    Built once per machine and kept in pytest's cache folder (fitting the critic takes about a
+    minute on a loaded machine); a damaged or outdated cache entry is rebuilt.
+    """
+    from mavguard.errors import ModelFileError
+    from mavguard.model import load_model
+
+    folder = request.config.cache.mkdir("mavguard-models")
+    path = folder / f"quadrotor-v{MODEL_BUILDER_VERSION}-seed0.mgm"
+    if path.exists():
+        try:
+            load_model(path)
+            return path
+        except ModelFileError:
+            path.unlink()
+    build_quadrotor_model(path, seed=0)
+    return path
+
+
+@pytest.fixture(scope="session")
+def quadrotor_model(quadrotor_model_file):
+    """The loaded quadrotor model (as the daemon would load it)."""
+    from mavguard.model import load_model
+
+    return load_model(quadrotor_model_file)
+
+
+@pytest.fixture(scope="session")
+def quadrotor_problem():
+    from training.problems import get_problem
+
+    return get_problem("quadrotor")
+
+
+def free_udp_port() -> int:
+    """A UDP port on 127.0.0.1 that nothing is bound to right now."""
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def free_tcp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.fixture
+def udp_port_factory():
+    """Call to get a fresh free loopback UDP port."""
+    return free_udp_port

@@ -1,0 +1,132 @@
+"""The setpoint selector: certification, minimax selection, Algorithm 2, and their invariants."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from mavguard.selector import Selector, SelectorSettings
+
+
+def _settings(model, **kw):
+    base = dict(error_bound=model.error_stats["r_err_max"])
+    base.update(kw)
+    return SelectorSettings(**base)
+
+
+def _level(rates, phi=0.0, theta=0.0, psi=0.0):
+    return np.array([phi, theta, psi, *rates], float)
+
+
+def test_factorized_decisions_equal_the_model(quadrotor_model):
+    sel = Selector(quadrotor_model, _settings(quadrotor_model))
+    rng = np.random.default_rng(1)
+    a = quadrotor_model.box.uniform(5, rng)
+    s = quadrotor_model.box.uniform(3, rng)
+    unit_a, unit_s = quadrotor_model.box.to_unit(a), quadrotor_model.box.to_unit(s)
+    got = sel.decisions(unit_a[:, 3:], unit_s[:, :3])
+    full = np.array([[np.r_[si[:3], ai[3:]] for si in s] for ai in a]).reshape(-1, 6)
+    want = quadrotor_model.decision_function(full).reshape(5, 3)
+    np.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-9)
+
+
+def test_a_safe_request_is_returned_unchanged(quadrotor_model):
+    sel = Selector(quadrotor_model, _settings(quadrotor_model))
+    a = _level([0.3, -0.2, 0.1])
+    assert sel.check(a).certified
+    out = sel.select(a, np.random.default_rng(0))
+    assert out.kind == "request" and out.distance == 0.0
+    np.testing.assert_array_equal(out.a, a)
+
+
+def test_an_unsafe_request_is_replaced_by_a_certified_nearby_one(quadrotor_model, quadrotor_problem):
+    sel = Selector(quadrotor_model, _settings(quadrotor_model))
+    a = _level([3.5, 0.5, 0.0])  # |phi_dot| = 3.5 > 2.5
+    assert not quadrotor_problem.true_valid(a[None])[0]
+    assert not sel.check(a).certified
+    out = sel.select(a, np.random.default_rng(0))
+    assert out.a is not None and out.kind in ("closest", "best_worst_case")
+    assert sel.check(out.a).certified
+    assert quadrotor_problem.true_valid(out.a[None])[0]
+    np.testing.assert_array_equal(out.a[:3], a[:3])  # the measured state is never changed
+    assert 0.0 < out.distance < np.linalg.norm(a[3:])  # closer than the fallback (zero rates)
+
+
+def test_a_state_outside_the_box_is_never_certified(quadrotor_model):
+    sel = Selector(quadrotor_model, _settings(quadrotor_model))
+    a = _level([0.1, 0.0, 0.0], phi=1.3)  # roll beyond the trained ±pi/3
+    assert not sel.check(a).in_box and not sel.check(a).certified
+    assert sel.select(a, np.random.default_rng(0)).a is None
+
+
+def test_nan_request_selects_nothing(quadrotor_model):
+    sel = Selector(quadrotor_model, _settings(quadrotor_model))
+    assert sel.select(_level([np.nan, 0, 0]), np.random.default_rng(0)).kind == "none"
+
+
+def test_same_seed_same_selection(quadrotor_model):
+    sel = Selector(quadrotor_model, _settings(quadrotor_model))
+    a = _level([2.9, -2.8, 1.0], theta=0.3)
+    one = sel.select(a, np.random.default_rng(7))
+    two = sel.select(a, np.random.default_rng(7))
+    assert one.kind == two.kind and (one.a is None) == (two.a is None)
+    if one.a is not None:
+        np.testing.assert_array_equal(one.a, two.a)
+
+
+def _algorithm2_reference(model, a, rng, d, sigma):
+    """Algorithm 2 as printed, one perturbation at a time (controllable dimensions only)."""
+    best = a.copy()
+    r_best = abs(model.critic_reward(best[None])[0])
+    lo, hi = model.box.lo, model.box.hi
+    noise = rng.normal(0.0, sigma, size=(d, 3))
+    for i in range(d):
+        ai = a.copy()
+        ai[3:] += noise[i]
+        valid = bool(np.all((ai >= lo) & (ai <= hi))) and model.decision_function(ai[None])[0] >= 0
+        r = abs(model.critic_reward(ai[None])[0])
+        if r > r_best and valid:
+            best, r_best = ai, r
+    ok = bool(np.all((best >= lo) & (best <= hi))) and model.decision_function(best[None])[0] >= 0
+    return best if ok else None
+
+
+@pytest.mark.parametrize("rates", [[0.5, 0.5, 0.0], [2.4, 0.0, 0.3], [3.5, 3.5, 3.5]])
+def test_paper_mode_is_algorithm_2(quadrotor_model, rates):
+    s = _settings(quadrotor_model, mode="paper", candidates=32, sigma_alpha=0.5)
+    sel = Selector(quadrotor_model, s)
+    a = _level(rates, theta=0.2)
+    got = sel.select(a, np.random.default_rng(3))
+    want = _algorithm2_reference(quadrotor_model, a, np.random.default_rng(3), 32, 0.5)
+    if want is None:
+        assert got.a is None
+    else:
+        np.testing.assert_allclose(got.a, want)
+
+
+request_rates = st.lists(st.floats(-6.0, 6.0, allow_nan=False), min_size=3, max_size=3)
+angles = st.lists(st.floats(-1.2, 1.2, allow_nan=False), min_size=2, max_size=2)
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(rates=request_rates, att=angles, yaw=st.floats(-3.1, 3.1), seed=st.integers(0, 2**31 - 1),
+       mode=st.sampled_from(["minimax", "paper"]))
+def test_never_returns_a_setpoint_the_svm_rejects(quadrotor_model, rates, att, yaw, seed, mode):
+    sel = Selector(quadrotor_model, _settings(quadrotor_model, mode=mode, sigma_alpha=0.3))
+    a = _level(rates, att[0], att[1], yaw)
+    out = sel.select(a, np.random.default_rng(seed))
+    if out.a is not None:
+        assert quadrotor_model.predict_valid(out.a[None])[0]
+        assert quadrotor_model.box.contains(out.a)[0]
+        np.testing.assert_array_equal(out.a[:3], a[:3])
+        if mode == "minimax":
+            assert sel.check(out.a).certified
+
+
+def test_settings_are_checked():
+    with pytest.raises(ValueError, match="mode"):
+        SelectorSettings(mode="fastest")
+    with pytest.raises(ValueError, match="sigma_alpha"):
+        SelectorSettings(sigma_alpha=-1.0)
