@@ -25,16 +25,27 @@ os.environ.setdefault("MAVLINK20", "1")
 
 from sitl_mock.errors import ConnectionStringError, ScenarioError, SimError  # noqa: E402
 from sitl_mock.scenario import Scenario, load_scenario, scenario_from_dict  # noqa: E402
+from sitl_mock.server import LockstepRunner, RealtimeServer  # noqa: E402
 from sitl_mock.simulation import Simulation  # noqa: E402
+from sitl_mock.tlog import TlogWriter  # noqa: E402
+from sitl_mock.transport import open_link, parse_connection  # noqa: E402
+from sitl_mock.truth import TruthWriter, read_truth  # noqa: E402
 from sitl_mock.vehicle import Vehicle  # noqa: E402
 
 __all__ = [
     "ConnectionStringError",
+    "LockstepRunner",
+    "RealtimeServer",
     "Scenario",
     "ScenarioError",
     "SimError",
     "Simulation",
+    "TlogWriter",
+    "TruthWriter",
     "Vehicle",
     "load_scenario",
+    "open_link",
+    "parse_connection",
+    "read_truth",
     "scenario_from_dict",
 ]

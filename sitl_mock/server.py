@@ -113,6 +113,8 @@ class RealtimeServer(_Runner):
                 return self._finish("duration")
             self._send(sim.advance_to(now_tick))
             self._receive()
+            if self.tlog is not None:
+                self.tlog.flush()  # readable while the run goes on
             due_s = sim.next_output_tick() / rate
             wait_s = min(_MAX_WAIT_S, max(0.0, due_s - (time.monotonic() - origin)))
             socks = self.link.sockets() if self.link is not None else []

@@ -42,7 +42,9 @@ Lines appear in time order. Kinds:
     when setpoints stopped for ``offboard_timeout_s`` (it levels).
 ``fault``
     ``phase`` (``start``/``end``), ``index``, ``fault`` (``noise`` | ``bias`` | ``drift`` |
-    ``stuck`` | ``dropout`` | ``spoof``), ``scheduled_s``, and the fault's parameters
+    ``stuck`` | ``dropout`` | ``spoof``), ``scheduled_s`` (the scenario's ``start_s`` or
+    ``end_s`` for this phase; ``t_s`` is the first physics tick at or after it), ``start_s``,
+    ``end_s``, and the fault's parameters
     (``sensor``, ``axes`` names, ``factor``, ``value``, ``rate``, ``sysid``, ``compid``, ...).
 ``spoof``
     ``sysid``, ``compid``, ``message`` (``ATTITUDE``/``HEARTBEAT``): one per spoofed message.

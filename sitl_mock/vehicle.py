@@ -24,7 +24,10 @@ attitude setpoint; bit 64 ignores throttle (the previous thrust is kept), bit 32
 thrust from ``thrust_body`` (collective = ``-thrust_body[2]``). A setpoint that ignores attitude
 and all three rates is refused, as PX4 publishes nothing for it. In the offboard mode
 (PX4 OFFBOARD, ArduPilot GUIDED), when no setpoint has been accepted for
-``offboard_timeout_s``, the vehicle levels: roll and pitch to zero, yaw held.
+``offboard_timeout_s``, the vehicle levels: roll and pitch to zero, yaw held. It stays in the
+offboard mode and follows setpoints again as soon as they resume (PX4 would have switched to a
+failsafe mode by then; the ground truth's ``control`` records show both transitions).
+Disarmed, the vehicle settles level as if on the ground.
 """
 
 from __future__ import annotations

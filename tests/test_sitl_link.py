@@ -24,8 +24,9 @@ import pytest
 import sitl_mock  # noqa: F401  (MAVLINK20 before pymavlink)
 from pymavlink import mavutil
 
+from sitl_mock import (RealtimeServer, Scenario, Simulation, TruthWriter, open_link,
+                       parse_connection, read_truth)
 from sitl_mock.cli import main
-from sitl_mock.truth import read_truth
 
 REPO = Path(__file__).resolve().parents[1]
 SCENARIOS = REPO / "config" / "scenarios"
@@ -114,13 +115,17 @@ def test_pymavlink_client_arms_flies_rates_and_sees_the_timeout_level_it(tmp_pat
             1, 1, mavutil.mavlink.MAV_TYPE_QUADROTOR, mavutil.mavlink.MAV_AUTOPILOT_PX4)
         assert mavutil.mode_string_v10(hb) == "STABILIZED"
 
-        # ATTITUDE at the configured 100 Hz, counted on arrival over 3 s of wall time
+        # ATTITUDE at the configured 100 Hz: arrivals over 3 s of wall time, the rate taken
+        # between the first and the last arrival (so a stall at either edge cannot bias it)
         drain(client)
-        window_s, count, start = 3.0, 0, time.monotonic()
-        while time.monotonic() - start < window_s:
+        arrivals, start = [], time.monotonic()
+        while time.monotonic() - start < 3.0:
             msg = recv(client, 0.05)
-            count += msg is not None and msg.get_type() == "ATTITUDE"
-        assert 0.9 * 100 <= count / window_s <= 1.1 * 100
+            if msg is not None and msg.get_type() == "ATTITUDE":
+                arrivals.append(time.monotonic())
+        assert len(arrivals) > 100
+        rate_hz = (len(arrivals) - 1) / (arrivals[-1] - arrivals[0])
+        assert 0.9 * 100 <= rate_hz <= 1.1 * 100
 
         client.mav.command_long_send(1, 1, mavutil.mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0,
                                      1, 0, 0, 0, 0, 0, 0)
@@ -270,6 +275,32 @@ def test_tcpin_serves_one_client(tmp_path):
     assert code == 0 and "Traceback" not in err
 
 
+@pytest.mark.integration
+def test_realtime_server_in_a_thread_stops_through_its_shutdown_seam(tmp_path):
+    truth = TruthWriter(tmp_path / "truth.jsonl", wall_clock=time.time)
+    link = open_link(parse_connection("udpin:127.0.0.1:0"))
+    server = RealtimeServer(Simulation(Scenario(), record=truth, lockstep=False), link=link)
+    thread = threading.Thread(target=server.run)
+    thread.start()
+    client = None
+    try:
+        port = int(link.describe().rsplit(":", 1)[1])
+        client = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=255)
+        client.mav.heartbeat_send(6, 8, 0, 0, 0)
+        assert wait_for(client, lambda m: m.get_type() == "HEARTBEAT").get_srcSystem() == 1
+    finally:
+        server.shutdown()
+        thread.join(timeout=10)
+        link.close()
+        truth.close()
+        if client is not None:
+            client.close()
+    assert not thread.is_alive()
+    records = read_truth(tmp_path / "truth.jsonl")
+    assert records[-1]["kind"] == "end" and records[-1]["reason"] == "shutdown"
+    assert all("wall_s" in r for r in records)
+
+
 # ---- lockstep -----------------------------------------------------------------------------
 
 def tlog_packets(path):
@@ -311,27 +342,30 @@ def test_lockstep_runs_are_byte_identical_for_a_seed_and_differ_across_seeds(tmp
 @pytest.mark.integration
 def test_lockstep_sends_on_its_link_exactly_what_it_records(tmp_path):
     receiver = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    receiver.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 22)  # lockstep sends in a burst
     receiver.bind(("127.0.0.1", 0))
-    receiver.settimeout(0.5)
-    got = []
+    receiver.settimeout(0.2)
+    got, finished = [], threading.Event()
 
-    def drain_socket():
+    def drain_socket():  # until the simulator has exited and its last datagram is read
         while True:
             try:
                 got.append(receiver.recv(65535))
             except socket.timeout:
-                return
+                if finished.is_set():
+                    return
 
-    proc = start_sim("--lockstep", "--duration", 2, "--connect",
+    proc = start_sim("--lockstep", "--duration", 1, "--connect",
                      f"udpout:127.0.0.1:{receiver.getsockname()[1]}", "--record",
                      tmp_path / "run.tlog", "-q")
     reader = threading.Thread(target=drain_socket)
     reader.start()
     _, err = proc.communicate(timeout=60)
+    finished.set()
     reader.join()
     receiver.close()
     assert proc.returncode == 0, err
-    assert got == tlog_packets(tmp_path / "run.tlog")
+    assert len(got) > 100 and got == tlog_packets(tmp_path / "run.tlog")
 
 
 # ---- the command line ---------------------------------------------------------------------
