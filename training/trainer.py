@@ -71,6 +71,7 @@ class Context:
     classifier: object = None
     runs: int = 0
     n_classes_seen: int = 0
+    last_f_hat: np.ndarray | None = None
 
 
 @dataclass
@@ -141,6 +142,7 @@ def fit(problem: Problem, sampler: Sampler, config: TrainConfig = TrainConfig(),
                 hist.rbar_before.append(np.nan if rbar is None else rbar[i])
             ctx.runs += n
             total_cost += float(res.cost.sum())
+            ctx.last_f_hat = f_hat  # signed margins of this batch, for samplers that regress them
             sampler.observe(x, reward, eps, ctx)
         X, F, E, _ = hist.arrays()
         valid = np.nan_to_num(F, nan=-1.0) >= 0

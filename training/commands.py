@@ -1,0 +1,161 @@
+"""The ``fit`` and ``evaluate`` subcommands of ``mavguard-train`` (DESIGN.md, "Command line")."""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+from contextlib import contextmanager
+from pathlib import Path
+
+from mavguard.errors import ConfigError
+from mavguard.model import load_model, save_model
+
+from .evaluate import misclassification, table1
+from .problems import COST_MODELS, get_problem
+from .samplers import DEFAULT_SAMPLER, SAMPLERS, _register_anchors, make_sampler
+from .trainer import TrainConfig, fit
+
+
+def _json_out(doc) -> None:
+    json.dump(doc, sys.stdout, indent=2, allow_nan=False, default=_jsonable)
+    sys.stdout.write("\n")
+
+
+def _jsonable(x):
+    try:
+        return float(x)
+    except (TypeError, ValueError):
+        return str(x)
+
+
+def _finite(x):
+    return None if x is None or (isinstance(x, float) and not math.isfinite(x)) else x
+
+
+@contextmanager
+def _executor(spec: str | None):
+    """``local:N`` → N worker processes; ``dask://HOST:PORT`` → a Dask cluster; none → inline."""
+    if spec is None or spec in ("inline", "local:1", "local:0"):
+        yield None, 1
+        return
+    if spec.startswith("local:"):
+        import concurrent.futures as cf
+        import multiprocessing as mp
+
+        try:
+            n = int(spec.split(":", 1)[1])
+        except ValueError:
+            raise ConfigError("executor", f"{spec!r}: N is not an integer", "local:N, dask://HOST:PORT") from None
+        with cf.ProcessPoolExecutor(max_workers=n, mp_context=mp.get_context("spawn")) as ex:
+            yield ex, n
+        return
+    if spec.startswith("dask://"):
+        try:
+            from distributed import Client
+        except ImportError:
+            raise ConfigError("executor", "dask:// needs the 'distributed' package", "pip install 'mavguard[dask]'") from None
+        client = Client(spec[len("dask://"):])
+        try:
+            n = max(1, sum(client.nthreads().values()))
+            yield client.get_executor(), n
+        finally:
+            client.close()
+        return
+    raise ConfigError("executor", f"{spec!r} is not an executor", "local:N, dask://HOST:PORT")
+
+
+def _progress_bar(total: int, enabled: bool):
+    if not enabled:
+        return None, lambda: None
+    from tqdm import tqdm
+
+    bar = tqdm(total=total, unit="run", file=sys.stderr, dynamic_ncols=True)
+    state = {"runs": 0}
+
+    def update(runs, cost, changed):
+        bar.update(runs - state["runs"])
+        state["runs"] = runs
+        bar.set_postfix(cost=f"{cost:.1f}", changed=f"{changed:.3f}")
+
+    return update, bar.close
+
+
+def cmd_fit(args) -> int:
+    problem = get_problem(args.problem, cost_model=args.cost_model, eps_ref=args.noise)
+    sampler = make_sampler(args.sampler)
+    out = Path(args.out)
+    if out.is_dir():
+        raise ConfigError("--out", f"{out} is a directory", "a file path, e.g. models/quadrotor.mgm")
+    with _executor(args.executor) as (executor, width):
+        config = TrainConfig(budget_runs=args.budget, budget_cost=args.budget_cost, eps_ref=args.noise,
+                             batch=width if executor is not None else 1)
+        show = (not args.json) and sys.stderr.isatty()
+        progress, close = _progress_bar(args.budget, show)
+        try:
+            result = fit(problem, sampler, config, seed=args.seed, executor=executor, progress=progress)
+        finally:
+            close()
+    model = result.model
+    model.meta["cost_model"] = args.cost_model
+    mis = misclassification(model, problem) if problem.truth is not None else None
+    model.meta["misclassification"] = mis
+    save_model(model, out)
+    doc = {"model": str(out), "problem": problem.name, "sampler": sampler.name, "seed": args.seed,
+           "runs": result.runs, "cost": result.cost, "cost_model": args.cost_model,
+           "misclassification": mis, "support_vectors": int(len(model.svm.support_vectors))}
+    if args.json:
+        _json_out(doc)
+    else:
+        mis_txt = "n/a (no truth)" if mis is None else f"{100 * mis:.2f} %"
+        print(f"{problem.name}: {sampler.name} seed {args.seed}: {result.runs} runs, cost {result.cost:.1f} "
+              f"({args.cost_model}); misclassification {mis_txt}\nmodel written to {out}")
+    return 0
+
+
+def cmd_evaluate(args) -> int:
+    model = load_model(args.model)
+    meta = model.meta
+    problem = get_problem(args.problem or meta["problem"], eps_ref=float(meta.get("eps_ref", 0.05)))
+    if problem.truth is None:
+        raise ConfigError("problem", f"{problem.name} has no noise-free truth to evaluate against", "a problem with truth:")
+    mis = misclassification(model, problem)
+    t1 = table1(model, problem)
+    doc = {"model": str(args.model), "problem": problem.name, "sampler": meta.get("sampler"), "seed": meta.get("seed"),
+           "runs": meta.get("runs"), "cost": meta.get("cost"), "misclassification": mis,
+           "table1": {k: _finite(v) for k, v in t1.items()}}
+    if args.json:
+        _json_out(doc)
+    else:
+        print(f"{problem.name} ({meta.get('sampler')}, seed {meta.get('seed')}, {meta.get('runs')} runs, "
+              f"cost {meta.get('cost', float('nan')):.1f})")
+        print(f"  misclassification on the 10,000-input test set: {100 * mis:.2f} %")
+        print(f"  Table 1 ({t1['n']} random candidates, D = {t1['D']}): candidates {100 * t1['candidates']:.1f} %, "
+              f"targets {100 * t1['targets']:.1f} % ({t1['no_target']} without a target)")
+    return 0
+
+
+def add_subcommands(sub) -> None:
+    _register_anchors()
+    p = sub.add_parser("fit", help="train an envelope model (Algorithm 1 or a baseline sampler) and write the model file",
+                       description="Train an envelope model and write the model file. Built-in problems: "
+                       "bar2, bar10, nonconvex, multimodal, disjoint2, disjoint4, quadrotor; or PROBLEM.yaml.")
+    p.add_argument("--problem", required=True, help="built-in problem name or a PROBLEM.yaml")
+    p.add_argument("--sampler", default=DEFAULT_SAMPLER, choices=sorted(SAMPLERS),
+                   help=f"how inputs are chosen (default {DEFAULT_SAMPLER}: Algorithm 1)")
+    p.add_argument("--budget", type=int, required=True, metavar="RUNS", help="number of simulation runs")
+    p.add_argument("--budget-cost", type=float, default=None, metavar="COST", help="also stop once the total cost reaches this")
+    p.add_argument("--seed", type=int, default=0, help="seed of everything random (default 0)")
+    p.add_argument("--noise", type=float, default=0.05, metavar="SIGMA",
+                   help="eps_ref: relative QoI noise of a run at the reference tolerance (default 0.05)")
+    p.add_argument("--cost-model", default="monte_carlo", choices=COST_MODELS, help="cost of a run vs its tolerance")
+    p.add_argument("--executor", default=None, metavar="local:N|dask://HOST:PORT", help="where simulation runs execute (default: in process)")
+    p.add_argument("--out", required=True, metavar="MODEL", help="model file to write")
+    p.add_argument("--json", action="store_true", help="print one JSON document, no progress bar")
+    p.set_defaults(func=cmd_fit)
+
+    p = sub.add_parser("evaluate", help="misclassification against the noise-free truth, and the Table 1 pair")
+    p.add_argument("model", metavar="MODEL")
+    p.add_argument("--problem", default=None, help="evaluate on another problem of the same shape (default: the model's)")
+    p.add_argument("--json", action="store_true", help="print one JSON document")
+    p.set_defaults(func=cmd_evaluate)
