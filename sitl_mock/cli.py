@@ -34,6 +34,13 @@ connection strings (as pymavlink and MAVProxy):
   tcpin:HOST:PORT    listen for one TCP client
   tcp:HOST:PORT      connect to a TCP server (retried every second)
 
+vehicle:
+  System/component id 1/1 unless the scenario says otherwise. Modes: px4 STABILIZED, ACRO,
+  OFFBOARD, MANUAL; ardupilot STABILIZE, ACRO, GUIDED. PX4 refuses OFFBOARD (TEMPORARILY_REJECTED)
+  until SET_ATTITUDE_TARGET is streaming, as PX4 does; the vehicle levels after
+  offboard_timeout_s without setpoints. Sensor faults change what is reported, not the flight.
+  (MAVProxy 1.8's "mode NAME" fails for PX4 inside MAVProxy; it works for the ardupilot flavour.)
+
 time:
   By default the simulator runs in real time until --duration or SIGINT/SIGTERM.
   --lockstep runs the virtual clock as fast as possible for --duration (or the scenario's
