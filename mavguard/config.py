@@ -155,29 +155,128 @@ def load(cls, path):
 
 @dataclass(frozen=True)
 class FilterConfig:
-    """Setpoint filter (Section V.A, Algorithm 2)."""
+    """Setpoint filter (Section V.A, Theorem 2, Algorithm 2)."""
 
     mode: str = option("minimax", choices=("minimax", "paper"), doc="minimax: closest safe candidate; paper: Algorithm 2 literally")
     candidates: int = option(64, lo=1, hi=4096, doc="D: perturbed candidates around a request")
-    sigma_alpha: float = option(0.1, lo=0.0, hi=10.0, doc="spread of the candidate perturbations (rad/s)")
-    state_perturbations: int = option(8, lo=0, hi=1024, doc="perturbations of the measured state per candidate (worst case)")
-    sigma_state: float = option(0.02, lo=0.0, hi=1.0, doc="spread of the state perturbations (rad, rad/s)")
-    fallback: str = option("level", choices=("level", "drop"), doc="what to send when nothing is safe")
+    line_candidates: int = option(8, lo=0, hi=256, doc="candidates on the segment from the request to zero rates (minimax)")
+    sigma_alpha: float = option(0.1, lo=0.0, hi=10.0, doc="spread of the candidate perturbations (rad/s, Euler rates)")
+    state_perturbations: int = option(6, lo=0, hi=1024, doc="M: perturbations of the measured attitude per candidate (worst case)")
+    sigma_state: float = option(0.02, lo=0.0, hi=1.0, doc="spread of the attitude perturbations (rad)")
+    path_points: int = option(8, lo=0, hi=256, doc="critic checks on the segment zero rates -> request; 0 = Theorem 2 at the request only")
+    error_bound: float | None = option(None, lo=0.0, hi=10.0, doc="critic error bound of Theorem 2 (reward units); null = r_err_max from the model file")
+    fallback: str = option("level", choices=("level", "hold", "drop"),
+                           doc="nothing safe: level = level attitude at the current heading with zero rates; hold = zero body rates; drop = send nothing")
+    unchecked: str = option("fallback", choices=("fallback", "drop"),
+                            doc="a setpoint that cannot be checked (stale, NaN, outside the box, sender, mismatch, signing): send the fallback or nothing")
     max_attitude_age_s: float = option(0.2, lo=0.0, hi=10.0, doc="older attitude is stale: no setpoint is checked against it")
+    attitude_setpoints: str = option("forward", choices=("forward", "block"),
+                                     doc="SET_ATTITUDE_TARGET without body rates (quaternion only): forward and count, or block")
+    allow_senders: list[str] = option(factory=list, doc="SYSID:COMPID of the offboard senders allowed to send setpoints ('*' matches any); empty = anyone")
+    fallback_thrust: float = option(0.5, lo=0.0, hi=1.0, doc="thrust of a fallback when the request's is not finite and no checked one was seen")
+    seed: int = option(0, lo=0, hi=2**32 - 1, doc="seed of the selector's random perturbations")
 
 
 @dataclass(frozen=True)
 class DetectorConfig:
     """Fault detection (Section V.B, eq. 16–17)."""
 
+    enabled: bool = option(True, doc="run the fault detector (needs a model with a critic)")
     calibration_inputs: int = option(300, lo=1, hi=100000, doc="N: armed inputs used to recalibrate the cutoff")
     k_sigma: float = option(3.0, lo=0.0, hi=100.0, doc="d_e = k * sigma_err")
     debounce: int = option(3, lo=1, hi=1000, doc="consecutive exceedances before an alarm")
+    clear_after: int = option(25, lo=1, hi=100000, doc="consecutive samples below clear_ratio * cutoff that clear the alarm")
+    clear_ratio: float = option(0.8, lo=0.01, hi=1.0, doc="hysteresis: errors must fall below this share of the cutoff to count as clear")
+    min_cutoff: float = option(0.02, lo=0.0, hi=10.0, doc="floor of the recalibrated cutoff (reward units)")
+    alarm_while_calibrating: bool = option(False, doc="alarm against the model file's cutoff before the recalibration is done")
+    tracking_time_constant_s: float = option(0.05, lo=0.0, hi=5.0,
+                                             doc="expected rate-loop lag: the command is low-passed with it before the critic sees it (0 = raw)")
+    stream_timeout_s: float = option(0.5, lo=0.01, hi=10.0, doc="a setpoint stream is active while the last checked setpoint is younger than this")
+
+
+@dataclass(frozen=True)
+class EstimatorConfig:
+    """Attitude Kalman filter (Euler rates from the angle sequence)."""
+
+    angle_noise_rad: float = option(0.003, lo=1e-6, hi=1.0, doc="standard deviation of the measured angles (rad)")
+    accel_noise_rad_s2: float = option(30.0, lo=1e-6, hi=1e6, doc="spectral density of the angular acceleration ((rad/s^2)^2 s)")
+    max_gap_s: float = option(0.5, lo=0.001, hi=60.0, doc="a longer gap between ATTITUDE samples restarts the filter")
+
+
+@dataclass(frozen=True)
+class RcConfig:
+    """The pilot's sticks (RC_CHANNELS) as demanded body rates, like an ACRO rate map."""
+
+    enabled: bool = option(True, doc="read RC_CHANNELS and warn before a demanded manoeuvre leaves the envelope")
+    roll_channel: int = option(1, lo=1, hi=18, doc="RC channel of the roll stick (1-based)")
+    pitch_channel: int = option(2, lo=1, hi=18, doc="RC channel of the pitch stick")
+    yaw_channel: int = option(4, lo=1, hi=18, doc="RC channel of the yaw stick")
+    pwm_min_us: int = option(1000, lo=500, hi=2500, doc="stick fully low/left (us)")
+    pwm_mid_us: int = option(1500, lo=500, hi=2500, doc="stick centred (us)")
+    pwm_max_us: int = option(2000, lo=500, hi=2500, doc="stick fully high/right (us)")
+    deadband_us: int = option(10, lo=0, hi=500, doc="no demand within this many us of the centre")
+    max_rates_rad_s: list[float] = option(factory=lambda: [3.5, 3.5, 2.0], lo=0.0, hi=30.0,
+                                          doc="full stick = these body rates (roll, pitch, yaw), rad/s")
+    expo: float = option(0.0, lo=0.0, hi=1.0, doc="stick expo: demand = (1 - expo) x + expo x^3")
+    reverse_pitch: bool = option(False, doc="false: high PWM on the pitch channel is nose up (stick back, ArduPilot's default); true: the reverse")
+    rate_modes: list[int] = option(factory=lambda: [1, 5 << 16],
+                                   doc="HEARTBEAT custom_mode values that fly the sticks as rates (ArduCopter ACRO = 1, PX4 ACRO = 327680)")
+
+
+@dataclass(frozen=True)
+class AlarmConfig:
+    """STATUSTEXT alarms."""
+
+    min_interval_s: float = option(1.0, lo=0.0, hi=3600.0, doc="at most one STATUSTEXT of each kind per this many seconds")
+    per_kind_interval_s: dict[str, float] = option(factory=lambda: {"fault": 0.5}, doc="overrides of min_interval_s by kind (fault, replaced, fallback, unchecked, envelope, ...)")
+    to_vehicle: bool = option(True, doc="also send alarms towards the flight controller (its log keeps them)")
+    envelope_margin: float = option(0.0, lo=-1.0, hi=1.0, doc="warn when the pilot's demand has an SVM decision below this")
+
+
+@dataclass(frozen=True)
+class IdentityConfig:
+    """Who mavguard is on the link."""
+
+    system_id: int | None = option(None, lo=1, hi=255, doc="system id of mavguard's own messages; null = the vehicle's, learned from its HEARTBEAT")
+    component_id: int = option(191, lo=1, hi=255, doc="component id (MAV_COMP_ID_ONBOARD_COMPUTER = 191)")
+    mav_type: int = option(18, lo=0, hi=255, doc="HEARTBEAT type (MAV_TYPE_ONBOARD_CONTROLLER = 18)")
+    heartbeat_hz: float = option(1.0, lo=0.0, hi=50.0, doc="own HEARTBEAT rate (0 = none)")
+    setpoint_source: str = option("mavguard", choices=("mavguard", "sender"),
+                                  doc="source ids of replaced setpoints: mavguard's own, or the original sender's")
+    vehicle_types: list[int] = option(factory=lambda: [2, 3, 4, 13, 14, 15], doc="MAV_TYPEs the quadrotor model fits (multirotors); another type is a model mismatch")
+
+
+@dataclass(frozen=True)
+class LinkConfig:
+    """Links and signing."""
+
+    baud: int = option(115200, lo=1200, hi=12000000, doc="serial baud rate when the connection string gives none (DEVICE,BAUD)")
+    reopen_delay_s: float = option(0.5, lo=0.01, hi=60.0, doc="first wait before re-opening a link that failed (doubles up to reopen_max_s)")
+    reopen_max_s: float = option(5.0, lo=0.01, hi=600.0, doc="longest wait between re-open attempts")
+    vehicle_timeout_s: float = option(3.0, lo=0.1, hi=600.0, doc="no HEARTBEAT from the vehicle for this long: link lost alarm")
+    route_between_outs: bool = option(True, doc="forward messages from one --out to the other --out links too (a ground station sees the companion)")
+    master_key: str | None = option(None, doc="MAVLink 2 signing key of the flight-controller link: 64 hex digits, or a passphrase (SHA-256 of it, as MAVProxy)")
+    out_keys: list[str | None] = option(factory=list, doc="signing keys of the --out links in order (null = unsigned link)")
+    allow_unsigned: list[str] = option(factory=lambda: ["RADIO_STATUS"], doc="message names accepted unsigned on a signed link (never SET_ATTITUDE_TARGET)")
+
+
+@dataclass(frozen=True)
+class LogConfig:
+    """The decision log."""
+
+    decision_log: str | None = option(None, doc="JSON-lines file of every setpoint decision and alarm; null = none")
+    counters_interval_s: float = option(5.0, lo=0.1, hi=3600.0, doc="write the counters to the log this often")
 
 
 @dataclass(frozen=True)
 class DaemonConfig:
     """The whole daemon configuration (``config/daemon.yaml``)."""
 
-    filter: FilterConfig = option(factory=FilterConfig)
-    detector: DetectorConfig = option(factory=DetectorConfig)
+    filter: FilterConfig = option(factory=FilterConfig, doc="setpoint filter")
+    detector: DetectorConfig = option(factory=DetectorConfig, doc="fault detector")
+    estimator: EstimatorConfig = option(factory=EstimatorConfig, doc="attitude Kalman filter")
+    rc: RcConfig = option(factory=RcConfig, doc="pilot's sticks")
+    alarms: AlarmConfig = option(factory=AlarmConfig, doc="STATUSTEXT alarms")
+    identity: IdentityConfig = option(factory=IdentityConfig, doc="mavguard's own ids")
+    links: LinkConfig = option(factory=LinkConfig, doc="links and signing")
+    log: LogConfig = option(factory=LogConfig, doc="decision log")

@@ -1,0 +1,181 @@
+"""The Monitor: the setpoint filter's decisions and the alarms, from decoded messages (no sockets)."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+
+from mavguard.config import DaemonConfig, DetectorConfig, FilterConfig, IdentityConfig
+from mavguard.errors import ModelFileError
+from mavguard.monitor import Alarm, Decision, Monitor
+from mavguard.statustext import CRITICAL, WARNING
+
+VEHICLE = {"src_system": 1, "src_component": 1}
+OFFBOARD = {"src_system": 255, "src_component": 190}
+
+
+def heartbeat(armed=True, mav_type=2, custom_mode=6 << 16, src=VEHICLE):
+    return {"mavpackettype": "HEARTBEAT", "type": mav_type, "autopilot": 12, "base_mode": 128 if armed else 0,
+            "custom_mode": custom_mode, "system_status": 4, **src}
+
+
+def attitude(ms, roll=0.0, pitch=0.0, yaw=0.0, p=0.0, q=0.0, r=0.0, src=VEHICLE):
+    return {"mavpackettype": "ATTITUDE", "time_boot_ms": ms, "roll": roll, "pitch": pitch, "yaw": yaw,
+            "rollspeed": p, "pitchspeed": q, "yawspeed": r, **src}
+
+
+def setpoint(p, q_rate, r, mask=128, thrust=0.5, src=OFFBOARD, **kw):
+    out = {"mavpackettype": "SET_ATTITUDE_TARGET", "time_boot_ms": 1234, "target_system": 1, "target_component": 1,
+           "type_mask": mask, "q": [1.0, 0.0, 0.0, 0.0], "body_roll_rate": p, "body_pitch_rate": q_rate, "body_yaw_rate": r,
+           "thrust": thrust, "thrust_body": [0.0, 0.0, 0.0], **src}
+    out.update(kw)
+    return out
+
+
+def _flying(model, config=DaemonConfig(), **att):
+    mon = Monitor(model, config)
+    mon.on_message(heartbeat(), 0.0)
+    mon.on_message(attitude(0, **att), 0.0)
+    return mon
+
+
+def _decision(out) -> Decision:
+    (d,) = [o for o in out if isinstance(o, Decision)]
+    return d
+
+
+def _alarms(out) -> list[Alarm]:
+    return [o for o in out if isinstance(o, Alarm)]
+
+
+def test_a_certified_setpoint_is_forwarded_unchanged(quadrotor_model):
+    mon = _flying(quadrotor_model)
+    d = _decision(mon.on_message(setpoint(0.3, -0.2, 0.1), 0.01, "offboard"))
+    assert (d.action, d.reason, d.setpoint) == ("forward", "certified", None)
+    assert mon.counters["forwarded"] == 1
+
+
+def test_an_unsafe_setpoint_is_replaced_with_a_valid_one(quadrotor_model, quadrotor_problem):
+    mon = _flying(quadrotor_model)
+    out = mon.on_message(setpoint(3.8, 0.2, 0.0, mask=128 | 4), 0.01, "offboard")
+    d = _decision(out)
+    assert d.action == "replace"
+    sp = d.setpoint
+    assert sp["type_mask"] == 128  # all three rates now commanded, attitude still ignored
+    assert (sp["target_system"], sp["target_component"], sp["thrust"], sp["time_boot_ms"]) == (1, 1, 0.5, 1234)
+    a = np.array([0, 0, 0, sp["body_roll_rate"], sp["body_pitch_rate"], sp["body_yaw_rate"]])  # level: Euler = body
+    assert quadrotor_problem.true_valid(a[None])[0]
+    (alarm,) = _alarms(out)
+    assert alarm.kind == "replaced" and alarm.severity == WARNING and alarm.send and len(alarm.text) <= 50
+
+
+@pytest.mark.parametrize("make, reason", [
+    (lambda: setpoint(float("nan"), 0, 0), "nonfinite"),
+    (lambda: setpoint(0.1, 0, 0, thrust=float("inf")), "nonfinite"),
+    (lambda: setpoint(0.1, 0, 0, q=[1.0, float("nan"), 0.0, 0.0]), "nonfinite"),
+])
+def test_non_finite_setpoints_get_the_fallback_and_an_alarm(quadrotor_model, make, reason):
+    mon = _flying(quadrotor_model, yaw=0.8)
+    out = mon.on_message(make(), 0.01, "offboard")
+    d = _decision(out)
+    assert (d.action, d.reason) == ("fallback", reason)
+    sp = d.setpoint
+    assert [sp["body_roll_rate"], sp["body_pitch_rate"], sp["body_yaw_rate"]] == [0.0, 0.0, 0.0]
+    assert all(math.isfinite(v) for v in [sp["thrust"], *sp["q"], *sp["thrust_body"]])
+    assert sp["q"] == pytest.approx([math.cos(0.4), 0, 0, math.sin(0.4)])  # level at the current heading
+    assert _alarms(out)[0].kind == "unchecked"
+
+
+def test_stale_attitude_means_fallback_even_for_a_setpoint_that_was_fine(quadrotor_model):
+    mon = _flying(quadrotor_model)
+    assert _decision(mon.on_message(setpoint(0.2, 0, 0), 0.05, "offboard")).action == "forward"
+    d = _decision(mon.on_message(setpoint(0.2, 0, 0), 0.5, "offboard"))  # the same setpoint, re-sent
+    assert (d.action, d.reason) == ("fallback", "stale")
+    alarms = mon.tick(0.5)
+    assert [a.kind for a in alarms] == ["stale"]
+
+
+def test_no_attitude_yet_is_unchecked(quadrotor_model):
+    mon = Monitor(quadrotor_model)
+    assert _decision(mon.on_message(setpoint(0.1, 0, 0), 0.0, "offboard")).reason == "no_attitude"
+
+
+def test_state_outside_the_trained_box_is_unchecked(quadrotor_model):
+    mon = _flying(quadrotor_model, roll=1.3)
+    assert _decision(mon.on_message(setpoint(0.1, 0, 0), 0.01, "offboard")).reason == "outside_box"
+
+
+def test_sender_not_on_the_allow_list_is_unchecked_and_drop_policy_drops(quadrotor_model):
+    cfg = DaemonConfig(filter=FilterConfig(allow_senders=["255:190"], unchecked="drop"))
+    mon = _flying(quadrotor_model, cfg)
+    assert _decision(mon.on_message(setpoint(0.1, 0, 0), 0.01, "offboard")).action == "forward"
+    d = _decision(mon.on_message(setpoint(0.1, 0, 0, src={"src_system": 7, "src_component": 1}), 0.02, "offboard"))
+    assert (d.action, d.reason) == ("drop", "sender")
+    assert mon.counters["dropped"] == 1
+
+
+def test_quaternion_setpoints_are_forwarded_and_counted_or_blocked(quadrotor_model):
+    mon = _flying(quadrotor_model)
+    assert _decision(mon.on_message(setpoint(0, 0, 0, mask=7), 0.01, "offboard")).reason == "attitude_only"
+    assert mon.counters["attitude_setpoints"] == 1
+    mon = _flying(quadrotor_model, DaemonConfig(filter=FilterConfig(attitude_setpoints="block")))
+    assert _decision(mon.on_message(setpoint(0, 0, 0, mask=7), 0.01, "offboard")).action == "drop"
+
+
+def test_a_vehicle_of_another_type_is_a_mismatch(quadrotor_model):
+    mon = Monitor(quadrotor_model)
+    alarms = mon.on_message(heartbeat(mav_type=1), 0.0)  # fixed wing
+    assert [a.kind for a in alarms] == ["mismatch"] and alarms[0].severity == CRITICAL
+    mon.on_message(attitude(0), 0.0)
+    assert _decision(mon.on_message(setpoint(0.1, 0, 0), 0.01, "offboard")).reason == "mismatch"
+
+
+def test_a_model_of_another_problem_is_refused(quadrotor_model):
+    from training.problems import get_problem
+
+    other = dataclasses.replace(quadrotor_model, box=get_problem("bar2").box)
+    with pytest.raises(ModelFileError, match="do not match the daemon"):
+        Monitor(other)
+
+
+def test_nothing_alarms_while_disarmed(quadrotor_model):
+    mon = Monitor(quadrotor_model)
+    mon.on_message(heartbeat(armed=False), 0.0)
+    mon.on_message(attitude(0), 0.0)
+    out = mon.on_message(setpoint(3.9, 0, 0), 0.01, "offboard")
+    assert _decision(out).action == "replace"  # still filtered
+    assert [a.send for a in _alarms(out)] == [False]
+
+
+def test_alarms_are_rate_limited_per_kind(quadrotor_model):
+    mon = _flying(quadrotor_model)
+    sent = [a.send for k in range(10) for a in _alarms(mon.on_message(setpoint(3.9, 0, 0), 0.001 * k, "offboard"))]
+    assert sent[0] and not any(sent[1:])
+    assert mon.counters["replaced"] == 10 and mon.counters["alarms"] == 1 and mon.counters["alarms_held"] == 9
+
+
+def test_spoofed_attitude_from_another_system_is_ignored(quadrotor_model):
+    mon = _flying(quadrotor_model)
+    mon.on_message(attitude(10, roll=1.4, src={"src_system": 42, "src_component": 1}), 0.01)
+    assert mon.state.angles[0] == 0.0 and mon.counters["foreign_attitude"] == 1
+
+
+def test_a_sensor_fault_raises_a_critical_alarm_and_clears(quadrotor_model):
+    cfg = DaemonConfig(detector=DetectorConfig(calibration_inputs=100, debounce=3, clear_after=10))
+    mon = Monitor(quadrotor_model, cfg)
+    mon.on_message(heartbeat(), 0.0)
+    rng = np.random.default_rng(0)
+    events = []
+    for k in range(400):
+        t = k * 0.01
+        mon.on_message(setpoint(0.2, 0.0, 0.0), t, "offboard")
+        bias = 1.5 if 200 <= k < 300 else 0.0  # gyro roll bias from t = 2 s to 3 s
+        out = mon.on_message(attitude(int(t * 1000), roll=0.2 * t, p=0.2 + bias + rng.normal(0, 0.005)), t)
+        events += [(k, a.kind, a.severity) for a in _alarms(out)]
+    kinds = [e[1] for e in events]
+    assert kinds == ["fault", "fault_cleared"]
+    assert events[0][2] == CRITICAL and 200 <= events[0][0] <= 205
+    assert events[1][0] >= 300
