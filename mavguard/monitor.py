@@ -483,6 +483,10 @@ class Monitor:
                 "thrust": float(thrust), "thrust_body": [float(v) for v in body]}
 
     # ------------------------------------------------------------------ alarms
+    def alarm(self, kind: str, text: str, t_s: float, info=None) -> Alarm:
+        """An alarm raised outside the Monitor (a link dropped): same gating and rate limits."""
+        return self._alarm(kind, text, t_s, info)
+
     def _alarm(self, kind, text, t_s, info=None, force=False) -> Alarm:
         """Nothing alarms while disarmed (``force`` for what matters regardless); rate-limited per kind."""
         send, held = False, 0

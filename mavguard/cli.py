@@ -1,0 +1,128 @@
+"""``mavguard``: the command line. It parses, builds the config, runs, and maps errors to exits.
+
+    mavguard run --master CONN --out CONN [--out CONN ...] --model MODEL [--config FILE] [--log FILE]
+    mavguard bench --model MODEL [--json]
+    mavguard replay LOG --model MODEL [--out DIR] [--json]        (not yet implemented)
+
+Exit status: 0 on a clean stop (SIGTERM/SIGINT), 2 for a bad flag, config, model or connection
+string (one line on stderr saying what to change), 1 when a link cannot be opened.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import signal
+import sys
+from typing import Sequence
+
+from .errors import ConfigError, LinkError, MavguardError, ModelFileError
+
+EPILOG = """\
+connection strings (as pymavlink and MAVProxy):
+  udpin:HOST:PORT     listen (udp: is the same); reply to every peer heard from
+  udpout:HOST:PORT    send to HOST:PORT
+  tcp:HOST:PORT       connect to a TCP server;  tcpin:HOST:PORT  accept one client
+  /dev/ttyACM0,921600 a serial port and its baud rate (serial:/dev/ttyACM0:921600 works too)
+
+example:
+  mavguard run --master /dev/ttyACM0,921600 --out udpin:0.0.0.0:14540 \\
+      --out udpout:192.168.1.10:14550 --model models/quadrotor.mgm --config config/daemon.yaml
+"""
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="mavguard", description="A learned safe-flight-envelope filter between a "
+                                "MAVLink flight controller and offboard software.", epilog=EPILOG,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = p.add_subparsers(dest="command", required=True)
+    run = sub.add_parser("run", help="the in-line daemon", epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
+    run.add_argument("--master", required=True, metavar="CONN", help="the flight controller's link")
+    run.add_argument("--out", required=True, action="append", metavar="CONN", help="an offboard link (repeat for more)")
+    run.add_argument("--model", required=True, help="model file written by mavguard-train fit")
+    run.add_argument("--config", help="daemon YAML (config/daemon.yaml documents every key)")
+    run.add_argument("--log", metavar="FILE", help="decision log (JSON lines); overrides log.decision_log")
+    run.add_argument("--quiet", action="store_true", help="no start-up line on stderr")
+    bench = sub.add_parser("bench", help="decision latency of the filter and detector, added latency over UDP")
+    bench.add_argument("--model", required=True)
+    bench.add_argument("--config", help="daemon YAML")
+    bench.add_argument("--json", action="store_true", help="one JSON document on stdout")
+    bench.add_argument("--requests", type=int, default=2000, help="setpoints per measurement (default 2000)")
+    bench.add_argument("--seed", type=int, default=0)
+    replay = sub.add_parser("replay", help="the monitor over a .tlog or DataFlash log (not yet implemented)")
+    replay.add_argument("log")
+    replay.add_argument("--model", required=True)
+    replay.add_argument("--out")
+    replay.add_argument("--json", action="store_true")
+    return p
+
+
+def _load(args):
+    from .config import DaemonConfig, load
+    from .model import load_model
+    from .monitor import Monitor
+
+    config = load(DaemonConfig, args.config) if args.config else DaemonConfig()
+    model = load_model(args.model)
+    return config, model, Monitor(model, config)
+
+
+def cmd_run(args) -> int:
+    from .daemon import Daemon
+
+    config, model, monitor = _load(args)
+    daemon = Daemon(monitor, config, args.master, args.out, decision_log=args.log)
+    daemon.open()
+    previous = {s: signal.getsignal(s) for s in (signal.SIGTERM, signal.SIGINT)}
+    for s in previous:
+        signal.signal(s, lambda *_: daemon.request_stop())
+    try:
+        if not args.quiet:
+            print(f"mavguard: filtering {args.master} -> {', '.join(args.out)} with {args.model}", file=sys.stderr, flush=True)
+        daemon.run()
+    finally:
+        for s, handler in previous.items():
+            signal.signal(s, handler)
+    c = monitor.counters
+    if not args.quiet:
+        print(f"mavguard: stopped; setpoints {c['setpoints']}: forwarded {c['forwarded']}, replaced {c['replaced']}, "
+              f"fallback {c['fallback']}, dropped {c['dropped']}; alarms {c['alarms']}", file=sys.stderr)
+    return 0
+
+
+def cmd_bench(args) -> int:
+    from .bench import format_report, run_bench
+
+    config, model, _ = _load(args)
+    report = run_bench(model, config, args.model, n=args.requests, seed=args.seed, config_path=args.config)
+    print(json.dumps(report) if args.json else format_report(report))
+    return 0
+
+
+def cmd_replay(args) -> int:
+    # replay is its own issue: it will run mavguard.monitor.Monitor over pymavlink's log reader
+    print("mavguard replay: not yet implemented", file=sys.stderr)
+    return 2
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
+    handler = {"run": cmd_run, "bench": cmd_bench, "replay": cmd_replay}[args.command]
+    try:
+        return handler(args)
+    except (ConfigError, ModelFileError) as exc:
+        print(f"mavguard {args.command}: {exc}", file=sys.stderr)
+        return 2
+    except LinkError as exc:
+        bad_string = exc.problem.startswith(("cannot open",)) is False
+        print(f"mavguard {args.command}: {exc}", file=sys.stderr)
+        return 2 if bad_string else 1
+    except MavguardError as exc:
+        print(f"mavguard {args.command}: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())
