@@ -1,0 +1,62 @@
+"""Fault detection over a 60 s flight, exactly: the simulator in lockstep, the Monitor replayed
+over what it sent (its .tlog) plus the setpoints its scripted companion flew (from the ground
+truth), in simulated time. The Monitor is the code ``mavguard run`` uses; only the clock differs."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from mavguard.monitor import Alarm, Monitor
+from mavguard.statustext import CRITICAL
+
+DATA = Path(__file__).parent / "data" / "daemon"
+pytestmark = [pytest.mark.integration, pytest.mark.slow]
+
+
+def _replay(model, scenario: Path, tmp_path: Path, seed: int = 5):
+    truth, tlog = tmp_path / "truth.jsonl", tmp_path / "run.tlog"
+    subprocess.run([sys.executable, "-m", "sitl_mock", "--lockstep", "--scenario", str(scenario), "--seed", str(seed),
+                    "--truth", str(truth), "--record", str(tlog)], check=True, capture_output=True, timeout=120)
+    from pymavlink import mavutil
+
+    records = [json.loads(line) for line in truth.read_text().splitlines()]
+    setpoints = [r for r in records if r["kind"] == "setpoint"]
+    faults = [r for r in records if r["kind"] == "fault" and r["phase"] == "start"]
+    monitor = Monitor(model)
+    alarms, i = [], 0
+    conn = mavutil.mavlink_connection(str(tlog))
+    while (msg := conn.recv_match()) is not None:
+        t_s = msg._timestamp  # lockstep: simulated seconds since the start
+        while i < len(setpoints) and setpoints[i]["t_s"] <= t_s:
+            r = setpoints[i]
+            i += 1
+            monitor.on_message({"mavpackettype": "SET_ATTITUDE_TARGET", "src_system": r["sysid"],
+                                "src_component": r["compid"], **r["fields"]}, r["t_s"], "offboard")
+        alarms += [a for a in monitor.on_message(msg, t_s, "vehicle") if isinstance(a, Alarm)]
+    conn.close()
+    return monitor, alarms, faults
+
+
+def test_gyro_fault_is_flagged_critical_within_half_a_second(quadrotor_model, tmp_path):
+    monitor, alarms, faults = _replay(quadrotor_model, DATA / "gyro_bias_60s.yaml", tmp_path)
+    (fault,) = faults
+    raised = [a for a in alarms if a.kind == "fault"]
+    assert raised, "the fault was not detected"
+    delay = raised[0].t_s - fault["t_s"]
+    print(f"detection delay {delay:.3f} s (fault at {fault['t_s']} s, cutoff {monitor.detector.cutoff:.4f})")
+    assert raised[0].severity == CRITICAL and raised[0].send
+    assert 0.0 <= delay <= 0.5
+    assert [a.kind for a in alarms if a.kind.startswith("fault")] == ["fault", "fault_cleared"]
+    assert all(a.t_s >= fault["t_s"] for a in raised)
+
+
+def test_nominal_minute_with_the_same_seed_raises_no_fault(quadrotor_model, tmp_path):
+    monitor, alarms, _ = _replay(quadrotor_model, DATA / "nominal_60s.yaml", tmp_path)
+    assert not monitor.detector.calibrating  # the detector was live, not just waiting
+    assert monitor.counters["forwarded"] > 2000
+    assert [a for a in alarms if a.kind == "fault"] == []
