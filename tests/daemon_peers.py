@@ -1,0 +1,99 @@
+"""Helpers for the daemon's integration tests: a MAVLink peer on a UDP socket, processes."""
+
+from __future__ import annotations
+
+import os
+import select
+import socket
+import subprocess
+import sys
+import time
+
+import mavguard  # noqa: F401  (MAVLink 2 before pymavlink is imported)
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+
+class Peer:
+    """A MAVLink endpoint on a UDP socket: sends to ``addr`` (or answers whoever talks to it)."""
+
+    def __init__(self, system: int, component: int, addr=None, bind_port: int = 0, key: bytes | None = None):
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", bind_port))
+        self.sock.setblocking(False)
+        self.addr = addr
+        self.codec = mavlink.MAVLink(None, system, component)
+        self.codec.robust_parsing = True
+        self.rx = mavlink.MAVLink(None)
+        self.rx.robust_parsing = True
+        if key is not None:
+            from mavguard.signing import setup
+
+            setup(self.codec, key, 7, set())
+            setup(self.rx, key, 8, set())
+
+    @property
+    def port(self) -> int:
+        return self.sock.getsockname()[1]
+
+    def send(self, msg) -> bytes:
+        buf = msg.pack(self.codec)
+        self.codec.seq = (self.codec.seq + 1) % 256
+        if self.addr is not None:
+            self.sock.sendto(buf, self.addr)
+        return buf
+
+    def poll(self, timeout_s: float = 0.0) -> list:
+        """Messages that arrived within ``timeout_s``, each with ``.arrival_s`` (wall clock)."""
+        out = []
+        ready, _, _ = select.select([self.sock], [], [], timeout_s)
+        while ready:
+            try:
+                data, addr = self.sock.recvfrom(65535)
+            except (BlockingIOError, ConnectionRefusedError):
+                break
+            if self.addr is None:
+                self.addr = addr
+            now = time.time()
+            for msg in self.rx.parse_buffer(data) or []:
+                msg.arrival_s = now
+                out.append(msg)
+        return out
+
+    def close(self) -> None:
+        self.sock.close()
+
+
+def start(args: list[str], **kw) -> subprocess.Popen:
+    env = dict(os.environ, PYTHONUNBUFFERED="1", OPENBLAS_NUM_THREADS="1", OMP_NUM_THREADS="1")
+    return subprocess.Popen([sys.executable, *args], cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True, **kw)
+
+
+def stop(proc: subprocess.Popen, timeout_s: float = 5.0) -> tuple[int, float, str]:
+    """SIGTERM, then wait; returns (exit code, seconds it took, stderr)."""
+    if proc.poll() is not None:
+        return proc.returncode, 0.0, proc.stderr.read() if proc.stderr else ""
+    t0 = time.monotonic()
+    proc.terminate()
+    try:
+        _, err = proc.communicate(timeout=timeout_s)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        _, err = proc.communicate()
+    return proc.returncode, time.monotonic() - t0, err
+
+
+def wait_for(peer: Peer, predicate, timeout_s: float, keepalive=None) -> list:
+    """Poll ``peer`` until a message satisfies ``predicate``; ``keepalive()`` every 0.2 s."""
+    seen, deadline, next_ka = [], time.monotonic() + timeout_s, 0.0
+    while time.monotonic() < deadline:
+        if keepalive is not None and time.monotonic() >= next_ka:
+            keepalive()
+            next_ka = time.monotonic() + 0.2
+        for msg in peer.poll(0.05):
+            seen.append(msg)
+            if predicate(msg):
+                return seen
+    raise AssertionError(f"timed out after {timeout_s} s; saw {sorted({m.get_type() for m in seen})}")
