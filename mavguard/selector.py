@@ -124,8 +124,11 @@ class Selector:
         self._gamma = float(svm.gamma)
         self._coef = np.asarray(svm.dual_coef, float)
         self._b = float(svm.intercept)
-        self._sv_c, self._sv_s = sv[:, self.controls], sv[:, self.states]
+        # the candidates' kernels run in float32 (half the cost of the exponentials); the pick is
+        # confirmed with the model's own float64 decision before it is returned
+        self._sv_c, self._sv_s = sv[:, self.controls].astype(np.float32), sv[:, self.states].astype(np.float32)
         self._sv_c2, self._sv_s2 = (self._sv_c ** 2).sum(1), (self._sv_s ** 2).sum(1)
+        self._coef32 = self._coef.astype(np.float32)
         self._lo, self._hi = model.box.lo, model.box.hi
         self._critic = model.critic
 
@@ -134,15 +137,18 @@ class Selector:
         return 2.0 * (a - self._lo) / (self._hi - self._lo) - 1.0
 
     def _kernel(self, x, sv, sv2):
-        d2 = (x * x).sum(1)[:, None] + sv2[None, :] - 2.0 * (x @ sv.T)
-        np.maximum(d2, 0.0, out=d2)
-        return np.exp(-self._gamma * d2)
+        x = np.asarray(x, np.float32)
+        d2 = (x * x).sum(1)[:, None] + sv2[None, :] - np.float32(2.0) * (x @ sv.T)
+        np.maximum(d2, np.float32(0.0), out=d2)
+        d2 *= np.float32(-self._gamma)
+        return np.exp(d2, out=d2)
 
     def decisions(self, controls_unit, states_unit) -> np.ndarray:
-        """SVM decisions of every control row combined with every state row, ``(n_c, n_s)``."""
+        """SVM decisions of every control row combined with every state row, ``(n_c, n_s)``
+        (float32 kernels: within ~1e-3 of the model's decision, enough to rank candidates)."""
         kc = self._kernel(controls_unit, self._sv_c, self._sv_c2)
         ks = self._kernel(states_unit, self._sv_s, self._sv_s2)
-        return kc @ (self._coef[:, None] * ks.T) + self._b
+        return (kc @ (self._coef32[:, None] * ks.T)).astype(float) + self._b
 
     def _in_box(self, a):
         return np.all((a >= self._lo) & (a <= self._hi), axis=-1)

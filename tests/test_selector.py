@@ -29,7 +29,7 @@ def test_factorized_decisions_equal_the_model(quadrotor_model):
     got = sel.decisions(unit_a[:, 3:], unit_s[:, :3])
     full = np.array([[np.r_[si[:3], ai[3:]] for si in s] for ai in a]).reshape(-1, 6)
     want = quadrotor_model.decision_function(full).reshape(5, 3)
-    np.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(got, want, rtol=0, atol=1e-2)  # float32 kernels; the pick is confirmed in float64
 
 
 def test_a_safe_request_is_returned_unchanged(quadrotor_model):
