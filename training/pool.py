@@ -70,6 +70,11 @@ class CandidatePool:
             self.remove([idx])
         return out
 
+    def nearest(self, proposals: np.ndarray) -> np.ndarray:
+        """Indices of the nearest remaining pool point to each proposal (nothing is removed)."""
+        self.ensure(1)
+        return np.array([self._nearest_alive(x) for x in np.atleast_2d(proposals)], int)
+
     def _nearest_alive(self, x: np.ndarray) -> int:
         n_pts = len(self.points)
         k = 8

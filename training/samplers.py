@@ -19,6 +19,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from .sac import SACConfig, StatelessSAC
 
@@ -158,6 +159,16 @@ class Algorithm1Config:
     """Boundary cut-off: runs with reward >= r_c join the boundary set A^b (line 12)."""
     d_b: float = 0.05
     """Boundary-neighbourhood radius in the normalized space (eq. 14)."""
+    proposals: int = 1
+    """Actor proposals per run. 1 is Algorithm 1 as printed (line 6-7: one proposal, snapped).
+    With K > 1 the K proposals are snapped to the pool and the one of best
+    ``rbar + novelty * d_min`` is run (``d_min``: distance to the nearest input run so far)."""
+    novelty: float = 1.0
+    """Weight of the distance to the nearest run in that choice (reward units per unit distance)."""
+    two_sided: bool = True
+    """With K > 1, alternate the choice between candidates the current SVM calls valid and invalid
+    (paper [5]'s two-sided rule): the reward ``-|f_hat|`` is often much steeper on one side, and
+    an actor left alone settles on the flat side, starving the SVM of the other class."""
 
 
 class SACSampler(_CriticMixin, Sampler):
@@ -166,9 +177,14 @@ class SACSampler(_CriticMixin, Sampler):
     name = "sac"
     adaptive = True
 
-    def __init__(self, config: Algorithm1Config = Algorithm1Config()):
+    def __init__(self, config: Algorithm1Config = Algorithm1Config(), sac_config: SACConfig | None = None,
+                 tol: AdaptiveTolerance | None = None):
         self.config = config
         self.round_size = config.inner_runs
+        if sac_config is not None:
+            self.sac_config = sac_config
+        if tol is not None:
+            self.tol = tol
 
     def start(self, ctx):
         super().start(ctx)
@@ -176,8 +192,33 @@ class SACSampler(_CriticMixin, Sampler):
         self.boundary = []  # A^b
 
     def propose(self, n, ctx):
-        a_new = self.sac.sample(n)  # line 6
-        return ctx.pool.snap(a_new)  # line 7, eq. 13
+        k = self.config.proposals
+        if k <= 1 or self.sac.n_samples_ == 0:
+            a_new = self.sac.sample(n)  # line 6
+            return ctx.pool.snap(a_new)  # line 7, eq. 13
+        # The paper's boundary-neighbourhood removal (eq. 14) pushes the snap away from explored
+        # points, but the actor never learns of it and keeps proposing there. Ours: the actor
+        # proposes K points per run, each snapped to the pool (eq. 13), and the critic picks the
+        # one it believes nearest the boundary, plus a bonus for being far from every run so far.
+        idx = np.unique(ctx.pool.nearest(self.sac.sample(k * n)))
+        pts = ctx.pool.points[idx]
+        d_min = cKDTree(self.sac.x_unit_).query(pts)[0]
+        score = self.sac.predict_reward(pts) + self.config.novelty * d_min
+        if self.config.two_sided and ctx.classifier is not None and ctx.n_classes_seen == 2:
+            side = ctx.classifier.decision_function(pts) >= 0
+            chosen = []
+            for j in range(n):
+                want = (ctx.runs + j) % 2 == 0  # valid side on even runs, invalid on odd
+                ok = (side == want) & ~np.isin(idx, chosen)
+                if not ok.any():
+                    ok = ~np.isin(idx, chosen)
+                if not ok.any():
+                    break
+                chosen.append(idx[ok][np.argmax(score[ok])])
+            best = np.asarray(chosen, int)
+        else:
+            best = idx[np.argsort(-score, kind="stable")[:n]]
+        return ctx.pool.take(best)
 
     def observe(self, x_unit, reward, eps, ctx):
         for x, r in zip(x_unit, reward):

@@ -97,6 +97,16 @@ class FitResult:
     cost: float
 
 
+#: Rewards are clipped here: a margin of 5 (five times a limit away) says "far from the boundary"
+#: as well as one of 5,000 does, and a pole of tan() (nonconvex) must not swamp the normalization.
+REWARD_FLOOR = -5.0
+
+
+def reward_of(f_hat) -> np.ndarray:
+    """eq. 11, ``r = -|f_hat|``, floored at ``REWARD_FLOOR``; a NaN QoI is as far as it gets."""
+    return np.maximum(-np.abs(np.nan_to_num(np.asarray(f_hat, float), nan=np.inf)), REWARD_FLOOR)
+
+
 def _run_batch(problem: Problem, a: np.ndarray, eps: np.ndarray, seeds, executor) -> RunResult:
     if executor is None:
         results = [problem.run(a[i:i + 1], eps[i:i + 1], np.random.default_rng(s)) for i, s in enumerate(seeds)]
@@ -135,7 +145,7 @@ def fit(problem: Problem, sampler: Sampler, config: TrainConfig = TrainConfig(),
             seeds = [[seed, 7, ctx.runs + i] for i in range(n)]
             res = _run_batch(problem, problem.box.from_unit(x), eps, seeds, executor)  # line 10
             f_hat = problem.envelope.f_hat(res.qois)
-            reward = -np.abs(np.nan_to_num(f_hat, nan=-1e3))  # eq. 11 (a NaN QoI is far outside)
+            reward = reward_of(f_hat)  # eq. 11
             for i in range(n):
                 hist.x_unit.append(x[i]); hist.qois.append(res.qois[i]); hist.f_hat.append(f_hat[i])
                 hist.eps.append(eps[i]); hist.cost.append(res.cost[i])
@@ -170,7 +180,7 @@ def fit(problem: Problem, sampler: Sampler, config: TrainConfig = TrainConfig(),
 def _posthoc_critic(hist: History, dim: int, seed: int, steps: int) -> StatelessSAC:
     X, F, _, _ = hist.arrays()
     sac = StatelessSAC(dim, SACConfig(steps_per_sample=max(1, steps // max(1, len(X)))), seed=seed)
-    sac.observe(X, -np.abs(np.nan_to_num(F, nan=-1e3)))  # steps_per_sample * len(X) ~ steps
+    sac.observe(X, reward_of(F))  # steps_per_sample * len(X) ~ steps
     return sac
 
 
@@ -199,7 +209,7 @@ def error_stats(r: np.ndarray, rbar: np.ndarray, eps: np.ndarray) -> dict:
 
 def _build_model(problem, sampler, config, seed, hist, classifier, critic, total_cost) -> EnvelopeModel:
     X, F, E, C = hist.arrays()
-    r = -np.abs(np.nan_to_num(F, nan=-1e3))
+    r = reward_of(F)
     rbar = critic.predict_reward(X)
     stats = error_stats(r, rbar, E)
     before = np.asarray(hist.rbar_before, float)
