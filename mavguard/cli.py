@@ -113,10 +113,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except (ConfigError, ModelFileError) as exc:
         print(f"mavguard {args.command}: {exc}", file=sys.stderr)
         return 2
-    except LinkError as exc:
-        bad_string = exc.problem.startswith(("cannot open",)) is False
+    except LinkError as exc:  # a malformed string is a usage error (2); a link that cannot be opened is 1
         print(f"mavguard {args.command}: {exc}", file=sys.stderr)
-        return 2 if bad_string else 1
+        return 1 if exc.problem.startswith("cannot open") else 2
     except MavguardError as exc:
         print(f"mavguard {args.command}: {exc}", file=sys.stderr)
         return 2

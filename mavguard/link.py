@@ -65,7 +65,7 @@ def parse_connection(conn: str, default_baud: int = 115200) -> Endpoint:
             device, baud = rest, ""
         return _serial(conn, device, baud, default_baud)
     if sep and scheme.isalpha() and len(scheme) > 1:
-        raise LinkError(conn, f"unknown scheme {scheme!r}", "udpin:, udpout:, udp:, tcp:, tcpin:, serial:, or a device path")
+        raise LinkError(conn, f"unknown scheme {scheme!r}: use udpin:, udpout:, udp:, tcp:, tcpin:, serial: or a device path")
     device, _, baud = conn.partition(",")
     if not (device.startswith("/") or device.upper().startswith("COM")):
         raise LinkError(conn, "not a connection string: use udpin:HOST:PORT, udpout:HOST:PORT, tcp:HOST:PORT, "
