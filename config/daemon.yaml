@@ -1,0 +1,81 @@
+# mavguard daemon configuration: every key with its default and what it does.
+# Load with `mavguard run ... --config config/daemon.yaml`; any key may be left out (its default
+# applies); an unknown key or a value out of range is refused at start-up with the key's name.
+# Angles are rad, rates rad/s, times s; rewards and margins are the envelope's normalized units.
+
+filter:                           # Setpoint filter (Section V.A, Theorem 2, Algorithm 2).
+  mode: minimax                   # minimax: closest safe candidate; paper: Algorithm 2 literally (minimax | paper)
+  candidates: 64                  # D: perturbed candidates around a request (1 .. 4096)
+  line_candidates: 8              # candidates on the segment from the request to zero rates (minimax) (0 .. 256)
+  sigma_alpha: 0.1                # spread of the candidate perturbations (rad/s, Euler rates) (0.0 .. 10.0)
+  state_perturbations: 6          # M: perturbations of the measured attitude per candidate (worst case) (0 .. 1024)
+  sigma_state: 0.02               # spread of the attitude perturbations (rad) (0.0 .. 1.0)
+  path_points: 8                  # critic checks on the segment zero rates -> request; 0 = Theorem 2 at the request only (0 .. 256)
+  error_bound: null               # critic error bound of Theorem 2 (reward units); null = r_err_max from the model file (0.0 .. 10.0)
+  fallback: level                 # nothing safe: level = level attitude at the current heading with zero rates; hold = zero body rates; drop = send nothing (level | hold | drop)
+  unchecked: fallback             # a setpoint that cannot be checked (stale, NaN, outside the box, sender, mismatch, signing): send the fallback (level if filter.fallback is drop) or nothing (fallback | drop)
+  max_attitude_age_s: 0.2         # older attitude is stale: no setpoint is checked against it (0.0 .. 10.0)
+  attitude_setpoints: forward     # SET_ATTITUDE_TARGET without body rates (quaternion only): forward and count, or block (forward | block)
+  allow_senders: []               # e.g. ['255:190', '1:191']; SYSID:COMPID of the offboard senders allowed to send setpoints ('*' matches any); empty = anyone
+  fallback_thrust: 0.5            # thrust of a fallback when the request's is not finite and no checked one was seen (0.0 .. 1.0)
+  seed: 0                         # seed of the selector's random perturbations (0 .. 4294967295)
+
+detector:                         # Fault detection (Section V.B, eq. 16–17).
+  enabled: true                   # run the fault detector (needs a model with a critic)
+  calibration_inputs: 300         # N: armed inputs used to recalibrate the cutoff (1 .. 100000)
+  k_sigma: 3.0                    # d_e = k * sigma_err (0.0 .. 100.0)
+  debounce: 3                     # consecutive exceedances before an alarm (1 .. 1000)
+  clear_after: 25                 # consecutive samples below clear_ratio * cutoff that clear the alarm (1 .. 100000)
+  clear_ratio: 0.8                # hysteresis: errors must fall below this share of the cutoff to count as clear (0.01 .. 1.0)
+  min_cutoff: 0.02                # floor of the recalibrated cutoff (reward units) (0.0 .. 10.0)
+  alarm_while_calibrating: false  # alarm against the model file's cutoff before the recalibration is done
+  tracking_time_constant_s: 0.05  # expected rate-loop lag: the command is low-passed with it before the critic sees it (0 = raw) (0.0 .. 5.0)
+  stream_timeout_s: 0.5           # a setpoint stream is active while the last checked setpoint is younger than this (0.01 .. 10.0)
+
+estimator:                        # Attitude Kalman filter (Euler rates from the angle sequence).
+  angle_noise_rad: 0.003          # standard deviation of the measured angles (rad) (1e-06 .. 1.0)
+  accel_noise_rad_s2: 30.0        # spectral density of the angular acceleration ((rad/s^2)^2 s) (1e-06 .. 1000000.0)
+  max_gap_s: 0.5                  # a longer gap between ATTITUDE samples restarts the filter (0.001 .. 60.0)
+
+rc:                               # The pilot's sticks (RC_CHANNELS) as demanded body rates, like an ACRO rate map.
+  enabled: true                   # read RC_CHANNELS and warn before a demanded manoeuvre leaves the envelope
+  roll_channel: 1                 # RC channel of the roll stick (1-based) (1 .. 18)
+  pitch_channel: 2                # RC channel of the pitch stick (1 .. 18)
+  yaw_channel: 4                  # RC channel of the yaw stick (1 .. 18)
+  pwm_min_us: 1000                # stick fully low/left (us) (500 .. 2500)
+  pwm_mid_us: 1500                # stick centred (us) (500 .. 2500)
+  pwm_max_us: 2000                # stick fully high/right (us) (500 .. 2500)
+  deadband_us: 10                 # no demand within this many us of the centre (0 .. 500)
+  max_rates_rad_s: [3.5, 3.5, 2.0]  # full stick = these body rates (roll, pitch, yaw), rad/s (0.0 .. 30.0)
+  expo: 0.0                       # stick expo: demand = (1 - expo) x + expo x^3 (0.0 .. 1.0)
+  reverse_pitch: false            # false: high PWM on the pitch channel is nose up (stick back, ArduPilot's default); true: the reverse
+  rate_modes: [1, 327680]         # HEARTBEAT custom_mode values that fly the sticks as rates (ArduCopter ACRO = 1, PX4 ACRO = 327680)
+
+alarms:                           # STATUSTEXT alarms.
+  min_interval_s: 1.0             # at most one STATUSTEXT of each kind per this many seconds (0.0 .. 3600.0)
+  per_kind_interval_s: {fault: 0.5}  # overrides of min_interval_s by kind (fault, replaced, fallback, unchecked, envelope, ...)
+  to_vehicle: true                # also send alarms towards the flight controller (its log keeps them)
+  envelope_margin: 0.0            # warn when the pilot's demand has an SVM decision below this (-1.0 .. 1.0)
+
+identity:                         # Who mavguard is on the link.
+  system_id: null                 # system id of mavguard's own messages; null = the vehicle's, learned from its HEARTBEAT (1 .. 255)
+  component_id: 191               # component id (MAV_COMP_ID_ONBOARD_COMPUTER = 191) (1 .. 255)
+  mav_type: 18                    # HEARTBEAT type (MAV_TYPE_ONBOARD_CONTROLLER = 18) (0 .. 255)
+  heartbeat_hz: 1.0               # own HEARTBEAT rate (0 = none) (0.0 .. 50.0)
+  setpoint_source: mavguard       # source ids of replaced setpoints: mavguard's own, or the original sender's (mavguard | sender)
+  vehicle_types: [2, 3, 4, 13, 14, 15]  # MAV_TYPEs the quadrotor model fits (multirotors); another type is a model mismatch
+
+links:                            # Links and signing.
+  baud: 115200                    # serial baud rate when the connection string gives none (DEVICE,BAUD) (1200 .. 12000000)
+  reopen_delay_s: 0.5             # first wait before re-opening a link that failed (doubles up to reopen_max_s) (0.01 .. 60.0)
+  reopen_max_s: 5.0               # longest wait between re-open attempts (0.01 .. 600.0)
+  vehicle_timeout_s: 3.0          # no HEARTBEAT from the vehicle for this long: link lost alarm (0.1 .. 600.0)
+  route_between_outs: true        # forward messages from one --out to the other --out links too (a ground station sees the companion)
+  master_key: null                # MAVLink 2 signing key of the flight-controller link: 64 hex digits, or a passphrase (SHA-256 of it, as MAVProxy)
+  out_keys: []                    # signing keys of the --out links in order (null = unsigned link)
+  allow_unsigned: [RADIO_STATUS]  # message names accepted unsigned on a signed link (never SET_ATTITUDE_TARGET)
+
+log:                              # The decision log.
+  decision_log: null              # JSON-lines file of every setpoint decision and alarm; null = none
+                                  # (e.g. /var/log/mavguard/decisions.jsonl; --log overrides it)
+  counters_interval_s: 5.0        # write the counters to the log this often (0.1 .. 3600.0)
