@@ -8,6 +8,8 @@ import sys
 from contextlib import contextmanager
 from pathlib import Path
 
+import numpy as np
+
 from mavguard.errors import ConfigError
 from mavguard.model import load_model, save_model
 
@@ -65,18 +67,25 @@ def _executor(spec: str | None):
     raise ConfigError("executor", f"{spec!r} is not an executor", "local:N, dask://HOST:PORT")
 
 
-def _progress_bar(total: int, enabled: bool):
+def _progress_bar(total: int, enabled: bool, problem):
+    """tqdm on stderr: runs, total cost, and the current misclassification on the test set (or,
+    for a problem without a truth, the share of the check set that changed class at the refit)."""
     if not enabled:
         return None, lambda: None
     from tqdm import tqdm
 
     bar = tqdm(total=total, unit="run", file=sys.stderr, dynamic_ncols=True)
     state = {"runs": 0}
+    x_test = problem.box.to_unit(problem.test_set) if problem.truth is not None else None
 
-    def update(runs, cost, changed):
+    def update(runs, cost, changed, classifier):
         bar.update(runs - state["runs"])
         state["runs"] = runs
-        bar.set_postfix(cost=f"{cost:.1f}", changed=f"{changed:.3f}")
+        if x_test is not None:
+            mis = float(np.mean((classifier.decision_function(x_test) >= 0) != problem.test_labels))
+            bar.set_postfix(cost=f"{cost:.1f}", misclass=f"{100 * mis:.2f}%")
+        else:
+            bar.set_postfix(cost=f"{cost:.1f}", changed=f"{changed:.3f}")
 
     return update, bar.close
 
@@ -91,7 +100,7 @@ def cmd_fit(args) -> int:
         config = TrainConfig(budget_runs=args.budget, budget_cost=args.budget_cost, eps_ref=args.noise,
                              batch=width if executor is not None else 1)
         show = (not args.json) and sys.stderr.isatty()
-        progress, close = _progress_bar(args.budget, show)
+        progress, close = _progress_bar(args.budget, show, problem)
         try:
             result = fit(problem, sampler, config, seed=args.seed, executor=executor, progress=progress)
         finally:
@@ -149,7 +158,8 @@ def add_subcommands(sub) -> None:
     p.add_argument("--noise", type=float, default=0.05, metavar="SIGMA",
                    help="eps_ref: relative QoI noise of a run at the reference tolerance (default 0.05)")
     p.add_argument("--cost-model", default="monte_carlo", choices=COST_MODELS, help="cost of a run vs its tolerance")
-    p.add_argument("--executor", default=None, metavar="local:N|dask://HOST:PORT", help="where simulation runs execute (default: in process)")
+    p.add_argument("--executor", default=None, metavar="local:N|dask://HOST:PORT", help="where simulation runs execute (default: in process); with N workers, runs are "
+                   "proposed in batches of N, so the sequence differs from an in-process fit of the same seed")
     p.add_argument("--out", required=True, metavar="MODEL", help="model file to write")
     p.add_argument("--json", action="store_true", help="print one JSON document, no progress bar")
     p.set_defaults(func=cmd_fit)

@@ -165,7 +165,7 @@ def fit(problem: Problem, sampler: Sampler, config: TrainConfig = TrainConfig(),
         last_labels = labels
         hist.refits.append((ctx.runs, total_cost, changed))
         if progress is not None:
-            progress(ctx.runs, total_cost, changed)
+            progress(ctx.runs, total_cost, changed, ctx.classifier)
         calm = calm + 1 if changed <= config.converge_tol else 0
         if config.converge_tol > 0 and calm >= config.converge_patience:
             break
