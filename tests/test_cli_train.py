@@ -1,0 +1,180 @@
+"""``mavguard-train fit`` and ``evaluate`` as users and scripts run them: the console script in a
+subprocess, its JSON documents (DESIGN.md, "JSON documents"), its human output and its errors."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from mavguard.model import load_model
+
+pytestmark = pytest.mark.integration
+
+_SCRIPT = Path(sys.executable).parent / "mavguard-train"
+CLI = [str(_SCRIPT)] if _SCRIPT.exists() else [sys.executable, "-m", "training.cli"]
+FIT = ["fit", "--problem", "bar2", "--sampler", "sac", "--budget", "30", "--seed", "3"]
+
+
+def _start(args, cwd) -> subprocess.Popen:
+    return subprocess.Popen(CLI + list(args), cwd=cwd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+
+def _finish(procs: dict) -> dict:
+    out = {}
+    for key, p in procs.items():
+        stdout, stderr = p.communicate(timeout=240)
+        out[key] = subprocess.CompletedProcess(p.args, p.returncode, stdout, stderr)
+    return out
+
+
+@pytest.fixture(scope="module")
+def workdir(tmp_path_factory) -> Path:
+    d = tmp_path_factory.mktemp("cli")
+    (d / "not_a_model.mgm").write_text("this is a text file\n")
+    (d / "a_directory").mkdir()
+    return d
+
+
+ERRORS = {
+    # case: (argv, a word the one-line message must contain)
+    "unknown problem": (["fit", "--problem", "no_such_problem", "--budget", "5", "--out", "m.mgm"], "no_such_problem"),
+    "unknown sampler": (["fit", "--problem", "bar2", "--sampler", "no_such_sampler", "--budget", "5", "--out", "m.mgm"],
+                        "no_such_sampler"),
+    "negative budget": (["fit", "--problem", "bar2", "--sampler", "random", "--budget", "-5", "--out", "neg.mgm"], "budget"),
+    "zero budget": (["fit", "--problem", "bar2", "--sampler", "random", "--budget", "0", "--out", "zero.mgm"], "budget"),
+    "--out is a directory": (["fit", "--problem", "bar2", "--sampler", "random", "--budget", "5", "--out", "a_directory"],
+                             "a_directory"),
+    "evaluating a non-model file": (["evaluate", "not_a_model.mgm"], "not_a_model.mgm"),
+}
+
+
+@pytest.fixture(scope="module")
+def runs(workdir) -> dict:
+    """The console-script runs of this module, concurrently where they do not depend on each other."""
+    procs = {
+        "fit A --json": _start(FIT + ["--out", "A.mgm", "--json"], workdir),
+        "fit B": _start(FIT + ["--out", "B.mgm"], workdir),
+        "evaluating a non-model file": _start(ERRORS["evaluating a non-model file"][0], workdir),
+    }
+    done = _finish({"fit A --json": procs.pop("fit A --json")})
+    procs["evaluate --json"] = _start(["evaluate", "A.mgm", "--json"], workdir)
+    procs["evaluate"] = _start(["evaluate", "A.mgm"], workdir)
+    done.update(_finish(procs))
+    return done
+
+
+def _run_in_process(argv, cwd, capsys, monkeypatch) -> subprocess.CompletedProcess:
+    """``main(argv)`` as the console script runs it (``sys.exit(main())``); an exception escaping
+    ``main`` is what would print a traceback."""
+    from training.cli import main
+
+    monkeypatch.chdir(cwd)
+    capsys.readouterr()
+    try:
+        rc = main(argv)
+    except SystemExit as exc:  # argparse
+        rc = exc.code
+    except Exception as exc:  # noqa: BLE001 - the point of the test
+        pytest.fail(f"{argv}: {type(exc).__name__} escaped main() and would print a traceback: {exc}")
+    out = capsys.readouterr()
+    return subprocess.CompletedProcess(argv, rc, out.out, out.err)
+
+
+def _ok(result) -> subprocess.CompletedProcess:
+    assert result.returncode == 0, result.stderr
+    assert "Traceback" not in result.stderr
+    return result
+
+
+# --- fit ---------------------------------------------------------------------------------------
+
+
+def test_fit_json_carries_the_documented_keys_with_the_right_types(runs, workdir):
+    doc = json.loads(_ok(runs["fit A --json"]).stdout)  # exactly one JSON document
+    for key in ("model", "problem", "sampler", "seed", "runs", "cost", "misclassification"):
+        assert key in doc, key
+    assert doc["model"] == "A.mgm" and (workdir / doc["model"]).is_file()
+    assert doc["problem"] == "bar2" and doc["sampler"] == "sac"
+    assert type(doc["seed"]) is int and doc["seed"] == 3
+    assert type(doc["runs"]) is int and doc["runs"] == 30
+    assert isinstance(doc["cost"], float) and doc["cost"] > 0
+    assert isinstance(doc["misclassification"], float) and 0.0 <= doc["misclassification"] <= 1.0
+
+
+def test_fit_human_output_mentions_misclassification_and_the_model(runs):
+    out = _ok(runs["fit B"]).stdout
+    assert "misclassification" in out and "B.mgm" in out
+    with pytest.raises(json.JSONDecodeError):
+        json.loads(out)
+
+
+def test_two_fits_with_the_same_arguments_write_the_same_svm(runs, workdir):
+    _ok(runs["fit A --json"]), _ok(runs["fit B"])
+    a, b = load_model(workdir / "A.mgm"), load_model(workdir / "B.mgm")
+    np.testing.assert_array_equal(a.svm.support_vectors, b.svm.support_vectors)
+    np.testing.assert_array_equal(a.svm.dual_coef, b.svm.dual_coef)
+    assert a.svm.intercept == b.svm.intercept and a.svm.gamma == b.svm.gamma
+    for la, lb in zip(a.critic.critics, b.critic.critics):
+        for (wa, ba), (wb, bb) in zip(la, lb):
+            np.testing.assert_array_equal(wa, wb)
+            np.testing.assert_array_equal(ba, bb)
+    a.meta.pop("path"), b.meta.pop("path")
+    assert a.meta == b.meta and a.error_stats == b.error_stats
+
+
+# --- evaluate ----------------------------------------------------------------------------------
+
+
+def test_evaluate_json_carries_the_documented_keys_and_agrees_with_fit(runs):
+    fit_doc = json.loads(_ok(runs["fit A --json"]).stdout)
+    doc = json.loads(_ok(runs["evaluate --json"]).stdout)
+    for key in ("problem", "sampler", "runs", "cost", "misclassification", "table1"):
+        assert key in doc, key
+    assert doc["problem"] == "bar2" and doc["sampler"] == "sac"
+    assert type(doc["runs"]) is int and doc["runs"] == fit_doc["runs"]
+    assert isinstance(doc["cost"], float) and doc["cost"] == fit_doc["cost"]
+    assert isinstance(doc["misclassification"], float) and 0.0 <= doc["misclassification"] <= 1.0
+    assert doc["misclassification"] == fit_doc["misclassification"]  # same model, same test set
+    t1 = doc["table1"]
+    for key in ("candidates", "targets"):
+        assert isinstance(t1[key], float) and 0.0 <= t1[key] <= 1.0, (key, t1)
+
+
+def test_evaluate_human_output_mentions_misclassification_and_table1(runs):
+    out = _ok(runs["evaluate"]).stdout
+    assert "misclassification" in out and "Table 1" in out and "bar2" in out
+
+
+# --- errors ------------------------------------------------------------------------------------
+
+
+def _check_error(result, case):
+    _, word = ERRORS[case]
+    assert result.returncode not in (0, None), f"{case}: exit {result.returncode}\nstdout: {result.stdout}"
+    assert "Traceback" not in result.stderr, f"{case}:\n{result.stderr}"
+    assert result.stdout == ""
+    lines = result.stderr.strip().splitlines()
+    errors = [ln for ln in lines if "error:" in ln]
+    assert len(errors) == 1 and word in errors[0], f"{case}:\n{result.stderr}"
+    if case != "unknown sampler":  # argparse adds its usage lines before the one message
+        assert len(lines) == 1, f"{case}:\n{result.stderr}"
+
+
+def test_console_script_error_exits_non_zero_with_one_line_and_no_traceback(runs):
+    _check_error(runs["evaluating a non-model file"], "evaluating a non-model file")
+    assert runs["evaluating a non-model file"].returncode == 2
+
+
+@pytest.mark.parametrize("case", list(ERRORS))
+def test_errors_exit_non_zero_with_one_line_on_stderr_and_no_traceback(workdir, capsys, monkeypatch, case):
+    result = _run_in_process(ERRORS[case][0], workdir, capsys, monkeypatch)
+    _check_error(result, case)
+    out = {"negative budget": "neg.mgm", "zero budget": "zero.mgm", "unknown problem": "m.mgm"}.get(case)
+    if out is not None:  # a refused fit writes no model
+        assert not (workdir / out).exists()
+        assert not list(workdir.glob("*.part"))

@@ -1,0 +1,192 @@
+"""The outer loop (training/trainer.py) and the evaluation (training/evaluate.py): seeded
+reproducibility, the SAC actor's concentration near the boundary, error statistics, Table 1 and
+misclassification, and predict/decision_function consistency (scikit-learn style)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from mavguard.model import EnvelopeModel
+from training.evaluate import misclassification, table1
+from training.problems import get_problem
+from training.samplers import make_sampler
+from training.svm import ConstantClassifier, svm_params
+from training.trainer import TrainConfig, error_stats, fit
+
+BUDGET = 40
+CONFIG = TrainConfig(budget_runs=BUDGET, pool_size=5000, check_size=500, critic_steps=300)
+
+
+@pytest.fixture(scope="module")
+def bar2():
+    return get_problem("bar2")
+
+
+@pytest.fixture(scope="module")
+def fits(bar2):
+    """Two fits with the same arguments (seed 0) and one with seed 1, per sampler; cached."""
+    cache = {}
+
+    def get(sampler: str, seed: int, copy: int = 0):
+        key = (sampler, seed, copy)
+        if key not in cache:
+            s = make_sampler(sampler)
+            cache[key] = (fit(bar2, s, CONFIG, seed=seed), s)
+        return cache[key]
+
+    return get
+
+
+# --- same seed, same file ----------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("sampler", ["sac", "greedy"])
+def test_same_seed_gives_a_bit_identical_svm(fits, sampler):
+    (a, _), (b, _) = fits(sampler, 0, 0), fits(sampler, 0, 1)
+    np.testing.assert_array_equal(np.asarray(a.history.x_unit), np.asarray(b.history.x_unit))
+    np.testing.assert_array_equal(a.history.eps, b.history.eps)
+    ca, cb = a.classifier, b.classifier
+    np.testing.assert_array_equal(ca.support_vectors_, cb.support_vectors_)
+    np.testing.assert_array_equal(ca.dual_coef_, cb.dual_coef_)
+    np.testing.assert_array_equal(ca.intercept_, cb.intercept_)
+    ma, mb = a.model, b.model
+    np.testing.assert_array_equal(ma.svm.support_vectors, mb.svm.support_vectors)
+    np.testing.assert_array_equal(ma.svm.dual_coef, mb.svm.dual_coef)
+    assert ma.svm.intercept == mb.svm.intercept and ma.svm.gamma == mb.svm.gamma
+    for la, lb in zip(ma.critic.critics, mb.critic.critics):
+        for (wa, ba), (wb, bb) in zip(la, lb):
+            np.testing.assert_array_equal(wa, wb)
+            np.testing.assert_array_equal(ba, bb)
+    assert ma.error_stats == mb.error_stats and a.cost == b.cost
+
+
+@pytest.mark.parametrize("sampler", ["sac", "greedy"])
+def test_a_different_seed_gives_a_different_svm(fits, sampler):
+    (a, _), (c, _) = fits(sampler, 0, 0), fits(sampler, 1)
+    sa, sc = a.classifier.support_vectors_, c.classifier.support_vectors_
+    assert sa.shape != sc.shape or not np.array_equal(sa, sc)
+    assert not np.array_equal(np.asarray(a.history.x_unit), np.asarray(c.history.x_unit))
+
+
+def test_fit_spends_exactly_the_run_budget_and_reports_its_cost(fits):
+    res, _ = fits("sac", 0)
+    assert res.runs == BUDGET == len(res.history.x_unit) == res.model.meta["runs"]
+    assert res.cost == pytest.approx(float(np.sum(res.history.cost)), rel=1e-12)
+    assert res.model.meta["cost"] == res.cost and res.model.meta["seed"] == 0
+    assert res.model.meta["problem"] == "bar2" and res.model.meta["sampler"] == "sac"
+
+
+# --- the actor concentrates near the boundary ---------------------------------------------------
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name, budget", [("bar2", 100), ("quadrotor", 300)])
+def test_sac_last_runs_lie_nearer_the_boundary_than_random_runs(name, budget):
+    problem = get_problem(name)
+    config = TrainConfig(budget_runs=budget, critic_steps=50)  # critic_steps: post-hoc critic only
+    median = {}
+    for sampler in ("random", "sac"):
+        res = fit(problem, make_sampler(sampler), config, seed=0)
+        x = np.asarray(res.history.x_unit)
+        margin = np.abs(problem.true_margin(problem.box.from_unit(x)))  # noise-free |f_hat|
+        median[sampler] = float(np.median(margin[-50:]))
+    assert median["sac"] < 0.5 * median["random"], (
+        f"{name}: median |f_hat| of the last 50 runs: sac {median['sac']:.4f}, random {median['random']:.4f} "
+        f"(ratio {median['sac'] / median['random']:.2f}, needs < 0.5)")
+
+
+# --- error statistics (eq. 16-17) ---------------------------------------------------------------
+
+
+def test_error_stats_on_hand_made_arrays():
+    r = np.array([-0.10, -0.20, -0.30, -0.40, -0.50])
+    rbar = np.array([-0.10, -0.40, 0.00, np.nan, -0.40])
+    eps = np.array([0.05, 0.10, 0.20, 0.05, 0.025])
+    s = error_stats(r, rbar, eps)
+    err = np.array([0.0, 0.2, 0.3, 0.1])  # the NaN estimate is left out
+    w = np.array([0.0, 2.0, 1.5, 4.0])    # err / eps
+    assert s["n"] == 4
+    assert s["mean_err"] == pytest.approx(0.15, rel=1e-12)
+    assert s["sigma_err"] == pytest.approx(np.sqrt(np.mean((err - 0.15) ** 2)), rel=1e-12)
+    assert s["sigma_err"] == pytest.approx(0.1118033988749895, rel=1e-12)
+    assert s["r_err_max"] == pytest.approx(0.3, rel=1e-12)
+    assert s["mean_weighted_err"] == pytest.approx(1.875, rel=1e-12)
+    assert s["sigma_weighted_err"] == pytest.approx(np.std(w), rel=1e-12)
+    assert 0.2 <= s["q95_err"] <= 0.3
+
+
+def test_error_stats_of_a_perfect_critic_and_of_no_data():
+    r = np.array([-0.1, -0.3])
+    s = error_stats(r, r.copy(), np.array([0.05, 0.05]))
+    assert s["mean_err"] == s["sigma_err"] == s["r_err_max"] == s["mean_weighted_err"] == 0.0
+    assert error_stats(r, np.full(2, np.nan), np.array([0.05, 0.05])) == {"n": 0}
+
+
+def test_model_error_stats_are_those_of_its_critic_on_the_training_runs(fits):
+    res, sampler = fits("sac", 0)
+    hist = res.history
+    x, _, eps, _ = hist.arrays()
+    np.testing.assert_array_equal(sampler.sac.x_unit_, x)
+    r = sampler.sac.rewards_  # eq. 11 as the critic was trained on it
+    assert np.all(r <= 0)
+    expected = error_stats(r, sampler.sac.predict_reward(x), eps)
+    got = res.model.error_stats
+    for key in ("n", "mean_err", "sigma_err", "r_err_max", "mean_weighted_err"):
+        assert got[key] == pytest.approx(expected[key], rel=1e-12, abs=1e-15), key
+    before = error_stats(r, np.asarray(hist.rbar_before, float), eps)
+    assert got["before_run"] == pytest.approx(before, rel=1e-12)
+
+
+# --- misclassification and Table 1 --------------------------------------------------------------
+
+
+def _constant_model(problem, label: int) -> EnvelopeModel:
+    params = svm_params(ConstantClassifier(label), np.zeros((1, problem.dim)), np.ones(1, bool))
+    return EnvelopeModel(problem.box, problem.envelope, params, None)
+
+
+def test_misclassification_of_constant_models_is_the_share_of_the_other_class(bar2):
+    valid_share = float(np.mean(bar2.test_labels))
+    assert 0.1 < valid_share < 0.9
+    assert misclassification(_constant_model(bar2, 1), bar2) == pytest.approx(1.0 - valid_share, abs=1e-12)
+    assert misclassification(_constant_model(bar2, -1), bar2) == pytest.approx(valid_share, abs=1e-12)
+
+
+def test_misclassification_of_a_fit_matches_its_sklearn_classifier(bar2, fits):
+    res, _ = fits("greedy", 0)
+    pred = res.classifier.predict(bar2.box.to_unit(bar2.test_set)) == 1
+    expected = float(np.mean(pred != bar2.test_labels))
+    mis = misclassification(res.model, bar2)
+    assert 0.0 <= mis <= 1.0
+    assert mis == pytest.approx(expected, abs=1e-4)  # at most one tie at s = 0 may differ
+
+
+def test_table1_rates_are_shares_and_targets_are_more_often_truly_valid(bar2, fits):
+    res, _ = fits("sac", 0)
+    t = table1(res.model, bar2)
+    assert t["n"] == 1000 and 0 <= t["no_target"] < t["n"]
+    for key in ("candidates", "targets", "candidates_truly_valid", "targets_truly_valid"):
+        assert 0.0 <= t[key] <= 1.0, (key, t[key])
+    assert t["targets_truly_valid"] > t["candidates_truly_valid"], t
+    # the candidates are uniform, like the test set: their rate is near the test-set rate
+    assert abs(t["candidates"] - misclassification(res.model, bar2)) < 0.05, t
+    assert table1(res.model, bar2) == t  # seeded
+
+
+# --- scikit-learn style consistency -------------------------------------------------------------
+
+
+@pytest.mark.parametrize("sampler", ["sac", "greedy"])
+def test_predict_agrees_with_the_sign_of_decision_function(bar2, fits, sampler):
+    res, _ = fits(sampler, 0)
+    a = bar2.test_set
+    s = res.model.decision_function(a)
+    np.testing.assert_array_equal(res.model.predict_valid(a), s >= 0)
+    assert np.any(s > 0) and np.any(s < 0)
+    xu = bar2.box.to_unit(a)
+    s_svc = res.classifier.decision_function(xu)
+    np.testing.assert_array_equal(res.classifier.predict(xu), np.where(s_svc > 0, 1, -1))
+    np.testing.assert_allclose(s, s_svc, rtol=0, atol=1e-9)
+    clear = np.abs(s_svc) > 1e-9
+    np.testing.assert_array_equal(res.model.predict_valid(a)[clear], res.classifier.predict(xu)[clear] == 1)
