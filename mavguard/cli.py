@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import signal
 import sys
 from typing import Sequence
@@ -57,12 +58,16 @@ def _parser() -> argparse.ArgumentParser:
     return p
 
 
-def _load(args):
+def _load(args, connections=()):
+    """Config, then connection strings, then the model: the cheap checks fail first."""
     from .config import DaemonConfig, load
+    from .link import parse_connection
     from .model import load_model
     from .monitor import Monitor
 
     config = load(DaemonConfig, args.config) if args.config else DaemonConfig()
+    for conn in connections:
+        parse_connection(conn, config.links.baud)
     model = load_model(args.model)
     return config, model, Monitor(model, config)
 
@@ -70,7 +75,7 @@ def _load(args):
 def cmd_run(args) -> int:
     from .daemon import Daemon
 
-    config, model, monitor = _load(args)
+    config, model, monitor = _load(args, [args.master, *args.out])
     daemon = Daemon(monitor, config, args.master, args.out, decision_log=args.log)
     daemon.open()
     previous = {s: signal.getsignal(s) for s in (signal.SIGTERM, signal.SIGINT)}
@@ -108,6 +113,17 @@ def cmd_replay(args) -> int:
 def main(argv: Sequence[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     handler = {"run": cmd_run, "bench": cmd_bench, "replay": cmd_replay}[args.command]
+    code = _dispatch(handler, args)
+    if argv is None and args.command == "run":
+        # the daemon has drained: log closed, links closed. The interpreter's own teardown (torch's
+        # above all) takes most of a second, so a stop on SIGTERM ends the process here instead.
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(code)
+    return code
+
+
+def _dispatch(handler, args) -> int:
     try:
         return handler(args)
     except (ConfigError, ModelFileError) as exc:

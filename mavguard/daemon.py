@@ -25,6 +25,7 @@ from pathlib import Path
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from .config import DaemonConfig
+from .errors import ConfigError
 from .link import Link, parse_connection
 from .monitor import Alarm, Decision
 from .signing import message_ids, parse_key, setup
@@ -49,8 +50,11 @@ class DecisionLog:
         self.path = None if path is None else Path(path)
         self._fh = None
         if self.path is not None:
-            self.path.parent.mkdir(parents=True, exist_ok=True)
-            self._fh = self.path.open("a", buffering=1)
+            try:
+                self.path.parent.mkdir(parents=True, exist_ok=True)
+                self._fh = self.path.open("a", buffering=1)
+            except OSError as exc:
+                raise ConfigError("log.decision_log", f"cannot open {self.path}: {exc.strerror}", "a writable file") from None
 
     def write(self, record: dict) -> None:
         if self._fh is not None:
@@ -106,27 +110,30 @@ class Daemon:
                                          secret, i + 1, allow, self.ids))
         self.master = self.links[0]
         self.outs = self.links[1:]
-        self.log = DecisionLog(decision_log if decision_log is not None else config.log.decision_log)
+        self._log_path = decision_log if decision_log is not None else config.log.decision_log
+        self.log = DecisionLog(None)
         self.text_ids = TextIds()
         self._stop = False
-        self._wake_r, self._wake_w = socket.socketpair()
-        self._wake_r.setblocking(False)
-        self._wake_w.setblocking(False)
+        self._wake_r = self._wake_w = None
         self._next_heartbeat = 0.0
         self._next_counters = 0.0
         self.packets = 0
 
     # ------------------------------------------------------------------ life cycle
     def open(self) -> None:
-        opened = []
+        """Open the log and every link (``LinkError`` / ``ConfigError`` if one cannot be opened)."""
+        self.log = DecisionLog(self._log_path)
         try:
             for st in self.links:
                 st.link.open()
-                opened.append(st)
         except Exception:
-            for st in opened:
+            for st in self.links:
                 st.link.close()
+            self.log.close()
             raise
+        self._wake_r, self._wake_w = socket.socketpair()
+        self._wake_r.setblocking(False)
+        self._wake_w.setblocking(False)
         now = self.clock()
         self._next_heartbeat = now
         self._next_counters = now + self.config.log.counters_interval_s
@@ -138,7 +145,8 @@ class Daemon:
         """Ask the loop to stop (safe from a signal handler)."""
         self._stop = True
         try:
-            self._wake_w.send(b"x")
+            if self._wake_w is not None:
+                self._wake_w.send(b"x")
         except OSError:
             pass
 
@@ -159,7 +167,9 @@ class Daemon:
         for st in self.links:
             st.link.close()
         for s in (self._wake_r, self._wake_w):
-            s.close()
+            if s is not None:
+                s.close()
+        self._wake_r = self._wake_w = None
 
     # ------------------------------------------------------------------ one turn of the loop
     def step(self, timeout_s: float) -> None:

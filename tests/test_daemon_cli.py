@@ -19,30 +19,43 @@ def _run(args, timeout=60):
     return proc.returncode, out, err
 
 
-@pytest.mark.parametrize("args, code, pattern", [
-    (["--master", "bogus:thing", "--out", "udpin:127.0.0.1:{port}"], 2, "unknown scheme 'bogus'"),
-    (["--master", "udpout:127.0.0.1:notaport", "--out", "udpin:127.0.0.1:{port}"], 2, "is not a number"),
-    (["--master", "/dev/ttyNOPE0,57600", "--out", "udpin:127.0.0.1:{port}"], 1, "cannot open master link"),
-])
-def test_bad_connection_is_one_line_and_non_zero(quadrotor_model_file, args, code, pattern):
-    args = [a.format(port=free_udp_port()) for a in args]
-    rc, _, err = _run(["run", *args, "--model", str(quadrotor_model_file), "--quiet"])
-    assert rc == code
+def test_a_startup_error_in_a_real_process_is_one_line_and_exit_2(quadrotor_model_file):
+    rc, _, err = _run(["run", "--master", "bogus:thing", "--out", f"udpin:127.0.0.1:{free_udp_port()}",
+                       "--model", str(quadrotor_model_file)])
     lines = err.strip().splitlines()
-    assert len(lines) == 1 and pattern in lines[0] and lines[0].startswith("mavguard run: ")
+    assert rc == 2 and len(lines) == 1 and lines[0].startswith("mavguard run: ") and "unknown scheme 'bogus'" in lines[0]
 
 
-def test_bad_model_and_bad_config_are_one_line_and_exit_2(tmp_path, quadrotor_model_file):
+def _startup(capsys, args):
+    code = main(["run", *args, "--quiet"])
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("mavguard run: "), lines
+    return code, lines[0]
+
+
+@pytest.mark.parametrize("master, code, pattern", [
+    ("udpout:127.0.0.1:notaport", 2, "is not a number"),
+    ("udpin:127.0.0.1", 2, "HOST:PORT"),
+    ("/dev/ttyNOPE0,57600", 1, "cannot open master link"),
+])
+def test_bad_connection_is_one_line_and_non_zero(capsys, quadrotor_model_file, master, code, pattern):
+    got, line = _startup(capsys, ["--master", master, "--out", f"udpin:127.0.0.1:{free_udp_port()}",
+                                  "--model", str(quadrotor_model_file)])
+    assert got == code and pattern in line
+
+
+def test_bad_model_and_bad_config_are_one_line_and_exit_2(capsys, tmp_path, quadrotor_model_file):
     junk = tmp_path / "junk.mgm"
     junk.write_bytes(b"not a model")
-    port = free_udp_port()
-    rc, _, err = _run(["run", "--master", "udpout:127.0.0.1:9", "--out", f"udpin:127.0.0.1:{port}", "--model", str(junk)])
-    assert rc == 2 and "not a mavguard model file" in err and len(err.strip().splitlines()) == 1
+    links = ["--master", "udpout:127.0.0.1:9", "--out", f"udpin:127.0.0.1:{free_udp_port()}"]
+    code, line = _startup(capsys, [*links, "--model", str(junk)])
+    assert code == 2 and "not a mavguard model file" in line
+    code, line = _startup(capsys, [*links, "--model", str(tmp_path / "missing.mgm")])
+    assert code == 2 and "cannot read" in line
     cfg = tmp_path / "daemon.yaml"
     cfg.write_text("filter:\n  candidates: 0\n")
-    rc, _, err = _run(["run", "--master", "udpout:127.0.0.1:9", "--out", f"udpin:127.0.0.1:{port}",
-                       "--model", str(quadrotor_model_file), "--config", str(cfg)])
-    assert rc == 2 and "filter.candidates" in err and "1 .. 4096" in err and len(err.strip().splitlines()) == 1
+    code, line = _startup(capsys, [*links, "--model", str(quadrotor_model_file), "--config", str(cfg)])
+    assert code == 2 and "filter.candidates" in line and "1 .. 4096" in line
 
 
 def test_replay_is_not_there_yet(capsys):
