@@ -182,8 +182,10 @@ def load_model(path) -> EnvelopeModel:
     except OSError as exc:
         raise ModelFileError(path, f"cannot read: {exc.strerror}") from None
     fixed = len(MAGIC) + 6
-    if len(data) < fixed or data[: len(MAGIC)] != MAGIC:
+    if data[: len(MAGIC)] != MAGIC[: len(data)] or len(data) == 0:
         raise ModelFileError(path, "not a mavguard model file (train one with `mavguard-train fit ... --out MODEL`)")
+    if len(data) < fixed:
+        raise ModelFileError(path, f"truncated ({len(data)} bytes)")
     version, hlen = struct.unpack_from("<HI", data, len(MAGIC))
     if version != FORMAT_VERSION:
         raise ModelFileError(path, f"model format version {version}; this mavguard reads version {FORMAT_VERSION}: retrain or use a matching mavguard")
@@ -197,8 +199,16 @@ def load_model(path) -> EnvelopeModel:
         raise ModelFileError(path, "checksum mismatch: the file was altered or damaged")
     try:
         header = json.loads(data[fixed: fixed + hlen])
+    except ValueError as exc:
+        raise ModelFileError(path, f"inconsistent contents: the header is not JSON ({exc})") from None
+    try:
         tensors = torch.load(io.BytesIO(data[fixed + hlen + 8: end]), weights_only=True)
-        arrays = {k: v.numpy() for k, v in tensors.items()}
+    except Exception as exc:  # weights_only refuses anything but tensors; say so, never run it
+        raise ModelFileError(path, f"payload is not a plain tensor dict ({type(exc).__name__})") from None
+    if not isinstance(tensors, dict) or not all(isinstance(v, torch.Tensor) for v in tensors.values()):
+        raise ModelFileError(path, "payload is not a plain tensor dict")
+    try:
+        arrays = {str(k): v.numpy() for k, v in tensors.items()}
         svm = SVMParams(arrays["svm.support_vectors"], arrays["svm.dual_coef"], float(header["svm"]["intercept"]), float(header["svm"]["gamma"]))
         critic = None
         if header["critic"] is not None:

@@ -91,6 +91,10 @@ def _progress_bar(total: int, enabled: bool, problem):
 
 
 def cmd_fit(args) -> int:
+    if args.budget < 1:
+        raise ConfigError("--budget", f"{args.budget} runs is no budget", "a positive number of runs, e.g. 100")
+    if args.budget_cost is not None and not args.budget_cost > 0:
+        raise ConfigError("--budget-cost", f"{args.budget_cost} is no budget", "a positive cost")
     problem = get_problem(args.problem, cost_model=args.cost_model, eps_ref=args.noise)
     sampler = make_sampler(args.sampler)
     out = Path(args.out)

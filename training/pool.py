@@ -61,8 +61,8 @@ class CandidatePool:
         Returns the chosen points ``(n, dim)`` and removes them from the pool. Proposals that
         snap to the same point get the next nearest one instead.
         """
-        proposals = np.atleast_2d(proposals)
-        out = np.empty_like(proposals)
+        proposals = np.atleast_2d(np.asarray(proposals, float))
+        out = np.empty((len(proposals), self.dim))
         for k, x in enumerate(proposals):
             self.ensure(1)
             idx = self._nearest_alive(x)
