@@ -4,7 +4,7 @@ One real-time flight (about 30 s) serves every test here: the client (which is a
 station) arms the vehicle, streams calm setpoints, sends an unsafe and a safe one, NaN ones,
 keeps streaming through a gyro fault and an ATTITUDE dropout the scenario injects, then sends
 1,000 Table-1-style requests (body rates uniform in the model's +-4 rad/s at whatever attitude
-the vehicle has). Every setpoint carries a unique ``time_boot_ms`` tag, so each one the
+the vehicle has, in there-and-back pairs). Every setpoint carries a unique ``time_boot_ms`` tag, so each one the
 vehicle received (the simulator's ground truth) is matched to its request.
 """
 
@@ -54,15 +54,20 @@ def flight(quadrotor_model_file, tmp_path_factory):
                    "--model", str(quadrotor_model_file), "--config", str(cfg), "--log", str(log)])
     client = Peer(255, 190, ("127.0.0.1", p_out))
     hb = lambda: client.send(client.codec.heartbeat_encode(18, 8, 0, 0, 4))  # noqa: E731
-    texts, sent, sim_t = [], {}, [0.0, time.monotonic()]
+    texts, sent, sim_t, vehicle = [], {}, [0.0, time.monotonic()], {"armed": False, "mode": 0}
     rng = np.random.default_rng(2024)
-    table1 = rng.uniform(-4.0, 4.0, size=(TABLE1_N, 3))
+    # uniform in the box, in there-and-back pairs (r, -r) so that the vehicle, which flies what
+    # mavguard lets through, does not drift off to the edge of the box over the 1,000 requests
+    half = rng.uniform(-4.0, 4.0, size=(TABLE1_N // 2, 3))
+    table1 = np.stack([half, -half], axis=1).reshape(-1, 3)
 
     def pump(timeout=0.0):
         for msg in client.poll(timeout):
             kind = msg.get_type()
             if kind == "ATTITUDE":
                 sim_t[:] = [msg.time_boot_ms / 1000.0, time.monotonic()]
+            elif kind == "HEARTBEAT" and (msg.get_srcSystem(), msg.get_srcComponent()) == (1, 1):
+                vehicle.update(armed=bool(msg.base_mode & 128), mode=(msg.custom_mode >> 16) & 0xFF)
             elif kind == "STATUSTEXT":
                 texts.append((msg.arrival_s, msg.severity, msg.text, msg.get_srcSystem(), msg.get_srcComponent()))
 
@@ -71,19 +76,19 @@ def flight(quadrotor_model_file, tmp_path_factory):
 
     try:
         wait_for(client, lambda m: m.get_type() == "ATTITUDE", 30.0, keepalive=hb)
-        tag, next_hb, armed, offboard, specials, k1 = 1, 0.0, False, False, 0, 0
+        tag, next_hb, next_cmd, specials, k1 = 1, 0.0, time.monotonic() + 0.3, 0, 0
         while True:
             pump(0.0)
             t = now_sim()
             if time.monotonic() >= next_hb:
                 hb()
                 next_hb = time.monotonic() + 0.5
-            if not armed and t > 0.8:
-                client.send(client.codec.command_long_encode(1, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0))
-                armed = True
-            if not offboard and t > 1.3:
-                client.send(client.codec.command_long_encode(1, 1, 176, 0, 1, 6, 0, 0, 0, 0, 0))
-                offboard = True
+            if time.monotonic() >= next_cmd:  # arm, then OFFBOARD once setpoints stream (PX4 refuses it before)
+                next_cmd = time.monotonic() + 0.3
+                if not vehicle["armed"]:
+                    client.send(client.codec.command_long_encode(1, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0))
+                elif vehicle["mode"] != 6:
+                    client.send(client.codec.command_long_encode(1, 1, 176, 0, 1, 6, 0, 0, 0, 0, 0))
             if 7.0 <= t and specials == 0:
                 sent[UNSAFE_TAG] = (UNSAFE_RATES, _setpoint(client, UNSAFE_TAG, UNSAFE_RATES), t)
                 sent[SAFE_TAG] = (SAFE_RATES, _setpoint(client, SAFE_TAG, SAFE_RATES), t)
@@ -139,6 +144,16 @@ def _true_input(state, rec):
     rates = [0.0 if rec["type_mask"] & bit else rec[k] for bit, k in ((1, "p_rad_s"), (2, "q_rad_s"), (4, "r_rad_s"))]
     euler = body_to_euler_rates(tr["roll_rad"], tr["pitch_rad"], *rates)
     return np.array([tr["roll_rad"], tr["pitch_rad"], tr["yaw_rad"], *euler], float)
+
+
+def test_the_vehicle_flew_the_setpoints_mavguard_let_through(flight):
+    states = [r for r in flight["truth"] if r["kind"] == "state"]
+    offboard = [s for s in states if s["control"] == "offboard" and s["armed"]]
+    assert offboard and offboard[0]["t_s"] < 7.0  # flying offboard before the first special setpoint
+    rolls = np.array([s["true"]["roll_rad"] for s in offboard])
+    assert np.ptp(rolls) > 0.05  # it moved
+    in_control = [r for r in flight["truth"] if r["kind"] == "setpoint" and r.get("in_control")]
+    assert len(in_control) > TABLE1_N
 
 
 def test_no_setpoint_that_reached_the_vehicle_is_invalid(flight, quadrotor_problem):
