@@ -188,6 +188,11 @@ class Monitor:
         self._rc_warned = False
         self._last_thrust: float | None = None
 
+    @property
+    def pilot_rates(self) -> np.ndarray | None:
+        """The pilot's demanded body rates from the last RC_CHANNELS (rad/s), if any."""
+        return None if self._rc_rates is None else self._rc_rates.copy()
+
     # ------------------------------------------------------------------ entry points
     def on_message(self, msg, t_s: float, origin: str = "vehicle") -> list:
         kind = _type(msg)

@@ -179,3 +179,36 @@ def test_a_sensor_fault_raises_a_critical_alarm_and_clears(quadrotor_model):
     assert kinds == ["fault", "fault_cleared"]
     assert events[0][2] == CRITICAL and 200 <= events[0][0] <= 205
     assert events[1][0] >= 300
+
+
+def rc(roll=1500, pitch=1500, yaw=1500, src=VEHICLE):
+    chans = {f"chan{i}_raw": 1500 for i in range(1, 9)}
+    chans.update({f"chan{i}_raw": 65535 for i in range(9, 19)})
+    chans.update(chan1_raw=roll, chan2_raw=pitch, chan4_raw=yaw, chan3_raw=1500)
+    return {"mavpackettype": "RC_CHANNELS", "time_boot_ms": 0, "chancount": 8, "rssi": 255, **chans, **src}
+
+
+def test_pilot_demand_that_would_leave_the_envelope_is_warned_in_acro_only(quadrotor_model):
+    from mavguard.statustext import NOTICE
+
+    mon = Monitor(quadrotor_model)
+    mon.on_message(heartbeat(custom_mode=5 << 16), 0.0)  # PX4 ACRO: the sticks are rates
+    mon.on_message(attitude(0), 0.0)
+    assert mon.on_message(rc(roll=1700), 0.01) == []  # 0.4 of 3.5 rad/s: well inside
+    (alarm,) = mon.on_message(rc(roll=2000), 0.02)  # full stick: 3.5 rad/s roll > 2.5
+    assert alarm.kind == "envelope" and alarm.severity == NOTICE and alarm.send
+    assert alarm.info["demand_rad_s"][0] == pytest.approx(3.5)
+    assert mon.on_message(rc(roll=2000), 0.03) == []  # warned once per excursion
+    mon.on_message(rc(), 0.04)
+    assert [a.kind for a in mon.on_message(rc(roll=1000), 2.0)] == ["envelope"]
+    stab = Monitor(quadrotor_model)
+    stab.on_message(heartbeat(custom_mode=7 << 16), 0.0)  # STABILIZED: the sticks are angles
+    stab.on_message(attitude(0), 0.0)
+    assert stab.on_message(rc(roll=2000), 0.01) == []
+
+
+def test_rc_demand_maps_pwm_to_rates_with_deadband_and_direction(quadrotor_model):
+    mon = Monitor(quadrotor_model)
+    mon.on_message(heartbeat(), 0.0)
+    mon.on_message(rc(roll=1505, pitch=2000, yaw=1000), 0.0)
+    np.testing.assert_allclose(mon.pilot_rates, [0.0, 3.5, -2.0])  # in the deadband; pitch back = nose up
