@@ -187,6 +187,8 @@ class Monitor:
         self._rc_rates: np.ndarray | None = None
         self._rc_warned = False
         self._last_thrust: float | None = None
+        self._outside_n = 0
+        self._outside = False
 
     @property
     def pilot_rates(self) -> np.ndarray | None:
@@ -301,7 +303,24 @@ class Monitor:
                 out.append(self._alarm("fault_cleared", "MG fault cleared", t_s, info={"cutoff": round(cutoff, 5)}))
         self.state = VehicleState(t_s, vehicle_t_s, angles, body, euler_gyro, euler_kf, qois, margin, -abs(margin),
                                   in_box, self.armed, err, cutoff)
+        out += self._check_outside(margin, qois, t_s)
         return out
+
+    def _check_outside(self, margin, qois, t_s):
+        """The measured state outside the envelope for 5 samples in a row: one WARNING per excursion."""
+        if not self.armed or not math.isfinite(margin):
+            return []
+        if margin < 0.0:
+            self._outside_n += 1
+            if self._outside_n >= 5 and not self._outside:
+                self._outside = True
+                return [self._alarm("outside", f"MG outside envelope p {qois[0]:.1f} rad/s", t_s,
+                                    info={"margin": round(margin, 4), "qois": [round(float(v), 4) for v in qois]})]
+        else:
+            self._outside_n = 0
+            if margin > 0.05:
+                self._outside = False
+        return []
 
     def _demand(self, t_s) -> np.ndarray:
         """Body rates the vehicle should be following: the checked command, else the RC demand, else nothing."""

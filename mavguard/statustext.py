@@ -28,6 +28,7 @@ SEVERITY = {
     "envelope": NOTICE,           # the pilot's demand would leave the envelope
     "outside": WARNING,           # the measured state is outside the envelope
     "stale": ERROR,               # telemetry stopped while armed
+    "foreign": WARNING,           # ATTITUDE from a system that is not the vehicle (spoofing?)
     "link": ERROR,                # a link dropped or came back
     "info": INFO,                 # start, stop
 }

@@ -212,3 +212,15 @@ def test_rc_demand_maps_pwm_to_rates_with_deadband_and_direction(quadrotor_model
     mon.on_message(heartbeat(), 0.0)
     mon.on_message(rc(roll=1505, pitch=2000, yaw=1000), 0.0)
     np.testing.assert_allclose(mon.pilot_rates, [0.0, 3.5, -2.0])  # in the deadband; pitch back = nose up
+
+
+def test_measured_state_outside_the_envelope_is_warned_once_per_excursion(quadrotor_model):
+    mon = Monitor(quadrotor_model)
+    mon.on_message(heartbeat(), 0.0)
+    kinds = []
+    for k in range(40):
+        p = 4.0 if 10 <= k < 25 else 0.0  # gyro roll rate beyond |p| < 3.5
+        out = mon.on_message(attitude(10 * k, p=p, roll=0.0), 0.01 * k)
+        kinds += [(k, a.kind) for a in out]
+    outside = [k for k, kind in kinds if kind == "outside"]
+    assert len(outside) == 1 and 10 <= outside[0] < 25
