@@ -22,7 +22,7 @@ test: $(STAMP)
 	$(BIN)/python -m pytest -q
 
 demo: $(STAMP)
-	$(BIN)/python -m mavguard.demo
+	$(BIN)/python examples/demo.py
 
 clean:
 	rm -rf $(VENV) build *.egg-info reports

@@ -134,6 +134,27 @@ def _allowed(patterns: list[str], sender: tuple[int, int]) -> bool:
     return False
 
 
+def error_bound_of(stats: dict, rule: str = "k_sigma", k: float = 4.0) -> float | None:
+    """The critic error bound of Theorem 2 from a model file's error statistics, or ``None``.
+
+    ``max`` is Theorem 2 literally: ``r_err_max``. But a maximum over finitely many runs is an
+    extreme-value statistic: it measures the tail of one sample (the test fixture's critic has
+    sigma_err 0.024 and r_err_max 0.26) and made the filter replace half of the truly safe
+    requests. The paper's Section V.A closes with the remedy we take as the default, ``k_sigma``:
+    ``mean_err + k * sigma_err`` (never more than ``r_err_max``). ``mean_weighted_err`` stands in
+    for ``mean_err`` in files that lack it.
+    """
+    r_max = stats.get("r_err_max")
+    if rule == "max":
+        return None if r_max is None else float(r_max)
+    mean = stats.get("mean_err", stats.get("mean_weighted_err"))
+    sigma = stats.get("sigma_err")
+    if mean is None or sigma is None:
+        return None if r_max is None else float(r_max)
+    bound = float(mean) + k * float(sigma)
+    return bound if r_max is None else min(bound, float(r_max))
+
+
 class Monitor:
     """``on_message(msg, t_s, origin)`` with ``origin`` ``"vehicle"`` or ``"offboard"``; ``tick(t_s)``."""
 
@@ -145,16 +166,20 @@ class Monitor:
         self.model = model
         self.config = config
         f, d = config.filter, config.detector
-        bound = f.error_bound if f.error_bound is not None else model.error_stats.get("r_err_max")
         self.notes: list[str] = []
+        bound = f.error_bound if f.error_bound is not None else error_bound_of(model.error_stats, f.error_bound_rule, f.error_bound_k)
         if bound is None:
             bound = 0.0
-            self.notes.append("the model has no r_err_max and filter.error_bound is not set: Theorem 2 bound is 0")
+            self.notes.append("the model has no critic error statistics and filter.error_bound is not set: Theorem 2 bound is 0")
         if model.critic is None:
             self.notes.append("the model has no critic: setpoints are checked by the SVM alone; fault detection is off")
         self.error_bound = float(bound)
+        # a replacement clears Theorem 2's own bound (SelectorSettings.candidate_bound says why)
+        strict = f.error_bound if f.error_bound is not None else error_bound_of(model.error_stats, "max")
+        self.candidate_bound = self.error_bound if strict is None else max(float(strict), self.error_bound)
         self.selector = Selector(model, SelectorSettings(f.mode, f.candidates, f.line_candidates, f.sigma_alpha,
-                                                         f.state_perturbations, f.sigma_state, f.path_points, self.error_bound))
+                                                         f.state_perturbations, f.sigma_state, f.path_points, self.error_bound,
+                                                         self.candidate_bound))
         self.rng = np.random.default_rng(f.seed)
         self.estimator = AttitudeEstimator(EstimatorSettings(config.estimator.angle_noise_rad,
                                                              config.estimator.accel_noise_rad_s2,

@@ -59,7 +59,12 @@ class SelectorSettings:
     spacing must stay below ``2 * error_bound / L`` for a margin that changes at rate ``L``
     along the segment (quadrotor: ``L <= 2.3`` per unit of the segment)."""
     error_bound: float = 0.0
-    """The critic's error bound ``r_err_max`` of Theorem 2, in reward units."""
+    """The critic's error bound of Theorem 2 for a request checked as it is, in reward units."""
+    candidate_bound: float | None = None
+    """The bound a replacement the selector picks must clear (``None``: ``error_bound``). It may
+    be stricter: the closest certified candidate is chosen *because* it sits at the edge of the
+    certified set, where the critic most overstates the distance (a winner's curse), while a
+    request arrives without that selection."""
 
     def __post_init__(self):
         if self.mode not in MODES:
@@ -67,6 +72,8 @@ class SelectorSettings:
         for name in ("candidates", "line_candidates", "state_perturbations", "path_points"):
             if getattr(self, name) < 0:
                 raise ValueError(f"{name} must be >= 0")
+        if self.candidate_bound is not None and not (self.candidate_bound >= 0.0):
+            raise ValueError("candidate_bound must be >= 0")
         for name in ("sigma_alpha", "sigma_state", "error_bound"):
             if not (getattr(self, name) >= 0.0):
                 raise ValueError(f"{name} must be >= 0")
@@ -172,7 +179,9 @@ class Selector:
         return np.abs(r).reshape(a.shape[0], k + 1).min(axis=1)
 
     def _certified(self, a) -> np.ndarray:
-        return self.path_min(a) >= self.settings.error_bound
+        """Candidates of the selector: the path check against ``candidate_bound``."""
+        s = self.settings
+        return self.path_min(a) >= (s.error_bound if s.candidate_bound is None else s.candidate_bound)
 
     # ------------------------------------------------------------------ the fast path
     def check(self, a) -> Check:

@@ -164,7 +164,10 @@ def test_no_setpoint_that_reached_the_vehicle_is_invalid(flight, quadrotor_probl
     in_box = quadrotor_problem.box.contains(inputs)
     valid = quadrotor_problem.true_valid(inputs)
     bad = [tag for tag, ok, inside in zip(received, valid, in_box) if inside and not ok]
-    print(f"{len(received)} setpoints reached the vehicle; invalid under the truth: {len(bad)}")
+    margins = quadrotor_problem.true_margin(inputs)
+    print(f"{len(received)} setpoints reached the vehicle; invalid under the truth: {len(bad)}",
+          [(tag, received[tag]["sysid"], round(float(m), 4)) for tag, m, ok, inside in zip(received, margins, valid, in_box)
+           if inside and not ok])
     assert bad == []
     # the rates of what arrived never leave the trained box either (zero-rate fallbacks included)
     assert np.all(np.abs(inputs[in_box][:, 3:]) <= 4.0)

@@ -130,3 +130,27 @@ def test_settings_are_checked():
         SelectorSettings(mode="fastest")
     with pytest.raises(ValueError, match="sigma_alpha"):
         SelectorSettings(sigma_alpha=-1.0)
+
+
+def test_a_replacement_must_clear_the_stricter_candidate_bound(quadrotor_model):
+    loose, strict = 0.05, 0.5
+    a = _level([3.5, 0.5, 0.0])
+    rng = np.random.default_rng(0)
+    picked = Selector(quadrotor_model, _settings(quadrotor_model, error_bound=loose)).select(a, rng)
+    sel = Selector(quadrotor_model, _settings(quadrotor_model, error_bound=loose, candidate_bound=strict))
+    out = sel.select(a, np.random.default_rng(0))
+    assert picked.a is not None and sel.path_min(picked.a[None])[0] < strict  # the loose pick would not do
+    assert out.a is None or sel.path_min(out.a[None])[0] >= strict
+    assert sel.settings.candidate_bound == strict and sel.check(_level([0.3, -0.2, 0.1])).certified
+
+
+def test_error_bound_rules_of_the_model_file_statistics():
+    from mavguard.monitor import error_bound_of
+
+    stats = {"mean_err": 0.02, "sigma_err": 0.01, "r_err_max": 0.3}
+    assert error_bound_of(stats, "max") == 0.3
+    assert error_bound_of(stats, "k_sigma", 4.0) == pytest.approx(0.06)
+    assert error_bound_of(stats, "k_sigma", 100.0) == 0.3  # never above Theorem 2's own bound
+    assert error_bound_of({"mean_weighted_err": 0.02, "sigma_err": 0.01}, "k_sigma", 2.0) == pytest.approx(0.04)
+    assert error_bound_of({"r_err_max": 0.3}, "k_sigma") == 0.3
+    assert error_bound_of({}, "k_sigma") is None
