@@ -271,5 +271,5 @@ def test_adaptive_fits_keep_tolerances_in_bounds_and_follow_eq_12(bar2_fits, nam
     assert len(np.unique(eps)) > 1, "the tolerance never adapted"
     known = np.isfinite(rbar)
     assert known.sum() >= BUDGET // 2
-    np.testing.assert_allclose(eps[known], np.clip(0.5 * np.abs(rbar[known]), lo, hi), rtol=1e-12)
+    np.testing.assert_allclose(eps[known], np.clip(AdaptiveTolerance().d_t * np.abs(rbar[known]), lo, hi), rtol=1e-12)
     np.testing.assert_allclose(eps[~known], hi, rtol=1e-12)  # no critic yet: the loosest tolerance

@@ -148,6 +148,37 @@ def cmd_evaluate(args) -> int:
     return 0
 
 
+def _names(spec: str, known, what: str) -> list[str]:
+    names = list(known) if spec == "all" else [n.strip() for n in spec.split(",") if n.strip()]
+    bad = [n for n in names if n not in known and not n.endswith((".yaml", ".yml"))]
+    if not names or bad:
+        raise ConfigError(f"--{what}", f"{', '.join(bad) or spec!r} not known", "all, or a comma list of " + ", ".join(known))
+    return names
+
+
+def cmd_bench(args) -> int:
+    from . import bench
+    from .problems import BUILTIN
+
+    problems = _names(args.problems, BUILTIN, "problems")
+    samplers = _names(args.samplers, sorted(SAMPLERS), "samplers")
+    if args.seeds < 1:
+        raise ConfigError("--seeds", f"{args.seeds}", "a positive number of seeds, e.g. 10")
+    if args.budget is not None and args.budget < 1:
+        raise ConfigError("--budget", f"{args.budget} runs is no budget", "a positive number of runs")
+    cells = [bench.Cell(prob, smp, seed, bench.budget_for(prob, get_problem(prob).dim, args.budget), args.noise)
+             for prob in problems for smp in samplers for seed in range(args.seeds)]
+    jobs = args.jobs if args.jobs is not None else bench.default_jobs()
+    results = bench.run_bench(cells, jobs, progress=(not args.json) and sys.stderr.isatty())
+    doc = bench.write_outputs(Path(args.out), results, DEFAULT_SAMPLER)
+    if args.json:
+        _json_out(doc)
+    else:
+        print((Path(args.out) / "summary.md").read_text(), end="")
+        print(f"cells, summary: {args.out}/cells.csv, cells.json, summary.md")
+    return 0
+
+
 def add_subcommands(sub) -> None:
     _register_anchors()
     p = sub.add_parser("fit", help="train an envelope model (Algorithm 1 or a baseline sampler) and write the model file",
@@ -173,3 +204,17 @@ def add_subcommands(sub) -> None:
     p.add_argument("--problem", default=None, help="evaluate on another problem of the same shape (default: the model's)")
     p.add_argument("--json", action="store_true", help="print one JSON document")
     p.set_defaults(func=cmd_evaluate)
+
+    p = sub.add_parser("bench", help="every sampler on every problem over seeds: misclassification, runs and cost per cell",
+                       description="Fit each (problem, sampler, seed) cell and evaluate it against the noise-free truth. "
+                       "Writes cells.csv, cells.json and summary.md to --out.")
+    p.add_argument("--problems", default="bar2,quadrotor", help="comma list or all (default bar2,quadrotor)")
+    p.add_argument("--samplers", default="all", help="comma list or all (default all)")
+    p.add_argument("--seeds", type=int, default=10, help="seeds 0..N-1 of each cell (default 10)")
+    p.add_argument("--budget", type=int, default=None, metavar="RUNS",
+                   help="runs per fit (default: bar2 100, quadrotor 300, else 100 per input dimension)")
+    p.add_argument("--noise", type=float, default=0.05, metavar="SIGMA", help="eps_ref (default 0.05)")
+    p.add_argument("--jobs", type=int, default=None, help="fits at once in worker processes (default: one per core)")
+    p.add_argument("--out", required=True, metavar="DIR", help="folder for cells.csv, cells.json, summary.md")
+    p.add_argument("--json", action="store_true", help="print one JSON document, no progress bar")
+    p.set_defaults(func=cmd_bench)

@@ -28,8 +28,12 @@ from .sac import SACConfig, StatelessSAC
 class AdaptiveTolerance:
     """eq. 12: ``eps(a) = bound(|d_t * rbar(a)|, eps_min, eps_max)``."""
 
-    d_t: float = 0.5
-    """Tolerance per unit of estimated distance to the boundary."""
+    d_t: float = 1.0 / 3.0
+    """Tolerance per unit of estimated distance to the boundary. The paper leaves it to the user;
+    ours: a QoI noise ``eps * |y|`` puts a noise of about ``eps`` on a margin near its limit, so
+    ``eps = d_t |rbar|`` flips a label with probability ``Phi(-1 / d_t)`` where the critic is right:
+    1/3 keeps that at Phi(-3) = 0.13 % (0.5 allowed 2.3 %, and cost the quadrotor a point of
+    misclassification at 300 runs)."""
     eps_min_factor: float = 0.2
     """eps_min = factor * eps_ref (paper Section VII.A: 0.2)."""
     eps_max_factor: float = 5.0
@@ -49,6 +53,11 @@ class Sampler:
 
     def start(self, ctx) -> None:
         self.ctx = ctx
+
+    @property
+    def converged(self) -> bool:
+        """The sampler's own stopping rule (the trainer also stops on its budget); none here."""
+        return False
 
     def propose(self, n: int, ctx) -> np.ndarray:
         ctx.pool.ensure(n)
@@ -159,16 +168,27 @@ class Algorithm1Config:
     """Boundary cut-off: runs with reward >= r_c join the boundary set A^b (line 12)."""
     d_b: float = 0.05
     """Boundary-neighbourhood radius in the normalized space (eq. 14)."""
-    proposals: int = 1
-    """Actor proposals per run. 1 is Algorithm 1 as printed (line 6-7: one proposal, snapped).
-    With K > 1 the K proposals are snapped to the pool and the one of best
-    ``rbar + novelty * d_min`` is run (``d_min``: distance to the nearest input run so far)."""
-    novelty: float = 1.0
-    """Weight of the distance to the nearest run in that choice (reward units per unit distance)."""
+    proposals: int = 16
+    """Actor proposals per run. 1 is Algorithm 1 as printed (line 6-7: one proposal, snapped;
+    the ``sac_paper`` sampler). With K > 1 the K proposals are snapped to the pool and the one of
+    best ``closeness + novelty * d_min`` is run (``d_min``: distance to the nearest input run so
+    far; ``closeness`` by ``score``)."""
+    novelty: float = 0.3
+    """Weight of the distance to the nearest run in that choice (reward units per unit distance;
+    1.0 spread the quadrotor's runs so far that they no longer concentrated on the boundary)."""
     two_sided: bool = True
     """With K > 1, alternate the choice between candidates the current SVM calls valid and invalid
     (paper [5]'s two-sided rule): the reward ``-|f_hat|`` is often much steeper on one side, and
     an actor left alone settles on the flat side, starving the SVM of the other class."""
+    pool_candidates: int = 16
+    """Not in the paper (0 = off). With K > 1, also score this many uniformly drawn remaining pool
+    points beside the actor's K: a single Gaussian actor covers one stretch of the boundary at a
+    time, and the ranking (``score``) plus the novelty term can then pick boundary points the actor
+    has not reached yet."""
+    score: str = "svm"
+    """How the K candidates are ranked: ``critic`` (``rbar`` from the critic, Algorithm 1's own
+    estimate) or ``svm`` (``-|s(x)|``, the current SVM's distance to its boundary, paper [5]'s
+    rule applied to the actor's proposals), each plus the novelty bonus."""
 
 
 class SACSampler(_CriticMixin, Sampler):
@@ -198,12 +218,20 @@ class SACSampler(_CriticMixin, Sampler):
             return ctx.pool.snap(a_new)  # line 7, eq. 13
         # The paper's boundary-neighbourhood removal (eq. 14) pushes the snap away from explored
         # points, but the actor never learns of it and keeps proposing there. Ours: the actor
-        # proposes K points per run, each snapped to the pool (eq. 13), and the critic picks the
-        # one it believes nearest the boundary, plus a bonus for being far from every run so far.
-        idx = np.unique(ctx.pool.nearest(self.sac.sample(k * n)))
+        # proposes K points per run, each snapped to the pool (eq. 13), joined by a few uniform
+        # pool points; the one ranked nearest the boundary (by the SVM, or the critic: `score`)
+        # on the side whose turn it is wins, plus a bonus for being far from every run so far.
+        idx = ctx.pool.nearest(self.sac.sample(k * n))
+        if self.config.pool_candidates > 0:
+            alive = ctx.pool.alive_indices()
+            m = min(self.config.pool_candidates * n, len(alive))
+            idx = np.concatenate([idx, ctx.rng.choice(alive, size=m, replace=False)])
+        idx = np.unique(idx)
         pts = ctx.pool.points[idx]
         d_min = cKDTree(self.sac.x_unit_).query(pts)[0]
-        score = self.sac.predict_reward(pts) + self.config.novelty * d_min
+        use_svm = self.config.score == "svm" and ctx.classifier is not None and ctx.n_classes_seen == 2
+        closeness = -np.abs(ctx.classifier.decision_function(pts)) if use_svm else self.sac.predict_reward(pts)
+        score = closeness + self.config.novelty * d_min
         if self.config.two_sided and ctx.classifier is not None and ctx.n_classes_seen == 2:
             side = ctx.classifier.decision_function(pts) >= 0
             chosen = []
@@ -231,11 +259,27 @@ class SACSampler(_CriticMixin, Sampler):
             ctx.pool.remove_near(np.stack(self.boundary), self.config.d_b)
 
 
+#: Algorithm 1 exactly as printed: one actor proposal per run, snapped to the pool (eq. 13), the
+#: critic only setting the tolerance (eq. 12); boundary neighbourhoods removed (eq. 14).
+PAPER_ALGORITHM1 = Algorithm1Config(proposals=1, pool_candidates=0, score="critic", two_sided=False, novelty=0.0)
+
+
+class PaperSACSampler(SACSampler):
+    """Algorithm 1 literally (`PAPER_ALGORITHM1`), kept to measure what our changes buy."""
+
+    name = "sac_paper"
+
+    def __init__(self, config: Algorithm1Config = PAPER_ALGORITHM1, sac_config: SACConfig | None = None,
+                 tol: AdaptiveTolerance | None = None):
+        super().__init__(config, sac_config, tol)
+
+
 SAMPLERS = {
     "random": RandomSampler,
     "greedy": GreedySampler,
     "greedy_ac": GreedyACSampler,
     "sac": SACSampler,
+    "sac_paper": PaperSACSampler,
 }
 DEFAULT_SAMPLER = "sac"
 

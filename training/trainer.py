@@ -32,7 +32,7 @@ from .pool import CandidatePool
 from .problems import Problem, RunResult, cost_of
 from .samplers import Sampler
 from .sac import SACConfig, StatelessSAC
-from .svm import ConstantClassifier, SVMConfig, fit_svm, svm_params
+from .svm import ConstantClassifier, SVMConfig, fit_svm, label_flip_prob, svm_params
 
 
 @dataclass(frozen=True)
@@ -56,6 +56,9 @@ class TrainConfig:
     batch: int = 1
     """Runs proposed at once (set to the executor's width to keep it busy)."""
     svm: SVMConfig = field(default_factory=SVMConfig)
+    sampler_convergence: bool = True
+    """Also stop when the sampler's own convergence rule says so (``Sampler.converged``; only
+    ``basudhar_missoum`` has one, CODES's exponential fit of its class-change rates)."""
     critic_steps: int = 3000
     """Gradient steps for the post-hoc critic of samplers that train none themselves."""
 
@@ -157,7 +160,8 @@ def fit(problem: Problem, sampler: Sampler, config: TrainConfig = TrainConfig(),
         X, F, E, _ = hist.arrays()
         valid = np.nan_to_num(F, nan=-1.0) >= 0
         ctx.n_classes_seen = len(np.unique(valid))
-        svc = fit_svm(X, valid, E, config.eps_ref, config.svm)  # line 19
+        p_wrong = label_flip_prob(problem.envelope, np.asarray(hist.qois), E) if config.svm.weighting == "flip" else None
+        svc = fit_svm(X, valid, E, config.eps_ref, config.svm, p_wrong=p_wrong)  # line 19
         ctx.classifier = svc if svc is not None else ConstantClassifier(1 if valid.all() else -1)
         sampler.end_round(ctx)  # lines 20-21
         labels = ctx.classifier.decision_function(check) >= 0
@@ -168,6 +172,8 @@ def fit(problem: Problem, sampler: Sampler, config: TrainConfig = TrainConfig(),
             progress(ctx.runs, total_cost, changed, ctx.classifier)
         calm = calm + 1 if changed <= config.converge_tol else 0
         if config.converge_tol > 0 and calm >= config.converge_patience:
+            break
+        if config.sampler_convergence and sampler.converged:
             break
 
     critic = getattr(sampler, "sac", None)
