@@ -50,6 +50,8 @@ ERRORS = {
     "--out is a directory": (["fit", "--problem", "bar2", "--sampler", "random", "--budget", "5", "--out", "a_directory"],
                              "a_directory"),
     "evaluating a non-model file": (["evaluate", "not_a_model.mgm"], "not_a_model.mgm"),
+    "bench: unknown sampler": (["bench", "--samplers", "random,nope", "--out", "b"], "nope"),
+    "bench: zero seeds": (["bench", "--seeds", "0", "--out", "b"], "seeds"),
 }
 
 
@@ -178,3 +180,19 @@ def test_errors_exit_non_zero_with_one_line_on_stderr_and_no_traceback(workdir, 
     if out is not None:  # a refused fit writes no model
         assert not (workdir / out).exists()
         assert not list(workdir.glob("*.part"))
+
+
+def test_bench_json_cells_and_files(workdir, capsys, monkeypatch):
+    argv = ["bench", "--problems", "bar2", "--samplers", "random,greedy", "--seeds", "2", "--budget", "20",
+            "--jobs", "1", "--out", "bench", "--json"]
+    result = _run_in_process(argv, workdir, capsys, monkeypatch)
+    assert result.returncode == 0, result.stderr
+    doc = json.loads(result.stdout)
+    assert doc["default_sampler"] == "sac" and doc["table1"] == [] and doc["fault_detection"] == []
+    assert [(c["sampler"], c["seed"]) for c in doc["cells"]] == [("random", 0), ("random", 1), ("greedy", 0), ("greedy", 1)]
+    for c in doc["cells"]:
+        assert {"problem", "sampler", "seed", "runs", "cost", "misclassification"} <= set(c)
+        assert c["problem"] == "bar2" and c["runs"] == 20 and 0.0 <= c["misclassification"] <= 1.0
+    assert doc["cells"][0] != doc["cells"][1]  # seeds differ
+    summary = (workdir / "bench" / "summary.md").read_text()
+    assert "| bar2 | greedy | 2 | 20 |" in summary and (workdir / "bench" / "cells.csv").read_text().count("\n") == 5
