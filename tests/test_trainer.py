@@ -190,3 +190,12 @@ def test_predict_agrees_with_the_sign_of_decision_function(bar2, fits, sampler):
     np.testing.assert_allclose(s, s_svc, rtol=0, atol=1e-9)
     clear = np.abs(s_svc) > 1e-9
     np.testing.assert_array_equal(res.model.predict_valid(a)[clear], res.classifier.predict(xu)[clear] == 1)
+
+
+def test_fit_stops_once_the_check_set_stops_changing_class():
+    problem = get_problem("bar2")
+    config = TrainConfig(budget_runs=2000, converge_tol=0.01, converge_patience=3, critic_steps=50)
+    res = fit(problem, make_sampler("greedy"), config, seed=0)
+    changed = [c for _, _, c in res.history.refits]
+    assert res.runs < 2000
+    assert all(c <= 0.01 for c in changed[-3:]) and not all(c <= 0.01 for c in changed[-4:])

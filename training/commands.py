@@ -93,6 +93,8 @@ def _progress_bar(total: int, enabled: bool, problem):
 def cmd_fit(args) -> int:
     if args.budget < 1:
         raise ConfigError("--budget", f"{args.budget} runs is no budget", "a positive number of runs, e.g. 100")
+    if not 0.0 <= args.converge < 1.0:
+        raise ConfigError("--converge", f"{args.converge} is not a share", "a number in [0, 1), e.g. 0.002")
     if args.budget_cost is not None and not args.budget_cost > 0:
         raise ConfigError("--budget-cost", f"{args.budget_cost} is no budget", "a positive cost")
     problem = get_problem(args.problem, cost_model=args.cost_model, eps_ref=args.noise)
@@ -101,7 +103,7 @@ def cmd_fit(args) -> int:
     if out.is_dir():
         raise ConfigError("--out", f"{out} is a directory", "a file path, e.g. models/quadrotor.mgm")
     with _executor(args.executor) as (executor, width):
-        config = TrainConfig(budget_runs=args.budget, budget_cost=args.budget_cost, eps_ref=args.noise,
+        config = TrainConfig(budget_runs=args.budget, budget_cost=args.budget_cost, eps_ref=args.noise, converge_tol=args.converge,
                              batch=width if executor is not None else 1)
         show = (not args.json) and sys.stderr.isatty()
         progress, close = _progress_bar(args.budget, show, problem)
@@ -189,6 +191,8 @@ def add_subcommands(sub) -> None:
                    help=f"how inputs are chosen (default {DEFAULT_SAMPLER}: Algorithm 1)")
     p.add_argument("--budget", type=int, required=True, metavar="RUNS", help="number of simulation runs")
     p.add_argument("--budget-cost", type=float, default=None, metavar="COST", help="also stop once the total cost reaches this")
+    p.add_argument("--converge", type=float, default=0.0, metavar="SHARE",
+                   help="also stop once at most this share of a fixed check set changes class at 3 refits in a row (default 0: off)")
     p.add_argument("--seed", type=int, default=0, help="seed of everything random (default 0)")
     p.add_argument("--noise", type=float, default=0.05, metavar="SIGMA",
                    help="eps_ref: relative QoI noise of a run at the reference tolerance (default 0.05)")
