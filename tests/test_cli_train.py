@@ -195,4 +195,6 @@ def test_bench_json_cells_and_files(workdir, capsys, monkeypatch):
         assert c["problem"] == "bar2" and c["runs"] == 20 and 0.0 <= c["misclassification"] <= 1.0
     assert doc["cells"][0] != doc["cells"][1]  # seeds differ
     summary = (workdir / "bench" / "summary.md").read_text()
+    journal = [json.loads(line) for line in (workdir / "bench" / "cells.jsonl").read_text().splitlines()]
+    assert sorted(journal, key=lambda c: (c["sampler"] != "random", c["seed"])) == doc["cells"]
     assert "| bar2 | greedy | 2 | 20 |" in summary and (workdir / "bench" / "cells.csv").read_text().count("\n") == 5

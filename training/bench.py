@@ -5,7 +5,7 @@ problem's fixed 10,000-input test set against the noise-free truth, with its run
 both cost models. Cells are independent, so they run in worker processes (``--jobs``); each is
 seeded, so the table does not depend on how many run at once.
 
-Written to ``--out DIR``: ``cells.csv``, ``cells.json`` (DESIGN.md's ``bench --json`` document)
+Written to ``--out DIR``: ``cells.jsonl`` (each cell as it finishes), ``cells.csv``, ``cells.json`` (DESIGN.md's ``bench --json`` document)
 and ``summary.md`` (mean and spread over the seeds per problem and sampler). The paper's curves
 against the number of runs and the cost, Table 1 and fault detection belong to the benchmarks
 that build on this; their keys are present and empty here.
@@ -92,17 +92,29 @@ def write_outputs(out: Path, cells: list[dict], default_sampler: str) -> dict:
     return doc
 
 
-def run_bench(cells: list[Cell], jobs: int, progress: bool = False) -> list[dict]:
-    """Run the cells, ``jobs`` at once in spawned worker processes (1: in this process)."""
+def run_bench(cells: list[Cell], jobs: int, progress: bool = False, journal: Path | None = None) -> list[dict]:
+    """Run the cells, ``jobs`` at once in spawned worker processes (1: in this process).
+
+    Each finished cell is appended to ``journal`` (JSON lines) at once, so an interrupted sweep
+    keeps what it measured.
+    """
     from tqdm import tqdm
 
     bar = tqdm(total=len(cells), unit="fit", disable=not progress)
     results: list[dict] = []
+    sink = open(journal, "a") if journal is not None else None
+
+    def done(r: dict) -> None:
+        results.append(r)
+        bar.update(1)
+        if sink is not None:
+            sink.write(json.dumps(r) + "\n")
+            sink.flush()
+
     try:
         if jobs <= 1:
             for c in cells:
-                results.append(run_cell(c))
-                bar.update(1)
+                done(run_cell(c))
         else:
             import concurrent.futures as cf
             import multiprocessing as mp
@@ -110,10 +122,11 @@ def run_bench(cells: list[Cell], jobs: int, progress: bool = False) -> list[dict
             with cf.ProcessPoolExecutor(max_workers=jobs, mp_context=mp.get_context("spawn")) as ex:
                 futs = [ex.submit(run_cell, c) for c in cells]
                 for f in cf.as_completed(futs):
-                    results.append(f.result())
-                    bar.update(1)
+                    done(f.result())
     finally:
         bar.close()
+        if sink is not None:
+            sink.close()
     order = {c: i for i, c in enumerate((c.problem, c.sampler, c.seed) for c in cells)}
     return sorted(results, key=lambda r: order[(r["problem"], r["sampler"], r["seed"])])
 

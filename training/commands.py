@@ -171,7 +171,10 @@ def cmd_bench(args) -> int:
     cells = [bench.Cell(prob, smp, seed, bench.budget_for(prob, get_problem(prob).dim, args.budget), args.noise)
              for prob in problems for smp in samplers for seed in range(args.seeds)]
     jobs = args.jobs if args.jobs is not None else bench.default_jobs()
-    results = bench.run_bench(cells, jobs, progress=(not args.json) and sys.stderr.isatty())
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "cells.jsonl").unlink(missing_ok=True)
+    results = bench.run_bench(cells, jobs, progress=(not args.json) and sys.stderr.isatty(), journal=out / "cells.jsonl")
     doc = bench.write_outputs(Path(args.out), results, DEFAULT_SAMPLER)
     if args.json:
         _json_out(doc)
@@ -219,6 +222,6 @@ def add_subcommands(sub) -> None:
                    help="runs per fit (default: bar2 100, quadrotor 300, else 100 per input dimension)")
     p.add_argument("--noise", type=float, default=0.05, metavar="SIGMA", help="eps_ref (default 0.05)")
     p.add_argument("--jobs", type=int, default=None, help="fits at once in worker processes (default: one per core)")
-    p.add_argument("--out", required=True, metavar="DIR", help="folder for cells.csv, cells.json, summary.md")
+    p.add_argument("--out", required=True, metavar="DIR", help="folder for cells.jsonl (as they finish), cells.csv, cells.json, summary.md")
     p.add_argument("--json", action="store_true", help="print one JSON document, no progress bar")
     p.set_defaults(func=cmd_bench)
