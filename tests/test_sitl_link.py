@@ -125,6 +125,7 @@ def test_pymavlink_client_arms_flies_rates_and_sees_the_timeout_level_it(tmp_pat
                 arrivals.append(time.monotonic())
         assert len(arrivals) > 100
         rate_hz = (len(arrivals) - 1) / (arrivals[-1] - arrivals[0])
+        print(f"ATTITUDE at {rate_hz:.1f} Hz (configured 100)")
         assert 0.9 * 100 <= rate_hz <= 1.1 * 100
 
         client.mav.command_long_send(1, 1, mavutil.mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0,
