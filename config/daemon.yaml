@@ -11,6 +11,7 @@ filter:                           # Setpoint filter (Section V.A, Theorem 2, Alg
   state_perturbations: 6          # M: perturbations of the measured attitude per candidate (worst case) (0 .. 1024)
   sigma_state: 0.02               # spread of the attitude perturbations (rad) (0.0 .. 1.0)
   path_points: 8                  # critic checks on the segment zero rates -> request; 0 = Theorem 2 at the request only (0 .. 256)
+  max_path_checks: 16             # perturbed candidates whose own path is checked per decision, at most (bounds the decision time) (0 .. 4096)
   error_bound: null               # critic error bound of Theorem 2 (reward units); null = from the model file's error statistics by error_bound_rule (0.0 .. 10.0)
   error_bound_rule: k_sigma       # bound a request must clear to pass unchanged. k_sigma: mean_err + error_bound_k * sigma_err (paper Sec. V.A's own alternative); max: r_err_max (Theorem 2 literally). A replacement always clears r_err_max (k_sigma | max)
   error_bound_k: 4.0              # k of the k_sigma rule (never more than r_err_max) (0.0 .. 100.0)

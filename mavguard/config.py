@@ -164,6 +164,7 @@ class FilterConfig:
     state_perturbations: int = option(6, lo=0, hi=1024, doc="M: perturbations of the measured attitude per candidate (worst case)")
     sigma_state: float = option(0.02, lo=0.0, hi=1.0, doc="spread of the attitude perturbations (rad)")
     path_points: int = option(8, lo=0, hi=256, doc="critic checks on the segment zero rates -> request; 0 = Theorem 2 at the request only")
+    max_path_checks: int = option(16, lo=0, hi=4096, doc="perturbed candidates whose own path is checked per decision, at most (bounds the decision time)")
     error_bound: float | None = option(None, lo=0.0, hi=10.0, doc="critic error bound of Theorem 2 (reward units); null = from the model file's error statistics by error_bound_rule")
     error_bound_rule: str = option("k_sigma", choices=("k_sigma", "max"),
                                    doc="bound a request must clear to pass unchanged. k_sigma: mean_err + error_bound_k * sigma_err (paper Sec. V.A's own alternative); max: r_err_max (Theorem 2 literally). A replacement always clears r_err_max")

@@ -177,9 +177,10 @@ class Monitor:
         # a replacement clears Theorem 2's own bound (SelectorSettings.candidate_bound says why)
         strict = f.error_bound if f.error_bound is not None else error_bound_of(model.error_stats, "max")
         self.candidate_bound = self.error_bound if strict is None else max(float(strict), self.error_bound)
-        self.selector = Selector(model, SelectorSettings(f.mode, f.candidates, f.line_candidates, f.sigma_alpha,
-                                                         f.state_perturbations, f.sigma_state, f.path_points, self.error_bound,
-                                                         self.candidate_bound))
+        self.selector = Selector(model, SelectorSettings(
+            mode=f.mode, candidates=f.candidates, line_candidates=f.line_candidates, sigma_alpha=f.sigma_alpha,
+            state_perturbations=f.state_perturbations, sigma_state=f.sigma_state, path_points=f.path_points,
+            error_bound=self.error_bound, candidate_bound=self.candidate_bound, max_path_checks=f.max_path_checks))
         self.rng = np.random.default_rng(f.seed)
         self.estimator = AttitudeEstimator(EstimatorSettings(config.estimator.angle_noise_rad,
                                                              config.estimator.accel_noise_rad_s2,

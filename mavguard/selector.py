@@ -36,7 +36,8 @@ from dataclasses import dataclass
 import numpy as np
 
 MODES = ("minimax", "paper")
-_CHUNK = 4  # candidates path-certified per batch, closest first
+_F32_GUARD = 1e-5  # float32 critic: bound on its rounding error (observed < 1e-6), in reward units
+_CHUNK = 4  # first batch of perturbed candidates path-checked at once (then 8, 16, ...)
 
 
 @dataclass(frozen=True)
@@ -65,11 +66,14 @@ class SelectorSettings:
     be stricter: the closest certified candidate is chosen *because* it sits at the edge of the
     certified set, where the critic most overstates the distance (a winner's curse), while a
     request arrives without that selection."""
+    max_path_checks: int = 16
+    """Perturbed candidates whose own path is walked per decision, at most (bounds the worst case;
+    the request and the line candidates need none of their own, see `_PathMinima`)."""
 
     def __post_init__(self):
         if self.mode not in MODES:
             raise ValueError(f"mode {self.mode!r} is not one of {MODES}")
-        for name in ("candidates", "line_candidates", "state_perturbations", "path_points"):
+        for name in ("candidates", "line_candidates", "state_perturbations", "path_points", "max_path_checks"):
             if getattr(self, name) < 0:
                 raise ValueError(f"{name} must be >= 0")
         if self.candidate_bound is not None and not (self.candidate_bound >= 0.0):
@@ -138,6 +142,12 @@ class Selector:
         self._coef32 = self._coef.astype(np.float32)
         self._lo, self._hi = model.box.lo, model.box.hi
         self._critic = model.critic
+        if self._critic is not None:
+            from .model import _ACTIVATIONS
+
+            self._critic32 = [[(np.ascontiguousarray(w.T, np.float32), np.asarray(b, np.float32)) for w, b in layers]
+                              for layers in self._critic.critics]
+            self._act = _ACTIVATIONS[self._critic.activation]
 
     # ------------------------------------------------------------------ building blocks
     def _unit(self, a):
@@ -161,27 +171,52 @@ class Selector:
         return np.all((a >= self._lo) & (a <= self._hi), axis=-1)
 
     def _rbar_unit(self, x_unit):
-        return self._critic.reward(x_unit)
+        """The critic's ``rbar`` in float32 (half the time of float64 for the few hundred points
+        of a decision), moved ``_F32_GUARD`` towards zero so that rounding can only make a
+        certificate stricter (|rbar| is what clears a bound)."""
+        x = np.asarray(x_unit, np.float32)
+        outs = []
+        for layers in self._critic32:
+            h = x
+            for i, (w, b) in enumerate(layers):
+                h = h @ w + b
+                if i < len(layers) - 1:
+                    h = self._act(h)
+            outs.append(h[:, 0])
+        r = (np.min(outs, axis=0) * self._critic.out_scale + self._critic.out_mean).astype(float)
+        return np.sign(r) * np.maximum(np.abs(r) - _F32_GUARD, 0.0)
 
     def path_min(self, a) -> np.ndarray:
         """Smallest ``|rbar|`` on the segment anchor → each row of ``a`` (``(n,)``)."""
         a = np.atleast_2d(np.asarray(a, float))
         if self._critic is None:
             return np.full(a.shape[0], np.inf)
+        return np.abs(self._path_rbar(a)).min(axis=1)
+
+    def _path_rbar(self, a, extra=None) -> np.ndarray:
+        """``rbar`` at ``path_points + 1`` points of each segment anchor → row of ``a``, ``(n, k + 1)``;
+        the last column is ``a`` itself (``k = 0``: ``a`` alone), in one critic evaluation. With
+        ``extra`` (points), one flat array: the paths, then ``rbar`` at the extra points."""
         k = self.settings.path_points
         if k == 0:
-            return np.abs(self._rbar_unit(self._unit(a)))
-        s = np.arange(0, k + 1, dtype=float) / k  # includes the anchor (s = 0) and the input (s = 1)
-        pts = np.repeat(a[:, None, :], k + 1, axis=1)
-        delta = a[:, self.controls] - self.anchor
-        pts[:, :, self.controls] = self.anchor + s[None, :, None] * delta[:, None, :]
-        r = self._rbar_unit(self._unit(pts.reshape(-1, a.shape[1])))
-        return np.abs(r).reshape(a.shape[0], k + 1).min(axis=1)
+            pts = a
+        else:
+            s = np.arange(0, k + 1, dtype=float) / k  # includes the anchor (s = 0) and the input (s = 1)
+            pts = np.repeat(a[:, None, :], k + 1, axis=1)
+            delta = a[:, self.controls] - self.anchor
+            pts[:, :, self.controls] = self.anchor + s[None, :, None] * delta[:, None, :]
+            pts = pts.reshape(-1, a.shape[1])
+        if extra is not None:
+            return self._rbar_unit(self._unit(np.vstack([pts, extra])))
+        return self._rbar_unit(self._unit(pts)).reshape(a.shape[0], k + 1)
+
+    def _candidate_bound(self) -> float:
+        s = self.settings
+        return s.error_bound if s.candidate_bound is None else s.candidate_bound
 
     def _certified(self, a) -> np.ndarray:
         """Candidates of the selector: the path check against ``candidate_bound``."""
-        s = self.settings
-        return self.path_min(a) >= (s.error_bound if s.candidate_bound is None else s.candidate_bound)
+        return self.path_min(a) >= self._candidate_bound()
 
     # ------------------------------------------------------------------ the fast path
     def check(self, a) -> Check:
@@ -191,9 +226,11 @@ class Selector:
         decision = float(self.model.decision_function(a[None, :])[0])
         rbar, pmin = float("nan"), float("nan")
         if self._critic is not None:
-            rbar = float(self._rbar_unit(self._unit(a[None, :]))[0])
-            if in_box and decision >= 0.0:
-                pmin = min(abs(rbar), float(self.path_min(a[None, :])[0]))
+            if in_box and decision >= 0.0:  # one critic evaluation: the path ends at a
+                path = self._path_rbar(a[None, :])[0]
+                rbar, pmin = float(path[-1]), float(np.abs(path).min())
+            else:
+                rbar = float(self._rbar_unit(self._unit(a[None, :]))[0])
         else:
             pmin = float("inf")
         certified = in_box and decision >= 0.0 and pmin >= self.settings.error_bound
@@ -212,14 +249,14 @@ class Selector:
     def _candidates(self, a, rng, line: int) -> np.ndarray:
         s = self.settings
         c0 = a[self.controls]
-        rows = [c0[None, :]]
+        cand = np.repeat(a[None, :], 1 + line + s.candidates, axis=0)
+        ctrl = cand[:, self.controls]  # rows: the request, the line to the anchor, the perturbations
         if line:
             t = np.arange(1, line + 1, dtype=float) / (line + 1)
-            rows.append(c0 + t[:, None] * (self.anchor - c0))
+            ctrl[1: 1 + line] = c0 + t[:, None] * (self.anchor - c0)
         if s.candidates:
-            rows.append(c0 + rng.normal(0.0, s.sigma_alpha, size=(s.candidates, c0.size)))
-        cand = np.repeat(a[None, :], sum(r.shape[0] for r in rows), axis=0)
-        cand[:, self.controls] = np.vstack(rows)
+            ctrl[1 + line:] += rng.normal(0.0, s.sigma_alpha, size=(s.candidates, c0.size))
+        cand[:, self.controls] = ctrl
         return cand
 
     def _select_minimax(self, a, rng) -> Selection:
@@ -237,28 +274,37 @@ class Selector:
         dist = np.linalg.norm(cand[:, self.controls] - a[self.controls], axis=1)
         eligible = self._in_box(cand) & (nominal >= 0.0)
         robust = np.flatnonzero(eligible & (worst >= 0.0))
-        order = robust[np.argsort(dist[robust], kind="stable")]
-        pick = self._first_certified(cand, order)
+        paths = _PathMinima(self, cand, eligible, s.line_candidates)
+        pick = self._first_certified(cand, robust[np.argsort(dist[robust], kind="stable")], paths)
         if pick is not None:
             kind = "request" if pick == 0 else "closest"
         else:
             rest = np.flatnonzero(eligible & (worst < 0.0))
-            pick = self._first_certified(cand, rest[np.argsort(-worst[rest], kind="stable")])
+            pick = self._first_certified(cand, rest[np.argsort(-worst[rest], kind="stable")], paths)
             kind = "best_worst_case"
         if pick is None:
             return Selection(None, "none", float("nan"), float(worst.max()), float("nan"), len(cand))
-        rbar = float(self._rbar_unit(unit_c[pick: pick + 1])[0]) if self._critic is not None else float("nan")
+        rbar = paths.rbar_at(pick)
         return Selection(cand[pick].copy(), kind, float(dist[pick]), float(worst[pick]), rbar, len(cand))
 
-    def _first_certified(self, cand, order):
+    def _first_certified(self, cand, order, paths: "_PathMinima"):
         """First index in ``order`` that the path check certifies and the exact SVM confirms."""
-        for start in range(0, len(order), _CHUNK):
-            idx = order[start: start + _CHUNK]
-            ok = self._certified(cand[idx])
-            for i in idx[ok]:
-                # the factorized kernel rounds differently from the model's own decision: confirm
-                if self.model.decision_function(cand[i: i + 1])[0] >= 0.0:
-                    return int(i)
+        bound = self._candidate_bound()
+        order = np.asarray(order, int)
+        while order.size:
+            pending = paths.pending[order]
+            hit = np.flatnonzero(pending | (paths.value[order] >= bound))
+            if hit.size == 0:
+                return None
+            order = order[hit[0]:]
+            if pending[hit[0]]:
+                paths.walk(order)  # the next pending paths, in this order
+                continue
+            i = int(order[0])
+            # the factorized kernel rounds differently from the model's own decision: confirm
+            if self.model.decision_function(cand[i: i + 1])[0] >= 0.0:
+                return i
+            order = order[1:]
         return None
 
     def _select_paper(self, a, rng) -> Selection:
@@ -274,3 +320,76 @@ class Selector:
         dec = float(self.model.decision_function(cand[pick: pick + 1])[0])
         rbar = float(-r[pick]) if self._critic is not None else float("nan")
         return Selection(cand[pick].copy(), "request" if pick == 0 else "paper", dist, dec, rbar, len(cand))
+
+
+class _PathMinima:
+    """``path_min`` of the minimax candidates, computed as the search needs it, in few critic calls.
+
+    One evaluation covers the anchor, the request's own segment (``path_points + 1`` points) and
+    the end point of every eligible candidate. That settles most candidates at once: an anchor
+    below the bound certifies nothing (every path starts there); the line candidates lie on the
+    request's segment, so their paths are its sub-segments, at the request's spacing plus the end
+    point (the same resolution as the request's own check); a candidate whose end point is below
+    the bound fails. Only the perturbed candidates that pass their end point need a path of their
+    own, walked closest first in batches of 4, 8, 16, ..., at most ``max_path_checks`` of them per
+    decision: the rest count as uncertified, so a decision costs a bounded number of critic points.
+    """
+
+    def __init__(self, sel: "Selector", cand: np.ndarray, eligible: np.ndarray, n_line: int):
+        self.sel, self.cand = sel, cand
+        n = len(cand)
+        self.value = np.full(n, np.nan)
+        self.ends = np.full(n, np.nan)  # signed rbar at each candidate
+        self.pending = np.zeros(n, bool)
+        self.budget = sel.settings.max_path_checks
+        self.batch = _CHUNK
+        if sel._critic is None:
+            self.value[:] = np.inf
+            return
+        idx = np.flatnonzero(eligible)
+        if idx.size == 0:
+            return
+        k = sel.settings.path_points
+        if k == 0:
+            self.ends[idx] = sel._rbar_unit(sel._unit(cand[idx]))
+            self.value[idx] = np.abs(self.ends[idx])
+            return
+        # one critic call: the request's segment s = 0 (anchor) .. 1 (the request), then the ends
+        r = sel._path_rbar(cand[:1], extra=cand[idx])
+        self.ends[idx] = r[k + 1:]
+        r = np.abs(r)
+        grid, ends = r[: k + 1], r[k + 1:]
+        bound = sel._candidate_bound()
+        if grid[0] < bound:  # the anchor itself: no path can be certified
+            self.value[idx] = np.minimum(ends, grid[0])
+            return
+        self.value[idx] = ends
+        running = np.minimum.accumulate(grid)
+        line = idx[(idx >= 1) & (idx <= n_line)]  # c_j = request + t (anchor - request): s = 1 - t
+        last = np.searchsorted(np.arange(k + 1) / k, 1.0 - line / (n_line + 1), side="right") - 1
+        self.value[line] = np.minimum(self.value[line], running[last])
+        if idx[0] == 0:
+            self.value[0] = running[-1]
+        other = idx[idx > n_line]
+        self.pending[other] = self.value[other] >= bound
+
+    def rbar_at(self, i: int) -> float:
+        """The critic's signed estimate at candidate ``i`` (NaN without a critic)."""
+        if self.sel._critic is None:
+            return float("nan")
+        if np.isnan(self.ends[i]):
+            self.ends[i] = self.sel._rbar_unit(self.sel._unit(self.cand[i: i + 1]))[0]
+        return float(self.ends[i])
+
+    def walk(self, order: np.ndarray) -> None:
+        """Walk the paths of the next pending candidates of ``order`` (4, then 8, 16, ...); once
+        the budget is spent, every pending candidate counts as uncertified."""
+        todo = order[self.pending[order]][: min(self.batch, self.budget)]
+        if todo.size == 0:
+            self.value[self.pending] = -np.inf
+            self.pending[:] = False
+            return
+        self.batch *= 2
+        self.budget -= todo.size
+        self.value[todo] = np.minimum(self.value[todo], self.sel.path_min(self.cand[todo]))
+        self.pending[todo] = False

@@ -154,3 +154,42 @@ def test_error_bound_rules_of_the_model_file_statistics():
     assert error_bound_of({"mean_weighted_err": 0.02, "sigma_err": 0.01}, "k_sigma", 2.0) == pytest.approx(0.04)
     assert error_bound_of({"r_err_max": 0.3}, "k_sigma") == 0.3
     assert error_bound_of({}, "k_sigma") is None
+
+
+def _brute_force_pick(sel, a, rng):
+    """The minimax rule with every candidate's own path walked (no shortcuts, no budget)."""
+    s = sel.settings
+    cand = sel._candidates(a, rng, s.line_candidates)
+    states = np.repeat(a[None, sel.states], s.state_perturbations + 1, axis=0)
+    states[1:] += rng.normal(0.0, s.sigma_state, size=(s.state_perturbations, sel.states.size))
+    full = np.repeat(a[None, :], len(states), axis=0)
+    full[:, sel.states] = states
+    dec = np.array([[sel.model.decision_function(np.r_[st[:3], c[3:]][None])[0] for st in full] for c in cand])
+    nominal, worst = dec[:, 0], dec.min(axis=1)
+    ok = sel._in_box(cand) & (nominal >= 0) & (sel.path_min(cand) >= s.candidate_bound)
+    dist = np.linalg.norm(cand[:, 3:] - a[3:], axis=1)
+    robust = np.flatnonzero(ok & (worst >= 0))
+    if robust.size:
+        return cand[robust[np.argmin(dist[robust])]]
+    rest = np.flatnonzero(ok & (worst < 0))
+    return cand[rest[np.argmax(worst[rest])]] if rest.size else None
+
+
+def test_the_fast_minimax_search_agrees_with_walking_every_path(quadrotor_model):
+    settings = _settings(quadrotor_model, error_bound=0.05, candidate_bound=0.1, max_path_checks=4096)
+    sel = Selector(quadrotor_model, settings)
+    rng = np.random.default_rng(11)
+    box = quadrotor_model.box
+    agree, n = 0, 150
+    for k in range(n):
+        a = np.r_[rng.uniform(box.lo[:3] * 0.8, box.hi[:3] * 0.8), rng.uniform(box.lo[3:], box.hi[3:])]
+        fast = sel.select(a, np.random.default_rng(k))
+        ref = _brute_force_pick(sel, a, np.random.default_rng(k))
+        if fast.a is not None:  # whatever the shortcuts, what comes out is valid and clears the bound at its end
+            assert quadrotor_model.decision_function(fast.a[None])[0] >= 0
+            assert abs(sel._rbar_unit(sel._unit(fast.a[None]))[0]) >= 0.1
+        agree += (fast.a is None and ref is None) or (fast.a is not None and ref is not None and np.allclose(fast.a, ref))
+    # the line candidates' paths are read off the request's segment, a different grid of the same
+    # spacing: a candidate whose path grazes the bound can come out either way
+    print(f"fast search agrees with walking every path in {agree} of {n} requests")
+    assert agree >= 0.9 * n, f"{agree} of {n} agree"
