@@ -84,6 +84,8 @@ def cmd_run(args) -> int:
     try:
         if not args.quiet:
             print(f"mavguard: filtering {args.master} -> {', '.join(args.out)} with {args.model}", file=sys.stderr, flush=True)
+            for note in monitor.notes:
+                print(f"mavguard: note: {note}", file=sys.stderr, flush=True)
         daemon.run()
     finally:
         for s, handler in previous.items():

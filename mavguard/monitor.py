@@ -181,6 +181,12 @@ class Monitor:
             mode=f.mode, candidates=f.candidates, line_candidates=f.line_candidates, sigma_alpha=f.sigma_alpha,
             state_perturbations=f.state_perturbations, sigma_state=f.sigma_state, path_points=f.path_points,
             error_bound=self.error_bound, candidate_bound=self.candidate_bound, max_path_checks=f.max_path_checks))
+        self.certifiable_share = self._certifiable_share()
+        if self.certifiable_share is not None and self.certifiable_share < 0.05:
+            source = model.error_stats.get("source", "training")
+            self.notes.append(f"the critic's error bound {self.error_bound:.3f} (from the model's {source} errors) leaves "
+                              f"{self.certifiable_share:.1%} of the trained box certifiable: most setpoints will be replaced "
+                              f"or get the fallback; a model trained on more runs has a tighter bound")
         self.rng = np.random.default_rng(f.seed)
         self.estimator = AttitudeEstimator(EstimatorSettings(config.estimator.angle_noise_rad,
                                                              config.estimator.accel_noise_rad_s2,
@@ -222,6 +228,15 @@ class Monitor:
         return None if self._rc_rates is None else self._rc_rates.copy()
 
     # ------------------------------------------------------------------ entry points
+    def _certifiable_share(self, n: int = 2000) -> float | None:
+        """Share of uniform inputs in the trained box that the SVM calls valid and the critic
+        vouches for (Theorem 2 at the point): how much the filter can let through unchanged."""
+        if self.model.critic is None:
+            return None
+        a = self.model.box.uniform(n, np.random.default_rng(0))
+        ok = (self.model.decision_function(a) >= 0) & (np.abs(self.model.critic_reward(a)) >= self.error_bound)
+        return float(ok.mean())
+
     def on_message(self, msg, t_s: float, origin: str = "vehicle") -> list:
         kind = _type(msg)
         if origin == "offboard":

@@ -224,3 +224,15 @@ def test_measured_state_outside_the_envelope_is_warned_once_per_excursion(quadro
         kinds += [(k, a.kind) for a in out]
     outside = [k for k, kind in kinds if kind == "outside"]
     assert len(outside) == 1 and 10 <= outside[0] < 25
+
+
+def test_a_critic_that_can_vouch_for_almost_nothing_is_said_at_start(quadrotor_model):
+    import dataclasses
+
+    good = Monitor(quadrotor_model)
+    assert 0.1 < good.certifiable_share < 0.6 and not any("certifiable" in n for n in good.notes)
+    stats = dict(quadrotor_model.error_stats, mean_weighted_err=0.5, sigma_err=0.2, r_err_max=2.0, source="3-fold")
+    poor = Monitor(dataclasses.replace(quadrotor_model, error_stats=stats))
+    assert poor.error_bound == pytest.approx(0.5 + 4 * 0.2)
+    assert poor.certifiable_share < 0.05
+    assert any("3-fold" in n and "certifiable" in n for n in poor.notes)

@@ -123,7 +123,7 @@ def test_error_stats_of_a_perfect_critic_and_of_no_data():
     assert error_stats(r, np.full(2, np.nan), np.array([0.05, 0.05])) == {"n": 0}
 
 
-def test_model_error_stats_are_those_of_its_critic_on_the_training_runs(fits):
+def test_model_in_sample_error_stats_are_those_of_its_critic_on_the_training_runs(fits):
     res, sampler = fits("sac", 0)
     hist = res.history
     x, _, eps, _ = hist.arrays()
@@ -131,11 +131,11 @@ def test_model_error_stats_are_those_of_its_critic_on_the_training_runs(fits):
     r = sampler.sac.rewards_  # eq. 11 as the critic was trained on it
     assert np.all(r <= 0)
     expected = error_stats(r, sampler.sac.predict_reward(x), eps)
-    got = res.model.error_stats
+    got = res.model.error_stats["in_sample"]
     for key in ("n", "mean_err", "sigma_err", "r_err_max", "mean_weighted_err"):
         assert got[key] == pytest.approx(expected[key], rel=1e-12, abs=1e-15), key
     before = error_stats(r, np.asarray(hist.rbar_before, float), eps)
-    assert got["before_run"] == pytest.approx(before, rel=1e-12)
+    assert res.model.error_stats["before_run"] == pytest.approx(before, rel=1e-12)
 
 
 # --- misclassification and Table 1 --------------------------------------------------------------
@@ -199,3 +199,14 @@ def test_fit_stops_once_the_check_set_stops_changing_class():
     changed = [c for _, _, c in res.history.refits]
     assert res.runs < 2000
     assert all(c <= 0.01 for c in changed[-3:]) and not all(c <= 0.01 for c in changed[-4:])
+
+
+def test_the_shipped_error_statistics_are_held_out():
+    problem = get_problem("bar2")
+    held = fit(problem, make_sampler("random"), TrainConfig(budget_runs=40, critic_steps=300, critic_folds=4), seed=2).model
+    own = fit(problem, make_sampler("random"), TrainConfig(budget_runs=40, critic_steps=300, critic_folds=0), seed=2).model
+    assert held.error_stats["source"] == "4-fold" and own.error_stats["source"] == "in_sample"
+    assert own.error_stats["mean_err"] == own.error_stats["in_sample"]["mean_err"]
+    # a critic judged on runs it never saw is further off than on the runs it was fitted to
+    assert held.error_stats["mean_err"] > 2 * held.error_stats["in_sample"]["mean_err"]
+    assert held.error_stats["in_sample"] == own.error_stats["in_sample"]  # the shipped critic is the same

@@ -59,6 +59,9 @@ class TrainConfig:
     sampler_convergence: bool = True
     """Also stop when the sampler's own convergence rule says so (``Sampler.converged``; only
     ``basudhar_missoum`` has one, CODES's exponential fit of its class-change rates)."""
+    critic_folds: int = 3
+    """K of the K-fold cross-validation that estimates the shipped critic's error (eq. 16-17,
+    Theorem 2); below 2, or with fewer than 2 K runs, the in-sample error is all there is."""
     critic_steps: int = 3000
     """Gradient steps for the post-hoc critic of samplers that train none themselves."""
 
@@ -213,11 +216,37 @@ def error_stats(r: np.ndarray, rbar: np.ndarray, eps: np.ndarray) -> dict:
     }
 
 
+def cross_validated_rewards(hist: History, dim: int, seed: int, steps: int, folds: int) -> np.ndarray | None:
+    """Each run's reward as predicted by a critic fitted without it (K-fold, the post-hoc critic's
+    recipe), or ``None`` with too few runs. A critic fitted to a few hundred runs in six dimensions
+    all but interpolates them (the quadrotor's in-sample error is ~0.005 against a held-out ~0.15),
+    so only held-out errors say how far Theorem 2 and the fault cutoff may trust it."""
+    X, F, _, _ = hist.arrays()
+    n = len(X)
+    if folds < 2 or n < 2 * folds:
+        return None
+    r = reward_of(F)
+    perm = np.random.default_rng([seed, 11]).permutation(n)
+    pred = np.empty(n)
+    for k in range(folds):
+        test = perm[k::folds]
+        train = np.setdiff1d(perm, test)
+        sac = StatelessSAC(dim, SACConfig(steps_per_sample=max(1, steps // len(train))), seed=seed + 1 + k)
+        sac.observe(X[train], r[train])
+        pred[test] = sac.predict_reward(X[test])
+    return pred
+
+
 def _build_model(problem, sampler, config, seed, hist, classifier, critic, total_cost) -> EnvelopeModel:
     X, F, E, C = hist.arrays()
     r = reward_of(F)
     rbar = critic.predict_reward(X)
-    stats = error_stats(r, rbar, E)
+    cv = cross_validated_rewards(hist, problem.dim, seed, config.critic_steps, config.critic_folds)
+    # what the daemon reads (Theorem 2's bound, eq. 17's cutoff) is the held-out error when there is
+    # one; it is measured against the observed, noisy rewards, so it errs on the safe side
+    stats = error_stats(r, rbar if cv is None else cv, E)
+    stats["source"] = "in_sample" if cv is None else f"{config.critic_folds}-fold"
+    stats["in_sample"] = error_stats(r, rbar, E)
     before = np.asarray(hist.rbar_before, float)
     stats["before_run"] = error_stats(r, before, E)  # out-of-sample: the estimate that set eps
     cfg = asdict(config)
