@@ -48,8 +48,9 @@ class Chunk:
 
 
 def chunks(text: str, severity: int, text_id: int) -> list[Chunk]:
-    """The STATUSTEXT messages that carry ``text``. ``text_id`` (1..65535) groups long ones."""
-    data = text.encode("utf-8", errors="replace")
+    """The STATUSTEXT messages that carry ``text``. ``text_id`` (1..65535) groups long ones.
+    A NUL would end the text at the receiver (the field is NUL-padded): it is sent as a space."""
+    data = text.replace("\0", " ").encode("utf-8", errors="replace")
     if len(data) <= TEXT_BYTES:
         return [Chunk(severity, data, 0, 0)]
     if not 1 <= text_id <= 0xFFFF:

@@ -13,6 +13,11 @@ import warnings
 
 import numpy as np
 import pytest
+from hypothesis import settings
+
+# the same examples on every run: a property test that fails must fail again, not flake
+settings.register_profile("mavguard", derandomize=True, deadline=None, print_blob=True)
+settings.load_profile("mavguard")
 
 
 def build_quadrotor_model(path, seed: int = 0, n_near: int = 1000, n_uniform: int = 800, n_critic: int = 4000,

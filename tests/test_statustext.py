@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import pytest
-from hypothesis import given
+from hypothesis import example, given
 from hypothesis import strategies as st
 
 from mavguard.statustext import CRITICAL, RateLimiter, TextIds, chunks, join, severity_of
@@ -15,10 +15,12 @@ def test_short_text_is_one_unchunked_message():
 
 
 @given(st.text(min_size=0, max_size=400))
+@example("\x00")  # found by hypothesis: a NUL ends the text on the wire
+@example("a" * 49 + "\x00" + "b" * 60)
 def test_chunks_round_trip_and_fit(text):
     out = chunks(text, 4, 9)
     assert all(len(c.text) <= 50 for c in out)
-    assert join(out) == text.encode("utf-8", errors="replace").decode("utf-8", errors="replace")
+    assert join(out) == text.replace("\0", " ").encode("utf-8", errors="replace").decode("utf-8", errors="replace")
     if len(out) > 1:
         assert {c.id for c in out} == {9}
         assert [c.chunk_seq for c in out] == list(range(len(out)))
