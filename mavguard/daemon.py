@@ -16,6 +16,7 @@ the counters, the log, the links. A link that fails while running is re-opened w
 
 from __future__ import annotations
 
+import gc
 import json
 import select
 import socket
@@ -134,6 +135,10 @@ class Daemon:
         self._wake_r, self._wake_w = socket.socketpair()
         self._wake_r.setblocking(False)
         self._wake_w.setblocking(False)
+        # everything loaded so far (pymavlink's dialect, the model) lives as long as the daemon: move
+        # it out of the collector's reach, or a full collection stalls a setpoint by tens of ms
+        gc.collect()
+        gc.freeze()
         now = self.clock()
         self._next_heartbeat = now
         self._next_counters = now + self.config.log.counters_interval_s
