@@ -32,6 +32,9 @@ detector:                         # Fault detection (Section V.B, eq. 16–17).
   clear_ratio: 0.8                # hysteresis: errors must fall below this share of the cutoff to count as clear (0.01 .. 1.0)
   min_cutoff: 0.02                # floor of the recalibrated cutoff (reward units) (0.0 .. 10.0)
   alarm_while_calibrating: false  # alarm against the model file's cutoff before the recalibration is done
+  sensor_check: true              # also compare the gyro's Euler rates with the Kalman filter's from the angle sequence (needs no critic)
+  sensor_k_sigma: 6.0             # sensor check cutoff: mean + k sigma of the calibration's disagreement (0.0 .. 100.0)
+  sensor_min_rad_s: 0.3           # floor of the sensor check cutoff (rad/s): filter lag in a quick manoeuvre stays below it (0.0 .. 100.0)
   tracking_time_constant_s: 0.05  # expected rate-loop lag: the command is low-passed with it before the critic sees it (0 = raw) (0.0 .. 5.0)
   stream_timeout_s: 0.5           # a setpoint stream is active while the last checked setpoint is younger than this (0.01 .. 10.0)
 

@@ -193,6 +193,9 @@ class DetectorConfig:
     clear_ratio: float = option(0.8, lo=0.01, hi=1.0, doc="hysteresis: errors must fall below this share of the cutoff to count as clear")
     min_cutoff: float = option(0.02, lo=0.0, hi=10.0, doc="floor of the recalibrated cutoff (reward units)")
     alarm_while_calibrating: bool = option(False, doc="alarm against the model file's cutoff before the recalibration is done")
+    sensor_check: bool = option(True, doc="also compare the gyro's Euler rates with the Kalman filter's from the angle sequence (needs no critic)")
+    sensor_k_sigma: float = option(6.0, lo=0.0, hi=100.0, doc="sensor check cutoff: mean + k sigma of the calibration's disagreement")
+    sensor_min_rad_s: float = option(0.3, lo=0.0, hi=100.0, doc="floor of the sensor check cutoff (rad/s): filter lag in a quick manoeuvre stays below it")
     tracking_time_constant_s: float = option(0.05, lo=0.0, hi=5.0,
                                              doc="expected rate-loop lag: the command is low-passed with it before the critic sees it (0 = raw)")
     stream_timeout_s: float = option(0.5, lo=0.01, hi=10.0, doc="a setpoint stream is active while the last checked setpoint is younger than this")

@@ -200,6 +200,13 @@ class Monitor:
                 self.notes.append("the model has no error statistics: the detector starts from a cutoff of 1.0")
             self.detector = FaultDetector(initial, DetectorSettings(d.calibration_inputs, d.k_sigma, d.debounce, d.clear_after,
                                                                     d.clear_ratio, d.alarm_while_calibrating, d.min_cutoff))
+        # Not in the paper: the two independent Euler-rate measurements (the gyro through the
+        # kinematics, the Kalman filter on the angle sequence) must agree. A sensor fault breaks
+        # that whatever the critic's quality; eq. 16-17 needs a critic good where the vehicle flies.
+        self.sensor_check = None
+        if d.enabled and d.sensor_check:
+            self.sensor_check = FaultDetector(d.sensor_min_rad_s, DetectorSettings(
+                d.calibration_inputs, d.sensor_k_sigma, d.debounce, d.clear_after, d.clear_ratio, False, d.sensor_min_rad_s))
         self.limiter = RateLimiter(config.alarms.min_interval_s, config.alarms.per_kind_interval_s)
         self.counters = {k: 0 for k in COUNTERS}
         self.vehicle: tuple[int, int] | None = None
@@ -342,6 +349,15 @@ class Monitor:
                                        info={"err": round(err, 5), "cutoff": round(cutoff, 5)}))
             elif event == "cleared":
                 out.append(self._alarm("fault_cleared", "MG fault cleared", t_s, info={"cutoff": round(cutoff, 5)}))
+        if self.sensor_check is not None and self.armed and dt is not None and np.all(np.isfinite(euler_gyro)):
+            gap = float(np.max(np.abs(euler_gyro - euler_kf)))
+            event = self.sensor_check.update(gap)
+            if event == "raised":
+                axis = "rpy"[int(np.argmax(np.abs(euler_gyro - euler_kf)))]
+                out.append(self._alarm("sensor", f"MG FAULT gyro/attitude disagree {axis} {gap:.2f}", t_s,
+                                       info={"gap_rad_s": round(gap, 4), "cutoff": round(self.sensor_check.cutoff, 4)}))
+            elif event == "cleared":
+                out.append(self._alarm("sensor_cleared", "MG gyro/attitude agree again", t_s))
         self.state = VehicleState(t_s, vehicle_t_s, angles, body, euler_gyro, euler_kf, qois, margin, -abs(margin),
                                   in_box, self.armed, err, cutoff)
         out += self._check_outside(margin, qois, t_s)

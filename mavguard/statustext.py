@@ -19,6 +19,8 @@ EMERGENCY, ALERT, CRITICAL, ERROR, WARNING, NOTICE, INFO, DEBUG = range(8)
 SEVERITY = {
     "fault": CRITICAL,            # eq. 16: the critic and the sensors disagree
     "fault_cleared": NOTICE,
+    "sensor": CRITICAL,           # the gyro and the attitude sequence disagree (no critic needed)
+    "sensor_cleared": NOTICE,
     "replaced": WARNING,          # a setpoint was changed by the selector
     "fallback": ERROR,            # nothing safe was found near a setpoint: fallback sent
     "unchecked": ERROR,           # a setpoint could not be checked (stale, NaN, box, sender...)

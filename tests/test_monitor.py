@@ -175,10 +175,11 @@ def test_a_sensor_fault_raises_a_critical_alarm_and_clears(quadrotor_model):
         bias = 1.5 if 200 <= k < 300 else 0.0  # gyro roll bias from t = 2 s to 3 s
         out = mon.on_message(attitude(int(t * 1000), roll=0.2 * t, p=0.2 + bias + rng.normal(0, 0.005)), t)
         events += [(k, a.kind, a.severity) for a in _alarms(out)]
-    kinds = [e[1] for e in events]
-    assert kinds == ["fault", "fault_cleared"]
-    assert events[0][2] == CRITICAL and 200 <= events[0][0] <= 205
-    assert events[1][0] >= 300
+    for family in ("fault", "sensor"):  # eq. 16-17 on the critic, and the gyro against the angles
+        mine = [e for e in events if e[1].startswith(family)]
+        assert [e[1] for e in mine] == [family, f"{family}_cleared"]
+        assert mine[0][2] == CRITICAL and 200 <= mine[0][0] <= 205
+        assert mine[1][0] >= 300
 
 
 def rc(roll=1500, pitch=1500, yaw=1500, src=VEHICLE):
