@@ -492,7 +492,8 @@ class Monitor:
             return self._unchecked("outside_box", fields, t_s, info)
         a = np.concatenate([state.angles, euler])
         check = self.selector.check(a)
-        info.update(decision=round(check.decision, 5), rbar=None if math.isnan(check.rbar) else round(check.rbar, 5))
+        info.update(decision=round(check.decision, 5), rbar=None if math.isnan(check.rbar) else round(check.rbar, 5),
+                    attitude=[round(float(v), 4) for v in state.angles], attitude_age_s=round(t_s - state.t_s, 4))
         if check.certified:
             return self._accept(rates, fields, t_s, info)
         sel = self.selector.select(a, self.rng)

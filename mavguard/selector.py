@@ -5,7 +5,8 @@ estimates how far (``|rbar| ~ |f_hat|``, eq. 11), and Theorem 2 trusts the side 
 critic's distance clears its maximum error ``r_err_max``. We certify an input ``a`` when
 
 1. it lies in the box the model was trained on (outside it the SVM extrapolates),
-2. the SVM calls it valid, and
+2. the SVM calls it valid, at the measured state and at the state moved by ``+-sigma_state``
+   along each measured axis (ours: the state is a few ms old by the time the setpoint flies), and
 3. ``|rbar| >= error_bound`` at ``a`` *and along the segment from the anchor to ``a``* in the
    controllable dimensions (``path_points`` points). The anchor is the fallback input (zero
    rates), valid by construction. ``f_hat`` is continuous, so if the critic's distance never
@@ -142,6 +143,9 @@ class Selector:
         self._coef32 = self._coef.astype(np.float32)
         self._lo, self._hi = model.box.lo, model.box.hi
         self._critic = model.critic
+        n_s = self.states.size
+        self._state_cross = (None if settings.sigma_state <= 0 or n_s == 0 else
+                             settings.sigma_state * np.vstack([np.eye(n_s), -np.eye(n_s)]))
         if self._critic is not None:
             from .model import _ACTIVATIONS
 
@@ -234,6 +238,14 @@ class Selector:
         else:
             pmin = float("inf")
         certified = in_box and decision >= 0.0 and pmin >= self.settings.error_bound
+        if certified and self._state_cross is not None:
+            # the measured state is a few ms old and noisy: the request must stay valid at the
+            # state +- sigma_state along each measured axis too (at large pitch the Euler rates of
+            # a body-rate request swing fast with the angles)
+            states = np.repeat(a[None, :], len(self._state_cross), axis=0)
+            states[:, self.states] += self._state_cross
+            unit = self._unit(np.vstack([a[None, :], states]))
+            certified = bool(self.decisions(unit[:1, self.controls], unit[1:, self.states]).min() >= 0.0)
         return Check(in_box, decision, rbar, pmin, bool(certified))
 
     # ------------------------------------------------------------------ the selector
