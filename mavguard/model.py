@@ -72,7 +72,8 @@ class CriticParams:
     out_scale: float = 1.0
 
     def reward(self, x_unit) -> np.ndarray:
-        x = np.atleast_2d(np.asarray(x_unit, float))
+        """``rbar`` at each row of ``x_unit``, computed in the weights' dtype (see `astype`)."""
+        x = np.atleast_2d(np.asarray(x_unit, self.critics[0][0][0].dtype))
         outs = []
         for layers in self.critics:
             h = x
@@ -82,6 +83,11 @@ class CriticParams:
                     h = _ACTIVATIONS[self.activation](h)
             outs.append(h[:, 0])
         return np.min(outs, axis=0) * self.out_scale + self.out_mean
+
+    def astype(self, dtype) -> "CriticParams":
+        """The same critic with its weights in ``dtype`` (float32 halves a decision's critic time)."""
+        twins = [[(np.asarray(w, dtype), np.asarray(b, dtype)) for w, b in layers] for layers in self.critics]
+        return CriticParams(twins, self.activation, self.out_mean, self.out_scale)
 
     @classmethod
     def from_export(cls, export: dict) -> "CriticParams":

@@ -350,10 +350,11 @@ class Monitor:
             elif event == "cleared":
                 out.append(self._alarm("fault_cleared", "MG fault cleared", t_s, info={"cutoff": round(cutoff, 5)}))
         if self.sensor_check is not None and self.armed and dt is not None and np.all(np.isfinite(euler_gyro)):
-            gap = float(np.max(np.abs(euler_gyro - euler_kf)))
+            diff = np.abs(euler_gyro - euler_kf)
+            gap = float(diff.max())
             event = self.sensor_check.update(gap)
             if event == "raised":
-                axis = "rpy"[int(np.argmax(np.abs(euler_gyro - euler_kf)))]
+                axis = "rpy"[int(np.argmax(diff))]
                 out.append(self._alarm("sensor", f"MG FAULT gyro/attitude disagree {axis} {gap:.2f}", t_s,
                                        info={"gap_rad_s": round(gap, 4), "cutoff": round(self.sensor_check.cutoff, 4)}))
             elif event == "cleared":

@@ -146,12 +146,7 @@ class Selector:
         n_s = self.states.size
         self._state_cross = (None if settings.sigma_state <= 0 or n_s == 0 else
                              settings.sigma_state * np.vstack([np.eye(n_s), -np.eye(n_s)]))
-        if self._critic is not None:
-            from .model import _ACTIVATIONS
-
-            self._critic32 = [[(np.ascontiguousarray(w.T, np.float32), np.asarray(b, np.float32)) for w, b in layers]
-                              for layers in self._critic.critics]
-            self._act = _ACTIVATIONS[self._critic.activation]
+        self._critic32 = None if self._critic is None else self._critic.astype(np.float32)
 
     # ------------------------------------------------------------------ building blocks
     def _unit(self, a):
@@ -178,16 +173,7 @@ class Selector:
         """The critic's ``rbar`` in float32 (half the time of float64 for the few hundred points
         of a decision), moved ``_F32_GUARD`` towards zero so that rounding can only make a
         certificate stricter (|rbar| is what clears a bound)."""
-        x = np.asarray(x_unit, np.float32)
-        outs = []
-        for layers in self._critic32:
-            h = x
-            for i, (w, b) in enumerate(layers):
-                h = h @ w + b
-                if i < len(layers) - 1:
-                    h = self._act(h)
-            outs.append(h[:, 0])
-        r = (np.min(outs, axis=0) * self._critic.out_scale + self._critic.out_mean).astype(float)
+        r = self._critic32.reward(x_unit).astype(float)
         return np.sign(r) * np.maximum(np.abs(r) - _F32_GUARD, 0.0)
 
     def path_min(self, a) -> np.ndarray:
@@ -217,10 +203,6 @@ class Selector:
     def _candidate_bound(self) -> float:
         s = self.settings
         return s.error_bound if s.candidate_bound is None else s.candidate_bound
-
-    def _certified(self, a) -> np.ndarray:
-        """Candidates of the selector: the path check against ``candidate_bound``."""
-        return self.path_min(a) >= self._candidate_bound()
 
     # ------------------------------------------------------------------ the fast path
     def check(self, a) -> Check:
@@ -386,11 +368,7 @@ class _PathMinima:
         self.pending[other] = self.value[other] >= bound
 
     def rbar_at(self, i: int) -> float:
-        """The critic's signed estimate at candidate ``i`` (NaN without a critic)."""
-        if self.sel._critic is None:
-            return float("nan")
-        if np.isnan(self.ends[i]):
-            self.ends[i] = self.sel._rbar_unit(self.sel._unit(self.cand[i: i + 1]))[0]
+        """The critic's signed estimate at eligible candidate ``i`` (NaN without a critic)."""
         return float(self.ends[i])
 
     def walk(self, order: np.ndarray) -> None:
@@ -403,5 +381,5 @@ class _PathMinima:
             return
         self.batch *= 2
         self.budget -= todo.size
-        self.value[todo] = np.minimum(self.value[todo], self.sel.path_min(self.cand[todo]))
+        self.value[todo] = self.sel.path_min(self.cand[todo])  # its end point included
         self.pending[todo] = False

@@ -175,12 +175,12 @@ def cmd_bench(args) -> int:
     out.mkdir(parents=True, exist_ok=True)
     (out / "cells.jsonl").unlink(missing_ok=True)
     results = bench.run_bench(cells, jobs, progress=(not args.json) and sys.stderr.isatty(), journal=out / "cells.jsonl")
-    doc = bench.write_outputs(Path(args.out), results, DEFAULT_SAMPLER)
+    doc = bench.write_outputs(out, results, DEFAULT_SAMPLER)
     if args.json:
         _json_out(doc)
     else:
-        print((Path(args.out) / "summary.md").read_text(), end="")
-        print(f"cells, summary: {args.out}/cells.csv, cells.json, summary.md")
+        print((out / "summary.md").read_text(), end="")
+        print(f"cells, summary: {out}/cells.csv, cells.json, summary.md")
     return 0
 
 

@@ -229,11 +229,11 @@ class SACSampler(_CriticMixin, Sampler):
         idx = np.unique(idx)
         pts = ctx.pool.points[idx]
         d_min = cKDTree(self.sac.x_unit_).query(pts)[0]
-        use_svm = self.config.score == "svm" and ctx.classifier is not None and ctx.n_classes_seen == 2
-        closeness = -np.abs(ctx.classifier.decision_function(pts)) if use_svm else self.sac.predict_reward(pts)
+        s = ctx.classifier.decision_function(pts) if ctx.classifier is not None and ctx.n_classes_seen == 2 else None
+        closeness = -np.abs(s) if self.config.score == "svm" and s is not None else self.sac.predict_reward(pts)
         score = closeness + self.config.novelty * d_min
-        if self.config.two_sided and ctx.classifier is not None and ctx.n_classes_seen == 2:
-            side = ctx.classifier.decision_function(pts) >= 0
+        if self.config.two_sided and s is not None:
+            side = s >= 0
             chosen = []
             for j in range(n):
                 want = (ctx.runs + j) % 2 == 0  # valid side on even runs, invalid on odd

@@ -23,9 +23,6 @@ class SVMConfig:
     """Soft-margin penalty."""
     gamma: float | str = "scale"
     """RBF width in the normalized space; ``scale`` = 1 / (dim * var(X)) as scikit-learn does."""
-    weight_by_tolerance: bool = True
-    """Weight each run by ``eps_ref / eps`` (noisier runs count less); used when ``weighting`` is
-    ``"tolerance"`` (kept as the switch of that weighting for older configs)."""
     weighting: str = "flip"
     """``"flip"``: weight ``1 - 2 P(label wrong)`` (see `label_flip_prob`), floored at
     ``min_weight``; ``"tolerance"``: ``eps_ref / eps``; ``"none"``: uniform.
@@ -78,7 +75,7 @@ def fit_svm(x_unit: np.ndarray, valid: np.ndarray, eps: np.ndarray, eps_ref: flo
     if mode == "flip":
         w = np.maximum(1.0 - 2.0 * np.asarray(p_wrong, float), config.min_weight)
         w = w / w.mean()
-    elif mode == "tolerance" and config.weight_by_tolerance:
+    elif mode == "tolerance":
         w = eps_ref / np.asarray(eps, float)
         w = w / w.mean()
     svc = SVC(kernel="rbf", C=config.C, gamma=config.gamma)

@@ -181,15 +181,16 @@ def fit(problem: Problem, sampler: Sampler, config: TrainConfig = TrainConfig(),
 
     critic = getattr(sampler, "sac", None)
     if critic is None:  # samplers without a critic still ship one: the daemon needs rbar(a)
-        critic = _posthoc_critic(hist, problem.dim, seed, config.critic_steps)
+        X, F, _, _ = hist.arrays()
+        critic = _posthoc_critic(X, reward_of(F), problem.dim, seed, config.critic_steps)
     model = _build_model(problem, sampler, config, seed, hist, ctx.classifier, critic, total_cost)
     return FitResult(model, hist, ctx.classifier, ctx.runs, total_cost)
 
 
-def _posthoc_critic(hist: History, dim: int, seed: int, steps: int) -> StatelessSAC:
-    X, F, _, _ = hist.arrays()
+def _posthoc_critic(X: np.ndarray, r: np.ndarray, dim: int, seed: int, steps: int) -> StatelessSAC:
+    """A critic fitted to the runs ``(X, r)`` in about ``steps`` gradient steps."""
     sac = StatelessSAC(dim, SACConfig(steps_per_sample=max(1, steps // max(1, len(X)))), seed=seed)
-    sac.observe(X, reward_of(F))  # steps_per_sample * len(X) ~ steps
+    sac.observe(X, r)  # steps_per_sample * len(X) ~ steps
     return sac
 
 
@@ -231,9 +232,7 @@ def cross_validated_rewards(hist: History, dim: int, seed: int, steps: int, fold
     for k in range(folds):
         test = perm[k::folds]
         train = np.setdiff1d(perm, test)
-        sac = StatelessSAC(dim, SACConfig(steps_per_sample=max(1, steps // len(train))), seed=seed + 1 + k)
-        sac.observe(X[train], r[train])
-        pred[test] = sac.predict_reward(X[test])
+        pred[test] = _posthoc_critic(X[train], r[train], dim, seed + 1 + k, steps).predict_reward(X[test])
     return pred
 
 
