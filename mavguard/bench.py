@@ -2,7 +2,8 @@
 
 1. Decision latency: ``Monitor.on_message`` on Table-1-style setpoints (body rates uniform in the
    model's box at a measured attitude), the filter with the configured ``D`` (64 by default);
-   reported over all requests and over the ones that needed the selector.
+   reported over all requests and over the ones that needed the selector, after ``WARMUP``
+   untimed ones (as for 2.).
 2. Detector latency: ``Monitor.on_message`` on an ATTITUDE sample while armed and streaming
    (Kalman step, QoIs, critic, eq. 16).
 3. End to end over UDP loopback: a vehicle and an offboard peer in this process, the proxy in a
@@ -51,16 +52,21 @@ def _setpoint(ms, rates):
             "body_yaw_rate": rates[2], "thrust": 0.5, "src_system": 255, "src_component": 190}
 
 
+WARMUP = 200
+"""Decisions made before the timed ones (first calls fill caches and the allocator's pools)."""
+
+
 def decision_latency(model, config, n: int, seed: int):
     """Per-setpoint decision times (s), and which ones went through the selector."""
     mon = _flying_monitor(model, config)
     rng = np.random.default_rng(seed)
     box = model.box
-    angles = rng.uniform(box.lo[:3] * 0.8, box.hi[:3] * 0.8, size=(n, 3))
-    rates = rng.uniform(box.lo[3:], box.hi[3:], size=(n, 3))
-    times, selected = np.empty(n), np.zeros(n, bool)
+    m = n + WARMUP
+    angles = rng.uniform(box.lo[:3] * 0.8, box.hi[:3] * 0.8, size=(m, 3))
+    rates = rng.uniform(box.lo[3:], box.hi[3:], size=(m, 3))
+    times, selected = np.empty(m), np.zeros(m, bool)
     clock = time.perf_counter
-    for k in range(n):
+    for k in range(m):
         t_s = 0.01 * (k + 1)
         mon.on_message(_attitude(int(t_s * 1000), *angles[k]), t_s)
         msg = _setpoint(k, rates[k])
@@ -68,15 +74,15 @@ def decision_latency(model, config, n: int, seed: int):
         out = mon.on_message(msg, t_s, "offboard")
         times[k] = clock() - t0
         selected[k] = out[0].action != "forward"
-    return times, selected, dict(mon.counters)
+    return times[WARMUP:], selected[WARMUP:], dict(mon.counters)
 
 
 def detector_latency(model, config, n: int, seed: int):
     mon = _flying_monitor(model, config)
     rng = np.random.default_rng(seed)
-    times = np.empty(n)
+    times = np.empty(n + WARMUP)
     clock = time.perf_counter
-    for k in range(n):
+    for k in range(n + WARMUP):
         t_s = 0.01 * (k + 1)
         if k % 2 == 0:
             mon.on_message(_setpoint(k, (0.1, -0.05, 0.0)), t_s, "offboard")
@@ -84,7 +90,7 @@ def detector_latency(model, config, n: int, seed: int):
         t0 = clock()
         mon.on_message(msg, t_s)
         times[k] = clock() - t0
-    return times
+    return times[WARMUP:]
 
 
 # ---------------------------------------------------------------------- end to end over UDP
@@ -153,8 +159,10 @@ def end_to_end(mode: str, model_path: str, config_path: str | None, requests: np
         sent, got = {}, {}
         for k, rates in enumerate(requests):
             a = angles[k]
-            veh.sendto(pack(vc, vc.attitude_encode(10 * k, a[0], a[1], a[2], 0.0, 0.0, 0.0)), proxy_addr)
+            att = pack(vc, vc.attitude_encode(10 * k, a[0], a[1], a[2], 0.0, 0.0, 0.0))
             buf = pack(oc, oc.set_attitude_target_encode(k + 1, 1, 1, 128, [1, 0, 0, 0], *rates, 0.5))
+            # the worst case for the filter: the setpoint right behind a fresh ATTITUDE
+            veh.sendto(att, proxy_addr)
             sent[k + 1] = time.perf_counter()
             off.sendto(buf, ("127.0.0.1", p_out))
             end = time.perf_counter() + 0.01  # 100 Hz, as a fast offboard loop

@@ -58,6 +58,14 @@ def _parser() -> argparse.ArgumentParser:
     return p
 
 
+def _one_blas_thread():
+    """The filter's matrices are small (tens of rows by hundreds of support vectors): waking a second
+    BLAS thread costs more than it saves, and the other cores belong to the companion software."""
+    from threadpoolctl import threadpool_limits
+
+    return threadpool_limits(limits=1, user_api="blas")
+
+
 def _load(args, connections=()):
     """Config, then connection strings, then the model: the cheap checks fail first."""
     from .config import DaemonConfig, load
@@ -77,6 +85,7 @@ def cmd_run(args) -> int:
 
     config, model, monitor = _load(args, [args.master, *args.out])
     daemon = Daemon(monitor, config, args.master, args.out, decision_log=args.log)
+    _one_blas_thread()
     daemon.open()
     previous = {s: signal.getsignal(s) for s in (signal.SIGTERM, signal.SIGINT)}
     for s in previous:
@@ -101,6 +110,7 @@ def cmd_bench(args) -> int:
     from .bench import format_report, run_bench
 
     config, model, _ = _load(args)
+    _one_blas_thread()  # as `mavguard run` (its proxy children get OPENBLAS_NUM_THREADS=1)
     report = run_bench(model, config, args.model, n=args.requests, seed=args.seed, config_path=args.config)
     print(json.dumps(report) if args.json else format_report(report))
     return 0

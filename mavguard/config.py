@@ -163,7 +163,8 @@ class FilterConfig:
     sigma_alpha: float = option(0.1, lo=0.0, hi=10.0, doc="spread of the candidate perturbations (rad/s, Euler rates)")
     state_perturbations: int = option(6, lo=0, hi=1024, doc="M: perturbations of the measured attitude per candidate (worst case)")
     sigma_state: float = option(0.02, lo=0.0, hi=1.0, doc="spread of the attitude perturbations (rad)")
-    path_points: int = option(8, lo=0, hi=256, doc="critic checks on the segment zero rates -> request; 0 = Theorem 2 at the request only")
+    path_points: int = option(24, lo=0, hi=256, doc="critic checks on the segment zero rates -> request, less one; 0 = Theorem 2 at the request only")
+    margin_lipschitz: float | None = option(None, lo=0.0, hi=1e6, doc="how fast the margin may change per rad/s of Euler rate, for the path check between its points; null = estimated from the model's critic")
     max_path_checks: int = option(16, lo=0, hi=4096, doc="perturbed candidates whose own path is checked per decision, at most (bounds the decision time)")
     error_bound: float | None = option(None, lo=0.0, hi=10.0, doc="critic error bound of Theorem 2 (reward units); null = from the model file's error statistics by error_bound_rule")
     error_bound_rule: str = option("k_sigma", choices=("k_sigma", "max"),
@@ -262,6 +263,7 @@ class LinkConfig:
     reopen_max_s: float = option(5.0, lo=0.01, hi=600.0, doc="longest wait between re-open attempts")
     vehicle_timeout_s: float = option(3.0, lo=0.1, hi=600.0, doc="no HEARTBEAT from the vehicle for this long: link lost alarm")
     route_between_outs: bool = option(True, doc="forward messages from one --out to the other --out links too (a ground station sees the companion)")
+    busy_poll_s: float = option(0.0, lo=0.0, hi=10.0, doc="after a message, poll for the next one without sleeping for this long: the CPU and its caches stay warm, which cuts the added latency, and a core stays busy; 0 = off (sleep in select)")
     master_key: str | None = option(None, doc="MAVLink 2 signing key of the flight-controller link: 64 hex digits, or a passphrase (SHA-256 of it, as MAVProxy)")
     out_keys: list[str | None] = option(factory=list, doc="signing keys of the --out links in order (null = unsigned link)")
     allow_unsigned: list[str] = option(factory=lambda: ["RADIO_STATUS"], doc="message names accepted unsigned on a signed link (never SET_ATTITUDE_TARGET)")

@@ -97,6 +97,8 @@ class Daemon:
         if not outs:
             raise ValueError("at least one --out link is needed")
         self.monitor = monitor
+        if monitor is not None:
+            monitor.defer = True  # see step(): the rest of an ATTITUDE waits until nothing else does
         self.config = config
         self.clock = clock
         lc = config.links
@@ -118,6 +120,7 @@ class Daemon:
         self._wake_r = self._wake_w = None
         self._next_heartbeat = 0.0
         self._next_counters = 0.0
+        self._last_rx = -float("inf")
         self.packets = 0
 
     # ------------------------------------------------------------------ life cycle
@@ -188,10 +191,14 @@ class Daemon:
                 except OSError:
                     self._failed(st, now)
         wait = max(0.0, min(timeout_s, self._next_heartbeat - now))
+        if now - self._last_rx < self.config.links.busy_poll_s:
+            wait = 0.0  # links.busy_poll_s: spin rather than sleep for a while after a message
         try:
             ready, _, _ = select.select(list(fds), [], [], wait)
         except InterruptedError:
             return
+        if ready:
+            self._last_rx = self.clock()
         for fd in ready:
             st = fds[fd]
             if st is None:
@@ -207,6 +214,25 @@ class Daemon:
                 continue
             for data in chunks_in:
                 self._receive(st, data)
+        if self.monitor is not None and ready:
+            # the rest of the latest ATTITUDE (Kalman filter, detector) once nothing is waiting: a
+            # setpoint that came with it is decided and sent first
+            if not self._waiting():
+                self._alarms(self.monitor.flush())
+
+    def _waiting(self) -> bool:
+        """Whether an open link has bytes waiting now (a link that failed this turn is left out)."""
+        fds = []
+        for st in self.links:
+            if st.link.is_open:
+                try:
+                    fds.append(st.link.fileno())
+                except OSError:
+                    pass
+        try:
+            return bool(select.select(fds, [], [], 0.0)[0])
+        except (OSError, ValueError):  # InterruptedError included: decide again next turn
+            return False
 
     def _timers(self, now: float) -> None:
         for st in self.links:

@@ -48,7 +48,7 @@ class AttitudeEstimator:
         self.kf_.H = h
         self.kf_.R = np.eye(3) * settings.angle_noise_rad ** 2
         self.started_ = False
-        self._dt, self._f, self._q = None, None, None
+        self._fq: dict[float, tuple[np.ndarray, np.ndarray]] = {}
 
     @property
     def started(self) -> bool:
@@ -82,11 +82,15 @@ class AttitudeEstimator:
 
     def predict(self, dt_s: float) -> None:
         dt = float(dt_s)
-        if dt != self._dt:  # telemetry comes at a fixed rate: build F and Q once per distinct dt
+        fq = self._fq.get(dt)
+        if fq is None:  # telemetry comes at a few distinct intervals (whole ms): build F and Q once for each
             f2 = np.array([[1.0, dt], [0.0, 1.0]])
             q2 = Q_discrete_white_noise(2, dt=dt, var=self.settings.accel_noise_rad_s2)
-            self._dt, self._f, self._q = dt, np.kron(np.eye(3), f2), np.kron(np.eye(3), q2)
-        self.kf_.predict(F=self._f, Q=self._q)
+            fq = np.kron(np.eye(3), f2), np.kron(np.eye(3), q2)
+            if len(self._fq) >= 64:
+                self._fq.clear()
+            self._fq[dt] = fq
+        self.kf_.predict(F=fq[0], Q=fq[1])
         self._tidy()
 
     def update(self, angles_rad) -> None:

@@ -10,6 +10,8 @@ return infinities. Every function broadcasts over arrays.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from .errors import SingularAttitudeError
@@ -18,8 +20,18 @@ from .errors import SingularAttitudeError
 GIMBAL_MARGIN_RAD = 1e-3
 
 
+def _scalars(*values) -> bool:
+    """All plain numbers (``np.float64`` is a ``float``): the daemon's per-message case, done with
+    ``math`` at a tenth of numpy's cost for 0-d arrays."""
+    return all(isinstance(v, (float, int)) for v in values)
+
+
 def euler_rates_to_body(phi, theta, phi_dot, theta_dot, psi_dot):
     """Body rates ``(p, q, r)`` in rad/s from roll, pitch (rad) and the Euler rates (rad/s)."""
+    if _scalars(phi, theta, phi_dot, theta_dot, psi_dot):
+        sphi, cphi, sth, cth = math.sin(phi), math.cos(phi), math.sin(theta), math.cos(theta)
+        return (phi_dot - psi_dot * sth, theta_dot * cphi + psi_dot * cth * sphi,
+                -theta_dot * sphi + psi_dot * cth * cphi)
     phi, theta = np.asarray(phi, float), np.asarray(theta, float)
     sphi, cphi = np.sin(phi), np.cos(phi)
     sth, cth = np.sin(theta), np.cos(theta)
@@ -34,6 +46,13 @@ def body_to_euler_rates(phi, theta, p, q, r, margin_rad: float = GIMBAL_MARGIN_R
 
     Raises ``SingularAttitudeError`` if any pitch is within ``margin_rad`` of ±pi/2.
     """
+    if _scalars(phi, theta, p, q, r):
+        cth = math.cos(theta)
+        if abs(cth) < math.sin(margin_rad):
+            raise SingularAttitudeError(float(theta), margin_rad)
+        sphi, cphi = math.sin(phi), math.cos(phi)
+        s_over_c = sphi * q + cphi * r
+        return p + s_over_c * math.tan(theta), q * cphi - r * sphi, s_over_c / cth
     phi, theta = np.asarray(phi, float), np.asarray(theta, float)
     cth = np.cos(theta)
     bad = np.abs(cth) < np.sin(margin_rad)

@@ -16,7 +16,7 @@ messages are anything with ``get_type()`` and attributes (pymavlink's) or dicts 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -119,8 +119,8 @@ def _get(msg, name, default=None):
 
 def _finite(values) -> bool:
     try:
-        return bool(np.all(np.isfinite(np.asarray(values, float))))
-    except (TypeError, ValueError):
+        return all(math.isfinite(v) for v in values)
+    except TypeError:  # not a number
         return False
 
 
@@ -165,6 +165,9 @@ class Monitor:
                                  f"{list(INPUTS)} / {list(QOIS)}: train a quadrotor model (mavguard-train fit --problem quadrotor)")
         self.model = model
         self.config = config
+        self.defer = False
+        """Leave an ATTITUDE sample's rest to `flush` (the daemon's choice; replay and tests flush at once)."""
+        self._pending = None
         f, d = config.filter, config.detector
         self.notes: list[str] = []
         bound = f.error_bound if f.error_bound is not None else error_bound_of(model.error_stats, f.error_bound_rule, f.error_bound_k)
@@ -179,7 +182,7 @@ class Monitor:
         self.candidate_bound = self.error_bound if strict is None else max(float(strict), self.error_bound)
         self.selector = Selector(model, SelectorSettings(
             mode=f.mode, candidates=f.candidates, line_candidates=f.line_candidates, sigma_alpha=f.sigma_alpha,
-            state_perturbations=f.state_perturbations, sigma_state=f.sigma_state, path_points=f.path_points,
+            state_perturbations=f.state_perturbations, sigma_state=f.sigma_state, seed=f.seed, path_points=f.path_points, margin_lipschitz=f.margin_lipschitz,
             error_bound=self.error_bound, candidate_bound=self.candidate_bound, max_path_checks=f.max_path_checks))
         self.certifiable_share = self._certifiable_share()
         if self.certifiable_share is not None and self.certifiable_share < 0.05:
@@ -216,7 +219,7 @@ class Monitor:
         self.custom_mode: int | None = None
         self.mismatch: str | None = None
         self.state: VehicleState | None = None
-        self._last_vehicle_ms: float | None = None
+        self._last_vehicle_ms: int | None = None
         self._last_heartbeat_t: float | None = None
         self._link_lost = False
         self._stale = False
@@ -311,21 +314,53 @@ class Monitor:
         return out
 
     def _on_attitude(self, msg, t_s):
+        """The part of an ATTITUDE sample the setpoint filter needs (angles, age, box) at once; the
+        rest (Kalman filter, QoIs, eq. 16-17, sensor check) by `flush`, at once unless ``defer``."""
         src = _src(msg)
         if self.vehicle is None or src != self.vehicle:
             self.counters["foreign_attitude"] += 1
             if self.vehicle is not None:
                 return [self._alarm("foreign", f"MG ATTITUDE from {src[0]}:{src[1]} ignored", t_s)]
             return []
+        out = self.flush()  # the previous sample's rest first: the estimator sees every sample in order
         angles = np.array([_get(msg, "roll"), _get(msg, "pitch"), _get(msg, "yaw")], float)
         body = np.array([_get(msg, "rollspeed"), _get(msg, "pitchspeed"), _get(msg, "yawspeed")], float)
-        vehicle_t_s = float(_get(msg, "time_boot_ms", 0)) / 1000.0
         if not (_finite(angles) and _finite(body)):
             self.counters["bad_attitude"] += 1
             self.state = None  # nothing can be checked against it
+            return out
+        vehicle_ms = int(_get(msg, "time_boot_ms", 0) or 0)
+        # from the integer milliseconds: a fixed telemetry rate gives one dt, not a spread of float round-offs
+        dt = None if self._last_vehicle_ms is None else (vehicle_ms - self._last_vehicle_ms) / 1000.0
+        self._last_vehicle_ms = vehicle_ms
+        box = self.model.box
+        in_box = bool(np.all((angles >= box.lo[:3]) & (angles <= box.hi[:3])))
+        self._stale = False
+        if dt is not None and dt > 0:
+            tau = self.config.detector.tracking_time_constant_s
+            gain = 1.0 if tau <= 0 else 1.0 - math.exp(-dt / tau)
+            self._cmd_filtered = self._cmd_filtered + gain * (self._demand(t_s) - self._cmd_filtered)
+        commanded = t_s - self._cmd_t < self.config.detector.stream_timeout_s or (
+            self._rc_rates is not None and self._in_rate_mode())
+        nan3 = np.full(3, math.nan)
+        self.state = VehicleState(t_s, vehicle_ms / 1000.0, angles, body, nan3, nan3, nan3, math.nan, math.nan,
+                                  in_box, self.armed)
+        # what the rest needs, as it was when the sample came (a setpoint may be decided in between)
+        self._pending = (self.state, dt, commanded, self._cmd_filtered)
+        if not self.defer:
+            out += self.flush()
+        return out
+
+    def flush(self) -> list:
+        """The deferred rest of the latest ATTITUDE sample, if any: Kalman filter, QoIs, margin,
+        eq. 16-17, the sensor check, the envelope excursion warning, and the selector's state half.
+        The daemon calls it when no message is waiting, so a setpoint that arrives with the sample
+        is decided first; its outcome is the same as without deferring."""
+        if self._pending is None:
             return []
-        dt = None if self._last_vehicle_ms is None else vehicle_t_s - self._last_vehicle_ms
-        self._last_vehicle_ms = vehicle_t_s
+        state, dt, commanded, cmd_filtered = self._pending
+        self._pending = None
+        angles, body, t_s = state.angles, state.body_rates, state.t_s
         _, euler_kf = self.estimator.step(angles, dt)
         try:
             euler_gyro = np.array(body_to_euler_rates(angles[0], angles[1], *body), float)
@@ -333,23 +368,16 @@ class Monitor:
             euler_gyro = np.full(3, np.nan)
         qois = np.array([body[0], euler_kf[0], euler_kf[1]])
         margin = float(self.model.envelope.f_hat(qois[None])[0])
-        box = self.model.box
-        in_box = bool(np.all((angles >= box.lo[:3]) & (angles <= box.hi[:3])))
-        self._stale = False
         out = []
         err, cutoff = math.nan, math.nan
-        if dt is not None and dt > 0:
-            tau = self.config.detector.tracking_time_constant_s
-            gain = 1.0 if tau <= 0 else 1.0 - math.exp(-dt / tau)
-            self._cmd_filtered = self._cmd_filtered + gain * (self._demand(t_s) - self._cmd_filtered)
-        if self.detector is not None and self.armed and in_box:
-            err, cutoff, event = self._detect(angles, euler_kf, margin, t_s)
+        if self.detector is not None and state.armed and state.in_box:
+            err, cutoff, event = self._detect(angles, euler_kf, margin, commanded, cmd_filtered)
             if event == "raised":
                 out.append(self._alarm("fault", f"MG FAULT critic err {err:.3f}>{cutoff:.3f}", t_s,
                                        info={"err": round(err, 5), "cutoff": round(cutoff, 5)}))
             elif event == "cleared":
                 out.append(self._alarm("fault_cleared", "MG fault cleared", t_s, info={"cutoff": round(cutoff, 5)}))
-        if self.sensor_check is not None and self.armed and dt is not None and np.all(np.isfinite(euler_gyro)):
+        if self.sensor_check is not None and state.armed and dt is not None and np.all(np.isfinite(euler_gyro)):
             diff = np.abs(euler_gyro - euler_kf)
             gap = float(diff.max())
             event = self.sensor_check.update(gap)
@@ -359,8 +387,12 @@ class Monitor:
                                        info={"gap_rad_s": round(gap, 4), "cutoff": round(self.sensor_check.cutoff, 4)}))
             elif event == "cleared":
                 out.append(self._alarm("sensor_cleared", "MG gyro/attitude agree again", t_s))
-        self.state = VehicleState(t_s, vehicle_t_s, angles, body, euler_gyro, euler_kf, qois, margin, -abs(margin),
-                                  in_box, self.armed, err, cutoff)
+        done = replace(state, euler_rates_gyro=euler_gyro, euler_rates_kf=euler_kf, qois=qois, margin=margin,
+                       reward=-abs(margin), fault_err=err, fault_cutoff=cutoff)
+        if self.state is state:
+            self.state = done
+            if state.in_box:
+                self.selector.prepare(angles)
         out += self._check_outside(margin, qois, t_s)
         return out
 
@@ -388,13 +420,11 @@ class Monitor:
             return self._rc_rates
         return np.zeros(3)
 
-    def _detect(self, angles, euler_kf, margin, t_s):
+    def _detect(self, angles, euler_kf, margin, commanded, cmd_filtered):
         """eq. 16: |r_observed - rbar(a)| against the cutoff, ``a`` as DESIGN.md's fault detection says."""
-        commanded = t_s - self._cmd_t < self.config.detector.stream_timeout_s or (
-            self._rc_rates is not None and self._in_rate_mode())
         if commanded:
             try:
-                rates = np.array(body_to_euler_rates(angles[0], angles[1], *self._cmd_filtered), float)
+                rates = np.array(body_to_euler_rates(angles[0], angles[1], *cmd_filtered), float)
             except SingularAttitudeError:
                 return math.nan, math.nan, None
         else:
@@ -461,8 +491,8 @@ class Monitor:
             fields["thrust_body"] = [0.0, 0.0, 0.0]
         info = {"sender": f"{sender[0]}:{sender[1]}"}
         mask = int(fields["type_mask"] or 0)
-        rates = np.array([fields["body_roll_rate"], fields["body_pitch_rate"], fields["body_yaw_rate"]], float)
-        info["request"] = [None if not math.isfinite(v) else round(float(v), 5) for v in rates]
+        rates = [fields["body_roll_rate"], fields["body_pitch_rate"], fields["body_yaw_rate"]]
+        info["request"] = [round(float(v), 5) if _finite((v,)) else None for v in rates]
         if not _allowed(self.config.filter.allow_senders, sender):
             return self._unchecked("sender", fields, t_s, info)
         if self.mismatch is not None:
@@ -486,9 +516,10 @@ class Monitor:
             return self._unchecked("stale", fields, t_s, info)
         if not state.in_box:
             return self._unchecked("outside_box", fields, t_s, info)
-        rates = np.where([(mask & bit) != 0 for bit in (1, 2, 4)], 0.0, rates)  # an ignored rate is taken as zero
+        rates = np.array([0.0 if mask & bit else float(v) for v, bit in zip(rates, (1, 2, 4))])  # an ignored rate is zero
+        phi, theta = float(state.angles[0]), float(state.angles[1])
         try:
-            euler = np.array(body_to_euler_rates(state.angles[0], state.angles[1], *rates), float)
+            euler = body_to_euler_rates(phi, theta, *rates.tolist())
         except SingularAttitudeError:
             return self._unchecked("outside_box", fields, t_s, info)
         a = np.concatenate([state.angles, euler])
@@ -503,11 +534,11 @@ class Monitor:
             return self._fallback("no_safe_candidate", fields, t_s, info, alarm="fallback")
         if sel.kind == "request":
             return self._accept(rates, fields, t_s, info)
-        new_rates = np.array(euler_rates_to_body(state.angles[0], state.angles[1], *sel.a[3:]), float)
+        new_rates = np.array(euler_rates_to_body(phi, theta, *sel.a[3:].tolist()))
         out = dict(fields)
         out.update(type_mask=mask & ~IGNORE_RATES, body_roll_rate=float(new_rates[0]),
                    body_pitch_rate=float(new_rates[1]), body_yaw_rate=float(new_rates[2]))
-        info["change_rad_s"] = round(float(np.linalg.norm(new_rates - rates)), 5)
+        info["change_rad_s"] = round(math.dist(new_rates.tolist(), rates.tolist()), 5)
         self.counters["replaced"] += 1
         self._remember(new_rates, fields, t_s)
         text = f"MG setpoint replaced {rates[0]:.1f},{rates[1]:.1f},{rates[2]:.1f}"

@@ -5,19 +5,25 @@ estimates how far (``|rbar| ~ |f_hat|``, eq. 11), and Theorem 2 trusts the side 
 critic's distance clears its maximum error ``r_err_max``. We certify an input ``a`` when
 
 1. it lies in the box the model was trained on (outside it the SVM extrapolates),
-2. the SVM calls it valid, at the measured state and at the state moved by ``+-sigma_state``
-   along each measured axis (ours: the state is a few ms old by the time the setpoint flies), and
+2. the SVM calls it valid at the measured state and at perturbations of it: ``+-sigma_state``
+   along each measured axis and ``M`` random ``N(0, sigma_state)`` ones, drawn once per measured
+   state (ours: the state is a few ms old and noisy by the time the setpoint flies), and
 3. ``|rbar| >= error_bound`` at ``a`` *and along the segment from the anchor to ``a``* in the
-   controllable dimensions (``path_points`` points). The anchor is the fallback input (zero
-   rates), valid by construction. ``f_hat`` is continuous, so if the critic's distance never
-   drops below its error bound on the way from a valid point to ``a``, the truth cannot have
-   crossed the boundary there: this catches an SVM that is wrong far from the boundary, which
-   Theorem 2 at the single point ``a`` cannot. ``path_points = 0`` is Theorem 2 at ``a`` alone.
+   controllable dimensions. The anchor is the fallback input (zero rates), valid by construction.
+   If the truth crossed the boundary on the way from a valid point to ``a``, the SVM that calls
+   ``a`` valid is wrong there (far from the boundary, where Theorem 2 at the single point ``a``
+   cannot catch it). The segment is checked at ``path_points + 1`` points ``s_0 .. s_k``, and
+   soundly in between: if ``f_hat`` changes at most at rate ``L`` per unit of the controls
+   (``margin_lipschitz``) and the critic errs by at most ``b``, ``|f| >= |rbar_i| - b`` at each
+   point, and a zero between two points ``h`` apart needs ``|f_i| + |f_(i+1)| <= L h``. So the
+   path clears the bound when every pair of neighbours has
+   ``(|rbar_i| + |rbar_(i+1)|) / 2 - L h / 2 >= b``. ``path_points = 0`` is Theorem 2 at ``a``
+   alone. (Before this rule a fixed 8-point grid let a replacement through whose segment crossed
+   ``|phi_dot| = 2.5`` between two points, once the critic's bound came down to 0.11.)
 
 ``minimax`` mode (DESIGN.md): the candidates are the request, ``line_candidates`` points on the
 segment from the request to the anchor, and ``D`` perturbations ``request + N(0, sigma_alpha)`` of
-the controllable dimensions. Each is scored by its worst SVM decision over ``M`` perturbations
-``N(0, sigma_state)`` of the measured (non-controllable) dimensions plus the unperturbed state.
+the controllable dimensions. Each is scored by its worst SVM decision over the states of 2.
 Among certified candidates whose worst case is valid the closest to the request wins; else the
 certified one with the best worst case; else nothing (the caller sends its fallback).
 
@@ -26,8 +32,11 @@ one of largest ``|rbar|`` if it beats the request's (eq. 15), returned only if t
 valid.
 
 Speed: the RBF kernel factorizes over the split into state and control dimensions,
-``k(x, sv) = k_s(x_s, sv_s) k_c(x_c, sv_c)``, so the ``n_candidates x (M + 1)`` decisions cost
-``(n_candidates + M + 1) x n_sv`` exponentials. Pure numpy; randomness comes in as a Generator.
+``k(x, sv) = k_s(x_s, sv_s) k_c(x_c, sv_c)``, so the ``n_candidates x n_states`` decisions cost
+``(n_candidates + n_states) x n_sv`` exponentials, in float64 (float32 for the search's many
+candidates, whose pick is confirmed in float64). The state half at the measured state is computed once
+per ATTITUDE and shared by the check and the selection. Pure numpy; randomness comes in as a
+Generator.
 """
 
 from __future__ import annotations
@@ -37,7 +46,8 @@ from dataclasses import dataclass
 import numpy as np
 
 MODES = ("minimax", "paper")
-_F32_GUARD = 1e-5  # float32 critic: bound on its rounding error (observed < 1e-6), in reward units
+_DEC_GUARD = 1e-9  # the factorized kernel rounds differently from the model's decision (observed < 1e-12)
+_ENDS = 16  # candidates' end points evaluated in the first critic call, in the search's order
 _CHUNK = 4  # first batch of perturbed candidates path-checked at once (then 8, 16, ...)
 
 
@@ -53,13 +63,18 @@ class SelectorSettings:
     sigma_alpha: float = 0.1
     """Spread of the candidate perturbations, physical units of the controllable dimensions."""
     state_perturbations: int = 6
-    """M: perturbations of the measured dimensions per candidate for the worst case."""
+    """M: random perturbations of the measured dimensions, beside the ``+-sigma_state`` cross, that
+    every input is judged at (the worst case); drawn once per measured state."""
     sigma_state: float = 0.02
     """Spread of the state perturbations, physical units of the measured dimensions."""
-    path_points: int = 8
-    """Critic checks on the segment anchor → input; 0 checks the input alone (Theorem 2). The
-    spacing must stay below ``2 * error_bound / L`` for a margin that changes at rate ``L``
-    along the segment (quadrotor: ``L <= 2.3`` per unit of the segment)."""
+    seed: int = 0
+    """Seeds the random state perturbations (the candidates' randomness comes with each call)."""
+    path_points: int = 24
+    """Critic checks on the segment anchor → input, less one; 0 checks the input alone (Theorem 2).
+    More points let inputs nearer the boundary through (the pair rule of 3. costs ``L h / 2``)."""
+    margin_lipschitz: float | None = None
+    """``L`` of 3.: the largest rate of change of ``f_hat`` per unit of the controls (Euclidean,
+    physical units); ``None`` estimates it from the critic (`estimate_lipschitz`)."""
     error_bound: float = 0.0
     """The critic's error bound of Theorem 2 for a request checked as it is, in reward units."""
     candidate_bound: float | None = None
@@ -82,6 +97,8 @@ class SelectorSettings:
         for name in ("sigma_alpha", "sigma_state", "error_bound"):
             if not (getattr(self, name) >= 0.0):
                 raise ValueError(f"{name} must be >= 0")
+        if self.margin_lipschitz is not None and not (self.margin_lipschitz >= 0.0):
+            raise ValueError("margin_lipschitz must be >= 0")
 
 
 @dataclass(frozen=True)
@@ -92,9 +109,10 @@ class Check:
     decision: float
     """SVM decision value (>= 0 is valid)."""
     rbar: float
-    """Critic estimate at the input (NaN without a critic)."""
+    """Critic estimate at the input (NaN without a critic, or when the SVM already rejects it)."""
     path_min: float
-    """Smallest ``|rbar|`` on the segment anchor → input (inf without a critic)."""
+    """What the segment anchor → input clears (3.: the smallest pair value, and ``|rbar|`` at the
+    input; inf without a critic; NaN when not needed)."""
     certified: bool
 
 
@@ -114,6 +132,13 @@ class Selection:
     """Candidates scored."""
 
 
+def _as_slice(index: np.ndarray):
+    """A slice for contiguous indices (indexing by it is a view), else the index array."""
+    if index.size and np.array_equal(index, np.arange(index[0], index[0] + index.size)):
+        return slice(int(index[0]), int(index[0]) + index.size)
+    return index
+
+
 class Selector:
     """Certifies inputs and picks safe replacements for one ``EnvelopeModel``.
 
@@ -130,58 +155,142 @@ class Selector:
         if self.controls.size == 0 or np.any(self.controls < 0) or np.any(self.controls >= dim):
             raise ValueError(f"controls {list(controls)} must index the {dim} input dimensions")
         self.states = np.setdiff1d(np.arange(dim), self.controls)
+        self._c, self._s = _as_slice(self.controls), _as_slice(self.states)  # views where contiguous
         self.anchor = np.zeros(self.controls.size) if anchor is None else np.asarray(anchor, float)
         svm = model.svm
         sv = np.asarray(svm.support_vectors, float)
         self._gamma = float(svm.gamma)
         self._coef = np.asarray(svm.dual_coef, float)
         self._b = float(svm.intercept)
-        # the candidates' kernels run in float32 (half the cost of the exponentials); the pick is
-        # confirmed with the model's own float64 decision before it is returned
-        self._sv_c, self._sv_s = sv[:, self.controls].astype(np.float32), sv[:, self.states].astype(np.float32)
-        self._sv_c2, self._sv_s2 = (self._sv_c ** 2).sum(1), (self._sv_s ** 2).sum(1)
-        self._coef32 = self._coef.astype(np.float32)
+        self._kc_b, self._ks_b = self._kernel_factor(sv[:, self.controls]), self._kernel_factor(sv[:, self.states])
+        # the search's many candidates run in float32 (half the time and memory); the pick is
+        # confirmed in float64 (`_decision64`), as is every request the fast path checks
+        self._kc_b32 = self._kc_b.astype(np.float32)
         self._lo, self._hi = model.box.lo, model.box.hi
+        self._lo_list, self._hi_list = self._lo.tolist(), self._hi.tolist()
+        self._lo_c, self._scale_c = self._lo[self.controls], 2.0 / (self._hi - self._lo)[self.controls]
+        self._hi_c = self._hi[self.controls]
+        self._is_control = np.isin(np.arange(dim), self.controls)
+        self._lo_s, self._scale_s = self._lo[self.states], 2.0 / (self._hi - self._lo)[self.states]
         self._critic = model.critic
         n_s = self.states.size
         self._state_cross = (None if settings.sigma_state <= 0 or n_s == 0 else
                              settings.sigma_state * np.vstack([np.eye(n_s), -np.eye(n_s)]))
-        self._critic32 = None if self._critic is None else self._critic.astype(np.float32)
+        self._state_rng = np.random.default_rng(settings.seed)
+        self._state_key: bytes | None = None
+        self._state_rows: np.ndarray | None = None
+        self._state_w: np.ndarray | None = None
+        self._state_w32: np.ndarray | None = None
+        self._path_key: bytes | None = None
+        k, n_line = settings.path_points, settings.line_candidates
+        self.lipschitz = (settings.margin_lipschitz if settings.margin_lipschitz is not None
+                          else (estimate_lipschitz(model, self.controls) if self._critic is not None else 0.0))
+        self._path_s = (np.arange(k + 1, dtype=float) / max(k, 1))[None, :, None]
+        # line candidate j = request + t_j (anchor - request), t_j = j / (n_line + 1), sits at s = 1 - t_j
+        # of the request's segment: its path is the segment's grid up to the last point before it
+        self._line_t = (np.arange(1, n_line + 1, dtype=float) / (n_line + 1))[:, None]
+        self._line_last = np.searchsorted(np.arange(k + 1) / max(k, 1), 1.0 - np.arange(n_line + 1) / (n_line + 1),
+                                          side="right") - 1
+        self._path: np.ndarray | None = None
 
     # ------------------------------------------------------------------ building blocks
     def _unit(self, a):
         return 2.0 * (a - self._lo) / (self._hi - self._lo) - 1.0
 
-    def _kernel(self, x, sv, sv2):
-        x = np.asarray(x, np.float32)
-        d2 = (x * x).sum(1)[:, None] + sv2[None, :] - np.float32(2.0) * (x @ sv.T)
-        np.maximum(d2, np.float32(0.0), out=d2)
-        d2 *= np.float32(-self._gamma)
-        return np.exp(d2, out=d2)
+    def _kernel_factor(self, sv):
+        """``B`` with ``[x, |x|^2, 1] @ B = -gamma |x - sv|^2`` for every support vector (one matmul,
+        then clip and exp in place: a third of the passes over the ``n x n_sv`` array)."""
+        g = self._gamma
+        return np.vstack([2.0 * g * sv.T, np.full((1, len(sv)), -g), -g * (sv * sv).sum(1)[None, :]])
+
+    @staticmethod
+    def _kernel(x, factor, clip: bool = True):
+        n, d = x.shape
+        xa = np.empty((n, d + 2), factor.dtype)
+        xa[:, :d] = x
+        xa[:, d] = (x * x).sum(1)
+        xa[:, d + 1] = 1.0
+        e = xa @ factor
+        if clip:  # -gamma |x - sv|^2 <= 0, against round-off (the float32 search does without: its pick is confirmed)
+            np.minimum(e, 0.0, out=e)
+        return np.exp(e, out=e)
+
+    def _state_weights(self, states_unit) -> np.ndarray:
+        """``dual_coef * k_s(state rows)``, ``(n_sv, n_rows)``: the state half of the decisions."""
+        return self._coef[:, None] * self._kernel(states_unit, self._ks_b).T
+
+    def _measured(self, state) -> np.ndarray:
+        """The state half at the states an input at measured ``state`` is judged at, ``(n_sv, n_rows)``:
+        the state itself (column 0), the state moved ``+-sigma_state`` along each measured axis, and
+        ``M`` random perturbations ``N(0, sigma_state)``. Cached for the latest state (its rows in
+        ``_state_rows``): a setpoint's check and its selection share it, and `prepare` computes it
+        when the ATTITUDE comes, off the setpoint's path."""
+        state = np.asarray(state, float)
+        key = state.tobytes()
+        if key != self._state_key:
+            s = self.settings
+            rows = [state[None, :]]
+            if self._state_cross is not None:
+                rows.append(state + self._state_cross)
+            if s.state_perturbations and s.sigma_state > 0:
+                rows.append(state + self._state_rng.normal(0.0, s.sigma_state, size=(s.state_perturbations, state.size)))
+            self._state_rows = np.vstack(rows)
+            self._state_w = self._state_weights(self._unit_s(self._state_rows))
+            self._state_w32 = self._state_w.astype(np.float32)
+            self._state_key = key
+        return self._state_w
+
+    def _decision64(self, a) -> float:
+        """The SVM decision at ``a`` in float64 (the model's own, up to rounding)."""
+        kc = self._kernel(self._unit_c(a[None, self._c]), self._kc_b)
+        return float((kc @ self._measured(a[self._s])[:, 0])[0] + self._b)
+
+    def prepare(self, state) -> None:
+        """Compute the state half for a new measured state ahead of the setpoints that will use it."""
+        self._measured(state)
+
+    def _unit_c(self, x):
+        return (x - self._lo_c) * self._scale_c - 1.0
+
+    def _unit_s(self, x):
+        return (x - self._lo_s) * self._scale_s - 1.0
 
     def decisions(self, controls_unit, states_unit) -> np.ndarray:
-        """SVM decisions of every control row combined with every state row, ``(n_c, n_s)``
-        (float32 kernels: within ~1e-3 of the model's decision, enough to rank candidates)."""
-        kc = self._kernel(controls_unit, self._sv_c, self._sv_c2)
-        ks = self._kernel(states_unit, self._sv_s, self._sv_s2)
-        return (kc @ (self._coef32[:, None] * ks.T)).astype(float) + self._b
+        """SVM decisions of every control row combined with every state row, ``(n_c, n_s)``, by the
+        factorized kernel (equal to the model's decision up to float64 rounding)."""
+        kc = self._kernel(np.asarray(controls_unit, float), self._kc_b)
+        return kc @ self._state_weights(np.asarray(states_unit, float)) + self._b
 
     def _in_box(self, a):
         return np.all((a >= self._lo) & (a <= self._hi), axis=-1)
 
+    def _row_in_box(self, a) -> bool:
+        return all(lo <= v <= hi for v, lo, hi in zip(a.tolist(), self._lo_list, self._hi_list))
+
     def _rbar_unit(self, x_unit):
-        """The critic's ``rbar`` in float32 (half the time of float64 for the few hundred points
-        of a decision), moved ``_F32_GUARD`` towards zero so that rounding can only make a
-        certificate stricter (|rbar| is what clears a bound)."""
-        r = self._critic32.reward(x_unit).astype(float)
-        return np.sign(r) * np.maximum(np.abs(r) - _F32_GUARD, 0.0)
+        """The critic's ``rbar`` at normalized inputs."""
+        return self._critic.reward(x_unit)
 
     def path_min(self, a) -> np.ndarray:
-        """Smallest ``|rbar|`` on the segment anchor → each row of ``a`` (``(n,)``)."""
+        """What the segment anchor → each row of ``a`` clears (``(n,)``, module docstring 3.)."""
         a = np.atleast_2d(np.asarray(a, float))
         if self._critic is None:
             return np.full(a.shape[0], np.inf)
-        return np.abs(self._path_rbar(a)).min(axis=1)
+        return self._path_value(self._path_rbar(a), self._seg_len(a))
+
+    def _seg_len(self, a) -> np.ndarray:
+        """Length of each row's segment anchor → row in the controls (physical units)."""
+        return np.sqrt(((np.atleast_2d(a)[:, self._c] - self.anchor) ** 2).sum(-1))
+
+    def _path_value(self, r, seg_len) -> np.ndarray:
+        """The pair rule on paths ``r`` ``(n, k + 1)`` of segments ``seg_len`` long: the smallest
+        ``(|r_i| + |r_(i+1)|) / 2 - L h / 2`` over neighbours, and ``|r|`` at the input."""
+        r = np.abs(r)
+        k = r.shape[1] - 1
+        if k == 0:
+            return r[:, 0]
+        pairs = 0.5 * (r[:, :-1] + r[:, 1:]).min(axis=1) - 0.5 * self.lipschitz * np.asarray(seg_len) / k
+        return np.minimum(pairs, r[:, -1])
 
     def _path_rbar(self, a, extra=None) -> np.ndarray:
         """``rbar`` at ``path_points + 1`` points of each segment anchor → row of ``a``, ``(n, k + 1)``;
@@ -191,14 +300,22 @@ class Selector:
         if k == 0:
             pts = a
         else:
-            s = np.arange(0, k + 1, dtype=float) / k  # includes the anchor (s = 0) and the input (s = 1)
-            pts = np.repeat(a[:, None, :], k + 1, axis=1)
-            delta = a[:, self.controls] - self.anchor
-            pts[:, :, self.controls] = self.anchor + s[None, :, None] * delta[:, None, :]
+            n = a.shape[0]
+            pts = np.empty((n, k + 1, a.shape[1]))
+            pts[:] = a[:, None, :]
+            # s = 0 (the anchor) .. 1 (the input), self._path_s
+            pts[:, :, self._c] = self.anchor + self._path_s * (a[:, None, self._c] - self.anchor)
             pts = pts.reshape(-1, a.shape[1])
         if extra is not None:
             return self._rbar_unit(self._unit(np.vstack([pts, extra])))
         return self._rbar_unit(self._unit(pts)).reshape(a.shape[0], k + 1)
+
+    def _request_path(self, a) -> np.ndarray:
+        """``_path_rbar`` of one input, kept for the latest one (its selection walks it again)."""
+        key = a.tobytes()
+        if self._path_key != key:
+            self._path, self._path_key = self._path_rbar(a[None, :])[0], key
+        return self._path
 
     def _candidate_bound(self) -> float:
         s = self.settings
@@ -208,26 +325,20 @@ class Selector:
     def check(self, a) -> Check:
         """Certify one input (module docstring, 1–3)."""
         a = np.asarray(a, float).reshape(-1)
-        in_box = bool(self._in_box(a))
-        decision = float(self.model.decision_function(a[None, :])[0])
+        in_box = self._row_in_box(a)
+        dec = self._kernel(self._unit_c(a[None, self._c]), self._kc_b) \
+            @ self._measured(a[self._s]) + self._b  # column 0: the measured state, then its perturbations
+        decision = float(dec[0, 0])
+        valid = decision >= _DEC_GUARD
         rbar, pmin = float("nan"), float("nan")
-        if self._critic is not None:
-            if in_box and decision >= 0.0:  # one critic evaluation: the path ends at a
-                path = self._path_rbar(a[None, :])[0]
-                rbar, pmin = float(path[-1]), float(np.abs(path).min())
-            else:
-                rbar = float(self._rbar_unit(self._unit(a[None, :]))[0])
-        else:
+        if self._critic is None:
             pmin = float("inf")
-        certified = in_box and decision >= 0.0 and pmin >= self.settings.error_bound
-        if certified and self._state_cross is not None:
-            # the measured state is a few ms old and noisy: the request must stay valid at the
-            # state +- sigma_state along each measured axis too (at large pitch the Euler rates of
-            # a body-rate request swing fast with the angles)
-            states = np.repeat(a[None, :], len(self._state_cross), axis=0)
-            states[:, self.states] += self._state_cross
-            unit = self._unit(np.vstack([a[None, :], states]))
-            certified = bool(self.decisions(unit[:1, self.controls], unit[1:, self.states]).min() >= 0.0)
+        elif in_box and valid:  # one critic evaluation: the path ends at a
+            path = self._request_path(a)
+            rbar, pmin = float(path[-1]), float(self._path_value(path[None, :], self._seg_len(a))[0])
+        # the measured state is a few ms old and noisy: the input must stay valid at the perturbed
+        # states too (at large pitch the Euler rates of a body-rate request swing fast with the angles)
+        certified = in_box and valid and pmin >= self.settings.error_bound and float(dec.min()) >= _DEC_GUARD
         return Check(in_box, decision, rbar, pmin, bool(certified))
 
     # ------------------------------------------------------------------ the selector
@@ -241,35 +352,34 @@ class Selector:
         return self._select_minimax(a, rng)
 
     def _candidates(self, a, rng, line: int) -> np.ndarray:
+        """Rows: the request, ``line`` points on its segment to the anchor, the ``D`` perturbations."""
         s = self.settings
-        c0 = a[self.controls]
-        cand = np.repeat(a[None, :], 1 + line + s.candidates, axis=0)
-        ctrl = cand[:, self.controls]  # rows: the request, the line to the anchor, the perturbations
+        c0 = a[self._c]
+        cand = np.empty((1 + line + s.candidates, a.size))
+        cand[:] = a
         if line:
-            t = np.arange(1, line + 1, dtype=float) / (line + 1)
-            ctrl[1: 1 + line] = c0 + t[:, None] * (self.anchor - c0)
+            t = self._line_t if line == len(self._line_t) else np.arange(1, line + 1, dtype=float)[:, None] / (line + 1)
+            cand[1: 1 + line, self._c] = c0 + t * (self.anchor - c0)
         if s.candidates:
-            ctrl[1 + line:] += rng.normal(0.0, s.sigma_alpha, size=(s.candidates, c0.size))
-        cand[:, self.controls] = ctrl
+            cand[1 + line:, self._c] += rng.normal(0.0, s.sigma_alpha, size=(s.candidates, c0.size))
         return cand
 
     def _select_minimax(self, a, rng) -> Selection:
         s = self.settings
         cand = self._candidates(a, rng, s.line_candidates)
-        states = np.repeat(a[None, self.states], s.state_perturbations + 1, axis=0)
-        if s.state_perturbations:
-            states[1:] += rng.normal(0.0, s.sigma_state, size=(s.state_perturbations, self.states.size))
-        unit_c = self._unit(cand)
-        full_states = np.repeat(a[None, :], states.shape[0], axis=0)
-        full_states[:, self.states] = states
-        unit_s = self._unit(full_states)[:, self.states]
-        dec = self.decisions(unit_c[:, self.controls], unit_s)
+        if not self._row_in_box(np.where(self._is_control, self._lo, a)):  # the measured state is outside the box
+            return Selection(None, "none", float("nan"), float("nan"), float("nan"), len(cand))
+        self._measured(a[self._s])  # every candidate is judged at the states its request is checked at
+        ctrl = cand[:, self._c]
+        kc = self._kernel(self._unit_c(ctrl), self._kc_b32, clip=False)
+        dec = (kc @ self._state_w32).astype(float) + self._b
         nominal, worst = dec[:, 0], dec.min(axis=1)
-        dist = np.linalg.norm(cand[:, self.controls] - a[self.controls], axis=1)
-        eligible = self._in_box(cand) & (nominal >= 0.0)
+        dist = np.sqrt(((ctrl - a[self._c]) ** 2).sum(1))
+        eligible = ((ctrl >= self._lo_c) & (ctrl <= self._hi_c)).all(1) & (nominal >= 0.0)
         robust = np.flatnonzero(eligible & (worst >= 0.0))
-        paths = _PathMinima(self, cand, eligible, s.line_candidates)
-        pick = self._first_certified(cand, robust[np.argsort(dist[robust], kind="stable")], paths)
+        order = robust[np.argsort(dist[robust], kind="stable")]
+        paths = _PathMinima(self, cand, s.line_candidates, order[:_ENDS])
+        pick = self._first_certified(cand, order, paths)
         if pick is not None:
             kind = "request" if pick == 0 else "closest"
         else:
@@ -282,23 +392,28 @@ class Selector:
         return Selection(cand[pick].copy(), kind, float(dist[pick]), float(worst[pick]), rbar, len(cand))
 
     def _first_certified(self, cand, order, paths: "_PathMinima"):
-        """First index in ``order`` that the path check certifies and the exact SVM confirms."""
-        bound = self._candidate_bound()
+        """First index in ``order`` whose path clears the candidate bound (end points evaluated and
+        paths walked as the search reaches them) and that the float64 SVM confirms."""
         order = np.asarray(order, int)
-        while order.size:
-            pending = paths.pending[order]
-            hit = np.flatnonzero(pending | (paths.value[order] >= bound))
+        i, size = 0, _ENDS
+        while i < order.size:
+            chunk = order[i: i + size]
+            size = order.size  # past the first _ENDS, every end point left in one call
+            paths.settle(chunk)
+            pending = paths.pending[chunk]
+            hit = np.flatnonzero(pending | (paths.value[chunk] >= paths.bound))
             if hit.size == 0:
-                return None
-            order = order[hit[0]:]
-            if pending[hit[0]]:
-                paths.walk(order)  # the next pending paths, in this order
+                i += chunk.size
                 continue
-            i = int(order[0])
-            # the factorized kernel rounds differently from the model's own decision: confirm
-            if self.model.decision_function(cand[i: i + 1])[0] >= 0.0:
-                return i
-            order = order[1:]
+            i += int(hit[0])
+            if pending[hit[0]]:
+                paths.walk(order[i:])  # the next pending paths, in this order
+                continue
+            j = int(order[i])
+            # the float32 kernels of the search round differently from the model's decision: confirm
+            if self._decision64(cand[j]) >= _DEC_GUARD:
+                return j
+            i += 1
         return None
 
     def _select_paper(self, a, rng) -> Selection:
@@ -316,59 +431,96 @@ class Selector:
         return Selection(cand[pick].copy(), "request" if pick == 0 else "paper", dist, dec, rbar, len(cand))
 
 
+def estimate_lipschitz(model, controls=(3, 4, 5), n: int = 2000, step: float = 0.02, safety: float = 1.25,
+                       seed: int = 0) -> float:
+    """``L`` of the module docstring's 3., from the critic: the largest norm of the gradient of
+    ``|rbar|`` in the controls (central differences of ``step`` in physical units) over ``n``
+    seeded uniform inputs in the box, times ``safety`` for what the sample missed. The critic's
+    slope stands in for the truth's (the QoI critic's is the known limits' over smooth QoIs)."""
+    controls = np.asarray(controls, int)
+    a = model.box.uniform(n, np.random.default_rng(seed))
+    grad2 = np.zeros(n)
+    for c in controls:
+        hi, lo = a.copy(), a.copy()
+        hi[:, c] += step
+        lo[:, c] -= step
+        d = (np.abs(model.critic_reward(hi)) - np.abs(model.critic_reward(lo))) / (2.0 * step)
+        grad2 += d * d
+    return float(safety * np.sqrt(grad2.max()))
+
+
 class _PathMinima:
     """``path_min`` of the minimax candidates, computed as the search needs it, in few critic calls.
 
-    One evaluation covers the anchor, the request's own segment (``path_points + 1`` points) and
-    the end point of every eligible candidate. That settles most candidates at once: an anchor
-    below the bound certifies nothing (every path starts there); the line candidates lie on the
-    request's segment, so their paths are its sub-segments, at the request's spacing plus the end
-    point (the same resolution as the request's own check); a candidate whose end point is below
-    the bound fails. Only the perturbed candidates that pass their end point need a path of their
-    own, walked closest first in batches of 4, 8, 16, ..., at most ``max_path_checks`` of them per
-    decision: the rest count as uncertified, so a decision costs a bounded number of critic points.
+    The first evaluation covers the request's own segment (``path_points + 1`` points from the
+    anchor) and the end points of the first ``_ENDS`` candidates in the search's order; a second
+    one, if the search gets that far, the end points of all the rest. The line candidates lie on
+    the request's segment, so their paths are its sub-segments: the pair rule over its grid up to
+    the last point before them, then the pair (that point, their end point), at most the request's
+    spacing apart. A candidate whose end point is below the bound fails. Only the perturbed
+    candidates that pass their end point need a path of their own, walked in the search's order
+    in batches of 4, 8, 16, ..., at most ``max_path_checks`` of them per decision: the rest count
+    as uncertified, so a decision costs a bounded number of critic points.
     """
 
-    def __init__(self, sel: "Selector", cand: np.ndarray, eligible: np.ndarray, n_line: int):
-        self.sel, self.cand = sel, cand
+    def __init__(self, sel: "Selector", cand: np.ndarray, n_line: int, first: np.ndarray):
+        self.sel, self.cand, self.n_line = sel, cand, n_line
         n = len(cand)
-        self.value = np.full(n, np.nan)
+        self.value = np.full(n, np.nan)  # smallest |rbar| on the path so far (NaN: end not evaluated)
         self.ends = np.full(n, np.nan)  # signed rbar at each candidate
-        self.pending = np.zeros(n, bool)
+        self.pending = np.zeros(n, bool)  # end clears the bound, own path not walked yet
         self.budget = sel.settings.max_path_checks
         self.batch = _CHUNK
+        self.bound = sel._candidate_bound()
+        self.running = None
         if sel._critic is None:
             self.value[:] = np.inf
             return
-        idx = np.flatnonzero(eligible)
-        if idx.size == 0:
-            return
         k = sel.settings.path_points
         if k == 0:
-            self.ends[idx] = sel._rbar_unit(sel._unit(cand[idx]))
-            self.value[idx] = np.abs(self.ends[idx])
             return
-        # one critic call: the request's segment s = 0 (anchor) .. 1 (the request), then the ends
-        r = sel._path_rbar(cand[:1], extra=cand[idx])
-        self.ends[idx] = r[k + 1:]
-        r = np.abs(r)
-        grid, ends = r[: k + 1], r[k + 1:]
-        bound = sel._candidate_bound()
-        if grid[0] < bound:  # the anchor itself: no path can be certified
-            self.value[idx] = np.minimum(ends, grid[0])
+        first = first[first > 0]
+        if sel._path_key == cand[0].tobytes() or first.size == 0:
+            grid, ends = sel._request_path(cand[0]), None
+        else:  # one critic call: the request's segment s = 0 (the anchor) .. 1 (the request), then the first ends
+            r = sel._path_rbar(cand[:1], extra=cand[first])
+            grid, ends = r[: k + 1], r[k + 1:]
+        self.ends[0] = grid[-1]
+        self.grid = np.abs(grid)
+        self.seg = float(sel._seg_len(cand[0])[0])
+        # the pair rule along the request's segment, cumulative: pair j joins grid points j and j + 1
+        pairs = 0.5 * (self.grid[:-1] + self.grid[1:]) - 0.5 * sel.lipschitz * self.seg / k
+        self.running = np.minimum.accumulate(pairs)
+        self.value[0] = min(self.running[-1], self.grid[-1])
+        if ends is not None:
+            self._set_ends(first, ends)
+
+    def settle(self, idx: np.ndarray) -> None:
+        """Evaluate the end points of the candidates in ``idx`` not evaluated yet (one critic call)."""
+        idx = idx[np.isnan(self.value[idx])]
+        if idx.size:
+            sel = self.sel
+            self._set_ends(idx, sel._rbar_unit(sel._unit(self.cand[idx])))
+
+    def _set_ends(self, idx, ends) -> None:
+        self.ends[idx] = ends
+        self.value[idx] = np.abs(ends)
+        if self.running is None:  # path_points = 0: Theorem 2 at the point alone
             return
-        self.value[idx] = ends
-        running = np.minimum.accumulate(grid)
-        line = idx[(idx >= 1) & (idx <= n_line)]  # c_j = request + t (anchor - request): s = 1 - t
-        last = np.searchsorted(np.arange(k + 1) / k, 1.0 - line / (n_line + 1), side="right") - 1
-        self.value[line] = np.minimum(self.value[line], running[last])
-        if idx[0] == 0:
-            self.value[0] = running[-1]
+        n_line, sel = self.n_line, self.sel
+        line = idx[(idx >= 1) & (idx <= n_line)]
+        if line.size:  # the request's grid up to the last point before it, then the pair (that point, its end)
+            last = sel._line_last[line]
+            k = sel.settings.path_points
+            gap = (1.0 - line / (n_line + 1) - last / k) * self.seg
+            tail = 0.5 * (self.grid[last] + self.value[line]) - 0.5 * sel.lipschitz * gap
+            before = np.where(last >= 1, self.running[np.maximum(last - 1, 0)], np.inf)
+            self.value[line] = np.minimum(self.value[line], np.minimum(before, tail))
         other = idx[idx > n_line]
-        self.pending[other] = self.value[other] >= bound
+        self.pending[other] = self.value[other] >= self.bound
 
     def rbar_at(self, i: int) -> float:
-        """The critic's signed estimate at eligible candidate ``i`` (NaN without a critic)."""
+        """The critic's signed estimate at candidate ``i`` (NaN without a critic)."""
         return float(self.ends[i])
 
     def walk(self, order: np.ndarray) -> None:

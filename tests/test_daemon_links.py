@@ -61,9 +61,10 @@ def test_signed_link_refuses_unsigned_and_badly_signed_setpoints_and_signs_what_
     assert signed.rx.signing.goodsig_count > 0 and signed.rx.signing.badsig_count == 0
 
 
-def test_a_dropped_flight_controller_link_is_reopened(quadrotor_model_file, tmp_path):
+@pytest.mark.parametrize("busy_poll", [0.0, 0.05], ids=["select", "busy poll"])
+def test_a_dropped_flight_controller_link_is_reopened(quadrotor_model_file, tmp_path, busy_poll):
     cfg = tmp_path / "daemon.yaml"
-    cfg.write_text("links:\n  reopen_delay_s: 0.2\n  reopen_max_s: 0.5\n")
+    cfg.write_text(f"links:\n  reopen_delay_s: 0.2\n  reopen_max_s: 0.5\n  busy_poll_s: {busy_poll}\n")
     port, p_out = free_tcp_port(), free_udp_port()
     server = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
     server.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)

@@ -123,3 +123,18 @@ def test_wrap_pi_edges():
     below = float(np.nextafter(-math.pi, -math.inf))
     w = float(wrap_pi(below))
     assert -math.pi <= w < math.pi
+
+
+def test_the_scalar_path_agrees_with_the_array_path():
+    """The daemon calls these with plain floats (math); everything else with arrays (numpy)."""
+    rng = np.random.default_rng(4)
+    for phi, theta, x, y, z in rng.uniform(-1.4, 1.4, size=(200, 5)):
+        got = body_to_euler_rates(float(phi), float(theta), float(x), float(y), float(z))
+        want = body_to_euler_rates(np.array([phi]), np.array([theta]), np.array([x]), np.array([y]), np.array([z]))
+        np.testing.assert_allclose(got, np.ravel(want), rtol=1e-12, atol=1e-12)
+        got = euler_rates_to_body(float(phi), float(theta), float(x), float(y), float(z))
+        want = euler_rates_to_body(np.array([phi]), np.array([theta]), x, y, z)
+        np.testing.assert_allclose(got, np.ravel(want), rtol=1e-12, atol=1e-12)
+        assert all(isinstance(v, float) for v in got)
+    with pytest.raises(SingularAttitudeError):
+        body_to_euler_rates(0.1, math.pi / 2, 0.1, 0.2, 0.3)

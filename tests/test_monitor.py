@@ -237,3 +237,38 @@ def test_a_critic_that_can_vouch_for_almost_nothing_is_said_at_start(quadrotor_m
     assert poor.error_bound == pytest.approx(0.5 + 4 * 0.2)
     assert poor.certifiable_share < 0.05
     assert any("3-fold" in n and "certifiable" in n for n in poor.notes)
+
+
+def test_deferring_the_rest_of_an_attitude_sample_changes_no_outcome(quadrotor_model):
+    """The daemon decides a setpoint that came with an ATTITUDE before that sample's Kalman filter
+    and detector run (Monitor.flush); decisions, alarms and the estimated state are the same as
+    when every sample is finished at once (replay, tests)."""
+    rng = np.random.default_rng(8)
+    msgs = [(heartbeat(), 0.0, "vehicle")]
+    for k in range(1, 600):
+        t = 0.01 * k
+        roll, pitch = 0.3 * math.sin(t), 0.2 * math.cos(1.3 * t)
+        p = 0.3 * math.cos(t) + (1.5 if 4.0 <= t < 4.5 else 0.0)  # a gyro bias for the sensor check
+        msgs.append((attitude(10 * k, roll, pitch, 0.1, p, -0.26 * math.sin(1.3 * t), 0.0), t, "vehicle"))
+        if k % 2 == 0:
+            msgs.append((setpoint(*rng.uniform(-3.0, 3.0, 3)), t + 0.001, "offboard"))
+
+    def run(defer):
+        mon = Monitor(quadrotor_model, DaemonConfig())
+        mon.defer = defer
+        out = []
+        for msg, t, origin in msgs:
+            out += mon.on_message(msg, t, origin)
+            if defer and origin == "offboard":
+                out += mon.flush()  # as the daemon: once nothing is waiting
+        out += mon.flush()
+        return out, mon
+
+    now, mon_now = run(False)
+    later, mon_later = run(True)
+    key = lambda o: (type(o).__name__, o.kind if isinstance(o, Alarm) else o.action, round(o.t_s, 6),
+                     None if isinstance(o, Alarm) or o.setpoint is None else round(o.setpoint["body_roll_rate"], 9))
+    assert sorted(map(key, now)) == sorted(map(key, later))
+    assert any(isinstance(o, Alarm) and o.kind == "sensor" for o in now)  # the detector did run
+    assert mon_now.counters == mon_later.counters
+    np.testing.assert_array_equal(mon_now.state.euler_rates_kf, mon_later.state.euler_rates_kf)

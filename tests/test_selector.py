@@ -29,7 +29,7 @@ def test_factorized_decisions_equal_the_model(quadrotor_model):
     got = sel.decisions(unit_a[:, 3:], unit_s[:, :3])
     full = np.array([[np.r_[si[:3], ai[3:]] for si in s] for ai in a]).reshape(-1, 6)
     want = quadrotor_model.decision_function(full).reshape(5, 3)
-    np.testing.assert_allclose(got, want, rtol=0, atol=1e-2)  # float32 kernels; the pick is confirmed in float64
+    np.testing.assert_allclose(got, want, rtol=0, atol=1e-10)
 
 
 def test_a_safe_request_is_returned_unchanged(quadrotor_model):
@@ -160,8 +160,8 @@ def _brute_force_pick(sel, a, rng):
     """The minimax rule with every candidate's own path walked (no shortcuts, no budget)."""
     s = sel.settings
     cand = sel._candidates(a, rng, s.line_candidates)
-    states = np.repeat(a[None, sel.states], s.state_perturbations + 1, axis=0)
-    states[1:] += rng.normal(0.0, s.sigma_state, size=(s.state_perturbations, sel.states.size))
+    sel.check(a)  # the selector's perturbed states at a's measured state (drawn once per state)
+    states = sel._state_rows
     full = np.repeat(a[None, :], len(states), axis=0)
     full[:, sel.states] = states
     dec = np.array([[sel.model.decision_function(np.r_[st[:3], c[3:]][None])[0] for st in full] for c in cand])
@@ -193,3 +193,43 @@ def test_the_fast_minimax_search_agrees_with_walking_every_path(quadrotor_model)
     # spacing: a candidate whose path grazes the bound can come out either way
     print(f"fast search agrees with walking every path in {agree} of {n} requests")
     assert agree >= 0.9 * n, f"{agree} of {n} agree"
+
+
+def test_the_pair_rule_refuses_a_boundary_crossed_between_two_path_points(quadrotor_model):
+    """|f| falls 0.4 per unit and crosses zero midway between two points 0.5 apart: each point
+    shows |rbar| = 0.1 >= b = 0.05, so the smallest point alone clears the bound; the pair rule,
+    which knows that a zero fits between two points L h apart, does not."""
+    sel = Selector(quadrotor_model, _settings(quadrotor_model, margin_lipschitz=0.4, path_points=2))
+    r = np.array([[-0.3, -0.1, -0.1]])  # s = 0, 0.5, 1 on a segment 1.0 long; f crosses 0 at s = 0.75
+    assert np.abs(r).min() >= 0.05
+    assert sel._path_value(r, np.array([1.0]))[0] < 0.05
+    far = np.array([[-0.5, -0.4, -0.35]])
+    assert sel._path_value(far, np.array([1.0]))[0] >= 0.05  # no zero fits between these
+
+
+def test_the_estimated_lipschitz_constant_bounds_the_true_margins(quadrotor_model):
+    sel = Selector(quadrotor_model, _settings(quadrotor_model))
+    # the quadrotor margin changes by 1/2.5 per rad/s of phi_dot and up to sqrt(1 + 3/4)/3.5 per rad/s through p
+    assert 0.4 <= sel.lipschitz < 2.0
+
+
+def test_nothing_truly_invalid_is_certified_or_selected_with_the_pair_rule(quadrotor_model, quadrotor_problem):
+    """A seeded sweep over the box with a loose bound (the request's, for replacements too). With
+    eight path points and no allowance between them (the rule before this one) three inputs whose
+    segment from zero rates crosses the boundary between two points get out; with the pair rule none."""
+    from mavguard.monitor import error_bound_of
+
+    bound = error_bound_of(quadrotor_model.error_stats)
+    box = quadrotor_model.box
+
+    def invalid_out(**kw):
+        sel = Selector(quadrotor_model, SelectorSettings(error_bound=bound, candidate_bound=bound, **kw))
+        rng, bad = np.random.default_rng(3), 0
+        for k in range(2000):
+            a = np.r_[rng.uniform(box.lo[:3] * 0.9, box.hi[:3] * 0.9), rng.uniform(box.lo[3:], box.hi[3:])]
+            out = a if sel.check(a).certified else sel.select(a, np.random.default_rng(k)).a
+            bad += out is not None and not quadrotor_problem.true_valid(out[None])[0]
+        return bad
+
+    assert invalid_out(path_points=8, margin_lipschitz=0.0) > 0
+    assert invalid_out() == 0
