@@ -63,37 +63,104 @@ class SVMParams:
 
 @dataclass
 class CriticParams:
-    """The critic ``Q_theta``: twin MLPs on the normalized input, prediction = min over twins of
-    ``mlp(x) * out_scale + out_mean`` (the estimated reward ``rbar``)."""
+    """The critic: MLPs on the normalized input.
+
+    ``output = "reward"`` is the paper's ``Q_theta``: twin MLPs, prediction = min over twins of
+    ``mlp(x) * out_scale + out_mean``, the estimated reward ``rbar``.
+
+    ``output = "qoi"`` (ours): one MLP estimates the QoIs, ``q = mlp(x) * out_scale + out_mean``
+    (per QoI), and ``rbar = -|f_hat(q)|`` by the envelope's known limits (eq. 3, 11). The QoIs are
+    smooth where ``-|f_hat|`` has its kink, on the boundary, which is where certification needs the
+    critic most; a few hundred runs learn them (see training.trainer.qoi_critic).
+    """
 
     critics: list  # list of twins, each a list of (W (out, in), b (out,))
     activation: str = "relu"
-    out_mean: float = 0.0
-    out_scale: float = 1.0
+    out_mean: float | np.ndarray = 0.0
+    out_scale: float | np.ndarray = 1.0
+    output: str = "reward"
+    envelope: Envelope | None = None
+    """The limits that turn estimated QoIs into ``rbar`` (``output = "qoi"``; set by EnvelopeModel)."""
+
+    def __post_init__(self):
+        if self.output not in ("reward", "qoi"):
+            raise ValueError(f"critic output {self.output!r} is not 'reward' or 'qoi'")
+        if self.output == "qoi":
+            self.out_mean = np.asarray(self.out_mean, float).reshape(-1)
+            self.out_scale = np.asarray(self.out_scale, float).reshape(-1)
+
+    def qois(self, x_unit) -> np.ndarray:
+        """The estimated QoIs ``(n, n_qoi)`` (``output = "qoi"``)."""
+        h = self._forward(x_unit)
+        return h[0].T * self.out_scale + self.out_mean
 
     def reward(self, x_unit) -> np.ndarray:
         """``rbar`` at each row of ``x_unit``, computed in the weights' dtype (see `astype`)."""
+        if self.output == "qoi":
+            if self.envelope is None:
+                raise ValueError("a QoI critic needs the envelope's limits (EnvelopeModel sets them)")
+            return -np.abs(self.envelope.f_hat(self.qois(x_unit)))
+        stack = self._stacked()
         x = np.atleast_2d(np.asarray(x_unit, self.critics[0][0][0].dtype))
-        outs = []
-        for layers in self.critics:
-            h = x
-            for i, (w, b) in enumerate(layers):
-                h = h @ w.T + b
-                if i < len(layers) - 1:
-                    h = _ACTIVATIONS[self.activation](h)
-            outs.append(h[:, 0])
-        return np.min(outs, axis=0) * self.out_scale + self.out_mean
+        if stack is None:
+            outs = []
+            for layers in self.critics:
+                h = x
+                for i, (w, b) in enumerate(layers):
+                    h = h @ w.T + b
+                    if i < len(layers) - 1:
+                        h = _ACTIVATIONS[self.activation](h)
+                outs.append(h[:, 0])
+            return np.min(outs, axis=0) * self.out_scale + self.out_mean
+        h = self._forward(x, stack)
+        out = h[0, 0] if len(h) == 1 else h[:, 0, :].min(axis=0)
+        if self.out_scale != 1.0 or self.out_mean != 0.0:
+            out = out * self.out_scale + self.out_mean
+        return out
+
+    def _forward(self, x_unit, stack=None) -> np.ndarray:
+        """The twins as one batch of matrices (twin, out, in), points as columns: a few large numpy
+        calls instead of many small ones (the daemon evaluates tens of points per setpoint).
+        Returns ``(twin, out, n)`` before the output scaling."""
+        stack = self._stacked() if stack is None else stack
+        if stack is None:
+            raise ValueError("the twins differ in shape")
+        h = np.atleast_2d(np.asarray(x_unit, self.critics[0][0][0].dtype)).T
+        last = len(stack) - 1
+        for i, (w, b) in enumerate(stack):
+            h = np.matmul(w, h)
+            h += b
+            if i < last:
+                h = np.maximum(h, 0.0, out=h) if self.activation == "relu" else _ACTIVATIONS[self.activation](h)
+        return h
+
+    def _stacked(self):
+        """The twins' layers as ``(twin, out, in)`` weights and ``(twin, out, 1)`` biases, or ``None``
+        when the twins differ in shape."""
+        if self.__dict__.get("_stack_of") is not self.critics:
+            shapes = {tuple(w.shape for w, _ in layers) for layers in self.critics}
+            stack = None
+            if len(shapes) == 1:
+                stack = [(np.stack([layers[i][0] for layers in self.critics]),
+                          np.stack([layers[i][1] for layers in self.critics])[:, :, None])
+                         for i in range(len(self.critics[0]))]
+            self.__dict__["_stack"], self.__dict__["_stack_of"] = stack, self.critics
+        return self.__dict__["_stack"]
 
     def astype(self, dtype) -> "CriticParams":
         """The same critic with its weights in ``dtype`` (float32 halves a decision's critic time)."""
         twins = [[(np.asarray(w, dtype), np.asarray(b, dtype)) for w, b in layers] for layers in self.critics]
-        return CriticParams(twins, self.activation, self.out_mean, self.out_scale)
+        return CriticParams(twins, self.activation, self.out_mean, self.out_scale, self.output, self.envelope)
 
     @classmethod
     def from_export(cls, export: dict) -> "CriticParams":
         critics = export.get("critics") or [export["layers"]]
         twins = [[(np.asarray(w, float), np.asarray(b, float)) for w, b in layers] for layers in critics]
-        return cls(twins, export.get("activation", "relu"), float(export.get("out_mean", 0.0)), float(export.get("out_scale", 1.0)))
+        output = export.get("output", "reward")
+        mean, scale = export.get("out_mean", 0.0), export.get("out_scale", 1.0)
+        if output == "reward":
+            mean, scale = float(mean), float(scale)
+        return cls(twins, export.get("activation", "relu"), mean, scale, output)
 
 
 _ACTIVATIONS = {
@@ -116,6 +183,13 @@ class EnvelopeModel:
     """Critic error statistics for eq. 16–17: ``mean_weighted_err``, ``sigma_err``, ``r_err_max``, ``n``."""
     meta: dict = field(default_factory=dict)
     """Problem, sampler, seed, runs, cost, training config; free-form JSON."""
+
+    def __post_init__(self):
+        if self.critic is not None and self.critic.output == "qoi":
+            n_out = self.critic.critics[0][-1][0].shape[0]
+            if n_out != len(self.envelope.qois):
+                raise ValueError(f"the QoI critic estimates {n_out} QoIs; the envelope has {len(self.envelope.qois)}")
+            self.critic.envelope = self.envelope
 
     def decision_function(self, a) -> np.ndarray:
         """SVM decision value of physical inputs ``a`` ``(n, dim)``: ``>= 0`` is valid."""
@@ -152,12 +226,19 @@ class EnvelopeModel:
                 "twins": len(self.critic.critics),
                 "layers": len(self.critic.critics[0]),
                 "activation": self.critic.activation,
-                "out_mean": self.critic.out_mean,
-                "out_scale": self.critic.out_scale,
+                "output": self.critic.output,
+                "out_mean": _plain(self.critic.out_mean),
+                "out_scale": _plain(self.critic.out_scale),
             },
             "error_stats": self.error_stats,
             "meta": self.meta,
         }
+
+
+def _plain(value):
+    """A float or a list of floats, for the JSON header."""
+    arr = np.asarray(value, float)
+    return float(arr) if arr.ndim == 0 else [float(v) for v in arr]
 
 
 def save_model(model: EnvelopeModel, path) -> Path:
@@ -220,7 +301,9 @@ def load_model(path) -> EnvelopeModel:
         if header["critic"] is not None:
             c = header["critic"]
             twins = [[(arrays[f"critic.{k}.{i}.weight"], arrays[f"critic.{k}.{i}.bias"]) for i in range(c["layers"])] for k in range(c["twins"])]
-            critic = CriticParams(twins, c["activation"], float(c["out_mean"]), float(c["out_scale"]))
+            output = c.get("output", "reward")  # files from before QoI critics hold reward critics
+            mean, scale = (float(c["out_mean"]), float(c["out_scale"])) if output == "reward" else (c["out_mean"], c["out_scale"])
+            critic = CriticParams(twins, c["activation"], mean, scale, output)
         model = EnvelopeModel(InputBox.from_dict(header["box"]), Envelope.from_dict(header["envelope"]), svm, critic,
                               header.get("error_stats", {}), header.get("meta", {}))
     except (KeyError, ValueError, TypeError, RuntimeError) as exc:

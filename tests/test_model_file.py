@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import hashlib
 import io
+import json
 import os
 import pickle
 import struct
@@ -28,10 +29,20 @@ def trained(tmp_path_factory):
     """A seeded bar2 sac fit, its sampler (with the torch critic) and the file it was saved to."""
     problem = get_problem("bar2")
     sampler = make_sampler("sac")
-    res = fit(problem, sampler, TrainConfig(budget_runs=40, pool_size=5000, check_size=500), seed=0)
+    res = fit(problem, sampler, TrainConfig(budget_runs=40, pool_size=5000, check_size=500, shipped_critic="reward"), seed=0)
     path = tmp_path_factory.mktemp("model") / "bar2.mgm"
     save_model(res.model, path)
     return problem, res, sampler, path
+
+
+@pytest.fixture(scope="module")
+def trained_qoi(tmp_path_factory):
+    """A seeded quadrotor fit that ships the default critic (QoIs, then the known limits)."""
+    problem = get_problem("quadrotor")
+    res = fit(problem, make_sampler("random"), TrainConfig(budget_runs=60, pool_size=5000, check_size=500), seed=0)
+    path = tmp_path_factory.mktemp("model") / "quadrotor.mgm"
+    save_model(res.model, path)
+    return problem, res, path
 
 
 @pytest.fixture(scope="module")
@@ -95,6 +106,31 @@ def test_critic_survives_save_and_load(trained):
     np.testing.assert_array_equal(loaded.critic_reward(test), res.model.critic_reward(test))
     torch_rbar = sampler.sac.predict_reward(problem.box.to_unit(test))
     np.testing.assert_allclose(loaded.critic_reward(test), torch_rbar, rtol=0, atol=1e-9)
+
+
+def test_a_qoi_critic_survives_save_and_load_and_applies_the_limits(trained_qoi):
+    problem, res, path = trained_qoi
+    loaded = load_model(path)
+    assert loaded.critic.output == res.model.critic.output == "qoi"
+    test = problem.test_set[:2000]
+    np.testing.assert_array_equal(loaded.critic_reward(test), res.model.critic_reward(test))
+    q = loaded.critic.qois(problem.box.to_unit(test))
+    assert q.shape == (len(test), 3)
+    np.testing.assert_allclose(loaded.critic_reward(test), -np.abs(problem.envelope.f_hat(q)), rtol=0, atol=1e-12)
+    # 60 uniform noisy runs already put the estimated QoIs near the truth (the phi_dot QoI is an input)
+    assert np.median(np.abs(q[:, 1] - problem.truth(test)[:, 1])) < 0.3
+
+
+def test_a_model_file_from_before_qoi_critics_still_loads_as_a_reward_critic(trained, tmp_path):
+    data = trained[3].read_bytes()
+    r = regions(data)
+    header = json.loads(data[slice(*r["header"])])
+    assert header["critic"].pop("output") == "reward"
+    old = write(tmp_path, resealed(data, header=json.dumps(header, sort_keys=True).encode()))
+    loaded = load_model(old)
+    assert loaded.critic.output == "reward"
+    test = trained[0].test_set[:500]
+    np.testing.assert_array_equal(loaded.critic_reward(test), trained[1].model.critic_reward(test))
 
 
 def test_meta_error_stats_box_and_envelope_survive_save_and_load(trained):

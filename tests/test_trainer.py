@@ -4,6 +4,8 @@ misclassification, and predict/decision_function consistency (scikit-learn style
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -123,8 +125,9 @@ def test_error_stats_of_a_perfect_critic_and_of_no_data():
     assert error_stats(r, np.full(2, np.nan), np.array([0.05, 0.05])) == {"n": 0}
 
 
-def test_model_in_sample_error_stats_are_those_of_its_critic_on_the_training_runs(fits):
-    res, sampler = fits("sac", 0)
+def test_model_in_sample_error_stats_are_those_of_its_critic_on_the_training_runs(bar2):
+    sampler = make_sampler("sac")
+    res = fit(bar2, sampler, replace(CONFIG, shipped_critic="reward"), seed=0)  # the paper's: the SAC's own critic
     hist = res.history
     x, _, eps, _ = hist.arrays()
     np.testing.assert_array_equal(sampler.sac.x_unit_, x)
@@ -201,12 +204,33 @@ def test_fit_stops_once_the_check_set_stops_changing_class():
     assert all(c <= 0.01 for c in changed[-3:]) and not all(c <= 0.01 for c in changed[-4:])
 
 
-def test_the_shipped_error_statistics_are_held_out():
+@pytest.mark.parametrize("critic", ["reward", "qoi"])
+def test_the_shipped_error_statistics_are_held_out(critic):
     problem = get_problem("bar2")
-    held = fit(problem, make_sampler("random"), TrainConfig(budget_runs=40, critic_steps=300, critic_folds=4), seed=2).model
-    own = fit(problem, make_sampler("random"), TrainConfig(budget_runs=40, critic_steps=300, critic_folds=0), seed=2).model
+    cfg = TrainConfig(budget_runs=40, critic_steps=300, shipped_critic=critic)
+    held = fit(problem, make_sampler("random"), replace(cfg, critic_folds=4), seed=2).model
+    own = fit(problem, make_sampler("random"), replace(cfg, critic_folds=0), seed=2).model
+    assert held.critic.output == critic
     assert held.error_stats["source"] == "4-fold" and own.error_stats["source"] == "in_sample"
     assert own.error_stats["mean_err"] == own.error_stats["in_sample"]["mean_err"]
-    # a critic judged on runs it never saw is further off than on the runs it was fitted to
-    assert held.error_stats["mean_err"] > 2 * held.error_stats["in_sample"]["mean_err"]
+    # a critic judged on runs it never saw is further off than on the runs it was fitted to (the
+    # reward critic all but interpolates its runs; the QoI critic's L2 penalty keeps it from that)
+    factor = 2.0 if critic == "reward" else 1.0
+    assert held.error_stats["mean_err"] > factor * held.error_stats["in_sample"]["mean_err"]
     assert held.error_stats["in_sample"] == own.error_stats["in_sample"]  # the shipped critic is the same
+
+
+def test_the_qoi_critic_learns_the_quadrotor_reward_from_300_noisy_runs():
+    from training.trainer import qoi_critic, reward_of
+
+    problem = get_problem("quadrotor")
+    rng = np.random.default_rng(0)
+    a = problem.box.uniform(300, rng)
+    q = problem.simulator.run(a, 0.05, rng).qois
+    critic = qoi_critic(problem.box.to_unit(a), q, seed=0)
+    critic.envelope = problem.envelope
+    test = problem.box.uniform(3000, np.random.default_rng(1))
+    err = np.abs(critic.reward(problem.box.to_unit(test)) - reward_of(problem.envelope.f_hat(problem.truth(test))))
+    print(f"QoI critic, 300 noisy uniform runs: held-out reward error mean {err.mean():.4f}, q95 {np.quantile(err, 0.95):.4f}")
+    # the reward critic's recipe on the same kind of data is ~0.16 off (README, "A model")
+    assert err.mean() < 0.05

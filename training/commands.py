@@ -104,7 +104,7 @@ def cmd_fit(args) -> int:
         raise ConfigError("--out", f"{out} is a directory", "a file path, e.g. models/quadrotor.mgm")
     with _executor(args.executor) as (executor, width):
         config = TrainConfig(budget_runs=args.budget, budget_cost=args.budget_cost, eps_ref=args.noise, converge_tol=args.converge,
-                             batch=width if executor is not None else 1)
+                             batch=width if executor is not None else 1, shipped_critic=args.critic)
         show = (not args.json) and sys.stderr.isatty()
         progress, close = _progress_bar(args.budget, show, problem)
         try:
@@ -200,6 +200,9 @@ def add_subcommands(sub) -> None:
     p.add_argument("--noise", type=float, default=0.05, metavar="SIGMA",
                    help="eps_ref: relative QoI noise of a run at the reference tolerance (default 0.05)")
     p.add_argument("--cost-model", default="monte_carlo", choices=COST_MODELS, help="cost of a run vs its tolerance")
+    p.add_argument("--critic", default="qoi", choices=("qoi", "reward"),
+                   help="the critic the model file carries for the daemon: qoi (default; an MLP regression of the QoIs with "
+                   "the known limits applied, certifies far more with few runs) or reward (the paper's Q_theta)")
     p.add_argument("--executor", default=None, metavar="local:N|dask://HOST:PORT", help="where simulation runs execute (default: in process); with N workers, runs are "
                    "proposed in batches of N, so the sequence differs from an in-process fit of the same seed")
     p.add_argument("--out", required=True, metavar="MODEL", help="model file to write")

@@ -64,6 +64,14 @@ class TrainConfig:
     Theorem 2); below 2, or with fewer than 2 K runs, the in-sample error is all there is."""
     critic_steps: int = 3000
     """Gradient steps for the post-hoc critic of samplers that train none themselves."""
+    shipped_critic: str = "qoi"
+    """The critic the model file carries for the daemon: ``qoi`` (ours: an MLP regression of the
+    QoIs, ``rbar = -|f_hat(q)|`` by the known limits; see `qoi_critic`) or ``reward`` (the paper's
+    ``Q_theta``: the SAC sampler's own critic, or a post-hoc one for samplers without)."""
+
+    def __post_init__(self):
+        if self.shipped_critic not in ("qoi", "reward"):
+            raise ValueError(f"shipped_critic {self.shipped_critic!r} is not 'qoi' or 'reward'")
 
 
 @dataclass
@@ -179,10 +187,14 @@ def fit(problem: Problem, sampler: Sampler, config: TrainConfig = TrainConfig(),
         if config.sampler_convergence and sampler.converged:
             break
 
-    critic = getattr(sampler, "sac", None)
-    if critic is None:  # samplers without a critic still ship one: the daemon needs rbar(a)
-        X, F, _, _ = hist.arrays()
-        critic = _posthoc_critic(X, reward_of(F), problem.dim, seed, config.critic_steps)
+    X, F, _, _ = hist.arrays()
+    if config.shipped_critic == "qoi":
+        critic = qoi_critic(X, np.asarray(hist.qois, float), seed)
+    else:
+        sac = getattr(sampler, "sac", None)
+        if sac is None:  # samplers without a critic still ship one: the daemon needs rbar(a)
+            sac = _posthoc_critic(X, reward_of(F), problem.dim, seed, config.critic_steps)
+        critic = CriticParams.from_export(sac.export_critic())
     model = _build_model(problem, sampler, config, seed, hist, ctx.classifier, critic, total_cost)
     return FitResult(model, hist, ctx.classifier, ctx.runs, total_cost)
 
@@ -192,6 +204,59 @@ def _posthoc_critic(X: np.ndarray, r: np.ndarray, dim: int, seed: int, steps: in
     sac = StatelessSAC(dim, SACConfig(steps_per_sample=max(1, steps // max(1, len(X)))), seed=seed)
     sac.observe(X, r)  # steps_per_sample * len(X) ~ steps
     return sac
+
+
+MIN_STAT_RUNS = 30
+"""Fewest runs at or below eps_ref for the critic's error statistics to be taken from them alone."""
+
+QOI_HIDDEN = (64, 64)
+QOI_ACTIVATION = "tanh"
+QOI_ALPHA = 1.0
+"""L2 penalty of the QoI regression. Tuned on 300 uniform noisy quadrotor runs against the noise-free
+truth (mean / q95 / max reward error): 1e-4 0.055 / 0.145 / 0.36 (it interpolates the noise), 1.0
+0.020 / 0.065 / 0.24, 3.0 0.064 / 0.23 / 0.54 (it smooths the limits away)."""
+
+
+def qoi_critic(X: np.ndarray, Q: np.ndarray, seed: int, hidden=QOI_HIDDEN) -> CriticParams:
+    """Ours, beyond the paper: a critic that estimates the QoIs, not the reward.
+
+    The paper's critic regresses ``r = -|f_hat|`` directly (eq. 11). That target has a kink on
+    the boundary, the one place the daemon's certificate (Theorem 2) needs it exact, and folds
+    both sides onto one: a 300-run quadrotor critic is ~0.2 off held out, which leaves nothing
+    certifiable. The QoIs themselves are smooth (the quadrotor's are the Euler rates and
+    ``p = phi_dot - psi_dot sin(theta)``), so an MLP regression of them, standardized, with the
+    known limits applied afterwards (``rbar = -|f_hat(q)|``), learns from the same runs what the
+    reward critic cannot. L-BFGS on the full batch: deterministic for a seed, a few seconds.
+    Runs whose QoIs are not finite are left out (they have no value to regress).
+    """
+    from sklearn.neural_network import MLPRegressor
+
+    ok = np.all(np.isfinite(Q), axis=1)
+    Xo, Qo = X[ok], Q[ok]
+    if len(Xo) < 2:
+        raise ValueError(f"a QoI critic needs at least 2 runs with finite QoIs, got {len(Xo)}")
+    mean = Qo.mean(axis=0)
+    scale = Qo.std(axis=0)
+    scale = np.where(scale > 1e-12, scale, 1.0)
+    reg = MLPRegressor(hidden_layer_sizes=tuple(hidden), activation=QOI_ACTIVATION, solver="lbfgs", alpha=QOI_ALPHA,
+                       max_iter=2000, tol=1e-7, random_state=int(seed) % (2**32))
+    import warnings
+
+    from sklearn.exceptions import ConvergenceWarning
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ConvergenceWarning)  # the iteration cap is the budget
+        target = (Qo - mean) / scale
+        reg.fit(Xo, target[:, 0] if target.shape[1] == 1 else target)  # one QoI: sklearn wants a 1-d target
+    layers = [(np.asarray(w, float).T.copy(), np.asarray(b, float).copy()) for w, b in zip(reg.coefs_, reg.intercepts_)]
+    return CriticParams([layers], QOI_ACTIVATION, mean, scale, "qoi")
+
+
+def _critic_rewards(critic: CriticParams, envelope, X: np.ndarray) -> np.ndarray:
+    """The shipped critic's estimate of each run's (floored) reward."""
+    if critic.output == "qoi":
+        return reward_of(envelope.f_hat(critic.qois(X)))
+    return critic.reward(X)
 
 
 def error_stats(r: np.ndarray, rbar: np.ndarray, eps: np.ndarray) -> dict:
@@ -217,13 +282,14 @@ def error_stats(r: np.ndarray, rbar: np.ndarray, eps: np.ndarray) -> dict:
     }
 
 
-def cross_validated_rewards(hist: History, dim: int, seed: int, steps: int, folds: int) -> np.ndarray | None:
-    """Each run's reward as predicted by a critic fitted without it (K-fold, the post-hoc critic's
+def cross_validated_rewards(hist: History, problem: Problem, seed: int, config: TrainConfig) -> np.ndarray | None:
+    """Each run's reward as predicted by a critic fitted without it (K-fold, the shipped critic's
     recipe), or ``None`` with too few runs. A critic fitted to a few hundred runs in six dimensions
-    all but interpolates them (the quadrotor's in-sample error is ~0.005 against a held-out ~0.15),
-    so only held-out errors say how far Theorem 2 and the fault cutoff may trust it."""
+    all but interpolates them (the quadrotor's reward critic is ~0.005 off in sample against ~0.15
+    held out), so only held-out errors say how far Theorem 2 and the fault cutoff may trust it."""
     X, F, _, _ = hist.arrays()
-    n = len(X)
+    Q = np.asarray(hist.qois, float)
+    n, folds = len(X), config.critic_folds
     if folds < 2 or n < 2 * folds:
         return None
     r = reward_of(F)
@@ -232,19 +298,31 @@ def cross_validated_rewards(hist: History, dim: int, seed: int, steps: int, fold
     for k in range(folds):
         test = perm[k::folds]
         train = np.setdiff1d(perm, test)
-        pred[test] = _posthoc_critic(X[train], r[train], dim, seed + 1 + k, steps).predict_reward(X[test])
+        if config.shipped_critic == "qoi":
+            pred[test] = _critic_rewards(qoi_critic(X[train], Q[train], seed + 1 + k), problem.envelope, X[test])
+        else:
+            pred[test] = _posthoc_critic(X[train], r[train], problem.dim, seed + 1 + k, config.critic_steps).predict_reward(X[test])
     return pred
 
 
 def _build_model(problem, sampler, config, seed, hist, classifier, critic, total_cost) -> EnvelopeModel:
     X, F, E, C = hist.arrays()
     r = reward_of(F)
-    rbar = critic.predict_reward(X)
-    cv = cross_validated_rewards(hist, problem.dim, seed, config.critic_steps, config.critic_folds)
+    rbar = _critic_rewards(critic, problem.envelope, X)
+    cv = cross_validated_rewards(hist, problem, seed, config)
     # what the daemon reads (Theorem 2's bound, eq. 17's cutoff) is the held-out error when there is
-    # one; it is measured against the observed, noisy rewards, so it errs on the safe side
-    stats = error_stats(r, rbar if cv is None else cv, E)
+    # one. It is measured against the observed, noisy rewards, so it errs on the safe side -- by
+    # far, for runs whose own noise dwarfs the critic's error: the adaptive samplers run far from
+    # the boundary at up to 5 eps_ref (quadrotor sac@300: |observed - true| 0.10 on those runs,
+    # against the QoI critic's held-out 0.026). So the statistics come from the runs at or below
+    # the reference tolerance when there are enough of them (near the boundary, where the
+    # certificate is decided), else from all runs.
+    low = E <= config.eps_ref * (1.0 + 1e-9)
+    use = low if low.sum() >= max(MIN_STAT_RUNS, 2 * config.critic_folds) else np.ones(len(E), bool)
+    stats = error_stats(r[use], (rbar if cv is None else cv)[use], E[use])
     stats["source"] = "in_sample" if cv is None else f"{config.critic_folds}-fold"
+    stats["runs_used"] = "all" if use.all() else "eps <= eps_ref"
+    stats["all_runs"] = error_stats(r, rbar if cv is None else cv, E)
     stats["in_sample"] = error_stats(r, rbar, E)
     before = np.asarray(hist.rbar_before, float)
     stats["before_run"] = error_stats(r, before, E)  # out-of-sample: the estimate that set eps
@@ -261,5 +339,4 @@ def _build_model(problem, sampler, config, seed, hist, classifier, critic, total
         "train_config": cfg,
         "refits": [list(map(float, t)) for t in hist.refits],
     }
-    return EnvelopeModel(problem.box, problem.envelope, svm_params(classifier, X, F >= 0),
-                         CriticParams.from_export(critic.export_critic()), stats, meta)
+    return EnvelopeModel(problem.box, problem.envelope, svm_params(classifier, X, F >= 0), critic, stats, meta)
