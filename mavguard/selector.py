@@ -47,7 +47,6 @@ import numpy as np
 
 MODES = ("minimax", "paper")
 _DEC_GUARD = 1e-9  # the factorized kernel rounds differently from the model's decision (observed < 1e-12)
-_ENDS = 16  # candidates' end points evaluated in the first critic call, in the search's order
 _CHUNK = 4  # first batch of perturbed candidates path-checked at once (then 8, 16, ...)
 
 
@@ -378,7 +377,7 @@ class Selector:
         eligible = ((ctrl >= self._lo_c) & (ctrl <= self._hi_c)).all(1) & (nominal >= 0.0)
         robust = np.flatnonzero(eligible & (worst >= 0.0))
         order = robust[np.argsort(dist[robust], kind="stable")]
-        paths = _PathMinima(self, cand, s.line_candidates, order[:_ENDS])
+        paths = _PathMinima(self, cand, s.line_candidates, order)
         pick = self._first_certified(cand, order, paths)
         if pick is not None:
             kind = "request" if pick == 0 else "closest"
@@ -395,16 +394,14 @@ class Selector:
         """First index in ``order`` whose path clears the candidate bound (end points evaluated and
         paths walked as the search reaches them) and that the float64 SVM confirms."""
         order = np.asarray(order, int)
-        i, size = 0, _ENDS
+        i = 0
         while i < order.size:
-            chunk = order[i: i + size]
-            size = order.size  # past the first _ENDS, every end point left in one call
-            paths.settle(chunk)
-            pending = paths.pending[chunk]
-            hit = np.flatnonzero(pending | (paths.value[chunk] >= paths.bound))
+            rest = order[i:]
+            paths.settle(rest)  # end points not evaluated yet (the first search's are, with the request's path)
+            pending = paths.pending[rest]
+            hit = np.flatnonzero(pending | (paths.value[rest] >= paths.bound))
             if hit.size == 0:
-                i += chunk.size
-                continue
+                return None
             i += int(hit[0])
             if pending[hit[0]]:
                 paths.walk(order[i:])  # the next pending paths, in this order
@@ -452,9 +449,11 @@ def estimate_lipschitz(model, controls=(3, 4, 5), n: int = 2000, step: float = 0
 class _PathMinima:
     """``path_min`` of the minimax candidates, computed as the search needs it, in few critic calls.
 
-    The first evaluation covers the request's own segment (``path_points + 1`` points from the
-    anchor) and the end points of the first ``_ENDS`` candidates in the search's order; a second
-    one, if the search gets that far, the end points of all the rest. The line candidates lie on
+    One critic call covers the request's own segment (``path_points + 1`` points from the anchor)
+    and the end points of every candidate of the first search (the robust ones; a second search,
+    over the rest, evaluates theirs when it starts): a critic call costs more than its points do
+    (evaluating 16 first and the rest when needed took a second call in 12 % of decisions). The
+    line candidates lie on
     the request's segment, so their paths are its sub-segments: the pair rule over its grid up to
     the last point before them, then the pair (that point, their end point), at most the request's
     spacing apart. A candidate whose end point is below the bound fails. Only the perturbed
