@@ -73,19 +73,23 @@ class Envelope:
             if lim.qoi not in self.qois:
                 raise ConfigError(f"limits[{lim.qoi}].qoi", f"{lim.qoi!r} is not a QoI", ", ".join(self.qois))
         object.__setattr__(self, "_index", tuple(self.qois.index(lim.qoi) for lim in self.limits))
+        # every limit at once: m = sign (y - value) / s, sign -1 for max (exactly Limit.margin's
+        # (value - y) / s: IEEE subtraction is sign-symmetric); one pass instead of one per limit
+        object.__setattr__(self, "_idx", np.array(self._index, int))
+        object.__setattr__(self, "_sign", np.array([-1.0 if lim.kind == "max" else 1.0 for lim in self.limits]))
+        object.__setattr__(self, "_value", np.array([float(lim.value) for lim in self.limits]))
+        object.__setattr__(self, "_scale", np.array([lim.s for lim in self.limits]))
 
     def margins(self, y) -> np.ndarray:
         """Per-limit margins, shape ``(n, n_limits)``, from QoIs of shape ``(n, n_qoi)``."""
         y = np.atleast_2d(np.asarray(y, float))
         if y.shape[-1] != len(self.qois):
             raise ValueError(f"expected {len(self.qois)} QoIs per row ({', '.join(self.qois)}), got {y.shape[-1]}")
-        return np.stack([lim.margin(y[..., i]) for lim, i in zip(self.limits, self._index)], axis=-1)
+        return self._sign * (y[..., self._idx] - self._value) / self._scale
 
     def f_hat(self, y) -> np.ndarray:
-        """Combined margin ``min_i m_i`` (eq. 3), shape ``(n,)``. NaN QoIs give NaN."""
-        m = self.margins(y)
-        out = m.min(axis=-1)
-        return np.where(np.isnan(m).any(axis=-1), np.nan, out)
+        """Combined margin ``min_i m_i`` (eq. 3), shape ``(n,)``. NaN QoIs give NaN (``min`` propagates it)."""
+        return self.margins(y).min(axis=-1)
 
     def valid(self, y) -> np.ndarray:
         """Go (True) / no-go (False): ``f_hat >= 0``. A NaN QoI is never valid."""

@@ -214,18 +214,20 @@ def test_the_estimated_lipschitz_constant_bounds_the_true_margins(quadrotor_mode
 
 
 def test_nothing_truly_invalid_is_certified_or_selected_with_the_pair_rule(quadrotor_model, quadrotor_problem):
-    """A seeded sweep over the box with a loose bound (the request's, for replacements too). With
-    eight path points and no allowance between them (the rule before this one) three inputs whose
-    segment from zero rates crosses the boundary between two points get out; with the pair rule none."""
+    """A seeded sweep over the box with the Monitor's bounds (mean + 4 sigma for a request as it is,
+    r_err_max for a replacement). With eight path points and no allowance between them (the rule
+    before this one) four requests whose segment from zero rates crosses the boundary between two
+    points are certified and would be forwarded unchanged; with the pair rule none."""
     from mavguard.monitor import error_bound_of
 
-    bound = error_bound_of(quadrotor_model.error_stats)
+    stats = quadrotor_model.error_stats
+    loose, strict = error_bound_of(stats), error_bound_of(stats, "max")
     box = quadrotor_model.box
 
     def invalid_out(**kw):
-        sel = Selector(quadrotor_model, SelectorSettings(error_bound=bound, candidate_bound=bound, **kw))
+        sel = Selector(quadrotor_model, SelectorSettings(error_bound=loose, candidate_bound=max(loose, strict), **kw))
         rng, bad = np.random.default_rng(3), 0
-        for k in range(2000):
+        for k in range(4000):
             a = np.r_[rng.uniform(box.lo[:3] * 0.9, box.hi[:3] * 0.9), rng.uniform(box.lo[3:], box.hi[3:])]
             out = a if sel.check(a).certified else sel.select(a, np.random.default_rng(k)).a
             bad += out is not None and not quadrotor_problem.true_valid(out[None])[0]
