@@ -18,7 +18,8 @@ critic's distance clears its maximum error ``r_err_max``. We certify an input ``
    point, and a zero between two points ``h`` apart needs ``|f_i| + |f_(i+1)| <= L h``. So the
    path clears the bound when every pair of neighbours has
    ``(|rbar_i| + |rbar_(i+1)|) / 2 - L h / 2 >= b``. ``path_points = 0`` is Theorem 2 at ``a``
-   alone. (Before this rule a fixed 8-point grid let a replacement through whose segment crossed
+   alone. The argument holds for any path from a valid point; a replacement the selector picks
+   may be joined to the request's own certified segment instead (`_PathMinima.walk`). (Before this rule a fixed 8-point grid let a replacement through whose segment crossed
    ``|phi_dot| = 2.5`` between two points, once the critic's bound came down to 0.11.)
 
 ``minimax`` mode (DESIGN.md): the candidates are the request, ``line_candidates`` points on the
@@ -47,7 +48,6 @@ import numpy as np
 
 MODES = ("minimax", "paper")
 _DEC_GUARD = 1e-9  # the factorized kernel rounds differently from the model's decision (observed < 1e-12)
-_CHUNK = 4  # first batch of perturbed candidates path-checked at once (then 8, 16, ...)
 
 
 @dataclass(frozen=True)
@@ -82,7 +82,7 @@ class SelectorSettings:
     certified set, where the critic most overstates the distance (a winner's curse), while a
     request arrives without that selection."""
     max_path_checks: int = 16
-    """Perturbed candidates whose own path is walked per decision, at most (bounds the worst case;
+    """Perturbed candidates whose own path is checked per decision, at most (bounds the worst case;
     the request and the line candidates need none of their own, see `_PathMinima`)."""
 
     def __post_init__(self):
@@ -453,13 +453,12 @@ class _PathMinima:
     and the end points of every candidate of the first search (the robust ones; a second search,
     over the rest, evaluates theirs when it starts): a critic call costs more than its points do
     (evaluating 16 first and the rest when needed took a second call in 12 % of decisions). The
-    line candidates lie on
-    the request's segment, so their paths are its sub-segments: the pair rule over its grid up to
-    the last point before them, then the pair (that point, their end point), at most the request's
-    spacing apart. A candidate whose end point is below the bound fails. Only the perturbed
-    candidates that pass their end point need a path of their own, walked in the search's order
-    in batches of 4, 8, 16, ..., at most ``max_path_checks`` of them per decision: the rest count
-    as uncertified, so a decision costs a bounded number of critic points.
+    line candidates lie on the request's segment, so their paths are its sub-segments: the pair
+    rule over its grid up to the last point before them, then the pair (that point, their end
+    point), at most the request's spacing apart. A candidate whose end point is below the bound
+    fails. Only the perturbed candidates that pass their end point need a path of their own (`walk`:
+    joined to the request's certified segment, one critic call for all of them, at most
+    ``max_path_checks``), so a decision costs a bounded number of critic points.
     """
 
     def __init__(self, sel: "Selector", cand: np.ndarray, n_line: int, first: np.ndarray):
@@ -469,10 +468,9 @@ class _PathMinima:
         self.ends = np.full(n, np.nan)  # signed rbar at each candidate
         self.pending = np.zeros(n, bool)  # end clears the bound, own path not walked yet
         self.budget = sel.settings.max_path_checks
-        self.batch = _CHUNK
         self.bound = sel._candidate_bound()
-        self.tails_done = False
         self.running = None
+        self.m_star = 0
         if sel._critic is None:
             self.value[:] = np.inf
             return
@@ -492,6 +490,8 @@ class _PathMinima:
         pairs = 0.5 * (self.grid[:-1] + self.grid[1:]) - 0.5 * sel.lipschitz * self.seg / k
         self.running = np.minimum.accumulate(pairs)
         self.value[0] = min(self.running[-1], self.grid[-1])
+        passing = self.running >= self.bound  # the request's segment is certified up to grid point m_star
+        self.m_star = k if passing.all() else int(np.argmin(passing))
         if ends is not None:
             self._set_ends(first, ends)
 
@@ -524,34 +524,41 @@ class _PathMinima:
         return float(self.ends[i])
 
     def walk(self, order: np.ndarray) -> None:
-        """Walk the paths of the next pending candidates of ``order`` (4, then 8, 16, ...); once
-        the budget is spent, every pending candidate counts as uncertified.
+        """Certify the pending candidates of ``order`` (the first ``max_path_checks`` of them, in
+        one critic call; the rest count as uncertified) by a path of their own, module docstring 3.
 
-        The first call walks only the last quarter of every pending candidate's path, all in one
-        critic call: where the path of a candidate whose end clears the bound fails, it fails there
-        (quadrotor QoI model: the failing pair lies at s >= 0.79 in 90 % of walks), and a candidate
-        it fails needs no full walk. The full path includes those pairs: the rule is the same."""
-        if not self.tails_done:
-            self.tails_done = True
-            idx = np.flatnonzero(self.pending)
-            k = self.sel.settings.path_points
-            if idx.size and k >= 2:
-                sel, q = self.sel, max(1, k // 4)
-                s = (np.arange(k - q, k, dtype=float) / k)[None, :, None]
-                pts = np.repeat(self.cand[idx][:, None, :], q, axis=1)
-                pts[:, :, sel._c] = sel.anchor + s * (pts[:, :, sel._c] - sel.anchor)
-                r = np.abs(sel._rbar_unit(sel._unit(pts.reshape(-1, pts.shape[2])))).reshape(idx.size, q)
-                seq = np.hstack([r, np.abs(self.ends[idx])[:, None]])
-                tail = 0.5 * (seq[:, :-1] + seq[:, 1:]).min(axis=1) - 0.5 * sel.lipschitz * sel._seg_len(self.cand[idx]) / k
-                self.value[idx] = np.minimum(self.value[idx], tail)
-                self.pending[idx[self.value[idx] < self.bound]] = False
-                return
-        todo = order[self.pending[order]][: min(self.batch, self.budget)]
+        Ours: the path need not be the straight segment from the anchor. Any path from a valid
+        point along which the pair rule holds shows the truth did not cross the boundary, and the
+        request's segment is certified up to its grid point ``m*`` (every pair before it passes).
+        So a perturbed candidate ``c`` is joined to the request's grid point nearest to it, ``g_m``
+        with ``m <= m*``: anchor -> ``g_m`` along the request's segment (already evaluated), then
+        the short segment ``g_m -> c`` at about the request's spacing. That costs a few critic
+        points per candidate where the straight segment costs ``path_points``, and its allowance
+        ``L h / 2`` is smaller, so candidates nearer the boundary are certified too."""
+        sel = self.sel
+        todo = order[self.pending[order]][: self.budget]
+        self.value[self.pending] = -np.inf  # beyond the budget: uncertified
+        self.pending[:] = False
         if todo.size == 0:
-            self.value[self.pending] = -np.inf
-            self.pending[:] = False
             return
-        self.batch *= 2
         self.budget -= todo.size
-        self.value[todo] = self.sel.path_min(self.cand[todo])  # its end point included
-        self.pending[todo] = False
+        k = sel.settings.path_points
+        c = self.cand[todo][:, sel._c]
+        d = self.cand[0, sel._c] - sel.anchor
+        seg2 = float(d @ d)
+        s_c = np.clip(((c - sel.anchor) @ d) / seg2, 0.0, 1.0) if seg2 > 0 else np.zeros(todo.size)
+        m = np.minimum(np.rint(s_c * k).astype(int), self.m_star)
+        g = sel.anchor + (m / k)[:, None] * d
+        length = np.sqrt(((c - g) ** 2).sum(1))
+        kk = int(np.clip(np.ceil(k * length.max() / max(self.seg, 1e-12)), 1, k))  # the request's spacing, at most k
+        if kk > 1:
+            fr = (np.arange(1, kk, dtype=float) / kk)[None, :, None]
+            pts = np.repeat(self.cand[todo][:, None, :], kk - 1, axis=1)
+            pts[:, :, sel._c] = g[:, None, :] + fr * (c - g)[:, None, :]
+            inner = np.abs(sel._rbar_unit(sel._unit(pts.reshape(-1, pts.shape[2])))).reshape(todo.size, kk - 1)
+            seq = np.hstack([self.grid[m][:, None], inner, np.abs(self.ends[todo])[:, None]])
+        else:
+            seq = np.stack([self.grid[m], np.abs(self.ends[todo])], axis=1)
+        pairs = 0.5 * (seq[:, :-1] + seq[:, 1:]).min(axis=1) - 0.5 * sel.lipschitz * length / kk
+        prefix = np.where(m >= 1, self.running[np.maximum(m - 1, 0)], np.inf)
+        self.value[todo] = np.minimum(np.abs(self.ends[todo]), np.minimum(pairs, prefix))

@@ -122,7 +122,14 @@ def test_never_returns_a_setpoint_the_svm_rejects(quadrotor_model, rates, att, y
         assert quadrotor_model.box.contains(out.a)[0]
         np.testing.assert_array_equal(out.a[:3], a[:3])
         if mode == "minimax":
-            assert sel.check(out.a).certified
+            # its end point clears the bound (Theorem 2), and, picked as the closest, it is valid at
+            # every perturbed state; its path may join the request's segment instead of running
+            # straight from zero rates (Selector.walk), so check() need not certify it
+            assert abs(quadrotor_model.critic_reward(out.a[None])[0]) >= sel.settings.error_bound - 1e-12
+            if out.kind in ("request", "closest"):
+                rows = np.repeat(out.a[None], len(sel._state_rows), axis=0)
+                rows[:, :3] = sel._state_rows
+                assert quadrotor_model.decision_function(rows).min() >= -5e-3  # the worst case is ranked in float32
 
 
 def test_settings_are_checked():
@@ -190,7 +197,8 @@ def test_the_fast_minimax_search_agrees_with_walking_every_path(quadrotor_model)
             assert abs(sel._rbar_unit(sel._unit(fast.a[None]))[0]) >= 0.1
         agree += (fast.a is None and ref is None) or (fast.a is not None and ref is not None and np.allclose(fast.a, ref))
     # the line candidates' paths are read off the request's segment, a different grid of the same
-    # spacing: a candidate whose path grazes the bound can come out either way
+    # spacing, and a perturbed candidate's path joins that segment instead of running straight from
+    # zero rates (Selector walk): a candidate whose path grazes the bound can come out either way
     print(f"fast search agrees with walking every path in {agree} of {n} requests")
     assert agree >= 0.9 * n, f"{agree} of {n} agree"
 
