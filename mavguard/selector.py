@@ -42,6 +42,7 @@ Generator.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -530,11 +531,11 @@ class _PathMinima:
         Ours: the path need not be the straight segment from the anchor. Any path from a valid
         point along which the pair rule holds shows the truth did not cross the boundary, and the
         request's segment is certified up to its grid point ``m*`` (every pair before it passes).
-        So a perturbed candidate ``c`` is joined to the request's grid point nearest to it, ``g_m``
-        with ``m <= m*``: anchor -> ``g_m`` along the request's segment (already evaluated), then
-        the short segment ``g_m -> c`` at about the request's spacing. That costs a few critic
-        points per candidate where the straight segment costs ``path_points``, and its allowance
-        ``L h / 2`` is smaller, so candidates nearer the boundary are certified too."""
+        So a perturbed candidate ``c`` (near the request, beyond ``m*`` on its segment) is joined
+        there: anchor -> ``g_m*`` along the request's segment (already evaluated), then the short
+        segment ``g_m* -> c`` at about the request's spacing. That costs a few critic points per
+        candidate where the straight segment costs ``path_points``, and its allowance ``L h / 2``
+        is smaller, so candidates nearer the boundary are certified too."""
         sel = self.sel
         todo = order[self.pending[order]][: self.budget]
         self.value[self.pending] = -np.inf  # beyond the budget: uncertified
@@ -542,23 +543,20 @@ class _PathMinima:
         if todo.size == 0:
             return
         self.budget -= todo.size
-        k = sel.settings.path_points
-        c = self.cand[todo][:, sel._c]
-        d = self.cand[0, sel._c] - sel.anchor
-        seg2 = float(d @ d)
-        s_c = np.clip(((c - sel.anchor) @ d) / seg2, 0.0, 1.0) if seg2 > 0 else np.zeros(todo.size)
-        m = np.minimum(np.rint(s_c * k).astype(int), self.m_star)
-        g = sel.anchor + (m / k)[:, None] * d
-        length = np.sqrt(((c - g) ** 2).sum(1))
-        kk = int(np.clip(np.ceil(k * length.max() / max(self.seg, 1e-12)), 1, k))  # the request's spacing, at most k
+        k, ms = sel.settings.path_points, self.m_star
+        g = sel.anchor + (ms / k) * (self.cand[0, sel._c] - sel.anchor)  # the join point g_m*
+        rows = self.cand[todo]
+        diff = rows[:, sel._c] - g
+        length = np.sqrt((diff * diff).sum(1))
+        kk = min(k, max(1, math.ceil(k * float(length.max()) / max(self.seg, 1e-12))))  # the request's spacing
+        ends = np.abs(self.ends[todo])
         if kk > 1:
-            fr = (np.arange(1, kk, dtype=float) / kk)[None, :, None]
-            pts = np.repeat(self.cand[todo][:, None, :], kk - 1, axis=1)
-            pts[:, :, sel._c] = g[:, None, :] + fr * (c - g)[:, None, :]
-            inner = np.abs(sel._rbar_unit(sel._unit(pts.reshape(-1, pts.shape[2])))).reshape(todo.size, kk - 1)
-            seq = np.hstack([self.grid[m][:, None], inner, np.abs(self.ends[todo])[:, None]])
+            pts = np.repeat(rows[:, None, :], kk - 1, axis=1)
+            pts[:, :, sel._c] = g + (np.arange(1, kk, dtype=float) / kk)[None, :, None] * diff[:, None, :]
+            inner = np.abs(sel._rbar_unit(sel._unit(pts.reshape(-1, rows.shape[1])))).reshape(todo.size, kk - 1)
+            seq = np.hstack([np.full((todo.size, 1), self.grid[ms]), inner, ends[:, None]])
         else:
-            seq = np.stack([self.grid[m], np.abs(self.ends[todo])], axis=1)
+            seq = np.stack([np.full(todo.size, self.grid[ms]), ends], axis=1)
         pairs = 0.5 * (seq[:, :-1] + seq[:, 1:]).min(axis=1) - 0.5 * sel.lipschitz * length / kk
-        prefix = np.where(m >= 1, self.running[np.maximum(m - 1, 0)], np.inf)
-        self.value[todo] = np.minimum(np.abs(self.ends[todo]), np.minimum(pairs, prefix))
+        prefix = self.running[ms - 1] if ms >= 1 else np.inf
+        self.value[todo] = np.minimum(np.minimum(ends, pairs), prefix)
