@@ -19,7 +19,8 @@ critic's distance clears its maximum error ``r_err_max``. We certify an input ``
    path clears the bound when every pair of neighbours has
    ``(|rbar_i| + |rbar_(i+1)|) / 2 - L h / 2 >= b``. ``path_points = 0`` is Theorem 2 at ``a``
    alone. The argument holds for any path from a valid point; a replacement the selector picks
-   may be joined to the request's own certified segment instead (`_PathMinima.walk`). (Before this rule a fixed 8-point grid let a replacement through whose segment crossed
+   may be joined to the request's own certified segment instead (`_PathMinima.walk`). (Before
+   this rule a fixed 8-point grid let a replacement through whose segment crossed
    ``|phi_dot| = 2.5`` between two points, once the critic's bound came down to 0.11.)
 
 ``minimax`` mode (DESIGN.md): the candidates are the request, ``line_candidates`` points on the
@@ -35,9 +36,9 @@ valid.
 Speed: the RBF kernel factorizes over the split into state and control dimensions,
 ``k(x, sv) = k_s(x_s, sv_s) k_c(x_c, sv_c)``, so the ``n_candidates x n_states`` decisions cost
 ``(n_candidates + n_states) x n_sv`` exponentials, in float64 (float32 for the search's many
-candidates, whose pick is confirmed in float64). The state half at the measured state is computed once
-per ATTITUDE and shared by the check and the selection. Pure numpy; randomness comes in as a
-Generator.
+candidates, whose pick is confirmed in float64). The state half at the measured state is
+computed once per ATTITUDE and shared by the check and the selection. Pure numpy; randomness
+comes in as a Generator.
 """
 
 from __future__ import annotations
