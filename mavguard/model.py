@@ -88,6 +88,12 @@ class CriticParams:
         if self.output == "qoi":
             self.out_mean = np.asarray(self.out_mean, float).reshape(-1)
             self.out_scale = np.asarray(self.out_scale, float).reshape(-1)
+        if len({tuple(w.shape for w, _ in layers) for layers in self.critics}) != 1:
+            raise ValueError("the critic's twins differ in shape")
+        # the twins as one batch of matrices, (twin, out, in) weights and (twin, out, 1) biases
+        self._stack = [(np.stack([np.asarray(layers[i][0], float) for layers in self.critics]),
+                        np.stack([np.asarray(layers[i][1], float) for layers in self.critics])[:, :, None])
+                       for i in range(len(self.critics[0]))]
 
     def qois(self, x_unit) -> np.ndarray:
         """The estimated QoIs ``(n, n_qoi)`` (``output = "qoi"``)."""
@@ -95,62 +101,28 @@ class CriticParams:
         return h[0].T * self.out_scale + self.out_mean
 
     def reward(self, x_unit) -> np.ndarray:
-        """``rbar`` at each row of ``x_unit``, computed in the weights' dtype (see `astype`)."""
+        """``rbar`` at each row of ``x_unit``."""
         if self.output == "qoi":
             if self.envelope is None:
                 raise ValueError("a QoI critic needs the envelope's limits (EnvelopeModel sets them)")
             return -np.abs(self.envelope.f_hat(self.qois(x_unit)))
-        stack = self._stacked()
-        x = np.atleast_2d(np.asarray(x_unit, self.critics[0][0][0].dtype))
-        if stack is None:
-            outs = []
-            for layers in self.critics:
-                h = x
-                for i, (w, b) in enumerate(layers):
-                    h = h @ w.T + b
-                    if i < len(layers) - 1:
-                        h = _ACTIVATIONS[self.activation](h)
-                outs.append(h[:, 0])
-            return np.min(outs, axis=0) * self.out_scale + self.out_mean
-        h = self._forward(x, stack)
+        h = self._forward(x_unit)
         out = h[0, 0] if len(h) == 1 else h[:, 0, :].min(axis=0)
         if self.out_scale != 1.0 or self.out_mean != 0.0:
             out = out * self.out_scale + self.out_mean
         return out
 
-    def _forward(self, x_unit, stack=None) -> np.ndarray:
-        """The twins as one batch of matrices (twin, out, in), points as columns: a few large numpy
-        calls instead of many small ones (the daemon evaluates tens of points per setpoint).
-        Returns ``(twin, out, n)`` before the output scaling."""
-        stack = self._stacked() if stack is None else stack
-        if stack is None:
-            raise ValueError("the twins differ in shape")
-        h = np.atleast_2d(np.asarray(x_unit, self.critics[0][0][0].dtype)).T
-        last = len(stack) - 1
-        for i, (w, b) in enumerate(stack):
+    def _forward(self, x_unit) -> np.ndarray:
+        """All twins at once, points as columns: a few large numpy calls instead of many small ones
+        (the daemon evaluates tens of points per setpoint). ``(twin, out, n)``, before the scaling."""
+        h = np.atleast_2d(np.asarray(x_unit, float)).T
+        last = len(self._stack) - 1
+        for i, (w, b) in enumerate(self._stack):
             h = np.matmul(w, h)
             h += b
             if i < last:
                 h = np.maximum(h, 0.0, out=h) if self.activation == "relu" else _ACTIVATIONS[self.activation](h)
         return h
-
-    def _stacked(self):
-        """The twins' layers as ``(twin, out, in)`` weights and ``(twin, out, 1)`` biases, or ``None``
-        when the twins differ in shape."""
-        if self.__dict__.get("_stack_of") is not self.critics:
-            shapes = {tuple(w.shape for w, _ in layers) for layers in self.critics}
-            stack = None
-            if len(shapes) == 1:
-                stack = [(np.stack([layers[i][0] for layers in self.critics]),
-                          np.stack([layers[i][1] for layers in self.critics])[:, :, None])
-                         for i in range(len(self.critics[0]))]
-            self.__dict__["_stack"], self.__dict__["_stack_of"] = stack, self.critics
-        return self.__dict__["_stack"]
-
-    def astype(self, dtype) -> "CriticParams":
-        """The same critic with its weights in ``dtype`` (float32 halves a decision's critic time)."""
-        twins = [[(np.asarray(w, dtype), np.asarray(b, dtype)) for w, b in layers] for layers in self.critics]
-        return CriticParams(twins, self.activation, self.out_mean, self.out_scale, self.output, self.envelope)
 
     @classmethod
     def from_export(cls, export: dict) -> "CriticParams":
