@@ -165,14 +165,14 @@ class Selector:
         self._b = float(svm.intercept)
         self._kc_b, self._ks_b = self._kernel_factor(sv[:, self.controls]), self._kernel_factor(sv[:, self.states])
         # the search's many candidates run in float32 (half the time and memory); the pick is
-        # confirmed in float64 (`_decision64`), as is every request the fast path checks
+        # confirmed in float64 (`_decisions64`), as is every request the fast path checks
         self._kc_b32 = self._kc_b.astype(np.float32)
         self._lo, self._hi = model.box.lo, model.box.hi
         self._lo_list, self._hi_list = self._lo.tolist(), self._hi.tolist()
         self._lo_c, self._scale_c = self._lo[self.controls], 2.0 / (self._hi - self._lo)[self.controls]
         self._hi_c = self._hi[self.controls]
-        self._is_control = np.isin(np.arange(dim), self.controls)
         self._lo_s, self._scale_s = self._lo[self.states], 2.0 / (self._hi - self._lo)[self.states]
+        self._hi_s = self._hi[self.states]
         self._critic = model.critic
         n_s = self.states.size
         self._state_cross = (None if settings.sigma_state <= 0 or n_s == 0 else
@@ -241,10 +241,11 @@ class Selector:
             self._state_key = key
         return self._state_w
 
-    def _decision64(self, a) -> float:
-        """The SVM decision at ``a`` in float64 (the model's own, up to rounding)."""
+    def _decisions64(self, a) -> np.ndarray:
+        """The SVM decisions in float64 (the model's own, up to rounding) of input ``a``'s controls
+        at each state it is judged at (`_measured`; column 0: the measured state)."""
         kc = self._kernel(self._unit_c(a[None, self._c]), self._kc_b)
-        return float((kc @ self._measured(a[self._s])[:, 0])[0] + self._b)
+        return (kc @ self._measured(a[self._s]))[0] + self._b
 
     def prepare(self, state) -> None:
         """Compute the state half for a new measured state ahead of the setpoints that will use it."""
@@ -283,14 +284,19 @@ class Selector:
         """Length of each row's segment anchor → row in the controls (physical units)."""
         return np.sqrt(((np.atleast_2d(a)[:, self._c] - self.anchor) ** 2).sum(-1))
 
+    def _pairs(self, left, right, h):
+        """The pair rule of the module docstring's 3. for neighbours ``|rbar|`` = ``left``, ``right``
+        (arrays that broadcast) ``h`` apart: what the stretch between them clears."""
+        return 0.5 * (left + right) - 0.5 * self.lipschitz * h
+
     def _path_value(self, r, seg_len) -> np.ndarray:
         """The pair rule on paths ``r`` ``(n, k + 1)`` of segments ``seg_len`` long: the smallest
-        ``(|r_i| + |r_(i+1)|) / 2 - L h / 2`` over neighbours, and ``|r|`` at the input."""
+        pair value over neighbours, and ``|r|`` at the input."""
         r = np.abs(r)
         k = r.shape[1] - 1
         if k == 0:
             return r[:, 0]
-        pairs = 0.5 * (r[:, :-1] + r[:, 1:]).min(axis=1) - 0.5 * self.lipschitz * np.asarray(seg_len) / k
+        pairs = self._pairs(r[:, :-1], r[:, 1:], np.asarray(seg_len)[:, None] / k).min(axis=1)
         return np.minimum(pairs, r[:, -1])
 
     def _path_rbar(self, a, extra=None) -> np.ndarray:
@@ -327,9 +333,8 @@ class Selector:
         """Certify one input (module docstring, 1–3)."""
         a = np.asarray(a, float).reshape(-1)
         in_box = self._row_in_box(a)
-        dec = self._kernel(self._unit_c(a[None, self._c]), self._kc_b) \
-            @ self._measured(a[self._s]) + self._b  # column 0: the measured state, then its perturbations
-        decision = float(dec[0, 0])
+        dec = self._decisions64(a)
+        decision = float(dec[0])
         valid = decision >= _DEC_GUARD
         rbar, pmin = float("nan"), float("nan")
         if self._critic is None:
@@ -368,7 +373,7 @@ class Selector:
     def _select_minimax(self, a, rng) -> Selection:
         s = self.settings
         cand = self._candidates(a, rng, s.line_candidates)
-        if not self._row_in_box(np.where(self._is_control, self._lo, a)):  # the measured state is outside the box
+        if not np.all((a[self._s] >= self._lo_s) & (a[self._s] <= self._hi_s)):  # the measured state is outside the box
             return Selection(None, "none", float("nan"), float("nan"), float("nan"), len(cand))
         self._measured(a[self._s])  # every candidate is judged at the states its request is checked at
         ctrl = cand[:, self._c]
@@ -410,7 +415,7 @@ class Selector:
                 continue
             j = int(order[i])
             # the float32 kernels of the search round differently from the model's decision: confirm
-            if self._decision64(cand[j]) >= _DEC_GUARD:
+            if self._decisions64(cand[j])[0] >= _DEC_GUARD:
                 return j
             i += 1
         return None
@@ -489,8 +494,7 @@ class _PathMinima:
         self.grid = np.abs(grid)
         self.seg = float(sel._seg_len(cand[0])[0])
         # the pair rule along the request's segment, cumulative: pair j joins grid points j and j + 1
-        pairs = 0.5 * (self.grid[:-1] + self.grid[1:]) - 0.5 * sel.lipschitz * self.seg / k
-        self.running = np.minimum.accumulate(pairs)
+        self.running = np.minimum.accumulate(sel._pairs(self.grid[:-1], self.grid[1:], self.seg / k))
         self.value[0] = min(self.running[-1], self.grid[-1])
         passing = self.running >= self.bound  # the request's segment is certified up to grid point m_star
         self.m_star = k if passing.all() else int(np.argmin(passing))
@@ -515,7 +519,7 @@ class _PathMinima:
             last = sel._line_last[line]
             k = sel.settings.path_points
             gap = (1.0 - line / (n_line + 1) - last / k) * self.seg
-            tail = 0.5 * (self.grid[last] + self.value[line]) - 0.5 * sel.lipschitz * gap
+            tail = sel._pairs(self.grid[last], self.value[line], gap)
             before = np.where(last >= 1, self.running[np.maximum(last - 1, 0)], np.inf)
             self.value[line] = np.minimum(self.value[line], np.minimum(before, tail))
         other = idx[idx > n_line]
@@ -558,6 +562,6 @@ class _PathMinima:
             seq = np.hstack([np.full((todo.size, 1), self.grid[ms]), inner, ends[:, None]])
         else:
             seq = np.stack([np.full(todo.size, self.grid[ms]), ends], axis=1)
-        pairs = 0.5 * (seq[:, :-1] + seq[:, 1:]).min(axis=1) - 0.5 * sel.lipschitz * length / kk
+        pairs = sel._pairs(seq[:, :-1], seq[:, 1:], (length / kk)[:, None]).min(axis=1)
         prefix = self.running[ms - 1] if ms >= 1 else np.inf
         self.value[todo] = np.minimum(np.minimum(ends, pairs), prefix)
