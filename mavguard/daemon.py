@@ -217,18 +217,13 @@ class Daemon:
         if self.monitor is not None and ready:
             # the rest of the latest ATTITUDE (Kalman filter, detector) once nothing is waiting: a
             # setpoint that came with it is decided and sent first
-            if not self._waiting():
+            if not self._waiting([fd for fd, st in fds.items() if st is not None and st.link.is_open]):
                 self._alarms(self.monitor.flush())
 
-    def _waiting(self) -> bool:
-        """Whether an open link has bytes waiting now (a link that failed this turn is left out)."""
-        fds = []
-        for st in self.links:
-            if st.link.is_open:
-                try:
-                    fds.append(st.link.fileno())
-                except OSError:
-                    pass
+    @staticmethod
+    def _waiting(fds) -> bool:
+        """Whether any of the links' ``fds`` has bytes waiting now (a link that failed this turn is
+        closed, and left out by the caller)."""
         try:
             return bool(select.select(fds, [], [], 0.0)[0])
         except (OSError, ValueError):  # InterruptedError included: decide again next turn
