@@ -46,12 +46,14 @@ class Limit:
     def s(self) -> float:
         return float(self.scale) if self.scale is not None else abs(float(self.value))
 
+    @property
+    def sign(self) -> float:
+        """``+1`` for a min limit, ``-1`` for a max one: the margin is ``sign (y - value) / s``."""
+        return -1.0 if self.kind == "max" else 1.0
+
     def margin(self, y):
         """Normalized margin of QoI values ``y`` (any shape): positive inside, negative outside."""
-        y = np.asarray(y, float)
-        if self.kind == "max":
-            return (self.value - y) / self.s
-        return (y - self.value) / self.s
+        return self.sign * (np.asarray(y, float) - self.value) / self.s
 
     def as_dict(self) -> dict:
         return {"qoi": self.qoi, "kind": self.kind, "value": float(self.value), "scale": self.s}
@@ -73,10 +75,9 @@ class Envelope:
             if lim.qoi not in self.qois:
                 raise ConfigError(f"limits[{lim.qoi}].qoi", f"{lim.qoi!r} is not a QoI", ", ".join(self.qois))
         object.__setattr__(self, "_index", tuple(self.qois.index(lim.qoi) for lim in self.limits))
-        # every limit at once: m = sign (y - value) / s, sign -1 for max (exactly Limit.margin's
-        # (value - y) / s: IEEE subtraction is sign-symmetric); one pass instead of one per limit
+        # every limit at once, by Limit.margin's formula: one pass instead of one per limit
         object.__setattr__(self, "_idx", np.array(self._index, int))
-        object.__setattr__(self, "_sign", np.array([-1.0 if lim.kind == "max" else 1.0 for lim in self.limits]))
+        object.__setattr__(self, "_sign", np.array([lim.sign for lim in self.limits]))
         object.__setattr__(self, "_value", np.array([float(lim.value) for lim in self.limits]))
         object.__setattr__(self, "_scale", np.array([lim.s for lim in self.limits]))
 
