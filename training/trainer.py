@@ -22,6 +22,7 @@ depend on the executor or on how runs are batched.
 from __future__ import annotations
 
 import concurrent.futures as cf
+import warnings
 from dataclasses import asdict, dataclass, field
 
 import numpy as np
@@ -188,15 +189,21 @@ def fit(problem: Problem, sampler: Sampler, config: TrainConfig = TrainConfig(),
             break
 
     X, F, _, _ = hist.arrays()
-    if config.shipped_critic == "qoi":
-        critic = qoi_critic(X, np.asarray(hist.qois, float), seed)
-    else:
-        sac = getattr(sampler, "sac", None)
-        if sac is None:  # samplers without a critic still ship one: the daemon needs rbar(a)
-            sac = _posthoc_critic(X, reward_of(F), problem.dim, seed, config.critic_steps)
+    sac = getattr(sampler, "sac", None)
+    if config.shipped_critic == "reward" and sac is not None:  # the paper's: the SAC's own Q_theta
         critic = CriticParams.from_export(sac.export_critic())
+    else:  # samplers without a critic still ship one: the daemon needs rbar(a)
+        critic = _fit_critic(X, np.asarray(hist.qois, float), reward_of(F), problem.dim, seed, config)
     model = _build_model(problem, sampler, config, seed, hist, ctx.classifier, critic, total_cost)
     return FitResult(model, hist, ctx.classifier, ctx.runs, total_cost)
+
+
+def _fit_critic(X: np.ndarray, Q: np.ndarray, r: np.ndarray, dim: int, seed: int, config: TrainConfig) -> CriticParams:
+    """The shipped critic's recipe, fitted to the runs ``X`` (QoIs ``Q``, rewards ``r``); the
+    K-fold error estimate refits it without each fold."""
+    if config.shipped_critic == "qoi":
+        return qoi_critic(X, Q, seed)
+    return CriticParams.from_export(_posthoc_critic(X, r, dim, seed, config.critic_steps).export_critic())
 
 
 def _posthoc_critic(X: np.ndarray, r: np.ndarray, dim: int, seed: int, steps: int) -> StatelessSAC:
@@ -229,6 +236,7 @@ def qoi_critic(X: np.ndarray, Q: np.ndarray, seed: int, hidden=QOI_HIDDEN) -> Cr
     reward critic cannot. L-BFGS on the full batch: deterministic for a seed, a few seconds.
     Runs whose QoIs are not finite are left out (they have no value to regress).
     """
+    from sklearn.exceptions import ConvergenceWarning
     from sklearn.neural_network import MLPRegressor
 
     ok = np.all(np.isfinite(Q), axis=1)
@@ -240,10 +248,6 @@ def qoi_critic(X: np.ndarray, Q: np.ndarray, seed: int, hidden=QOI_HIDDEN) -> Cr
     scale = np.where(scale > 1e-12, scale, 1.0)
     reg = MLPRegressor(hidden_layer_sizes=tuple(hidden), activation=QOI_ACTIVATION, solver="lbfgs", alpha=QOI_ALPHA,
                        max_iter=2000, tol=1e-7, random_state=int(seed) % (2**32))
-    import warnings
-
-    from sklearn.exceptions import ConvergenceWarning
-
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", ConvergenceWarning)  # the iteration cap is the budget
         target = (Qo - mean) / scale
@@ -298,10 +302,8 @@ def cross_validated_rewards(hist: History, problem: Problem, seed: int, config: 
     for k in range(folds):
         test = perm[k::folds]
         train = np.setdiff1d(perm, test)
-        if config.shipped_critic == "qoi":
-            pred[test] = _critic_rewards(qoi_critic(X[train], Q[train], seed + 1 + k), problem.envelope, X[test])
-        else:
-            pred[test] = _posthoc_critic(X[train], r[train], problem.dim, seed + 1 + k, config.critic_steps).predict_reward(X[test])
+        critic = _fit_critic(X[train], Q[train], r[train], problem.dim, seed + 1 + k, config)
+        pred[test] = _critic_rewards(critic, problem.envelope, X[test])
     return pred
 
 
@@ -317,12 +319,13 @@ def _build_model(problem, sampler, config, seed, hist, classifier, critic, total
     # against the QoI critic's held-out 0.026). So the statistics come from the runs at or below
     # the reference tolerance when there are enough of them (near the boundary, where the
     # certificate is decided), else from all runs.
+    held = rbar if cv is None else cv
     low = E <= config.eps_ref * (1.0 + 1e-9)
     use = low if low.sum() >= max(MIN_STAT_RUNS, 2 * config.critic_folds) else np.ones(len(E), bool)
-    stats = error_stats(r[use], (rbar if cv is None else cv)[use], E[use])
+    stats = error_stats(r[use], held[use], E[use])
     stats["source"] = "in_sample" if cv is None else f"{config.critic_folds}-fold"
     stats["runs_used"] = "all" if use.all() else "eps <= eps_ref"
-    stats["all_runs"] = error_stats(r, rbar if cv is None else cv, E)
+    stats["all_runs"] = error_stats(r, held, E)
     stats["in_sample"] = error_stats(r, rbar, E)
     before = np.asarray(hist.rbar_before, float)
     stats["before_run"] = error_stats(r, before, E)  # out-of-sample: the estimate that set eps
