@@ -37,8 +37,9 @@ Speed: the RBF kernel factorizes over the split into state and control dimension
 ``k(x, sv) = k_s(x_s, sv_s) k_c(x_c, sv_c)``, so the ``n_candidates x n_states`` decisions cost
 ``(n_candidates + n_states) x n_sv`` exponentials, in float64 (float32 for the search's many
 candidates, whose pick is confirmed in float64). The state half at the measured state is
-computed once per ATTITUDE and shared by the check and the selection. Pure numpy; randomness
-comes in as a Generator.
+computed once per ATTITUDE and shared by the check and the selection. The large array operations
+(the kernels' matmuls and exponentials, the critic's layers) are numpy; the many small ones
+between them are compiled loops (`mavguard.kernels`). Randomness comes in as a Generator.
 """
 
 from __future__ import annotations
@@ -47,6 +48,8 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+
+from . import kernels
 
 MODES = ("minimax", "paper")
 _DEC_GUARD = 1e-9  # the factorized kernel rounds differently from the model's decision (observed < 1e-12)
@@ -167,8 +170,11 @@ class Selector:
         # the search's many candidates run in float32 (half the time and memory); the pick is
         # confirmed in float64 (`_decisions64`), as is every request the fast path checks
         self._kc_b32 = self._kc_b.astype(np.float32)
+        self._kt = np.ascontiguousarray(self._kc_b.T)  # (n_sv, n_c + 2): one support vector per row
+        self._cidx = self.controls.astype(np.int64)
         self._lo, self._hi = model.box.lo, model.box.hi
         self._lo_list, self._hi_list = self._lo.tolist(), self._hi.tolist()
+        self._span = self._hi - self._lo
         self._lo_c, self._scale_c = self._lo[self.controls], 2.0 / (self._hi - self._lo)[self.controls]
         self._hi_c = self._hi[self.controls]
         self._lo_s, self._scale_s = self._lo[self.states], 2.0 / (self._hi - self._lo)[self.states]
@@ -186,13 +192,14 @@ class Selector:
         k, n_line = settings.path_points, settings.line_candidates
         self.lipschitz = (settings.margin_lipschitz if settings.margin_lipschitz is not None
                           else (estimate_lipschitz(model, self.controls) if self._critic is not None else 0.0))
-        self._path_s = (np.arange(k + 1, dtype=float) / max(k, 1))[None, :, None]
+        self._path_s = np.arange(k + 1, dtype=float) / max(k, 1)
         # line candidate j = request + t_j (anchor - request), t_j = j / (n_line + 1), sits at s = 1 - t_j
         # of the request's segment: its path is the segment's grid up to the last point before it
-        self._line_t = (np.arange(1, n_line + 1, dtype=float) / (n_line + 1))[:, None]
-        self._line_last = np.searchsorted(np.arange(k + 1) / max(k, 1), 1.0 - np.arange(n_line + 1) / (n_line + 1),
-                                          side="right") - 1
+        self._line_t = np.arange(1, n_line + 1, dtype=float) / (n_line + 1)
+        self._line_last = (np.searchsorted(np.arange(k + 1) / max(k, 1), 1.0 - np.arange(n_line + 1) / (n_line + 1),
+                                           side="right") - 1).astype(np.int64)
         self._path: np.ndarray | None = None
+        kernels.warm()  # compiled (or loaded from the cache) now, not at the first setpoint
 
     # ------------------------------------------------------------------ building blocks
     def _unit(self, a):
@@ -236,23 +243,21 @@ class Selector:
             if s.state_perturbations and s.sigma_state > 0:
                 rows.append(state + self._state_rng.normal(0.0, s.sigma_state, size=(s.state_perturbations, state.size)))
             self._state_rows = np.vstack(rows)
-            self._state_w = self._state_weights(self._unit_s(self._state_rows))
-            self._state_w32 = self._state_w.astype(np.float32)
+            w = self._state_weights(self._unit_s(self._state_rows))
+            self._state_w32 = w.astype(np.float32)  # the search's BLAS call (its layout fixes its rounding)
+            self._state_w = np.ascontiguousarray(w)  # one support vector per row, for `kernels.dec_row64`
             self._state_key = key
         return self._state_w
 
     def _decisions64(self, a) -> np.ndarray:
         """The SVM decisions in float64 (the model's own, up to rounding) of input ``a``'s controls
         at each state it is judged at (`_measured`; column 0: the measured state)."""
-        kc = self._kernel(self._unit_c(a[None, self._c]), self._kc_b)
-        return (kc @ self._measured(a[self._s]))[0] + self._b
+        w = self._measured(a[self._s])
+        return kernels.dec_row64(np.ascontiguousarray(a[self._c]), self._lo_c, self._scale_c, self._kt, w, self._b)
 
     def prepare(self, state) -> None:
         """Compute the state half for a new measured state ahead of the setpoints that will use it."""
         self._measured(state)
-
-    def _unit_c(self, x):
-        return (x - self._lo_c) * self._scale_c - 1.0
 
     def _unit_s(self, x):
         return (x - self._lo_s) * self._scale_s - 1.0
@@ -275,47 +280,26 @@ class Selector:
 
     def path_min(self, a) -> np.ndarray:
         """What the segment anchor → each row of ``a`` clears (``(n,)``, module docstring 3.)."""
-        a = np.atleast_2d(np.asarray(a, float))
+        a = np.ascontiguousarray(np.atleast_2d(np.asarray(a, float)))
         if self._critic is None:
             return np.full(a.shape[0], np.inf)
-        return self._path_value(self._path_rbar(a), self._seg_len(a))
+        return kernels.path_value(self._path_rbar(a), self._seg_len(a), self.lipschitz)
 
     def _seg_len(self, a) -> np.ndarray:
         """Length of each row's segment anchor → row in the controls (physical units)."""
-        return np.sqrt(((np.atleast_2d(a)[:, self._c] - self.anchor) ** 2).sum(-1))
+        return kernels.seg_len(a, self._cidx, self.anchor)
 
-    def _pairs(self, left, right, h):
-        """The pair rule of the module docstring's 3. for neighbours ``|rbar|`` = ``left``, ``right``
-        (arrays that broadcast) ``h`` apart: what the stretch between them clears."""
-        return 0.5 * (left + right) - 0.5 * self.lipschitz * h
+    def _segment_points(self, a) -> np.ndarray:
+        """The ``path_points + 1`` points (unit box) of each segment anchor → row of ``a``, the row
+        itself last (``path_points = 0``: the row alone), ``(n (k + 1), dim)``."""
+        if self.settings.path_points == 0:
+            return kernels.to_unit(a, self._lo, self._span)
+        return kernels.segments_unit(a, self._cidx, self.anchor, self._path_s, self._lo, self._span)
 
-    def _path_value(self, r, seg_len) -> np.ndarray:
-        """The pair rule on paths ``r`` ``(n, k + 1)`` of segments ``seg_len`` long: the smallest
-        pair value over neighbours, and ``|r|`` at the input."""
-        r = np.abs(r)
-        k = r.shape[1] - 1
-        if k == 0:
-            return r[:, 0]
-        pairs = self._pairs(r[:, :-1], r[:, 1:], np.asarray(seg_len)[:, None] / k).min(axis=1)
-        return np.minimum(pairs, r[:, -1])
-
-    def _path_rbar(self, a, extra=None) -> np.ndarray:
-        """``rbar`` at ``path_points + 1`` points of each segment anchor → row of ``a``, ``(n, k + 1)``;
-        the last column is ``a`` itself (``k = 0``: ``a`` alone), in one critic evaluation. With
-        ``extra`` (points), one flat array: the paths, then ``rbar`` at the extra points."""
-        k = self.settings.path_points
-        if k == 0:
-            pts = a
-        else:
-            n = a.shape[0]
-            pts = np.empty((n, k + 1, a.shape[1]))
-            pts[:] = a[:, None, :]
-            # s = 0 (the anchor) .. 1 (the input), self._path_s
-            pts[:, :, self._c] = self.anchor + self._path_s * (a[:, None, self._c] - self.anchor)
-            pts = pts.reshape(-1, a.shape[1])
-        if extra is not None:
-            return self._rbar_unit(self._unit(np.vstack([pts, extra])))
-        return self._rbar_unit(self._unit(pts)).reshape(a.shape[0], k + 1)
+    def _path_rbar(self, a) -> np.ndarray:
+        """``rbar`` along each segment anchor → row of ``a`` ``(n, k + 1)`` (`_segment_points`),
+        in one critic evaluation."""
+        return self._rbar_unit(self._segment_points(a)).reshape(a.shape[0], self.settings.path_points + 1)
 
     def _request_path(self, a) -> np.ndarray:
         """``_path_rbar`` of one input, kept for the latest one (its selection walks it again)."""
@@ -341,7 +325,7 @@ class Selector:
             pmin = float("inf")
         elif in_box and valid:  # one critic evaluation: the path ends at a
             path = self._request_path(a)
-            rbar, pmin = float(path[-1]), float(self._path_value(path[None, :], self._seg_len(a))[0])
+            rbar, pmin = float(path[-1]), float(kernels.path_value(path[None, :], self._seg_len(a[None, :]), self.lipschitz)[0])
         # the measured state is a few ms old and noisy: the input must stay valid at the perturbed
         # states too (at large pitch the Euler rates of a body-rate request swing fast with the angles)
         certified = in_box and valid and pmin >= self.settings.error_bound and float(dec.min()) >= _DEC_GUARD
@@ -360,15 +344,9 @@ class Selector:
     def _candidates(self, a, rng, line: int) -> np.ndarray:
         """Rows: the request, ``line`` points on its segment to the anchor, the ``D`` perturbations."""
         s = self.settings
-        c0 = a[self._c]
-        cand = np.empty((1 + line + s.candidates, a.size))
-        cand[:] = a
-        if line:
-            t = self._line_t if line == len(self._line_t) else np.arange(1, line + 1, dtype=float)[:, None] / (line + 1)
-            cand[1: 1 + line, self._c] = c0 + t * (self.anchor - c0)
-        if s.candidates:
-            cand[1 + line:, self._c] += rng.normal(0.0, s.sigma_alpha, size=(s.candidates, c0.size))
-        return cand
+        t = self._line_t if line == len(self._line_t) else np.arange(1, line + 1, dtype=float) / (line + 1)
+        noise = rng.normal(0.0, s.sigma_alpha, size=(s.candidates, self._cidx.size)) if s.candidates else _NONE2
+        return kernels.candidates(a, self._cidx, t, self.anchor, noise)
 
     def _select_minimax(self, a, rng) -> Selection:
         s = self.settings
@@ -376,21 +354,15 @@ class Selector:
         if not np.all((a[self._s] >= self._lo_s) & (a[self._s] <= self._hi_s)):  # the measured state is outside the box
             return Selection(None, "none", float("nan"), float("nan"), float("nan"), len(cand))
         self._measured(a[self._s])  # every candidate is judged at the states its request is checked at
-        ctrl = cand[:, self._c]
-        kc = self._kernel(self._unit_c(ctrl), self._kc_b32, clip=False)
-        dec = (kc @ self._state_w32).astype(float) + self._b
-        nominal, worst = dec[:, 0], dec.min(axis=1)
-        dist = np.sqrt(((ctrl - a[self._c]) ** 2).sum(1))
-        eligible = ((ctrl >= self._lo_c) & (ctrl <= self._hi_c)).all(1) & (nominal >= 0.0)
-        robust = np.flatnonzero(eligible & (worst >= 0.0))
-        order = robust[np.argsort(dist[robust], kind="stable")]
+        e = kernels.search_rows32(cand, self._cidx, self._lo_c, self._scale_c) @ self._kc_b32
+        dec32 = np.exp(e, out=e) @ self._state_w32  # (candidate, state) decisions less the intercept
+        worst, dist, order, rest = kernels.rank(dec32, self._b, cand, self._cidx, self._lo_c, self._hi_c)
         paths = _PathMinima(self, cand, s.line_candidates, order)
         pick = self._first_certified(cand, order, paths)
         if pick is not None:
             kind = "request" if pick == 0 else "closest"
         else:
-            rest = np.flatnonzero(eligible & (worst < 0.0))
-            pick = self._first_certified(cand, rest[np.argsort(-worst[rest], kind="stable")], paths)
+            pick = self._first_certified(cand, rest, paths)
             kind = "best_worst_case"
         if pick is None:
             return Selection(None, "none", float("nan"), float(worst.max()), float("nan"), len(cand))
@@ -400,20 +372,16 @@ class Selector:
     def _first_certified(self, cand, order, paths: "_PathMinima"):
         """First index in ``order`` whose path clears the candidate bound (end points evaluated and
         paths walked as the search reaches them) and that the float64 SVM confirms."""
-        order = np.asarray(order, int)
         i = 0
         while i < order.size:
-            rest = order[i:]
-            paths.settle(rest)  # end points not evaluated yet (the first search's are, with the request's path)
-            pending = paths.pending[rest]
-            hit = np.flatnonzero(pending | (paths.value[rest] >= paths.bound))
-            if hit.size == 0:
+            paths.settle(order, i)  # end points not evaluated yet (the first search's are, with the request's path)
+            i = kernels.first_clear(order, i, paths.value, paths.pending, paths.bound)
+            if i < 0:
                 return None
-            i += int(hit[0])
-            if pending[hit[0]]:
-                paths.walk(order[i:])  # the next pending paths, in this order
-                continue
             j = int(order[i])
+            if paths.pending[j]:
+                paths.walk(order, i)  # the next pending paths, in this order
+                continue
             # the float32 kernels of the search round differently from the model's decision: confirm
             if self._decisions64(cand[j])[0] >= _DEC_GUARD:
                 return j
@@ -476,8 +444,8 @@ class _PathMinima:
         self.pending = np.zeros(n, bool)  # end clears the bound, own path not walked yet
         self.budget = sel.settings.max_path_checks
         self.bound = sel._candidate_bound()
-        self.running = None
-        self.m_star = 0
+        self.grid = self.running = _NONE  # path_points = 0: Theorem 2 at the point alone
+        self.m_star, self.seg = 0, 0.0
         if sel._critic is None:
             self.value[:] = np.inf
             return
@@ -488,50 +456,36 @@ class _PathMinima:
         if sel._path_key == cand[0].tobytes() or first.size == 0:
             grid, ends = sel._request_path(cand[0]), None
         else:  # one critic call: the request's segment s = 0 (the anchor) .. 1 (the request), then the first ends
-            r = sel._path_rbar(cand[:1], extra=cand[first])
+            r = sel._rbar_unit(np.concatenate([sel._segment_points(cand[:1]),
+                                               kernels.pick_rows_unit(cand, first, sel._lo, sel._span)]))
             grid, ends = r[: k + 1], r[k + 1:]
         self.ends[0] = grid[-1]
         self.grid = np.abs(grid)
-        self.seg = float(sel._seg_len(cand[0])[0])
-        # the pair rule along the request's segment, cumulative: pair j joins grid points j and j + 1
-        self.running = np.minimum.accumulate(sel._pairs(self.grid[:-1], self.grid[1:], self.seg / k))
-        self.value[0] = min(self.running[-1], self.grid[-1])
-        passing = self.running >= self.bound  # the request's segment is certified up to grid point m_star
-        self.m_star = k if passing.all() else int(np.argmin(passing))
+        self.seg = float(sel._seg_len(cand[:1])[0])
+        # the pair rule along the request's segment, cumulative; certified up to grid point m_star
+        self.running, self.m_star, self.value[0] = kernels.segment_running(self.grid, self.seg, sel.lipschitz, self.bound)
         if ends is not None:
             self._set_ends(first, ends)
 
-    def settle(self, idx: np.ndarray) -> None:
-        """Evaluate the end points of the candidates in ``idx`` not evaluated yet (one critic call)."""
-        idx = idx[np.isnan(self.value[idx])]
+    def settle(self, order: np.ndarray, start: int) -> None:
+        """Evaluate the end points of the candidates in ``order[start:]`` not evaluated yet (one critic call)."""
+        idx = kernels.unevaluated(order, start, self.value)
         if idx.size:
             sel = self.sel
-            self._set_ends(idx, sel._rbar_unit(sel._unit(self.cand[idx])))
+            self._set_ends(idx, sel._rbar_unit(kernels.pick_rows_unit(self.cand, idx, sel._lo, sel._span)))
 
     def _set_ends(self, idx, ends) -> None:
-        self.ends[idx] = ends
-        self.value[idx] = np.abs(ends)
-        if self.running is None:  # path_points = 0: Theorem 2 at the point alone
-            return
-        n_line, sel = self.n_line, self.sel
-        line = idx[(idx >= 1) & (idx <= n_line)]
-        if line.size:  # the request's grid up to the last point before it, then the pair (that point, its end)
-            last = sel._line_last[line]
-            k = sel.settings.path_points
-            gap = (1.0 - line / (n_line + 1) - last / k) * self.seg
-            tail = sel._pairs(self.grid[last], self.value[line], gap)
-            before = np.where(last >= 1, self.running[np.maximum(last - 1, 0)], np.inf)
-            self.value[line] = np.minimum(self.value[line], np.minimum(before, tail))
-        other = idx[idx > n_line]
-        self.pending[other] = self.value[other] >= self.bound
+        sel = self.sel
+        kernels.set_ends(idx, ends, self.value, self.ends, self.pending, self.grid, self.running, self.seg,
+                         self.n_line, sel._line_last, sel.lipschitz, self.bound)
 
     def rbar_at(self, i: int) -> float:
         """The critic's signed estimate at candidate ``i`` (NaN without a critic)."""
         return float(self.ends[i])
 
-    def walk(self, order: np.ndarray) -> None:
-        """Certify the pending candidates of ``order`` (the first ``max_path_checks`` of them, in
-        one critic call; the rest count as uncertified) by a path of their own, module docstring 3.
+    def walk(self, order: np.ndarray, start: int) -> None:
+        """Certify the pending candidates of ``order[start:]`` (the first ``max_path_checks`` of them,
+        in one critic call; the rest count as uncertified) by a path of their own, module docstring 3.
 
         Ours: the path need not be the straight segment from the anchor. Any path from a valid
         point along which the pair rule holds shows the truth did not cross the boundary, and the
@@ -542,26 +496,15 @@ class _PathMinima:
         candidate where the straight segment costs ``path_points``, and its allowance ``L h / 2``
         is smaller, so candidates nearer the boundary are certified too."""
         sel = self.sel
-        todo = order[self.pending[order]][: self.budget]
-        self.value[self.pending] = -np.inf  # beyond the budget: uncertified
-        self.pending[:] = False
+        todo, pts, length, kk = kernels.walk_points(order, start, self.pending, self.value, self.budget, self.cand,
+                                                    sel._cidx, sel.anchor, self.m_star, sel.settings.path_points,
+                                                    self.seg, sel._lo, sel._span)
         if todo.size == 0:
             return
         self.budget -= todo.size
-        k, ms = sel.settings.path_points, self.m_star
-        g = sel.anchor + (ms / k) * (self.cand[0, sel._c] - sel.anchor)  # the join point g_m*
-        rows = self.cand[todo]
-        diff = rows[:, sel._c] - g
-        length = np.sqrt((diff * diff).sum(1))
-        kk = min(k, max(1, math.ceil(k * float(length.max()) / max(self.seg, 1e-12))))  # the request's spacing
-        ends = np.abs(self.ends[todo])
-        if kk > 1:
-            pts = np.repeat(rows[:, None, :], kk - 1, axis=1)
-            pts[:, :, sel._c] = g + (np.arange(1, kk, dtype=float) / kk)[None, :, None] * diff[:, None, :]
-            inner = np.abs(sel._rbar_unit(sel._unit(pts.reshape(-1, rows.shape[1])))).reshape(todo.size, kk - 1)
-            seq = np.hstack([np.full((todo.size, 1), self.grid[ms]), inner, ends[:, None]])
-        else:
-            seq = np.stack([np.full(todo.size, self.grid[ms]), ends], axis=1)
-        pairs = sel._pairs(seq[:, :-1], seq[:, 1:], (length / kk)[:, None]).min(axis=1)
-        prefix = self.running[ms - 1] if ms >= 1 else np.inf
-        self.value[todo] = np.minimum(np.minimum(ends, pairs), prefix)
+        inner = sel._rbar_unit(pts) if len(pts) else _NONE
+        kernels.walk_finish(todo, inner, length, kk, self.ends, self.value, self.grid, self.running, self.m_star,
+                            sel.lipschitz)
+
+
+_NONE, _NONE2 = np.empty(0), np.empty((0, 0))

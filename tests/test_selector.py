@@ -7,6 +7,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from mavguard import kernels
 from mavguard.selector import Selector, SelectorSettings
 
 
@@ -210,9 +211,14 @@ def test_the_pair_rule_refuses_a_boundary_crossed_between_two_path_points(quadro
     sel = Selector(quadrotor_model, _settings(quadrotor_model, margin_lipschitz=0.4, path_points=2))
     r = np.array([[-0.3, -0.1, -0.1]])  # s = 0, 0.5, 1 on a segment 1.0 long; f crosses 0 at s = 0.75
     assert np.abs(r).min() >= 0.05
-    assert sel._path_value(r, np.array([1.0]))[0] < 0.05
+    assert kernels.path_value(r, np.array([1.0]), sel.lipschitz)[0] < 0.05
     far = np.array([[-0.5, -0.4, -0.35]])
-    assert sel._path_value(far, np.array([1.0]))[0] >= 0.05  # no zero fits between these
+    assert kernels.path_value(far, np.array([1.0]), sel.lipschitz)[0] >= 0.05  # no zero fits between these
+    # a critic that fails (NaN) anywhere on the path certifies nothing, as numpy's minimum would have it
+    for p in range(3):
+        broken = far.copy()
+        broken[0, p] = np.nan
+        assert not kernels.path_value(broken, np.array([1.0]), sel.lipschitz)[0] >= 0.05
 
 
 def test_the_estimated_lipschitz_constant_bounds_the_true_margins(quadrotor_model):
