@@ -41,15 +41,15 @@ def pair(left, right, h, lipschitz):
 
 
 @njit(**_JIT)
-def dec_row64(c, lo_c, scale_c, kt, w, b):
-    """SVM decisions, in float64, of one input whose controls are ``c`` (physical units) at each of
-    the state rows whose state half is ``w`` ``(n_sv, n_rows)``. ``kt`` ``(n_sv, n_c + 2)``: the
-    control factor, ``[u, |u|^2, 1] . kt[i] = -gamma |u - sv_i|^2``."""
-    n_c = c.shape[0]
+def dec_row64(a, cidx, lo_c, scale_c, kt, w, b):
+    """SVM decisions, in float64, of input ``a``'s controls (physical units) at each of the state
+    rows whose state half is ``w`` ``(n_sv, n_rows)``. ``kt`` ``(n_sv, n_c + 2)``: the control
+    factor, ``[u, |u|^2, 1] . kt[i] = -gamma |u - sv_i|^2``."""
+    n_c = cidx.shape[0]
     u = np.empty(n_c)
     sq = 0.0
     for j in range(n_c):
-        u[j] = (c[j] - lo_c[j]) * scale_c[j] - 1.0
+        u[j] = (a[cidx[j]] - lo_c[j]) * scale_c[j] - 1.0
         sq += u[j] * u[j]
     n_rows = w.shape[1]
     out = np.zeros(n_rows)
@@ -107,7 +107,8 @@ def rank(dec32, b, cand, cidx, lo_c, hi_c):
     """The minimax search's order from its float32 decisions ``(n, n_rows)`` (column 0: the
     measured state): the worst decision and the distance from the request (row 0) of every
     candidate; the eligible candidates (controls in the box, valid at the measured state) whose
-    worst case is valid, closest first; and the others, best worst case first (stable orders)."""
+    worst case is valid, closest first; the others, best worst case first (stable orders); and
+    the first of these without the request (whose end points the first critic call evaluates)."""
     n, n_rows, n_c = dec32.shape[0], dec32.shape[1], cidx.shape[0]
     worst, dist = np.empty(n), np.empty(n)
     robust, rest = np.zeros(n, np.bool_), np.zeros(n, np.bool_)
@@ -133,7 +134,16 @@ def rank(dec32, b, cand, cidx, lo_c, hi_c):
     first = first[np.argsort(dist[first], kind="mergesort")]
     second = np.flatnonzero(rest)
     second = second[np.argsort(-worst[second], kind="mergesort")]
-    return worst, dist, first, second
+    return worst, dist, first, second, first[first > 0]
+
+
+@njit(**_JIT)
+def in_box(a, lo, hi):
+    """Every coordinate of ``a`` within ``[lo, hi]`` (NaN is not)."""
+    for j in range(a.shape[0]):
+        if not (lo[j] <= a[j] <= hi[j]):
+            return False
+    return True
 
 
 @njit(**_JIT)
@@ -157,11 +167,15 @@ def pick_rows_unit(cand, idx, lo, span):
 
 
 @njit(**_JIT)
-def segments_unit(rows, cidx, anchor, path_s, lo, span):
-    """The points ``anchor + s (controls - anchor)`` of each row's segment, ``s`` in ``path_s``
-    (0 = the anchor .. 1 = the row), the measured dimensions kept; ``(n (k + 1), dim)``, unit box."""
-    n, dim, m = rows.shape[0], rows.shape[1], path_s.shape[0]
-    out = np.empty((n * m, dim))
+def segments_unit(rows, n, cidx, anchor, path_s, lo, span, extra):
+    """The points ``anchor + s (controls - anchor)`` of the segments of the first ``n`` rows, ``s``
+    in ``path_s`` (0 = the anchor .. 1 = the row), the measured dimensions kept, ``(n (k + 1), dim)``,
+    unit box; then the rows ``extra`` themselves (one critic call for both)."""
+    dim, m = rows.shape[1], path_s.shape[0]
+    out = np.empty((n * m + extra.shape[0], dim))
+    for e in range(extra.shape[0]):
+        for j in range(dim):
+            out[n * m + e, j] = 2.0 * (rows[extra[e], j] - lo[j]) / span[j] - 1.0
     for i in range(n):
         for p in range(m):
             o = i * m + p
@@ -206,11 +220,12 @@ def path_value(r, seg, lipschitz):
 
 
 @njit(**_JIT)
-def segment_running(grid, seg, lipschitz, bound):
-    """Along the request's segment of ``|rbar|`` ``grid`` ``(k + 1,)``, ``k >= 1``: the running
-    minimum of the pair rule (``running[j]`` covers pairs ``0 .. j``); ``m*``, the grid point up to
-    which every pair clears ``bound``; and the request's own path value."""
+def segment_running(grid, a, cidx, anchor, lipschitz, bound):
+    """Along the segment anchor → request ``a`` of ``|rbar|`` ``grid`` ``(k + 1,)``, ``k >= 1``: the
+    running minimum of the pair rule (``running[j]`` covers pairs ``0 .. j``); ``m*``, the grid
+    point up to which every pair clears ``bound``; the request's own path value; the segment's length."""
     k = grid.shape[0] - 1
+    seg = seg_len(a.reshape(1, a.shape[0]), cidx, anchor)[0]
     running = np.empty(k)
     h = seg / k
     low, m_star = np.inf, k
@@ -219,7 +234,14 @@ def segment_running(grid, seg, lipschitz, bound):
         running[p] = low
         if not (low >= bound) and m_star == k:
             m_star = p
-    return running, m_star, _min(low, grid[k])
+    return running, m_star, _min(low, grid[k]), seg
+
+
+@njit(**_JIT)
+def search_state(n):
+    """The search's per-candidate records: path value and signed ``rbar`` (NaN: not evaluated),
+    and whether the candidate's own path is still to walk."""
+    return np.full(n, np.nan), np.full(n, np.nan), np.zeros(n, np.bool_)
 
 
 @njit(**_JIT)
@@ -340,17 +362,19 @@ def warm() -> None:
     rows, grid = np.zeros((2, 3)), np.ones(3)
     flags = np.zeros(2, np.bool_)
     pair(1.0, 1.0, 0.1, 0.5)
-    dec_row64(f, f, f, np.zeros((2, 5)), np.zeros((2, 2)), 0.0)
+    dec_row64(f, i, f, f, np.zeros((2, 5)), np.zeros((2, 2)), 0.0)
+    in_box(f, f, f)
     candidates(f, i[:2], f[:1], f[:2], rows)
     candidates(f, i[:2], f[:0], f[:2], np.empty((0, 0)))
     xa = search_rows32(rows, i[:2], f[:2], f[:2])
     rank(xa[:, :2], 0.0, rows, i[:2], f[:2], f[:2])
     to_unit(rows, f, grid)
     pick_rows_unit(rows, i[:1], f, grid)
-    segments_unit(rows, i[:2], f[:2], grid, f, grid)
+    segments_unit(rows, 1, i[:2], f[:2], grid, f, grid, i[:1])
     seg_len(rows, i[:2], f[:2])
     path_value(rows, f[:2], 0.5)
-    running, m_star, _ = segment_running(grid, 1.0, 0.5, 0.1)
+    running, m_star, _, _ = segment_running(grid, f, i[:2], f[:2], 0.5, 0.1)
+    search_state(2)
     value, ends = np.full(2, np.nan), np.full(2, np.nan)
     set_ends(i[:1], f[:1], value, ends, flags, grid, running, 1.0, 0, i, 0.5, 0.1)
     unevaluated(i[:2], 0, value)

@@ -90,38 +90,68 @@ class CriticParams:
             self.out_scale = np.asarray(self.out_scale, float).reshape(-1)
         if len({tuple(w.shape for w, _ in layers) for layers in self.critics}) != 1:
             raise ValueError("the critic's twins differ in shape")
-        # the twins as one batch of matrices, (twin, out, in) weights and (twin, out, 1) biases
-        self._stack = [(np.stack([np.asarray(layers[i][0], float) for layers in self.critics]),
-                        np.stack([np.asarray(layers[i][1], float) for layers in self.critics])[:, :, None])
-                       for i in range(len(self.critics[0]))]
+        # points as rows, weights as (in, out): one twin as plain matrices, several as one batch
+        # of them ((twin, in, out) weights, (twin, 1, out) biases)
+        def stack(i):
+            w = np.stack([np.asarray(layers[i][0], float).T for layers in self.critics])
+            b = np.stack([np.asarray(layers[i][1], float) for layers in self.critics])[:, None, :]
+            return (np.ascontiguousarray(w[0]), b[0, 0].copy()) if len(self.critics) == 1 else (w, b)
+        self._layers = [stack(i) for i in range(len(self.critics[0]))]
+        self._margin_layer = None  # (envelope, weights, biases): the last layer with the limits folded in
 
     def qois(self, x_unit) -> np.ndarray:
-        """The estimated QoIs ``(n, n_qoi)`` (``output = "qoi"``)."""
-        h = self._forward(x_unit)
-        return h[0].T * self.out_scale + self.out_mean
+        """The estimated QoIs ``(n, n_qoi)`` (``output = "qoi"``; the first twin's)."""
+        w, b = self._layers[-1]
+        out = self._hidden(x_unit) @ w
+        out += b
+        return (out if out.ndim == 2 else out[0]) * self.out_scale + self.out_mean
 
     def reward(self, x_unit) -> np.ndarray:
         """``rbar`` at each row of ``x_unit``."""
         if self.output == "qoi":
             if self.envelope is None:
                 raise ValueError("a QoI critic needs the envelope's limits (EnvelopeModel sets them)")
-            return -np.abs(self.envelope.f_hat(self.qois(x_unit)))
-        h = self._forward(x_unit)
-        out = h[0, 0] if len(h) == 1 else h[:, 0, :].min(axis=0)
+            _, w, b = self._margins_of(self.envelope)
+            m = self._hidden(x_unit) @ w
+            m += b
+            return -np.abs(m.min(axis=-1) if m.ndim == 2 else m[0].min(axis=-1))
+        w, b = self._layers[-1]
+        out = self._hidden(x_unit) @ w
+        out += b
+        out = out[:, 0] if out.ndim == 2 else out[:, :, 0].min(axis=0)
         if self.out_scale != 1.0 or self.out_mean != 0.0:
             out = out * self.out_scale + self.out_mean
         return out
 
-    def _forward(self, x_unit) -> np.ndarray:
-        """All twins at once, points as columns: a few large numpy calls instead of many small ones
-        (the daemon evaluates tens of points per setpoint). ``(twin, out, n)``, before the scaling."""
-        h = np.atleast_2d(np.asarray(x_unit, float)).T
-        last = len(self._stack) - 1
-        for i, (w, b) in enumerate(self._stack):
-            h = np.matmul(w, h)
+    def _margins_of(self, envelope):
+        """The last layer giving the per-limit margins (envelope.margins of the estimated QoIs)
+        directly: ``m_j = sign_j (q_i - value_j) / s_j`` with ``q = out * out_scale + out_mean`` is
+        affine in the layer's output, so it folds into the layer's weights (equal to computing the
+        QoIs first up to float64 rounding; one matmul instead of six passes)."""
+        if self._margin_layer is None or self._margin_layer[0] is not envelope:
+            w, b = self._layers[-1]
+            idx = envelope._idx
+            gain = envelope._sign * self.out_scale[idx] / envelope._scale
+            shift = envelope._sign * (self.out_mean[idx] - envelope._value) / envelope._scale
+            self._margin_layer = (envelope, np.ascontiguousarray(w[..., idx] * gain), b[..., idx] * gain + shift)
+        return self._margin_layer
+
+    def _hidden(self, x_unit) -> np.ndarray:
+        """The last hidden layer's activations: ``(n, width)``, or ``(twin, n, width)`` for twins.
+        A few large numpy calls (the daemon evaluates tens of points per setpoint)."""
+        h = np.asarray(x_unit, float)
+        if h.ndim == 1:
+            h = h[None, :]
+        act = self.activation
+        for w, b in self._layers[:-1]:
+            h = h @ w
             h += b
-            if i < last:
-                h = np.maximum(h, 0.0, out=h) if self.activation == "relu" else _ACTIVATIONS[self.activation](h)
+            if act == "relu":
+                np.maximum(h, 0.0, out=h)
+            elif act == "tanh":
+                np.tanh(h, out=h)
+            else:
+                h = _ACTIVATIONS[act](h)
         return h
 
     @classmethod

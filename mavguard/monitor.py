@@ -124,6 +124,15 @@ def _finite(values) -> bool:
         return False
 
 
+def _rounded(value, digits):
+    """``value`` rounded for the decision log, ``None`` if it is not a finite number."""
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        return None
+    return round(v, digits) if math.isfinite(v) else None
+
+
 def _allowed(patterns: list[str], sender: tuple[int, int]) -> bool:
     if not patterns:
         return True
@@ -492,7 +501,7 @@ class Monitor:
         info = {"sender": f"{sender[0]}:{sender[1]}"}
         mask = int(fields["type_mask"] or 0)
         rates = [fields["body_roll_rate"], fields["body_pitch_rate"], fields["body_yaw_rate"]]
-        info["request"] = [round(float(v), 5) if _finite((v,)) else None for v in rates]
+        info["request"] = [_rounded(v, 5) for v in rates]
         if not _allowed(self.config.filter.allow_senders, sender):
             return self._unchecked("sender", fields, t_s, info)
         if self.mismatch is not None:
@@ -516,16 +525,17 @@ class Monitor:
             return self._unchecked("stale", fields, t_s, info)
         if not state.in_box:
             return self._unchecked("outside_box", fields, t_s, info)
-        rates = np.array([0.0 if mask & bit else float(v) for v, bit in zip(rates, (1, 2, 4))])  # an ignored rate is zero
-        phi, theta = float(state.angles[0]), float(state.angles[1])
+        rates = [0.0 if mask & bit else float(v) for v, bit in zip(rates, (1, 2, 4))]  # an ignored rate is zero
+        angles = state.angles.tolist()
+        phi, theta = angles[0], angles[1]
         try:
-            euler = body_to_euler_rates(phi, theta, *rates.tolist())
+            euler = body_to_euler_rates(phi, theta, *rates)
         except SingularAttitudeError:
             return self._unchecked("outside_box", fields, t_s, info)
-        a = np.concatenate([state.angles, euler])
+        a = np.array([*angles, *euler])
         check = self.selector.check(a)
         info.update(decision=round(check.decision, 5), rbar=None if math.isnan(check.rbar) else round(check.rbar, 5),
-                    attitude=[round(float(v), 4) for v in state.angles], attitude_age_s=round(t_s - state.t_s, 4))
+                    attitude=[round(v, 4) for v in angles], attitude_age_s=round(t_s - state.t_s, 4))
         if check.certified:
             return self._accept(rates, fields, t_s, info)
         sel = self.selector.select(a, self.rng)
@@ -534,11 +544,11 @@ class Monitor:
             return self._fallback("no_safe_candidate", fields, t_s, info, alarm="fallback")
         if sel.kind == "request":
             return self._accept(rates, fields, t_s, info)
-        new_rates = np.array(euler_rates_to_body(phi, theta, *sel.a[3:].tolist()))
+        new_rates = [float(v) for v in euler_rates_to_body(phi, theta, *sel.a[3:].tolist())]
         out = dict(fields)
-        out.update(type_mask=mask & ~IGNORE_RATES, body_roll_rate=float(new_rates[0]),
-                   body_pitch_rate=float(new_rates[1]), body_yaw_rate=float(new_rates[2]))
-        info["change_rad_s"] = round(math.dist(new_rates.tolist(), rates.tolist()), 5)
+        out.update(type_mask=mask & ~IGNORE_RATES, body_roll_rate=new_rates[0], body_pitch_rate=new_rates[1],
+                   body_yaw_rate=new_rates[2])
+        info["change_rad_s"] = round(math.dist(new_rates, rates), 5)
         self.counters["replaced"] += 1
         self._remember(new_rates, fields, t_s)
         text = f"MG setpoint replaced {rates[0]:.1f},{rates[1]:.1f},{rates[2]:.1f}"

@@ -143,6 +143,9 @@ def _as_slice(index: np.ndarray):
     return index
 
 
+_NONE, _NONE2, _NO_ROWS = np.empty(0), np.empty((0, 0)), np.empty(0, np.int64)
+
+
 class Selector:
     """Certifies inputs and picks safe replacements for one ``EnvelopeModel``.
 
@@ -173,7 +176,6 @@ class Selector:
         self._kt = np.ascontiguousarray(self._kc_b.T)  # (n_sv, n_c + 2): one support vector per row
         self._cidx = self.controls.astype(np.int64)
         self._lo, self._hi = model.box.lo, model.box.hi
-        self._lo_list, self._hi_list = self._lo.tolist(), self._hi.tolist()
         self._span = self._hi - self._lo
         self._lo_c, self._scale_c = self._lo[self.controls], 2.0 / (self._hi - self._lo)[self.controls]
         self._hi_c = self._hi[self.controls]
@@ -253,7 +255,7 @@ class Selector:
         """The SVM decisions in float64 (the model's own, up to rounding) of input ``a``'s controls
         at each state it is judged at (`_measured`; column 0: the measured state)."""
         w = self._measured(a[self._s])
-        return kernels.dec_row64(np.ascontiguousarray(a[self._c]), self._lo_c, self._scale_c, self._kt, w, self._b)
+        return kernels.dec_row64(a, self._cidx, self._lo_c, self._scale_c, self._kt, w, self._b)
 
     def prepare(self, state) -> None:
         """Compute the state half for a new measured state ahead of the setpoints that will use it."""
@@ -271,8 +273,6 @@ class Selector:
     def _in_box(self, a):
         return np.all((a >= self._lo) & (a <= self._hi), axis=-1)
 
-    def _row_in_box(self, a) -> bool:
-        return all(lo <= v <= hi for v, lo, hi in zip(a.tolist(), self._lo_list, self._hi_list))
 
     def _rbar_unit(self, x_unit):
         """The critic's ``rbar`` at normalized inputs."""
@@ -294,7 +294,7 @@ class Selector:
         itself last (``path_points = 0``: the row alone), ``(n (k + 1), dim)``."""
         if self.settings.path_points == 0:
             return kernels.to_unit(a, self._lo, self._span)
-        return kernels.segments_unit(a, self._cidx, self.anchor, self._path_s, self._lo, self._span)
+        return kernels.segments_unit(a, len(a), self._cidx, self.anchor, self._path_s, self._lo, self._span, _NO_ROWS)
 
     def _path_rbar(self, a) -> np.ndarray:
         """``rbar`` along each segment anchor → row of ``a`` ``(n, k + 1)`` (`_segment_points`),
@@ -316,7 +316,7 @@ class Selector:
     def check(self, a) -> Check:
         """Certify one input (module docstring, 1–3)."""
         a = np.asarray(a, float).reshape(-1)
-        in_box = self._row_in_box(a)
+        in_box = kernels.in_box(a, self._lo, self._hi)
         dec = self._decisions64(a)
         decision = float(dec[0])
         valid = decision >= _DEC_GUARD
@@ -351,13 +351,13 @@ class Selector:
     def _select_minimax(self, a, rng) -> Selection:
         s = self.settings
         cand = self._candidates(a, rng, s.line_candidates)
-        if not np.all((a[self._s] >= self._lo_s) & (a[self._s] <= self._hi_s)):  # the measured state is outside the box
+        if not kernels.in_box(a[self._s], self._lo_s, self._hi_s):  # the measured state is outside the box
             return Selection(None, "none", float("nan"), float("nan"), float("nan"), len(cand))
         self._measured(a[self._s])  # every candidate is judged at the states its request is checked at
         e = kernels.search_rows32(cand, self._cidx, self._lo_c, self._scale_c) @ self._kc_b32
         dec32 = np.exp(e, out=e) @ self._state_w32  # (candidate, state) decisions less the intercept
-        worst, dist, order, rest = kernels.rank(dec32, self._b, cand, self._cidx, self._lo_c, self._hi_c)
-        paths = _PathMinima(self, cand, s.line_candidates, order)
+        worst, dist, order, rest, first = kernels.rank(dec32, self._b, cand, self._cidx, self._lo_c, self._hi_c)
+        paths = _PathMinima(self, cand, s.line_candidates, first)
         pick = self._first_certified(cand, order, paths)
         if pick is not None:
             kind = "request" if pick == 0 else "closest"
@@ -438,10 +438,9 @@ class _PathMinima:
 
     def __init__(self, sel: "Selector", cand: np.ndarray, n_line: int, first: np.ndarray):
         self.sel, self.cand, self.n_line = sel, cand, n_line
-        n = len(cand)
-        self.value = np.full(n, np.nan)  # smallest |rbar| on the path so far (NaN: end not evaluated)
-        self.ends = np.full(n, np.nan)  # signed rbar at each candidate
-        self.pending = np.zeros(n, bool)  # end clears the bound, own path not walked yet
+        # the smallest |rbar| on each path so far and the signed rbar at each candidate (NaN: end
+        # not evaluated), and whether its end clears the bound but its own path is not walked yet
+        self.value, self.ends, self.pending = kernels.search_state(len(cand))
         self.budget = sel.settings.max_path_checks
         self.bound = sel._candidate_bound()
         self.grid = self.running = _NONE  # path_points = 0: Theorem 2 at the point alone
@@ -452,18 +451,16 @@ class _PathMinima:
         k = sel.settings.path_points
         if k == 0:
             return
-        first = first[first > 0]
         if sel._path_key == cand[0].tobytes() or first.size == 0:
             grid, ends = sel._request_path(cand[0]), None
         else:  # one critic call: the request's segment s = 0 (the anchor) .. 1 (the request), then the first ends
-            r = sel._rbar_unit(np.concatenate([sel._segment_points(cand[:1]),
-                                               kernels.pick_rows_unit(cand, first, sel._lo, sel._span)]))
+            r = sel._rbar_unit(kernels.segments_unit(cand, 1, sel._cidx, sel.anchor, sel._path_s, sel._lo, sel._span, first))
             grid, ends = r[: k + 1], r[k + 1:]
         self.ends[0] = grid[-1]
         self.grid = np.abs(grid)
-        self.seg = float(sel._seg_len(cand[:1])[0])
         # the pair rule along the request's segment, cumulative; certified up to grid point m_star
-        self.running, self.m_star, self.value[0] = kernels.segment_running(self.grid, self.seg, sel.lipschitz, self.bound)
+        self.running, self.m_star, self.value[0], self.seg = kernels.segment_running(
+            self.grid, cand[0], sel._cidx, sel.anchor, sel.lipschitz, self.bound)
         if ends is not None:
             self._set_ends(first, ends)
 
@@ -507,4 +504,3 @@ class _PathMinima:
                             sel.lipschitz)
 
 
-_NONE, _NONE2 = np.empty(0), np.empty((0, 0))
