@@ -67,6 +67,16 @@ def build_quadrotor_model(path, seed: int = 0, n_near: int = 1000, n_uniform: in
 MODEL_BUILDER_VERSION = 2
 
 
+@pytest.fixture(scope="session", autouse=True)
+def compiled_kernels():
+    """The selector's compiled kernels, built (or loaded from numba's cache) once before any test
+    runs: a daemon a test starts in a subprocess then loads them from the cache at its start
+    instead of compiling them for seconds."""
+    from mavguard import kernels
+
+    kernels.warm()
+
+
 @pytest.fixture(scope="session")
 def quadrotor_model_file(request):
     """Path of a seeded quadrotor model file.

@@ -33,6 +33,29 @@ def test_factorized_decisions_equal_the_model(quadrotor_model):
     np.testing.assert_allclose(got, want, rtol=0, atol=1e-10)
 
 
+def test_the_compiled_check_equals_the_model_and_the_pair_rule_written_out(quadrotor_model):
+    """check() and path_min() run compiled loops (mavguard.kernels): the decision at the measured
+    state is the model's, rbar is the critic's, and the path value is the pair rule computed here
+    in plain numpy from the segment's points."""
+    s = _settings(quadrotor_model, path_points=6)
+    sel = Selector(quadrotor_model, s)
+    a = quadrotor_model.box.uniform(40, np.random.default_rng(4))
+    for ai in a:
+        c = sel.check(ai)
+        assert c.decision == pytest.approx(quadrotor_model.decision_function(ai[None])[0], abs=1e-10)
+        if not np.isnan(c.rbar):
+            assert c.rbar == pytest.approx(quadrotor_model.critic_reward(ai[None])[0], abs=1e-12)
+    t = np.linspace(0.0, 1.0, s.path_points + 1)
+    want = []
+    for ai in a:
+        pts = np.repeat(ai[None], t.size, axis=0)
+        pts[:, 3:] = t[:, None] * ai[3:]  # the anchor is zero rates
+        r = np.abs(quadrotor_model.critic_reward(pts))
+        h = np.linalg.norm(ai[3:]) / s.path_points
+        want.append(min(r[-1], (0.5 * (r[:-1] + r[1:]) - 0.5 * sel.lipschitz * h).min()))
+    np.testing.assert_allclose(sel.path_min(a), want, rtol=0, atol=1e-12)
+
+
 def test_a_safe_request_is_returned_unchanged(quadrotor_model):
     sel = Selector(quadrotor_model, _settings(quadrotor_model))
     a = _level([0.3, -0.2, 0.1])
