@@ -34,6 +34,12 @@ def _min(x, y):
 
 
 @njit(**_JIT)
+def _unit(x, lo, span):
+    """A physical coordinate in the unit box, as ``InputBox.to_unit``: ``2 (x - lo) / (hi - lo) - 1``."""
+    return 2.0 * (x - lo) / span - 1.0
+
+
+@njit(**_JIT)
 def pair(left, right, h, lipschitz):
     """The pair rule (selector docstring, 3.): what the stretch between neighbours with
     ``|rbar|`` = ``left``, ``right``, ``h`` apart, clears."""
@@ -152,7 +158,7 @@ def to_unit(rows, lo, span):
     out = np.empty(rows.shape)
     for i in range(rows.shape[0]):
         for j in range(rows.shape[1]):
-            out[i, j] = 2.0 * (rows[i, j] - lo[j]) / span[j] - 1.0
+            out[i, j] = _unit(rows[i, j], lo[j], span[j])
     return out
 
 
@@ -162,7 +168,7 @@ def pick_rows_unit(cand, idx, lo, span):
     out = np.empty((idx.shape[0], cand.shape[1]))
     for i in range(idx.shape[0]):
         for j in range(cand.shape[1]):
-            out[i, j] = 2.0 * (cand[idx[i], j] - lo[j]) / span[j] - 1.0
+            out[i, j] = _unit(cand[idx[i], j], lo[j], span[j])
     return out
 
 
@@ -175,7 +181,7 @@ def segments_unit(rows, n, cidx, anchor, path_s, lo, span, extra):
     out = np.empty((n * m + extra.shape[0], dim))
     for e in range(extra.shape[0]):
         for j in range(dim):
-            out[n * m + e, j] = 2.0 * (rows[extra[e], j] - lo[j]) / span[j] - 1.0
+            out[n * m + e, j] = _unit(rows[extra[e], j], lo[j], span[j])
     for i in range(n):
         for p in range(m):
             o = i * m + p
@@ -185,7 +191,7 @@ def segments_unit(rows, n, cidx, anchor, path_s, lo, span, extra):
                 j = cidx[q]
                 out[o, j] = anchor[q] + path_s[p] * (rows[i, j] - anchor[q])
             for j in range(dim):
-                out[o, j] = 2.0 * (out[o, j] - lo[j]) / span[j] - 1.0
+                out[o, j] = _unit(out[o, j], lo[j], span[j])
     return out
 
 
@@ -333,7 +339,7 @@ def walk_points(order, start, pending, value, budget, cand, cidx, anchor, m_star
                 j = cidx[q]
                 pts[o, j] = g[q] + s * (cand[todo[t], j] - g[q])
             for j in range(dim):
-                pts[o, j] = 2.0 * (pts[o, j] - lo[j]) / span[j] - 1.0
+                pts[o, j] = _unit(pts[o, j], lo[j], span[j])
     return todo, pts, length, kk
 
 
