@@ -372,8 +372,8 @@ def warm() -> None:
     in_box(f, f, f)
     candidates(f, i[:2], f[:1], f[:2], rows)
     candidates(f, i[:2], f[:0], f[:2], np.empty((0, 0)))
-    xa = search_rows32(rows, i[:2], f[:2], f[:2])
-    rank(xa[:, :2], 0.0, rows, i[:2], f[:2], f[:2])
+    search_rows32(rows, i[:2], f[:2], f[:2])
+    rank(np.zeros((2, 2), np.float32), 0.0, rows, i[:2], f[:2], f[:2])  # C-contiguous, as the matmul gives it
     to_unit(rows, f, grid)
     pick_rows_unit(rows, i[:1], f, grid)
     segments_unit(rows, 1, i[:2], f[:2], grid, f, grid, i[:1])

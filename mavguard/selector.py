@@ -315,7 +315,7 @@ class Selector:
     # ------------------------------------------------------------------ the fast path
     def check(self, a) -> Check:
         """Certify one input (module docstring, 1–3)."""
-        a = np.asarray(a, float).reshape(-1)
+        a = np.ascontiguousarray(a, float).reshape(-1)  # one layout: the kernels are compiled for it
         in_box = kernels.in_box(a, self._lo, self._hi)
         dec = self._decisions64(a)
         decision = float(dec[0])
@@ -334,7 +334,7 @@ class Selector:
     # ------------------------------------------------------------------ the selector
     def select(self, a, rng: np.random.Generator) -> Selection:
         """The safe input to send in place of request ``a`` (or ``Selection.a is None``)."""
-        a = np.asarray(a, float).reshape(-1)
+        a = np.ascontiguousarray(a, float).reshape(-1)  # one layout: the kernels are compiled for it
         if not np.all(np.isfinite(a)):
             return Selection(None, "none", float("nan"), float("nan"), float("nan"), 0)
         if self.settings.mode == "paper":

@@ -272,3 +272,41 @@ def test_nothing_truly_invalid_is_certified_or_selected_with_the_pair_rule(quadr
 
     assert invalid_out(path_points=8, margin_lipschitz=0.0) > 0
     assert invalid_out() == 0
+
+
+
+_NO_NEW_SPECIALIZATION = """
+import json, sys
+import numpy as np
+from mavguard import kernels
+from mavguard.model import load_model
+from mavguard.selector import Selector, SelectorSettings
+
+model = load_model(sys.argv[1])
+sel = Selector(model, SelectorSettings(error_bound=model.error_stats["r_err_max"], max_path_checks=4))  # warms
+warm = {n: len(getattr(kernels, n).signatures) for n in dir(kernels) if hasattr(getattr(kernels, n), "signatures")}
+rng, box = np.random.default_rng(0), model.box
+wide = np.zeros((6, 3), np.float32)
+for k in range(300):
+    a = np.r_[rng.uniform(box.lo[:3] * 0.8, box.hi[:3] * 0.8), rng.uniform(box.lo[3:], box.hi[3:])]
+    if k % 2:
+        wide[:, 0] = a
+        a = wide[:, 0]  # strided and float32
+    if not sel.check(a).certified:
+        sel.select(a, np.random.default_rng(k))
+sel.path_min(box.uniform(5, rng)[:, ::1])
+print(json.dumps({n: len(getattr(kernels, n).signatures) - c for n, c in warm.items() if len(getattr(kernels, n).signatures) > c}))
+"""
+
+
+def test_decisions_use_only_the_kernels_compiled_at_start(quadrotor_model_file):
+    """A fresh process: after the Selector's start (kernels.warm), 300 decisions of every kind, with
+    contiguous, strided and float32 inputs, add no specialization of any kernel (one would be
+    compiled in the setpoint's path, for seconds)."""
+    import json
+    import subprocess
+    import sys
+
+    out = subprocess.run([sys.executable, "-c", _NO_NEW_SPECIALIZATION, str(quadrotor_model_file)],
+                         capture_output=True, text=True, timeout=120, check=True)
+    assert json.loads(out.stdout.strip().splitlines()[-1]) == {}
