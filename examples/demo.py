@@ -215,14 +215,14 @@ def main() -> int:
     OUT.mkdir(parents=True, exist_ok=True)
     MODEL.parent.mkdir(parents=True, exist_ok=True)
     train()
-    # the filter's compiled kernels, built here on a first run (seconds) so that the daemon loads
+    # the filter's compiled loops, built here on a first run (seconds) so that the daemon loads
     # them from numba's cache at its start: the vehicle's clock starts with mavguard-sim below
-    from mavguard import kernels
+    from mavguard import loops
 
     t0 = time.monotonic()
-    kernels.warm()
+    loops.warm()
     if time.monotonic() - t0 > 1.0:
-        print(f"filter: compiled its kernels in {time.monotonic() - t0:.0f} s (once; cached for later runs)")
+        print(f"filter: compiled its inner loops in {time.monotonic() - t0:.0f} s (once; cached for later runs)")
     truth, log = OUT / "truth.jsonl", OUT / "decisions.jsonl"
     for f in (truth, log):
         f.unlink(missing_ok=True)

@@ -39,7 +39,7 @@ Speed: the RBF kernel factorizes over the split into state and control dimension
 candidates, whose pick is confirmed in float64). The state half at the measured state is
 computed once per ATTITUDE and shared by the check and the selection. The large array operations
 (the kernels' matmuls and exponentials, the critic's layers) are numpy; the many small ones
-between them are compiled loops (`mavguard.kernels`). Randomness comes in as a Generator.
+between them are compiled loops (`mavguard.loops`). Randomness comes in as a Generator.
 """
 
 from __future__ import annotations
@@ -49,7 +49,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from . import kernels
+from . import loops
 
 MODES = ("minimax", "paper")
 _DEC_GUARD = 1e-9  # the factorized kernel rounds differently from the model's decision (observed < 1e-12)
@@ -201,7 +201,7 @@ class Selector:
         self._line_last = (np.searchsorted(np.arange(k + 1) / max(k, 1), 1.0 - np.arange(n_line + 1) / (n_line + 1),
                                            side="right") - 1).astype(np.int64)
         self._path: np.ndarray | None = None
-        kernels.warm()  # compiled (or loaded from the cache) now, not at the first setpoint
+        loops.warm()  # compiled (or loaded from the cache) now, not at the first setpoint
 
     # ------------------------------------------------------------------ building blocks
     def _unit(self, a):
@@ -247,7 +247,7 @@ class Selector:
             self._state_rows = np.vstack(rows)
             w = self._state_weights(self._unit_s(self._state_rows))
             self._state_w32 = w.astype(np.float32)  # the search's BLAS call (its layout fixes its rounding)
-            self._state_w = np.ascontiguousarray(w)  # one support vector per row, for `kernels.dec_row64`
+            self._state_w = np.ascontiguousarray(w)  # one support vector per row, for `loops.dec_row64`
             self._state_key = key
         return self._state_w
 
@@ -255,7 +255,7 @@ class Selector:
         """The SVM decisions in float64 (the model's own, up to rounding) of input ``a``'s controls
         at each state it is judged at (`_measured`; column 0: the measured state)."""
         w = self._measured(a[self._s])
-        return kernels.dec_row64(a, self._cidx, self._lo_c, self._scale_c, self._kt, w, self._b)
+        return loops.dec_row64(a, self._cidx, self._lo_c, self._scale_c, self._kt, w, self._b)
 
     def prepare(self, state) -> None:
         """Compute the state half for a new measured state ahead of the setpoints that will use it."""
@@ -273,7 +273,6 @@ class Selector:
     def _in_box(self, a):
         return np.all((a >= self._lo) & (a <= self._hi), axis=-1)
 
-
     def _rbar_unit(self, x_unit):
         """The critic's ``rbar`` at normalized inputs."""
         return self._critic.reward(x_unit)
@@ -283,18 +282,18 @@ class Selector:
         a = np.ascontiguousarray(np.atleast_2d(np.asarray(a, float)))
         if self._critic is None:
             return np.full(a.shape[0], np.inf)
-        return kernels.path_value(self._path_rbar(a), self._seg_len(a), self.lipschitz)
+        return loops.path_value(self._path_rbar(a), self._seg_len(a), self.lipschitz)
 
     def _seg_len(self, a) -> np.ndarray:
         """Length of each row's segment anchor → row in the controls (physical units)."""
-        return kernels.seg_len(a, self._cidx, self.anchor)
+        return loops.seg_len(a, self._cidx, self.anchor)
 
     def _segment_points(self, a) -> np.ndarray:
         """The ``path_points + 1`` points (unit box) of each segment anchor → row of ``a``, the row
         itself last (``path_points = 0``: the row alone), ``(n (k + 1), dim)``."""
         if self.settings.path_points == 0:
-            return kernels.to_unit(a, self._lo, self._span)
-        return kernels.segments_unit(a, len(a), self._cidx, self.anchor, self._path_s, self._lo, self._span, _NO_ROWS)
+            return loops.to_unit(a, self._lo, self._span)
+        return loops.segments_unit(a, len(a), self._cidx, self.anchor, self._path_s, self._lo, self._span, _NO_ROWS)
 
     def _path_rbar(self, a) -> np.ndarray:
         """``rbar`` along each segment anchor → row of ``a`` ``(n, k + 1)`` (`_segment_points`),
@@ -315,8 +314,8 @@ class Selector:
     # ------------------------------------------------------------------ the fast path
     def check(self, a) -> Check:
         """Certify one input (module docstring, 1–3)."""
-        a = np.ascontiguousarray(a, float).reshape(-1)  # one layout: the kernels are compiled for it
-        in_box = kernels.in_box(a, self._lo, self._hi)
+        a = np.ascontiguousarray(a, float).reshape(-1)  # one layout: the compiled loops are built for it
+        in_box = loops.in_box(a, self._lo, self._hi)
         dec = self._decisions64(a)
         decision = float(dec[0])
         valid = decision >= _DEC_GUARD
@@ -325,7 +324,7 @@ class Selector:
             pmin = float("inf")
         elif in_box and valid:  # one critic evaluation: the path ends at a
             path = self._request_path(a)
-            rbar, pmin = float(path[-1]), float(kernels.path_value(path[None, :], self._seg_len(a[None, :]), self.lipschitz)[0])
+            rbar, pmin = float(path[-1]), float(loops.path_value(path[None, :], self._seg_len(a[None, :]), self.lipschitz)[0])
         # the measured state is a few ms old and noisy: the input must stay valid at the perturbed
         # states too (at large pitch the Euler rates of a body-rate request swing fast with the angles)
         certified = in_box and valid and pmin >= self.settings.error_bound and float(dec.min()) >= _DEC_GUARD
@@ -334,7 +333,7 @@ class Selector:
     # ------------------------------------------------------------------ the selector
     def select(self, a, rng: np.random.Generator) -> Selection:
         """The safe input to send in place of request ``a`` (or ``Selection.a is None``)."""
-        a = np.ascontiguousarray(a, float).reshape(-1)  # one layout: the kernels are compiled for it
+        a = np.ascontiguousarray(a, float).reshape(-1)  # one layout: the compiled loops are built for it
         if not np.all(np.isfinite(a)):
             return Selection(None, "none", float("nan"), float("nan"), float("nan"), 0)
         if self.settings.mode == "paper":
@@ -346,17 +345,17 @@ class Selector:
         s = self.settings
         t = self._line_t if line == len(self._line_t) else np.arange(1, line + 1, dtype=float) / (line + 1)
         noise = rng.normal(0.0, s.sigma_alpha, size=(s.candidates, self._cidx.size)) if s.candidates else _NONE2
-        return kernels.candidates(a, self._cidx, t, self.anchor, noise)
+        return loops.candidates(a, self._cidx, t, self.anchor, noise)
 
     def _select_minimax(self, a, rng) -> Selection:
         s = self.settings
         cand = self._candidates(a, rng, s.line_candidates)
-        if not kernels.in_box(a[self._s], self._lo_s, self._hi_s):  # the measured state is outside the box
+        if not loops.in_box(a[self._s], self._lo_s, self._hi_s):  # the measured state is outside the box
             return Selection(None, "none", float("nan"), float("nan"), float("nan"), len(cand))
         self._measured(a[self._s])  # every candidate is judged at the states its request is checked at
-        e = kernels.search_rows32(cand, self._cidx, self._lo_c, self._scale_c) @ self._kc_b32
+        e = loops.search_rows32(cand, self._cidx, self._lo_c, self._scale_c) @ self._kc_b32
         dec32 = np.exp(e, out=e) @ self._state_w32  # (candidate, state) decisions less the intercept
-        worst, dist, order, rest, first = kernels.rank(dec32, self._b, cand, self._cidx, self._lo_c, self._hi_c)
+        worst, dist, order, rest, first = loops.rank(dec32, self._b, cand, self._cidx, self._lo_c, self._hi_c)
         paths = _PathMinima(self, cand, s.line_candidates, first)
         pick = self._first_certified(cand, order, paths)
         if pick is not None:
@@ -375,7 +374,7 @@ class Selector:
         i = 0
         while i < order.size:
             paths.settle(order, i)  # end points not evaluated yet (the first search's are, with the request's path)
-            i = kernels.first_clear(order, i, paths.value, paths.pending, paths.bound)
+            i = loops.first_clear(order, i, paths.value, paths.pending, paths.bound)
             if i < 0:
                 return None
             j = int(order[i])
@@ -440,7 +439,7 @@ class _PathMinima:
         self.sel, self.cand, self.n_line = sel, cand, n_line
         # the smallest |rbar| on each path so far and the signed rbar at each candidate (NaN: end
         # not evaluated), and whether its end clears the bound but its own path is not walked yet
-        self.value, self.ends, self.pending = kernels.search_state(len(cand))
+        self.value, self.ends, self.pending = loops.search_state(len(cand))
         self.budget = sel.settings.max_path_checks
         self.bound = sel._candidate_bound()
         self.grid = self.running = _NONE  # path_points = 0: Theorem 2 at the point alone
@@ -454,26 +453,26 @@ class _PathMinima:
         if sel._path_key == cand[0].tobytes() or first.size == 0:
             grid, ends = sel._request_path(cand[0]), None
         else:  # one critic call: the request's segment s = 0 (the anchor) .. 1 (the request), then the first ends
-            r = sel._rbar_unit(kernels.segments_unit(cand, 1, sel._cidx, sel.anchor, sel._path_s, sel._lo, sel._span, first))
+            r = sel._rbar_unit(loops.segments_unit(cand, 1, sel._cidx, sel.anchor, sel._path_s, sel._lo, sel._span, first))
             grid, ends = r[: k + 1], r[k + 1:]
         self.ends[0] = grid[-1]
         self.grid = np.abs(grid)
         # the pair rule along the request's segment, cumulative; certified up to grid point m_star
-        self.running, self.m_star, self.value[0], self.seg = kernels.segment_running(
+        self.running, self.m_star, self.value[0], self.seg = loops.segment_running(
             self.grid, cand[0], sel._cidx, sel.anchor, sel.lipschitz, self.bound)
         if ends is not None:
             self._set_ends(first, ends)
 
     def settle(self, order: np.ndarray, start: int) -> None:
         """Evaluate the end points of the candidates in ``order[start:]`` not evaluated yet (one critic call)."""
-        idx = kernels.unevaluated(order, start, self.value)
+        idx = loops.unevaluated(order, start, self.value)
         if idx.size:
             sel = self.sel
-            self._set_ends(idx, sel._rbar_unit(kernels.pick_rows_unit(self.cand, idx, sel._lo, sel._span)))
+            self._set_ends(idx, sel._rbar_unit(loops.pick_rows_unit(self.cand, idx, sel._lo, sel._span)))
 
     def _set_ends(self, idx, ends) -> None:
         sel = self.sel
-        kernels.set_ends(idx, ends, self.value, self.ends, self.pending, self.grid, self.running, self.seg,
+        loops.set_ends(idx, ends, self.value, self.ends, self.pending, self.grid, self.running, self.seg,
                          self.n_line, sel._line_last, sel.lipschitz, self.bound)
 
     def rbar_at(self, i: int) -> float:
@@ -493,14 +492,14 @@ class _PathMinima:
         candidate where the straight segment costs ``path_points``, and its allowance ``L h / 2``
         is smaller, so candidates nearer the boundary are certified too."""
         sel = self.sel
-        todo, pts, length, kk = kernels.walk_points(order, start, self.pending, self.value, self.budget, self.cand,
+        todo, pts, length, kk = loops.walk_points(order, start, self.pending, self.value, self.budget, self.cand,
                                                     sel._cidx, sel.anchor, self.m_star, sel.settings.path_points,
                                                     self.seg, sel._lo, sel._span)
         if todo.size == 0:
             return
         self.budget -= todo.size
         inner = sel._rbar_unit(pts) if len(pts) else _NONE
-        kernels.walk_finish(todo, inner, length, kk, self.ends, self.value, self.grid, self.running, self.m_star,
+        loops.walk_finish(todo, inner, length, kk, self.ends, self.value, self.grid, self.running, self.m_star,
                             sel.lipschitz)
 
 

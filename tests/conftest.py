@@ -68,13 +68,13 @@ MODEL_BUILDER_VERSION = 2
 
 
 @pytest.fixture(scope="session", autouse=True)
-def compiled_kernels():
-    """The selector's compiled kernels, built (or loaded from numba's cache) once before any test
-    runs: a daemon a test starts in a subprocess then loads them from the cache at its start
-    instead of compiling them for seconds."""
-    from mavguard import kernels
+def compiled_loops():
+    """The selector's compiled loops (mavguard.loops), built (or loaded from numba's cache) once
+    before any test runs: a daemon a test starts in a subprocess then loads them from the cache
+    at its start instead of compiling them for seconds."""
+    from mavguard import loops
 
-    kernels.warm()
+    loops.warm()
 
 
 @pytest.fixture(scope="session")

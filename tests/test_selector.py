@@ -7,7 +7,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from mavguard import kernels
+from mavguard import loops
 from mavguard.selector import Selector, SelectorSettings
 
 
@@ -34,7 +34,7 @@ def test_factorized_decisions_equal_the_model(quadrotor_model):
 
 
 def test_the_compiled_check_equals_the_model_and_the_pair_rule_written_out(quadrotor_model):
-    """check() and path_min() run compiled loops (mavguard.kernels): the decision at the measured
+    """check() and path_min() run compiled loops (mavguard.loops): the decision at the measured
     state is the model's, rbar is the critic's, and the path value is the pair rule computed here
     in plain numpy from the segment's points."""
     s = _settings(quadrotor_model, path_points=6)
@@ -234,14 +234,14 @@ def test_the_pair_rule_refuses_a_boundary_crossed_between_two_path_points(quadro
     sel = Selector(quadrotor_model, _settings(quadrotor_model, margin_lipschitz=0.4, path_points=2))
     r = np.array([[-0.3, -0.1, -0.1]])  # s = 0, 0.5, 1 on a segment 1.0 long; f crosses 0 at s = 0.75
     assert np.abs(r).min() >= 0.05
-    assert kernels.path_value(r, np.array([1.0]), sel.lipschitz)[0] < 0.05
+    assert loops.path_value(r, np.array([1.0]), sel.lipschitz)[0] < 0.05
     far = np.array([[-0.5, -0.4, -0.35]])
-    assert kernels.path_value(far, np.array([1.0]), sel.lipschitz)[0] >= 0.05  # no zero fits between these
+    assert loops.path_value(far, np.array([1.0]), sel.lipschitz)[0] >= 0.05  # no zero fits between these
     # a critic that fails (NaN) anywhere on the path certifies nothing, as numpy's minimum would have it
     for p in range(3):
         broken = far.copy()
         broken[0, p] = np.nan
-        assert not kernels.path_value(broken, np.array([1.0]), sel.lipschitz)[0] >= 0.05
+        assert not loops.path_value(broken, np.array([1.0]), sel.lipschitz)[0] >= 0.05
 
 
 def test_the_estimated_lipschitz_constant_bounds_the_true_margins(quadrotor_model):
@@ -278,13 +278,13 @@ def test_nothing_truly_invalid_is_certified_or_selected_with_the_pair_rule(quadr
 _NO_NEW_SPECIALIZATION = """
 import json, sys
 import numpy as np
-from mavguard import kernels
+from mavguard import loops
 from mavguard.model import load_model
 from mavguard.selector import Selector, SelectorSettings
 
 model = load_model(sys.argv[1])
 sel = Selector(model, SelectorSettings(error_bound=model.error_stats["r_err_max"], max_path_checks=4))  # warms
-warm = {n: len(getattr(kernels, n).signatures) for n in dir(kernels) if hasattr(getattr(kernels, n), "signatures")}
+warm = {n: len(getattr(loops, n).signatures) for n in dir(loops) if hasattr(getattr(loops, n), "signatures")}
 rng, box = np.random.default_rng(0), model.box
 wide = np.zeros((6, 3), np.float32)
 for k in range(300):
@@ -295,12 +295,12 @@ for k in range(300):
     if not sel.check(a).certified:
         sel.select(a, np.random.default_rng(k))
 sel.path_min(box.uniform(5, rng)[:, ::1])
-print(json.dumps({n: len(getattr(kernels, n).signatures) - c for n, c in warm.items() if len(getattr(kernels, n).signatures) > c}))
+print(json.dumps({n: len(getattr(loops, n).signatures) - c for n, c in warm.items() if len(getattr(loops, n).signatures) > c}))
 """
 
 
-def test_decisions_use_only_the_kernels_compiled_at_start(quadrotor_model_file):
-    """A fresh process: after the Selector's start (kernels.warm), 300 decisions of every kind, with
+def test_decisions_use_only_the_loops_compiled_at_start(quadrotor_model_file):
+    """A fresh process: after the Selector's start (loops.warm), 300 decisions of every kind, with
     contiguous, strided and float32 inputs, add no specialization of any kernel (one would be
     compiled in the setpoint's path, for seconds)."""
     import json

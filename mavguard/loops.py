@@ -11,8 +11,8 @@ Everything is float64 except the search's candidate kernel, which the caller run
 (`search_rows32`). The formulas are the selector's (see its module docstring for the maths); they
 round as the numpy expressions they replace, term for term, so a decision does not depend on
 which one ran. Compiled on first use and cached on disk (numba ``cache=True``: next to this
-file, or under ``NUMBA_CACHE_DIR``); `warm` compiles or loads them all at once, so a daemon does
-that at start and not at its first setpoint.
+file, else in the user's cache directory, or under ``NUMBA_CACHE_DIR``); `warm` compiles or loads
+them all at once, so a daemon does that at start and not at its first setpoint.
 """
 
 from __future__ import annotations
@@ -363,7 +363,7 @@ def walk_finish(todo, inner, length, kk, ends, value, grid, running, m_star, lip
 
 
 def warm() -> None:
-    """Compile (or load from the cache) every kernel with the types the selector passes."""
+    """Compile (or load from the cache) every loop with the types the selector passes."""
     f, i = np.zeros(3), np.arange(3, dtype=np.int64)
     rows, grid = np.zeros((2, 3)), np.ones(3)
     flags = np.zeros(2, np.bool_)
