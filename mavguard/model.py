@@ -85,9 +85,11 @@ class CriticParams:
     def __post_init__(self):
         if self.output not in ("reward", "qoi"):
             raise ValueError(f"critic output {self.output!r} is not 'reward' or 'qoi'")
-        if self.output == "qoi":
+        if self.output == "qoi":  # one per QoI
             self.out_mean = np.asarray(self.out_mean, float).reshape(-1)
             self.out_scale = np.asarray(self.out_scale, float).reshape(-1)
+        else:
+            self.out_mean, self.out_scale = float(self.out_mean), float(self.out_scale)
         if len({tuple(w.shape for w, _ in layers) for layers in self.critics}) != 1:
             raise ValueError("the critic's twins differ in shape")
         # points as rows, weights as (in, out): one twin as plain matrices, several as one batch
@@ -142,32 +144,25 @@ class CriticParams:
         h = np.asarray(x_unit, float)
         if h.ndim == 1:
             h = h[None, :]
-        act = self.activation
+        act = _ACTIVATIONS[self.activation]
         for w, b in self._layers[:-1]:
             h = h @ w
             h += b
-            if act == "relu":
-                np.maximum(h, 0.0, out=h)
-            elif act == "tanh":
-                np.tanh(h, out=h)
-            else:
-                h = _ACTIVATIONS[act](h)
+            h = act(h)
         return h
 
     @classmethod
     def from_export(cls, export: dict) -> "CriticParams":
         critics = export.get("critics") or [export["layers"]]
         twins = [[(np.asarray(w, float), np.asarray(b, float)) for w, b in layers] for layers in critics]
-        output = export.get("output", "reward")
-        mean, scale = export.get("out_mean", 0.0), export.get("out_scale", 1.0)
-        if output == "reward":
-            mean, scale = float(mean), float(scale)
-        return cls(twins, export.get("activation", "relu"), mean, scale, output)
+        return cls(twins, export.get("activation", "relu"), export.get("out_mean", 0.0), export.get("out_scale", 1.0),
+                   export.get("output", "reward"))
 
 
+# each may overwrite its argument (a layer's fresh output): one pass, no new array for the common two
 _ACTIVATIONS = {
-    "relu": lambda h: np.maximum(h, 0.0),
-    "tanh": np.tanh,
+    "relu": lambda h: np.maximum(h, 0.0, out=h),
+    "tanh": lambda h: np.tanh(h, out=h),
     "silu": lambda h: h / (1.0 + np.exp(-h)),
     "elu": lambda h: np.where(h > 0, h, np.expm1(np.minimum(h, 0.0))),
 }
@@ -303,9 +298,8 @@ def load_model(path) -> EnvelopeModel:
         if header["critic"] is not None:
             c = header["critic"]
             twins = [[(arrays[f"critic.{k}.{i}.weight"], arrays[f"critic.{k}.{i}.bias"]) for i in range(c["layers"])] for k in range(c["twins"])]
-            output = c.get("output", "reward")  # files from before QoI critics hold reward critics
-            mean, scale = (float(c["out_mean"]), float(c["out_scale"])) if output == "reward" else (c["out_mean"], c["out_scale"])
-            critic = CriticParams(twins, c["activation"], mean, scale, output)
+            # files from before QoI critics hold reward critics
+            critic = CriticParams(twins, c["activation"], c["out_mean"], c["out_scale"], c.get("output", "reward"))
         model = EnvelopeModel(InputBox.from_dict(header["box"]), Envelope.from_dict(header["envelope"]), svm, critic,
                               header.get("error_stats", {}), header.get("meta", {}))
     except (KeyError, ValueError, TypeError, RuntimeError) as exc:
