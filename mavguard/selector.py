@@ -143,7 +143,7 @@ def _as_slice(index: np.ndarray):
     return index
 
 
-_NONE, _NONE2, _NO_ROWS = np.empty(0), np.empty((0, 0)), np.empty(0, np.int64)
+_NO_VALUES, _NO_NOISE, _NO_ROWS = np.empty(0), np.empty((0, 0)), np.empty(0, np.int64)  # typed empties for the loops
 
 
 class Selector:
@@ -162,7 +162,7 @@ class Selector:
         if self.controls.size == 0 or np.any(self.controls < 0) or np.any(self.controls >= dim):
             raise ValueError(f"controls {list(controls)} must index the {dim} input dimensions")
         self.states = np.setdiff1d(np.arange(dim), self.controls)
-        self._c, self._s = _as_slice(self.controls), _as_slice(self.states)  # views where contiguous
+        self._s = _as_slice(self.states)  # a view where contiguous
         self.anchor = np.zeros(self.controls.size) if anchor is None else np.asarray(anchor, float)
         svm = model.svm
         sv = np.asarray(svm.support_vectors, float)
@@ -177,9 +177,9 @@ class Selector:
         self._cidx = self.controls.astype(np.int64)
         self._lo, self._hi = model.box.lo, model.box.hi
         self._span = self._hi - self._lo
-        self._lo_c, self._scale_c = self._lo[self.controls], 2.0 / (self._hi - self._lo)[self.controls]
+        self._lo_c, self._scale_c = self._lo[self.controls], 2.0 / self._span[self.controls]
         self._hi_c = self._hi[self.controls]
-        self._lo_s, self._scale_s = self._lo[self.states], 2.0 / (self._hi - self._lo)[self.states]
+        self._lo_s, self._scale_s = self._lo[self.states], 2.0 / self._span[self.states]
         self._hi_s = self._hi[self.states]
         self._critic = model.critic
         n_s = self.states.size
@@ -214,15 +214,14 @@ class Selector:
         return np.vstack([2.0 * g * sv.T, np.full((1, len(sv)), -g), -g * (sv * sv).sum(1)[None, :]])
 
     @staticmethod
-    def _kernel(x, factor, clip: bool = True):
+    def _kernel(x, factor):
         n, d = x.shape
         xa = np.empty((n, d + 2), factor.dtype)
         xa[:, :d] = x
         xa[:, d] = (x * x).sum(1)
         xa[:, d + 1] = 1.0
         e = xa @ factor
-        if clip:  # -gamma |x - sv|^2 <= 0, against round-off (the float32 search does without: its pick is confirmed)
-            np.minimum(e, 0.0, out=e)
+        np.minimum(e, 0.0, out=e)  # -gamma |x - sv|^2 <= 0, against round-off
         return np.exp(e, out=e)
 
     def _state_weights(self, states_unit) -> np.ndarray:
@@ -344,7 +343,7 @@ class Selector:
         """Rows: the request, ``line`` points on its segment to the anchor, the ``D`` perturbations."""
         s = self.settings
         t = self._line_t if line == len(self._line_t) else np.arange(1, line + 1, dtype=float) / (line + 1)
-        noise = rng.normal(0.0, s.sigma_alpha, size=(s.candidates, self._cidx.size)) if s.candidates else _NONE2
+        noise = rng.normal(0.0, s.sigma_alpha, size=(s.candidates, self._cidx.size)) if s.candidates else _NO_NOISE
         return loops.candidates(a, self._cidx, t, self.anchor, noise)
 
     def _select_minimax(self, a, rng) -> Selection:
@@ -442,7 +441,7 @@ class _PathMinima:
         self.value, self.ends, self.pending = loops.search_state(len(cand))
         self.budget = sel.settings.max_path_checks
         self.bound = sel._candidate_bound()
-        self.grid = self.running = _NONE  # path_points = 0: Theorem 2 at the point alone
+        self.grid = self.running = _NO_VALUES  # path_points = 0: Theorem 2 at the point alone
         self.m_star, self.seg = 0, 0.0
         if sel._critic is None:
             self.value[:] = np.inf
@@ -498,7 +497,7 @@ class _PathMinima:
         if todo.size == 0:
             return
         self.budget -= todo.size
-        inner = sel._rbar_unit(pts) if len(pts) else _NONE
+        inner = sel._rbar_unit(pts) if len(pts) else _NO_VALUES
         loops.walk_finish(todo, inner, length, kk, self.ends, self.value, self.grid, self.running, self.m_star,
                             sel.lipschitz)
 
