@@ -40,6 +40,26 @@ def _unit(x, lo, span):
 
 
 @njit(**_JIT)
+def _put_row(out, o, row, lo, span):
+    """``out[o]`` = ``row`` in the unit box."""
+    for j in range(row.shape[0]):
+        out[o, j] = _unit(row[j], lo[j], span[j])
+
+
+@njit(**_JIT)
+def _put_point(out, o, row, cidx, base, s, lo, span):
+    """``out[o]`` = ``row`` with its controls at ``base + s (controls - base)``, in the unit box: a
+    point on the segment from ``base`` to ``row`` (``s`` = 0 .. 1), the measured dimensions kept."""
+    for j in range(row.shape[0]):
+        out[o, j] = row[j]
+    for q in range(cidx.shape[0]):
+        j = cidx[q]
+        out[o, j] = base[q] + s * (row[j] - base[q])
+    for j in range(row.shape[0]):
+        out[o, j] = _unit(out[o, j], lo[j], span[j])
+
+
+@njit(**_JIT)
 def pair(left, right, h, lipschitz):
     """The pair rule (selector docstring, 3.): what the stretch between neighbours with
     ``|rbar|`` = ``left``, ``right``, ``h`` apart, clears."""
@@ -157,8 +177,7 @@ def to_unit(rows, lo, span):
     """Physical rows to the unit box, as ``2 (x - lo) / (hi - lo) - 1`` (the critic's input)."""
     out = np.empty(rows.shape)
     for i in range(rows.shape[0]):
-        for j in range(rows.shape[1]):
-            out[i, j] = _unit(rows[i, j], lo[j], span[j])
+        _put_row(out, i, rows[i], lo, span)
     return out
 
 
@@ -167,8 +186,7 @@ def pick_rows_unit(cand, idx, lo, span):
     """`to_unit` of the rows ``idx`` of ``cand``."""
     out = np.empty((idx.shape[0], cand.shape[1]))
     for i in range(idx.shape[0]):
-        for j in range(cand.shape[1]):
-            out[i, j] = _unit(cand[idx[i], j], lo[j], span[j])
+        _put_row(out, i, cand[idx[i]], lo, span)
     return out
 
 
@@ -177,21 +195,13 @@ def segments_unit(rows, n, cidx, anchor, path_s, lo, span, extra):
     """The points ``anchor + s (controls - anchor)`` of the segments of the first ``n`` rows, ``s``
     in ``path_s`` (0 = the anchor .. 1 = the row), the measured dimensions kept, ``(n (k + 1), dim)``,
     unit box; then the rows ``extra`` themselves (one critic call for both)."""
-    dim, m = rows.shape[1], path_s.shape[0]
-    out = np.empty((n * m + extra.shape[0], dim))
-    for e in range(extra.shape[0]):
-        for j in range(dim):
-            out[n * m + e, j] = _unit(rows[extra[e], j], lo[j], span[j])
+    m = path_s.shape[0]
+    out = np.empty((n * m + extra.shape[0], rows.shape[1]))
     for i in range(n):
         for p in range(m):
-            o = i * m + p
-            for j in range(dim):
-                out[o, j] = rows[i, j]
-            for q in range(cidx.shape[0]):
-                j = cidx[q]
-                out[o, j] = anchor[q] + path_s[p] * (rows[i, j] - anchor[q])
-            for j in range(dim):
-                out[o, j] = _unit(out[o, j], lo[j], span[j])
+            _put_point(out, i * m + p, rows[i], cidx, anchor, path_s[p], lo, span)
+    for e in range(extra.shape[0]):
+        _put_row(out, n * m + e, rows[extra[e]], lo, span)
     return out
 
 
@@ -314,7 +324,7 @@ def walk_points(order, start, pending, value, budget, cand, cidx, anchor, m_star
             value[i] = -np.inf
             pending[i] = False
     todo = todo[:n]
-    n_c, dim = cidx.shape[0], cand.shape[1]
+    n_c = cidx.shape[0]
     g = np.empty(n_c)
     for q in range(n_c):
         g[q] = anchor[q] + (m_star / path_k) * (cand[0, cidx[q]] - anchor[q])  # the join point g_m*
@@ -328,18 +338,10 @@ def walk_points(order, start, pending, value, budget, cand, cidx, anchor, m_star
         length[t] = math.sqrt(d2)
         longest = max(longest, length[t])
     kk = min(path_k, max(1, math.ceil(path_k * longest / max(seg, 1e-12))))
-    pts = np.empty((n * (kk - 1), dim))
+    pts = np.empty((n * (kk - 1), cand.shape[1]))
     for t in range(n):
         for p in range(1, kk):
-            o = t * (kk - 1) + p - 1
-            s = p / kk
-            for j in range(dim):
-                pts[o, j] = cand[todo[t], j]
-            for q in range(n_c):
-                j = cidx[q]
-                pts[o, j] = g[q] + s * (cand[todo[t], j] - g[q])
-            for j in range(dim):
-                pts[o, j] = _unit(pts[o, j], lo[j], span[j])
+            _put_point(pts, t * (kk - 1) + p - 1, cand[todo[t]], cidx, g, p / kk, lo, span)
     return todo, pts, length, kk
 
 
