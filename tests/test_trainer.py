@@ -227,8 +227,7 @@ def test_the_qoi_critic_learns_the_quadrotor_reward_from_300_noisy_runs():
     rng = np.random.default_rng(0)
     a = problem.box.uniform(300, rng)
     q = problem.simulator.run(a, 0.05, rng).qois
-    critic = qoi_critic(problem.box.to_unit(a), q, seed=0)
-    critic.envelope = problem.envelope
+    critic = qoi_critic(problem.box.to_unit(a), q, problem.envelope, seed=0)
     test = problem.box.uniform(3000, np.random.default_rng(1))
     err = np.abs(critic.reward(problem.box.to_unit(test)) - reward_of(problem.envelope.f_hat(problem.truth(test))))
     print(f"QoI critic, 300 noisy uniform runs: held-out reward error mean {err.mean():.4f}, q95 {np.quantile(err, 0.95):.4f}")

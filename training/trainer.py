@@ -193,17 +193,17 @@ def fit(problem: Problem, sampler: Sampler, config: TrainConfig = TrainConfig(),
     if config.shipped_critic == "reward" and sac is not None:  # the paper's: the SAC's own Q_theta
         critic = CriticParams.from_export(sac.export_critic())
     else:  # samplers without a critic still ship one: the daemon needs rbar(a)
-        critic = _fit_critic(X, np.asarray(hist.qois, float), reward_of(F), problem.dim, seed, config)
+        critic = _fit_critic(X, np.asarray(hist.qois, float), reward_of(F), problem, seed, config)
     model = _build_model(problem, sampler, config, seed, hist, ctx.classifier, critic, total_cost)
     return FitResult(model, hist, ctx.classifier, ctx.runs, total_cost)
 
 
-def _fit_critic(X: np.ndarray, Q: np.ndarray, r: np.ndarray, dim: int, seed: int, config: TrainConfig) -> CriticParams:
+def _fit_critic(X: np.ndarray, Q: np.ndarray, r: np.ndarray, problem: Problem, seed: int, config: TrainConfig) -> CriticParams:
     """The shipped critic's recipe, fitted to the runs ``X`` (QoIs ``Q``, rewards ``r``); the
     K-fold error estimate refits it without each fold."""
     if config.shipped_critic == "qoi":
-        return qoi_critic(X, Q, seed)
-    return CriticParams.from_export(_posthoc_critic(X, r, dim, seed, config.critic_steps).export_critic())
+        return qoi_critic(X, Q, problem.envelope, seed)
+    return CriticParams.from_export(_posthoc_critic(X, r, problem.dim, seed, config.critic_steps).export_critic())
 
 
 def _posthoc_critic(X: np.ndarray, r: np.ndarray, dim: int, seed: int, steps: int) -> StatelessSAC:
@@ -224,7 +224,7 @@ truth (mean / q95 / max reward error): 1e-4 0.055 / 0.145 / 0.36 (it interpolate
 0.020 / 0.065 / 0.24, 3.0 0.064 / 0.23 / 0.54 (it smooths the limits away)."""
 
 
-def qoi_critic(X: np.ndarray, Q: np.ndarray, seed: int, hidden=QOI_HIDDEN) -> CriticParams:
+def qoi_critic(X: np.ndarray, Q: np.ndarray, envelope, seed: int, hidden=QOI_HIDDEN) -> CriticParams:
     """Ours, beyond the paper: a critic that estimates the QoIs, not the reward.
 
     The paper's critic regresses ``r = -|f_hat|`` directly (eq. 11). That target has a kink on
@@ -234,7 +234,8 @@ def qoi_critic(X: np.ndarray, Q: np.ndarray, seed: int, hidden=QOI_HIDDEN) -> Cr
     ``p = phi_dot - psi_dot sin(theta)``), so an MLP regression of them, standardized, with the
     known limits applied afterwards (``rbar = -|f_hat(q)|``), learns from the same runs what the
     reward critic cannot. L-BFGS on the full batch: deterministic for a seed, a few seconds.
-    Runs whose QoIs are not finite are left out (they have no value to regress).
+    Runs whose QoIs are not finite are left out (they have no value to regress). ``envelope``
+    holds the limits.
     """
     from sklearn.exceptions import ConvergenceWarning
     from sklearn.neural_network import MLPRegressor
@@ -253,14 +254,13 @@ def qoi_critic(X: np.ndarray, Q: np.ndarray, seed: int, hidden=QOI_HIDDEN) -> Cr
         target = (Qo - mean) / scale
         reg.fit(Xo, target[:, 0] if target.shape[1] == 1 else target)  # one QoI: sklearn wants a 1-d target
     layers = [(np.asarray(w, float).T.copy(), np.asarray(b, float).copy()) for w, b in zip(reg.coefs_, reg.intercepts_)]
-    return CriticParams([layers], QOI_ACTIVATION, mean, scale, "qoi")
+    return CriticParams([layers], QOI_ACTIVATION, mean, scale, "qoi", envelope)
 
 
-def _critic_rewards(critic: CriticParams, envelope, X: np.ndarray) -> np.ndarray:
-    """The shipped critic's estimate of each run's (floored) reward."""
-    if critic.output == "qoi":
-        return reward_of(envelope.f_hat(critic.qois(X)))
-    return critic.reward(X)
+def _critic_rewards(critic: CriticParams, X: np.ndarray) -> np.ndarray:
+    """The shipped critic's estimate of each run's reward (a QoI critic's floored as the runs' are)."""
+    rbar = critic.reward(X)
+    return reward_of(rbar) if critic.output == "qoi" else rbar
 
 
 def error_stats(r: np.ndarray, rbar: np.ndarray, eps: np.ndarray) -> dict:
@@ -302,15 +302,15 @@ def cross_validated_rewards(hist: History, problem: Problem, seed: int, config: 
     for k in range(folds):
         test = perm[k::folds]
         train = np.setdiff1d(perm, test)
-        critic = _fit_critic(X[train], Q[train], r[train], problem.dim, seed + 1 + k, config)
-        pred[test] = _critic_rewards(critic, problem.envelope, X[test])
+        critic = _fit_critic(X[train], Q[train], r[train], problem, seed + 1 + k, config)
+        pred[test] = _critic_rewards(critic, X[test])
     return pred
 
 
 def _build_model(problem, sampler, config, seed, hist, classifier, critic, total_cost) -> EnvelopeModel:
     X, F, E, C = hist.arrays()
     r = reward_of(F)
-    rbar = _critic_rewards(critic, problem.envelope, X)
+    rbar = _critic_rewards(critic, X)
     cv = cross_validated_rewards(hist, problem, seed, config)
     # what the daemon reads (Theorem 2's bound, eq. 17's cutoff) is the held-out error when there is
     # one. It is measured against the observed, noisy rewards, so it errs on the safe side -- by
