@@ -31,17 +31,18 @@ detector:                         # Fault detection (Section V.B, eq. 16–17).
   debounce: 3                     # consecutive exceedances before an alarm (1 .. 1000)
   clear_after: 25                 # consecutive samples below clear_ratio * cutoff that clear the alarm (1 .. 100000)
   clear_ratio: 0.8                # hysteresis: errors must fall below this share of the cutoff to count as clear (0.01 .. 1.0)
-  min_cutoff: 0.02                # floor of the recalibrated cutoff (reward units) (0.0 .. 10.0)
+  min_cutoff_reward: 0.02         # floor of the critic error's cutoff (reward units): a quiet calibration never makes it hair-trigger (0.0 .. 10.0; was min_cutoff)
   alarm_while_calibrating: false  # alarm against the model file's cutoff before the recalibration is done
   sensor_check: true              # also compare the gyro's Euler rates with the Kalman filter's from the angle sequence (needs no critic)
   sensor_k_sigma: 6.0             # sensor check cutoff: mean + k sigma of the calibration's disagreement (0.0 .. 100.0)
-  sensor_min_rad_s: 0.3           # floor of the sensor check cutoff (rad/s): filter lag in a quick manoeuvre stays below it (0.0 .. 100.0)
+  sensor_min_cutoff_rad_s: 0.3    # floor of the sensor check cutoff (rad/s): filter lag in a quick manoeuvre stays below it (0.0 .. 100.0; was sensor_min_rad_s)
   tracking_time_constant_s: 0.05  # expected rate-loop lag: the command is low-passed with it before the critic sees it (0 = raw) (0.0 .. 5.0)
   stream_timeout_s: 0.5           # a setpoint stream is active while the last checked setpoint is younger than this (0.01 .. 10.0)
 
 estimator:                        # Attitude Kalman filter (Euler rates from the angle sequence).
   angle_noise_rad: 0.003          # standard deviation of the measured angles (rad) (1e-06 .. 1.0)
-  accel_noise_rad_s2: 30.0        # spectral density of the angular acceleration ((rad/s^2)^2 s) (1e-06 .. 1000000.0)
+  accel_psd_rad2_s3: 30.0         # spectral density of the white angular acceleration that drives the rates ((rad/s^2)^2 s = rad^2/s^3) (1e-06 .. 1000000.0; was accel_noise_rad_s2)
+  initial_rate_std_rad_s: 2.0     # prior spread of the Euler rates when the filter (re)starts (rad/s) (1e-06 .. 100.0)
   max_gap_s: 0.5                  # a longer gap between ATTITUDE samples restarts the filter (0.001 .. 60.0)
 
 rc:                               # The pilot's sticks (RC_CHANNELS) as demanded body rates, like an ACRO rate map.

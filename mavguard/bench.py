@@ -25,7 +25,7 @@ import time
 import numpy as np
 
 from .config import DaemonConfig
-from .monitor import Monitor
+from .monitor import Monitor, MonitorSettings
 
 
 def _pct(samples_s) -> dict:
@@ -35,7 +35,7 @@ def _pct(samples_s) -> dict:
 
 
 def _flying_monitor(model, config):
-    mon = Monitor(model, config)
+    mon = Monitor(model, MonitorSettings.of(config))
     mon.on_message({"mavpackettype": "HEARTBEAT", "type": 2, "autopilot": 12, "base_mode": 128, "custom_mode": 6 << 16,
                     "src_system": 1, "src_component": 1}, 0.0)
     return mon
@@ -115,7 +115,7 @@ def _serve(argv: list[str]) -> int:
 
     mode, p_master, p_out, model_path = argv[:4]
     config = load(DaemonConfig, argv[4]) if len(argv) > 4 and argv[4] else DaemonConfig()
-    monitor = None if mode == "passthrough" else Monitor(load_model(model_path), config)
+    monitor = None if mode == "passthrough" else Monitor(load_model(model_path), MonitorSettings.of(config))
     daemon = Daemon(monitor, config, f"udpout:127.0.0.1:{p_master}", [f"udpin:127.0.0.1:{p_out}"])
     daemon.open()
     import signal

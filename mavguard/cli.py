@@ -71,13 +71,13 @@ def _load(args, connections=()):
     from .config import DaemonConfig, load
     from .link import parse_connection
     from .model import load_model
-    from .monitor import Monitor
+    from .monitor import Monitor, MonitorSettings
 
     config = load(DaemonConfig, args.config) if args.config else DaemonConfig()
     for conn in connections:
         parse_connection(conn, config.links.baud)
     model = load_model(args.model)
-    return config, model, Monitor(model, config)
+    return config, model, Monitor(model, MonitorSettings.of(config))
 
 
 def cmd_run(args) -> int:

@@ -1,8 +1,10 @@
 """Typed configuration: dataclasses loaded from YAML, validated on load.
 
-A field declares what it accepts with ``option(default, lo=, hi=, choices=, doc=)``; loading
-checks types, ranges and unknown keys and raises ``ConfigError`` naming the dotted key and what
-is allowed. The daemon's tree lives here; the training problem and the simulator scenario use
+A field declares what it accepts with ``option(default, lo=, hi=, choices=, doc=, was=)``;
+loading checks types, ranges and unknown keys and raises ``ConfigError`` naming the dotted key
+and what is allowed; a key under its former name (``was``) still loads. The daemon's sections
+are `Checked` (ranges also on construction in code): each is the settings of the component it
+configures, so the core takes them as they are. The daemon's tree lives here; the training problem and the simulator scenario use
 the same loader from their own packages.
 """
 
@@ -20,9 +22,10 @@ import yaml
 from .errors import ConfigError
 
 
-def option(default=dataclasses.MISSING, *, lo=None, hi=None, choices=None, doc: str = "", factory=None):
-    """A dataclass field with a documented, checked range."""
-    meta = {"lo": lo, "hi": hi, "choices": choices, "doc": doc}
+def option(default=dataclasses.MISSING, *, lo=None, hi=None, choices=None, doc: str = "", factory=None,
+           was: str | None = None):
+    """A dataclass field with a documented, checked range; ``was`` is a former name a file may still use."""
+    meta = {"lo": lo, "hi": hi, "choices": choices, "doc": doc, "was": was}
     if factory is not None:
         return field(default_factory=factory, metadata=meta)
     return field(default=default, metadata=meta)
@@ -97,6 +100,7 @@ def from_mapping(cls, data, prefix: str = "", source=None):
         raise ConfigError(prefix or "(top level)", f"expected a mapping, got {type(data).__name__}", source=source)
     hints = typing.get_type_hints(cls)
     known = {f.name: f for f in fields(cls) if f.init}
+    data = _renamed(known, data, prefix, source)
     unknown = sorted(set(data) - set(known))
     if unknown:
         key = f"{prefix}.{unknown[0]}" if prefix else str(unknown[0])
@@ -121,6 +125,28 @@ def from_mapping(cls, data, prefix: str = "", source=None):
     except ConfigError as exc:
         key = f"{prefix}.{exc.key}" if prefix and not exc.key.startswith(prefix) else exc.key
         raise ConfigError(key, exc.problem, exc.allowed, source) from None
+
+
+def _renamed(known: dict, data: dict, prefix: str, source) -> dict:
+    """``data`` with the former names of fields (``option(was=...)``) read as their names."""
+    out = dict(data)
+    for name, f in known.items():
+        old = f.metadata.get("was")
+        if old is not None and old in out:
+            if name in out:
+                key = f"{prefix}.{old}" if prefix else old
+                raise ConfigError(key, f"is the former name of {name}, which is given too", name, source=source)
+            out[name] = out.pop(old)
+    return out
+
+
+class Checked:
+    """A config dataclass whose ranges and choices are checked on construction too (not only on
+    load): the core takes these objects as its settings."""
+
+    def __post_init__(self):
+        for f in fields(self):
+            _check_range(getattr(self, f.name), f.metadata, f.name)
 
 
 def to_mapping(obj) -> dict:
@@ -154,8 +180,9 @@ def load(cls, path):
 
 
 @dataclass(frozen=True)
-class FilterConfig:
-    """Setpoint filter (Section V.A, Theorem 2, Algorithm 2)."""
+class FilterConfig(Checked):
+    """Setpoint filter (Section V.A, Theorem 2, Algorithm 2): `mavguard.setpoint_filter.SetpointFilter`'s
+    settings; the selector's (`SelectorSettings`) are its fields of the same names and the error bounds."""
 
     mode: str = option("minimax", choices=("minimax", "paper"), doc="minimax: closest safe candidate; paper: Algorithm 2 literally")
     candidates: int = option(64, lo=1, hi=4096, doc="D: perturbed candidates around a request")
@@ -183,8 +210,9 @@ class FilterConfig:
 
 
 @dataclass(frozen=True)
-class DetectorConfig:
-    """Fault detection (Section V.B, eq. 16–17)."""
+class DetectorConfig(Checked):
+    """Fault detection (Section V.B, eq. 16–17) and the sensor check: the settings of
+    `mavguard.detector.FaultDetector` / `SensorCheck` and of the health policy that feeds them."""
 
     enabled: bool = option(True, doc="run the fault detector (needs a model with a critic)")
     calibration_inputs: int = option(300, lo=1, hi=100000, doc="N: armed inputs used to recalibrate the cutoff")
@@ -192,27 +220,31 @@ class DetectorConfig:
     debounce: int = option(3, lo=1, hi=1000, doc="consecutive exceedances before an alarm")
     clear_after: int = option(25, lo=1, hi=100000, doc="consecutive samples below clear_ratio * cutoff that clear the alarm")
     clear_ratio: float = option(0.8, lo=0.01, hi=1.0, doc="hysteresis: errors must fall below this share of the cutoff to count as clear")
-    min_cutoff: float = option(0.02, lo=0.0, hi=10.0, doc="floor of the recalibrated cutoff (reward units)")
+    min_cutoff_reward: float = option(0.02, lo=0.0, hi=10.0, was="min_cutoff",
+                                      doc="floor of the critic error's cutoff (reward units): a quiet calibration never makes it hair-trigger")
     alarm_while_calibrating: bool = option(False, doc="alarm against the model file's cutoff before the recalibration is done")
     sensor_check: bool = option(True, doc="also compare the gyro's Euler rates with the Kalman filter's from the angle sequence (needs no critic)")
     sensor_k_sigma: float = option(6.0, lo=0.0, hi=100.0, doc="sensor check cutoff: mean + k sigma of the calibration's disagreement")
-    sensor_min_rad_s: float = option(0.3, lo=0.0, hi=100.0, doc="floor of the sensor check cutoff (rad/s): filter lag in a quick manoeuvre stays below it")
+    sensor_min_cutoff_rad_s: float = option(0.3, lo=0.0, hi=100.0, was="sensor_min_rad_s",
+                                            doc="floor of the sensor check cutoff (rad/s): filter lag in a quick manoeuvre stays below it")
     tracking_time_constant_s: float = option(0.05, lo=0.0, hi=5.0,
                                              doc="expected rate-loop lag: the command is low-passed with it before the critic sees it (0 = raw)")
     stream_timeout_s: float = option(0.5, lo=0.01, hi=10.0, doc="a setpoint stream is active while the last checked setpoint is younger than this")
 
 
 @dataclass(frozen=True)
-class EstimatorConfig:
-    """Attitude Kalman filter (Euler rates from the angle sequence)."""
+class EstimatorConfig(Checked):
+    """Attitude Kalman filter (Euler rates from the angle sequence): `mavguard.estimator.AttitudeEstimator`'s settings."""
 
     angle_noise_rad: float = option(0.003, lo=1e-6, hi=1.0, doc="standard deviation of the measured angles (rad)")
-    accel_noise_rad_s2: float = option(30.0, lo=1e-6, hi=1e6, doc="spectral density of the angular acceleration ((rad/s^2)^2 s)")
+    accel_psd_rad2_s3: float = option(30.0, lo=1e-6, hi=1e6, was="accel_noise_rad_s2",
+                                      doc="spectral density of the white angular acceleration that drives the rates ((rad/s^2)^2 s = rad^2/s^3)")
+    initial_rate_std_rad_s: float = option(2.0, lo=1e-6, hi=100.0, doc="prior spread of the Euler rates when the filter (re)starts (rad/s)")
     max_gap_s: float = option(0.5, lo=0.001, hi=60.0, doc="a longer gap between ATTITUDE samples restarts the filter")
 
 
 @dataclass(frozen=True)
-class RcConfig:
+class RcConfig(Checked):
     """The pilot's sticks (RC_CHANNELS) as demanded body rates, like an ACRO rate map."""
 
     enabled: bool = option(True, doc="read RC_CHANNELS and warn before a demanded manoeuvre leaves the envelope")
@@ -232,7 +264,7 @@ class RcConfig:
 
 
 @dataclass(frozen=True)
-class AlarmConfig:
+class AlarmConfig(Checked):
     """STATUSTEXT alarms."""
 
     min_interval_s: float = option(1.0, lo=0.0, hi=3600.0, doc="at most one STATUSTEXT of each kind per this many seconds")
@@ -242,7 +274,7 @@ class AlarmConfig:
 
 
 @dataclass(frozen=True)
-class IdentityConfig:
+class IdentityConfig(Checked):
     """Who mavguard is on the link."""
 
     system_id: int | None = option(None, lo=1, hi=255, doc="system id of mavguard's own messages; null = the vehicle's, learned from its HEARTBEAT")
@@ -255,7 +287,7 @@ class IdentityConfig:
 
 
 @dataclass(frozen=True)
-class LinkConfig:
+class LinkConfig(Checked):
     """Links and signing."""
 
     baud: int = option(115200, lo=1200, hi=12000000, doc="serial baud rate when the connection string gives none (DEVICE,BAUD)")
@@ -270,7 +302,7 @@ class LinkConfig:
 
 
 @dataclass(frozen=True)
-class LogConfig:
+class LogConfig(Checked):
     """The decision log."""
 
     decision_log: str | None = option(None, doc="JSON-lines file of every setpoint decision and alarm; null = none")
@@ -278,7 +310,7 @@ class LogConfig:
 
 
 @dataclass(frozen=True)
-class DaemonConfig:
+class DaemonConfig(Checked):
     """The whole daemon configuration (``config/daemon.yaml``)."""
 
     filter: FilterConfig = option(factory=FilterConfig, doc="setpoint filter")

@@ -83,17 +83,17 @@ class RateLimiter:
         self.min_interval_s = float(min_interval_s)
         self.per_kind = {k: float(v) for k, v in (per_kind or {}).items()}
         self._last: dict[str, float] = {}
-        self.suppressed_: dict[str, int] = {}
+        self._held: dict[str, int] = {}
 
     def allow(self, kind: str, t_s: float) -> tuple[bool, int]:
         """Whether an alarm of ``kind`` may go out at ``t_s``, and how many were held back before it."""
         interval = self.per_kind.get(kind, self.min_interval_s)
         last = self._last.get(kind)
         if last is not None and t_s - last < interval:
-            self.suppressed_[kind] = self.suppressed_.get(kind, 0) + 1
+            self._held[kind] = self._held.get(kind, 0) + 1
             return False, 0
         self._last[kind] = t_s
-        return True, self.suppressed_.pop(kind, 0)
+        return True, self._held.pop(kind, 0)
 
 
 class TextIds:

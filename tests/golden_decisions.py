@@ -45,10 +45,10 @@ def _monitor(model, **filter_overrides):
     """A Monitor with the daemon's default settings, the filter's changed by ``filter_overrides``."""
     from dataclasses import replace
 
-    from mavguard.config import DaemonConfig, FilterConfig
-    from mavguard.monitor import Monitor
+    from mavguard.config import FilterConfig
+    from mavguard.monitor import Monitor, MonitorSettings
 
-    return Monitor(model, DaemonConfig(filter=replace(FilterConfig(), **filter_overrides)))
+    return Monitor(model, MonitorSettings(filter=replace(FilterConfig(), **filter_overrides)))
 
 
 def selector_records(model) -> list[dict]:

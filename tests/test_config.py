@@ -202,3 +202,31 @@ def test_every_shipped_yaml_parses():
     assert files, "config/ ships no YAML at all"
     for path in files:
         assert isinstance(load_yaml(path), dict), path
+
+
+@pytest.mark.parametrize("section, old, new", [("detector", "min_cutoff", "min_cutoff_reward"),
+                                               ("detector", "sensor_min_rad_s", "sensor_min_cutoff_rad_s"),
+                                               ("estimator", "accel_noise_rad_s2", "accel_psd_rad2_s3")])
+def test_a_renamed_key_still_loads_under_its_former_name(section, old, new):
+    cfg = from_mapping(DaemonConfig, {section: {old: 0.5}})
+    assert getattr(getattr(cfg, section), new) == 0.5
+    with pytest.raises(ConfigError, match=rf"^{section}\.{old}: is the former name of {new}"):
+        from_mapping(DaemonConfig, {section: {old: 0.5, new: 0.5}})
+
+
+def test_settings_built_in_code_are_checked_as_a_file_is():
+    with pytest.raises(ConfigError, match=r"^debounce: 0 is out of range \(allowed: 1 \.\. 1000\)$"):
+        DetectorConfig(debounce=0)
+    with pytest.raises(ConfigError, match=r"^mode: 'fast' is not one of the choices"):
+        FilterConfig(mode="fast")
+
+
+def test_monitor_settings_take_the_sections_they_need():
+    from mavguard.monitor import MonitorSettings
+
+    cfg = from_mapping(DaemonConfig, {"filter": {"candidates": 8}, "identity": {"vehicle_types": [2]},
+                                      "links": {"vehicle_timeout_s": 1.5}, "rc": {"expo": 0.2}})
+    s = MonitorSettings.of(cfg)
+    assert (s.filter, s.detector, s.estimator, s.rc, s.alarms) == (cfg.filter, cfg.detector, cfg.estimator, cfg.rc, cfg.alarms)
+    assert (s.vehicle_types, s.vehicle_timeout_s) == ((2,), 1.5)
+    assert MonitorSettings.of(DaemonConfig()) == MonitorSettings()

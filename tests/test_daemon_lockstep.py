@@ -48,7 +48,7 @@ def test_gyro_fault_is_flagged_critical_within_half_a_second(quadrotor_model, tm
     raised = [a for a in alarms if a.kind == "fault"]
     assert raised, "the fault was not detected"
     delay = raised[0].t_s - fault["t_s"]
-    print(f"detection delay {delay:.3f} s (fault at {fault['t_s']} s, cutoff {monitor.detector.cutoff:.4f})")
+    print(f"detection delay {delay:.3f} s (fault at {fault['t_s']} s, cutoff {monitor.health.detector.cutoff:.4f})")
     assert raised[0].severity == CRITICAL and raised[0].send
     assert 0.0 <= delay <= 0.5
     assert [a.kind for a in alarms if a.kind.startswith("fault")] == ["fault", "fault_cleared"]
@@ -57,7 +57,7 @@ def test_gyro_fault_is_flagged_critical_within_half_a_second(quadrotor_model, tm
 
 def test_nominal_minute_with_the_same_seed_raises_no_fault(quadrotor_model, tmp_path):
     monitor, alarms, _ = _replay(quadrotor_model, DATA / "nominal_60s.yaml", tmp_path)
-    assert not monitor.detector.calibrating and not monitor.sensor_check.calibrating  # both were live
+    assert not monitor.health.detector.calibrating and not monitor.health.sensor_check.calibrating  # both were live
     assert monitor.counters["forwarded"] > 2000
     assert [a for a in alarms if a.kind in ("fault", "sensor")] == []
 
@@ -69,6 +69,6 @@ def test_the_sensor_check_flags_the_failing_gyro_within_half_a_second_and_clears
     events = [a for a in alarms if a.kind.startswith("sensor")]
     assert [a.kind for a in events] == ["sensor", "sensor_cleared"]
     delay = events[0].t_s - fault["t_s"]
-    print(f"sensor check: {events[0].text!r} {delay:.3f} s after the fault (cutoff {monitor.sensor_check.cutoff:.3f} rad/s)")
+    print(f"sensor check: {events[0].text!r} {delay:.3f} s after the fault (cutoff {monitor.health.sensor_check.cutoff:.3f} rad/s)")
     assert 0.0 <= delay <= 0.5 and events[0].severity == CRITICAL and events[0].send
     assert "disagree r" in events[0].text  # the roll axis

@@ -7,12 +7,13 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from mavguard.estimator import AttitudeEstimator, EstimatorSettings
+from mavguard.config import EstimatorConfig
+from mavguard.estimator import AttitudeEstimator
 
 
 def test_recovers_constant_euler_rates_from_noisy_angles():
     rng = np.random.default_rng(0)
-    est = AttitudeEstimator(EstimatorSettings(angle_noise_rad=0.002))
+    est = AttitudeEstimator(EstimatorConfig(angle_noise_rad=0.002))
     rates = np.array([0.3, -0.2, 0.5])
     dt = 0.01
     for k in range(300):
@@ -24,7 +25,7 @@ def test_recovers_constant_euler_rates_from_noisy_angles():
 
 
 def test_a_gap_restarts_the_filter():
-    est = AttitudeEstimator(EstimatorSettings(max_gap_s=0.2))
+    est = AttitudeEstimator(EstimatorConfig(max_gap_s=0.2))
     est.step([0.0, 0.0, 0.0], None)
     for _ in range(50):
         est.step([0.0, 0.0, 0.0], 0.01)
@@ -32,7 +33,7 @@ def test_a_gap_restarts_the_filter():
     est.step([0.2, 0.0, 0.0], 1.0)  # one second later: restarted, not a 0.2 rad/s jump
     np.testing.assert_allclose(est.angles, [0.2, 0.0, 0.0])
     np.testing.assert_array_equal(est.rates, [0.0, 0.0, 0.0])
-    assert est.covariance[1, 1] == pytest.approx(EstimatorSettings().initial_rate_std_rad_s ** 2)
+    assert est.covariance[1, 1] == pytest.approx(EstimatorConfig().initial_rate_std_rad_s ** 2)
 
 
 def test_non_finite_angles_are_refused():
@@ -45,7 +46,7 @@ def test_non_finite_angles_are_refused():
                       min_size=1, max_size=40),
        noise=st.floats(1e-4, 0.1), accel=st.floats(0.01, 1000.0))
 def test_covariance_stays_symmetric_positive_semidefinite(steps, noise, accel):
-    est = AttitudeEstimator(EstimatorSettings(angle_noise_rad=noise, accel_noise_rad_s2=accel))
+    est = AttitudeEstimator(EstimatorConfig(angle_noise_rad=noise, accel_psd_rad2_s3=accel))
     est.step([0.0, 0.0, 0.0], None)
     for dt, yaw, roll in steps:
         est.step([roll, -roll / 2, yaw], dt)

@@ -8,9 +8,9 @@ import math
 import numpy as np
 import pytest
 
-from mavguard.config import DaemonConfig, DetectorConfig, FilterConfig, IdentityConfig
+from mavguard.config import DaemonConfig, DetectorConfig, FilterConfig
 from mavguard.errors import ModelFileError
-from mavguard.monitor import Alarm, Decision, Monitor
+from mavguard.monitor import Alarm, Decision, Monitor, MonitorSettings
 from mavguard.statustext import CRITICAL, WARNING
 
 VEHICLE = {"src_system": 1, "src_component": 1}
@@ -35,8 +35,8 @@ def setpoint(p, q_rate, r, mask=128, thrust=0.5, src=OFFBOARD, **kw):
     return out
 
 
-def _flying(model, config=DaemonConfig(), **att):
-    mon = Monitor(model, config)
+def _flying(model, settings=MonitorSettings(), **att):
+    mon = Monitor(model, settings)
     mon.on_message(heartbeat(), 0.0)
     mon.on_message(attitude(0, **att), 0.0)
     return mon
@@ -109,7 +109,7 @@ def test_state_outside_the_trained_box_is_unchecked(quadrotor_model):
 
 
 def test_sender_not_on_the_allow_list_is_unchecked_and_drop_policy_drops(quadrotor_model):
-    cfg = DaemonConfig(filter=FilterConfig(allow_senders=["255:190"], unchecked="drop"))
+    cfg = MonitorSettings(filter=FilterConfig(allow_senders=["255:190"], unchecked="drop"))
     mon = _flying(quadrotor_model, cfg)
     assert _decision(mon.on_message(setpoint(0.1, 0, 0), 0.01, "offboard")).action == "forward"
     d = _decision(mon.on_message(setpoint(0.1, 0, 0, src={"src_system": 7, "src_component": 1}), 0.02, "offboard"))
@@ -121,7 +121,7 @@ def test_quaternion_setpoints_are_forwarded_and_counted_or_blocked(quadrotor_mod
     mon = _flying(quadrotor_model)
     assert _decision(mon.on_message(setpoint(0, 0, 0, mask=7), 0.01, "offboard")).reason == "attitude_only"
     assert mon.counters["attitude_setpoints"] == 1
-    mon = _flying(quadrotor_model, DaemonConfig(filter=FilterConfig(attitude_setpoints="block")))
+    mon = _flying(quadrotor_model, MonitorSettings(filter=FilterConfig(attitude_setpoints="block")))
     assert _decision(mon.on_message(setpoint(0, 0, 0, mask=7), 0.01, "offboard")).action == "drop"
 
 
@@ -160,11 +160,11 @@ def test_alarms_are_rate_limited_per_kind(quadrotor_model):
 def test_spoofed_attitude_from_another_system_is_ignored(quadrotor_model):
     mon = _flying(quadrotor_model)
     mon.on_message(attitude(10, roll=1.4, src={"src_system": 42, "src_component": 1}), 0.01)
-    assert mon.state.angles[0] == 0.0 and mon.counters["foreign_attitude"] == 1
+    assert mon.state.angles_rad[0] == 0.0 and mon.counters["foreign_attitude"] == 1
 
 
 def test_a_sensor_fault_raises_a_critical_alarm_and_clears(quadrotor_model):
-    cfg = DaemonConfig(detector=DetectorConfig(calibration_inputs=100, debounce=3, clear_after=10))
+    cfg = MonitorSettings(detector=DetectorConfig(calibration_inputs=100, debounce=3, clear_after=10))
     mon = Monitor(quadrotor_model, cfg)
     mon.on_message(heartbeat(), 0.0)
     rng = np.random.default_rng(0)
@@ -212,7 +212,7 @@ def test_rc_demand_maps_pwm_to_rates_with_deadband_and_direction(quadrotor_model
     mon = Monitor(quadrotor_model)
     mon.on_message(heartbeat(), 0.0)
     mon.on_message(rc(roll=1505, pitch=2000, yaw=1000), 0.0)
-    np.testing.assert_allclose(mon.pilot_rates, [0.0, 3.5, -2.0])  # in the deadband; pitch back = nose up
+    np.testing.assert_allclose(mon.sticks.rates_rad_s, [0.0, 3.5, -2.0])  # in the deadband; pitch back = nose up
 
 
 def test_measured_state_outside_the_envelope_is_warned_once_per_excursion(quadrotor_model):
@@ -231,11 +231,11 @@ def test_a_critic_that_can_vouch_for_almost_nothing_is_said_at_start(quadrotor_m
     import dataclasses
 
     good = Monitor(quadrotor_model)
-    assert 0.1 < good.certifiable_share < 0.6 and not any("certifiable" in n for n in good.notes)
+    assert 0.1 < good.filter.certifiable_share < 0.6 and not any("certifiable" in n for n in good.notes)
     stats = dict(quadrotor_model.error_stats, mean_weighted_err=0.5, sigma_err=0.2, r_err_max=2.0, source="3-fold")
     poor = Monitor(dataclasses.replace(quadrotor_model, error_stats=stats))
-    assert poor.error_bound == pytest.approx(0.5 + 4 * 0.2)
-    assert poor.certifiable_share < 0.05
+    assert poor.filter.error_bound == pytest.approx(0.5 + 4 * 0.2)
+    assert poor.filter.certifiable_share < 0.05
     assert any("3-fold" in n and "certifiable" in n for n in poor.notes)
 
 
@@ -254,7 +254,7 @@ def test_deferring_the_rest_of_an_attitude_sample_changes_no_outcome(quadrotor_m
             msgs.append((setpoint(*rng.uniform(-3.0, 3.0, 3)), t + 0.001, "offboard"))
 
     def run(defer):
-        mon = Monitor(quadrotor_model, DaemonConfig())
+        mon = Monitor(quadrotor_model, MonitorSettings.of(DaemonConfig()))
         mon.defer = defer
         out = []
         for msg, t, origin in msgs:
@@ -271,4 +271,22 @@ def test_deferring_the_rest_of_an_attitude_sample_changes_no_outcome(quadrotor_m
     assert sorted(map(key, now)) == sorted(map(key, later))
     assert any(isinstance(o, Alarm) and o.kind == "sensor" for o in now)  # the detector did run
     assert mon_now.counters == mon_later.counters
-    np.testing.assert_array_equal(mon_now.state.euler_rates_kf, mon_later.state.euler_rates_kf)
+    np.testing.assert_array_equal(mon_now.state.euler_rates_kf_rad_s, mon_later.state.euler_rates_kf_rad_s)
+
+
+def test_the_selector_settings_come_from_the_filter_config_by_name():
+    from mavguard.setpoint_filter import selector_settings
+
+    cfg = FilterConfig(mode="paper", candidates=8, line_candidates=2, sigma_alpha=0.3, state_perturbations=1,
+                       sigma_state=0.01, path_points=5, margin_lipschitz=2.0, max_path_checks=3, seed=9, error_bound=0.5)
+    s = selector_settings(cfg, 0.07, 0.09)
+    assert (s.mode, s.candidates, s.line_candidates, s.sigma_alpha, s.state_perturbations, s.sigma_state, s.path_points,
+            s.margin_lipschitz, s.max_path_checks, s.seed) == ("paper", 8, 2, 0.3, 1, 0.01, 5, 2.0, 3, 9)
+    assert (s.error_bound, s.candidate_bound) == (0.07, 0.09)  # the bounds in force, not the config's override
+
+
+def test_a_configured_error_bound_is_the_bound_for_requests_and_replacements(quadrotor_model):
+    mon = Monitor(quadrotor_model, MonitorSettings(filter=FilterConfig(error_bound=0.05)))
+    assert (mon.filter.error_bound, mon.filter.candidate_bound) == (0.05, 0.05)
+    default = Monitor(quadrotor_model)
+    assert default.filter.candidate_bound >= default.filter.error_bound > 0.0

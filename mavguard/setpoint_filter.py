@@ -1,0 +1,240 @@
+"""The setpoint filter (paper Section V.A, Theorem 2, Algorithm 2): one `Decision` per offboard
+SET_ATTITUDE_TARGET — forward (certified), replace (the selector's choice), fallback or drop.
+
+A setpoint that cannot be checked (sender not allowed, model mismatch, a number that is not
+finite, no or stale attitude, a state outside the trained box) is never forwarded: it gets the
+fallback or is dropped (``FilterConfig.unchecked``). `FilterConfig` is the filter's settings; the
+selector's (`SelectorSettings`) are made from it with the critic error bounds the model file
+gives (`filter_bounds`, the one place they are computed).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .alarms import Event
+from .config import FilterConfig
+from .decode import Setpoint, fallback_fields, finite_number, replaced_fields
+from .errors import SingularAttitudeError
+from .kinematics import body_to_euler_rates, euler_rates_to_body
+from .selector import Selector, SelectorSettings
+
+
+@dataclass(frozen=True)
+class Decision:
+    """What to do with one offboard setpoint. ``setpoint`` holds the fields to send for
+    ``replace`` and ``fallback``; ``forward`` sends the original message unchanged."""
+
+    action: str
+    reason: str
+    t_s: float
+    setpoint: dict | None = None
+    info: dict = field(default_factory=dict)
+
+    def record(self) -> dict:
+        out = {"event": "decision", "t_s": round(self.t_s, 6), "action": self.action, "reason": self.reason}
+        out.update(self.info)
+        if self.setpoint is not None:
+            out["sent"] = {k: self.setpoint[k] for k in ("body_roll_rate", "body_pitch_rate", "body_yaw_rate", "type_mask")}
+        return out
+
+
+@dataclass(frozen=True)
+class Command:
+    """The body rates the filter last let through (forwarded, replaced, or zero for a fallback)."""
+
+    body_rates_rad_s: np.ndarray
+    t_s: float
+
+
+NO_COMMAND = Command(np.zeros(3), -math.inf)
+
+
+def error_bound_of(stats: dict, rule: str = "k_sigma", k: float = 4.0) -> float | None:
+    """The critic error bound of Theorem 2 from a model file's error statistics, or ``None``.
+
+    ``max`` is Theorem 2 literally: ``r_err_max``. But a maximum over finitely many runs is an
+    extreme-value statistic: it measures the tail of one sample (the test fixture's critic has
+    sigma_err 0.024 and r_err_max 0.26) and made the filter replace half of the truly safe
+    requests. The paper's Section V.A closes with the remedy we take as the default, ``k_sigma``:
+    ``mean_err + k * sigma_err`` (never more than ``r_err_max``). ``mean_weighted_err`` stands in
+    for ``mean_err`` in files that lack it.
+    """
+    r_max = stats.get("r_err_max")
+    if rule == "max":
+        return None if r_max is None else float(r_max)
+    mean = stats.get("mean_err", stats.get("mean_weighted_err"))
+    sigma = stats.get("sigma_err")
+    if mean is None or sigma is None:
+        return None if r_max is None else float(r_max)
+    bound = float(mean) + k * float(sigma)
+    return bound if r_max is None else min(bound, float(r_max))
+
+
+def filter_bounds(model, settings: FilterConfig) -> tuple[float, float, list[str]]:
+    """``(error_bound, candidate_bound, notes)``: the bound a request must clear to pass as it is
+    (``filter.error_bound`` or the ``error_bound_rule``), and the one a replacement must clear
+    (Theorem 2's own, never below the first: `SelectorSettings.candidate_bound` says why)."""
+    notes = []
+    bound = settings.error_bound
+    if bound is None:
+        bound = error_bound_of(model.error_stats, settings.error_bound_rule, settings.error_bound_k)
+    if bound is None:
+        bound = 0.0
+        notes.append("the model has no critic error statistics and filter.error_bound is not set: Theorem 2 bound is 0")
+    strict = settings.error_bound if settings.error_bound is not None else error_bound_of(model.error_stats, "max")
+    bound = float(bound)
+    return bound, (bound if strict is None else max(float(strict), bound)), notes
+
+
+def selector_settings(settings: FilterConfig, error_bound: float, candidate_bound: float) -> SelectorSettings:
+    """The selector's settings: the fields it shares with `FilterConfig` by name, and the bounds."""
+    shared = {f.name for f in dataclasses.fields(SelectorSettings)} & {f.name for f in dataclasses.fields(FilterConfig)}
+    shared -= {"error_bound"}  # the config's is an override; the selector's is the bound in force
+    return SelectorSettings(**{name: getattr(settings, name) for name in shared},
+                            error_bound=error_bound, candidate_bound=candidate_bound)
+
+
+def certifiable_share(model, error_bound: float, n: int = 2000) -> float | None:
+    """Share of uniform inputs in the trained box that the SVM calls valid and the critic vouches
+    for (Theorem 2 at the point): how much the filter can let through unchanged."""
+    if model.critic is None:
+        return None
+    a = model.box.uniform(n, np.random.default_rng(0))
+    ok = (model.decision_function(a) >= 0) & (np.abs(model.critic_reward(a)) >= error_bound)
+    return float(ok.mean())
+
+
+def _rounded(value, digits):
+    """``value`` rounded for the decision log, ``None`` if it is not a finite number."""
+    v = finite_number(value)
+    return None if v is None else round(v, digits)
+
+
+def _allowed(patterns: list[str], sender: tuple[int, int]) -> bool:
+    if not patterns:
+        return True
+    for pat in patterns:
+        s, _, c = pat.partition(":")
+        if (s == "*" or s == str(sender[0])) and (c in ("*", "") or c == str(sender[1])):
+            return True
+    return False
+
+
+class SetpointFilter:
+    """``decide(setpoint, state, mismatch)`` → a `Decision` and maybe an `Event`; counts into ``counters``.
+
+    ``state`` is the Monitor's latest `VehicleState` (None without a usable ATTITUDE)."""
+
+    def __init__(self, model, settings: FilterConfig, counters: dict):
+        self.settings = settings
+        self.counters = counters
+        self.error_bound, self.candidate_bound, self.notes = filter_bounds(model, settings)
+        self.selector = Selector(model, selector_settings(settings, self.error_bound, self.candidate_bound))
+        if model.critic is None:
+            self.notes.append("the model has no critic: setpoints are checked by the SVM alone; fault detection is off")
+        self.certifiable_share = certifiable_share(model, self.error_bound)
+        if self.certifiable_share is not None and self.certifiable_share < 0.05:
+            source = model.error_stats.get("source", "training")
+            self.notes.append(f"the critic's error bound {self.error_bound:.3f} (from the model's {source} errors) leaves "
+                              f"{self.certifiable_share:.1%} of the trained box certifiable: most setpoints will be replaced "
+                              f"or get the fallback; a model trained on more runs has a tighter bound")
+        self.rng = np.random.default_rng(settings.seed)
+        self.command = NO_COMMAND
+        self.last_thrust: float | None = None
+        """Thrust of the latest setpoint let through, for a fallback whose request has none."""
+
+    def decide(self, sp: Setpoint, state, mismatch: str | None) -> list:
+        s, t_s = self.settings, sp.t_s
+        self.counters["setpoints"] += 1
+        info = {"sender": f"{sp.sender[0]}:{sp.sender[1]}", "request": [_rounded(v, 5) for v in sp.requested_rad_s]}
+        if not _allowed(s.allow_senders, sp.sender):
+            return self._unchecked("sender", sp, state, info)
+        if mismatch is not None:
+            return self._unchecked("mismatch", sp, state, info)
+        if not sp.finite:
+            return self._unchecked("nonfinite", sp, state, info)
+        if sp.attitude_only:
+            self.counters["attitude_setpoints"] += 1
+            if s.attitude_setpoints == "block":
+                self.counters["dropped"] += 1
+                return [Decision("drop", "attitude_blocked", t_s, None, info),
+                        Event("blocked", "MG attitude setpoint blocked", t_s, info)]
+            self.counters["forwarded"] += 1
+            return [Decision("forward", "attitude_only", t_s, None, info)]
+        if state is None:
+            return self._unchecked("no_attitude", sp, state, info)
+        if t_s - state.t_s > s.max_attitude_age_s:
+            info["attitude_age_s"] = round(t_s - state.t_s, 4)
+            return self._unchecked("stale", sp, state, info)
+        if not state.in_box:
+            return self._unchecked("outside_box", sp, state, info)
+        rates = sp.body_rates_rad_s
+        angles = state.angles_rad.tolist()
+        phi, theta = angles[0], angles[1]
+        try:
+            euler = body_to_euler_rates(phi, theta, *rates)
+        except SingularAttitudeError:
+            return self._unchecked("outside_box", sp, state, info)
+        a = np.array([*angles, *euler])
+        check = self.selector.check(a)
+        info.update(decision=round(check.decision, 5), rbar=None if math.isnan(check.rbar) else round(check.rbar, 5),
+                    attitude=[round(v, 4) for v in angles], attitude_age_s=round(t_s - state.t_s, 4))
+        if check.certified:
+            return self._accept(rates, sp, info)
+        sel = self.selector.select(a, self.rng)
+        info["selector"] = sel.kind
+        if sel.a is None:
+            return self._fallback("no_safe_candidate", sp, state, info, alarm="fallback")
+        if sel.kind == "request":
+            return self._accept(rates, sp, info)
+        new_rates = [float(v) for v in euler_rates_to_body(phi, theta, *sel.a[3:].tolist())]
+        info["change_rad_s"] = round(math.dist(new_rates, rates), 5)
+        self.counters["replaced"] += 1
+        self._remember(new_rates, sp)
+        text = f"MG setpoint replaced {rates[0]:.1f},{rates[1]:.1f},{rates[2]:.1f}"
+        return [Decision("replace", sel.kind, t_s, replaced_fields(sp, new_rates), info), Event("replaced", text, t_s, info)]
+
+    def _accept(self, rates, sp: Setpoint, info):
+        self.counters["forwarded"] += 1
+        self._remember(rates, sp)
+        info["change_rad_s"] = 0.0
+        return [Decision("forward", "certified", sp.t_s, None, info)]
+
+    def _remember(self, rates, sp: Setpoint):
+        self.command = Command(np.asarray(rates, float), sp.t_s)
+        if sp.thrust is not None:
+            self.last_thrust = sp.thrust
+
+    def _unchecked(self, reason, sp: Setpoint, state, info):
+        self.counters["unchecked"] += 1
+        if self.settings.unchecked == "drop":
+            self.counters["dropped"] += 1
+            return [Decision("drop", reason, sp.t_s, None, info), Event("unchecked", f"MG setpoint {reason}: dropped", sp.t_s, info)]
+        policy = "level" if self.settings.fallback == "drop" else self.settings.fallback
+        return self._fallback(reason, sp, state, info, alarm="unchecked", policy=policy)
+
+    def _fallback(self, reason, sp: Setpoint, state, info, alarm, policy=None):
+        policy = policy or self.settings.fallback
+        t_s = sp.t_s
+        if policy == "drop":
+            self.counters["dropped"] += 1
+            return [Decision("drop", reason, t_s, None, info), Event(alarm, f"MG setpoint {reason}: dropped", t_s, info)]
+        out = self.fallback_setpoint(sp.fields, policy, state)
+        self.counters["fallback"] += 1
+        self.command = Command(np.zeros(3), t_s)
+        return [Decision("fallback", reason, t_s, out, info), Event(alarm, f"MG setpoint {reason}: fallback", t_s, info)]
+
+    def fallback_setpoint(self, fields: dict, policy: str, state=None) -> dict:
+        """Zero body rates under the request's target ids; ``level`` also asks for a level attitude
+        at ``state``'s heading (north without one), ``hold`` ignores the attitude. Thrust is the
+        request's if finite, else the last one let through, else ``fallback_thrust``."""
+        thrust = finite_number(fields.get("thrust"))
+        if thrust is None:
+            thrust = self.last_thrust if self.last_thrust is not None else self.settings.fallback_thrust
+        yaw_rad = float(state.angles_rad[2]) if state is not None else 0.0
+        return fallback_fields(fields, policy == "level", yaw_rad, thrust)
