@@ -15,7 +15,7 @@ REPO = Path(__file__).resolve().parents[1]
 
 #: The pure core of mavguard: arrays in, arrays out; no sockets, clocks, event loops or MAVLink.
 CORE_REQUIRED = ("envelope", "kinematics", "box", "errors", "model")
-CORE_OPTIONAL = ("selector", "detector", "estimator", "monitor")
+CORE_OPTIONAL = ("selector", "detector", "estimator", "monitor", "decode", "setpoint_filter", "health", "sticks", "alarms")
 CORE_FORBIDDEN = ("socket", "time", "asyncio", "selectors", "pymavlink")
 
 RULES = {
