@@ -7,7 +7,7 @@
 2. Detector latency: ``Monitor.on_message`` on an ATTITUDE sample while armed and streaming
    (Kalman step, QoIs, critic, eq. 16).
 3. End to end over UDP loopback: a vehicle and an offboard peer in this process, the proxy in a
-   child process; each setpoint's time from the offboard socket to the vehicle socket, through a
+   child process (``mavguard.serve``); each setpoint's time from the offboard socket to the vehicle socket, through a
    pass-through proxy (the same event loop forwarding everything) and through mavguard, in the
    same run with the same traffic. ``end_to_end_added_us`` is mavguard's percentile minus the
    pass-through's.
@@ -103,26 +103,8 @@ def _free_port() -> int:
 
 def _proxy(args: list[str]) -> subprocess.Popen:
     env = dict(os.environ, OPENBLAS_NUM_THREADS="1", OMP_NUM_THREADS="1")
-    return subprocess.Popen([sys.executable, "-m", "mavguard.bench", *args], env=env,
+    return subprocess.Popen([sys.executable, "-m", "mavguard.serve", *args], env=env,
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
-
-
-def _serve(argv: list[str]) -> int:
-    """Child process: ``passthrough|mavguard MASTER_PORT OUT_PORT MODEL [CONFIG]``."""
-    from .config import load
-    from .daemon import Daemon
-    from .model import load_model
-
-    mode, p_master, p_out, model_path = argv[:4]
-    config = load(DaemonConfig, argv[4]) if len(argv) > 4 and argv[4] else DaemonConfig()
-    monitor = None if mode == "passthrough" else Monitor(load_model(model_path), config)
-    daemon = Daemon(monitor, config, f"udpout:127.0.0.1:{p_master}", [f"udpin:127.0.0.1:{p_out}"])
-    daemon.open()
-    import signal
-
-    signal.signal(signal.SIGTERM, lambda *_: daemon.request_stop())
-    daemon.run()
-    return 0
 
 
 def end_to_end(mode: str, model_path: str, config_path: str | None, requests: np.ndarray, angles: np.ndarray) -> np.ndarray:
@@ -135,7 +117,7 @@ def end_to_end(mode: str, model_path: str, config_path: str | None, requests: np
     veh.bind(("127.0.0.1", p_master))
     off = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     off.bind(("127.0.0.1", 0))
-    proc = _proxy(["--serve", mode, str(p_master), str(p_out), model_path, config_path or ""])
+    proc = _proxy([mode, str(p_master), str(p_out), model_path, config_path or ""])
     vc, oc, rx = mavlink.MAVLink(None, 1, 1), mavlink.MAVLink(None, 255, 190), mavlink.MAVLink(None)
     rx.robust_parsing = True
 
@@ -228,10 +210,3 @@ def format_report(r: dict) -> str:
             f"  machine: {r['machine']['cpus']} CPUs, load {r['machine']['load_1min']}"]
     return "\n".join(out)
 
-
-if __name__ == "__main__":
-    if len(sys.argv) > 1 and sys.argv[1] == "--serve":
-        sys.exit(_serve(sys.argv[2:]))
-    from .cli import main
-
-    sys.exit(main(["bench", *sys.argv[1:]]))

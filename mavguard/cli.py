@@ -13,7 +13,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import signal
 import sys
 from typing import Sequence
 
@@ -81,24 +80,18 @@ def _load(args, connections=()):
 
 
 def cmd_run(args) -> int:
-    from .daemon import Daemon
+    from .serve import serve
 
     config, model, monitor = _load(args, [args.master, *args.out])
-    daemon = Daemon(monitor, config, args.master, args.out, decision_log=args.log)
-    _one_blas_thread()
-    daemon.open()
-    previous = {s: signal.getsignal(s) for s in (signal.SIGTERM, signal.SIGINT)}
-    for s in previous:
-        signal.signal(s, lambda *_: daemon.request_stop())
-    try:
+
+    def started():
         if not args.quiet:
             print(f"mavguard: filtering {args.master} -> {', '.join(args.out)} with {args.model}", file=sys.stderr, flush=True)
             for note in monitor.notes:
                 print(f"mavguard: note: {note}", file=sys.stderr, flush=True)
-        daemon.run()
-    finally:
-        for s, handler in previous.items():
-            signal.signal(s, handler)
+
+    _one_blas_thread()
+    serve(monitor, config, args.master, args.out, decision_log=args.log, on_open=started)
     c = monitor.counters
     if not args.quiet:
         print(f"mavguard: stopped; setpoints {c['setpoints']}: forwarded {c['forwarded']}, replaced {c['replaced']}, "

@@ -9,96 +9,52 @@ the original, send its replacement or the fallback under the original target ids
 mavguard's own HEARTBEAT and STATUSTEXT alarms go out under the vehicle's system id, component
 191. Every decision and alarm is a JSON line in the decision log, with the counters.
 
-Life cycle: ``open()`` (a ``LinkError`` if a link cannot be opened), ``run()`` until
-``request_stop()`` (signal-safe), then ``shutdown()`` drains in a fixed order: a last STATUSTEXT,
-the counters, the log, the links. A link that fails while running is re-opened with backoff.
+The policy deciding on setpoints is a ``Monitor``, or ``PassThrough`` (the same interface,
+deciding nothing) for a plain proxy: the latency baseline of ``mavguard bench``.
+
+Life cycle: ``open()`` (a ``LinkError`` if a link cannot be opened), ``serve()`` (``run()`` with
+SIGTERM and SIGINT asking it to stop, their previous handlers restored on return) or ``run()``
+until ``request_stop()`` (signal-safe), then ``shutdown()`` drains in a fixed order within a
+timeout on the daemon's clock. A link that fails while running is re-opened with backoff.
 """
 
 from __future__ import annotations
 
 import gc
-import json
 import select
+import signal
 import socket
 import time
-from pathlib import Path
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+from .channel import Channel
 from .config import DaemonConfig
-from .errors import ConfigError
+from .decision_log import DecisionLog
 from .link import Link, parse_connection
 from .monitor import Alarm, Decision
-from .signing import message_ids, parse_key, setup
+from .passthrough import PassThrough
+from .signing import message_ids, parse_key
 from .statustext import INFO, TextIds, chunks
 
 MAV_STATE_ACTIVE = 4
 SETPOINT_ID = mavlink.MAVLINK_MSG_ID_SET_ATTITUDE_TARGET
 _SETPOINT_FIELDS = tuple(mavlink.MAVLink_set_attitude_target_message.fieldnames)
 LOGGED_COUNTERS = ("setpoints", "forwarded", "replaced", "fallback", "dropped", "alarms", "bad_packets")
-
-
-def _codec(system: int, component: int):
-    codec = mavlink.MAVLink(None, system, component)
-    codec.robust_parsing = True
-    return codec
-
-
-class DecisionLog:
-    """JSON lines, one flush per line (a crash loses nothing that was decided)."""
-
-    def __init__(self, path):
-        self.path = None if path is None else Path(path)
-        self._fh = None
-        if self.path is not None:
-            try:
-                self.path.parent.mkdir(parents=True, exist_ok=True)
-                self._fh = self.path.open("a", buffering=1)
-            except OSError as exc:
-                raise ConfigError("log.decision_log", f"cannot open {self.path}: {exc.strerror}", "a writable file") from None
-
-    def write(self, record: dict) -> None:
-        if self._fh is not None:
-            self._fh.write(json.dumps(record, allow_nan=False, default=_jsonable) + "\n")
-
-    def close(self) -> None:
-        if self._fh is not None:
-            self._fh.close()
-            self._fh = None
-
-
-def _jsonable(value):
-    try:
-        return float(value)
-    except (TypeError, ValueError):
-        return str(value)
-
-
-class _LinkState:
-    """A link with its codecs: ``codec`` parses and packs mavguard's own messages; ``resign``
-    (sharing the signing state) re-packs forwarded messages under their original header."""
-
-    def __init__(self, name: str, link: Link, role: str, key: bytes | None, link_id: int, allow_unsigned: set[int], ids):
-        self.name, self.link, self.role, self.key = name, link, role, key
-        self.codec = _codec(*ids)
-        self.resign = _codec(*ids)
-        if key is not None:
-            setup(self.codec, key, link_id, allow_unsigned)
-            self.resign.signing = self.codec.signing
-        self.retry_at = 0.0
-        self.delay = 0.0
+SHUTDOWN_TIMEOUT_S = 0.5
+"""How long ``shutdown()`` goes on reading what the links still hold before it closes them."""
 
 
 class Daemon:
-    """``monitor=None`` makes a pass-through proxy (the latency baseline of ``mavguard bench``)."""
+    """The proxy around ``policy`` (a ``Monitor``, or ``PassThrough``); ``clock`` gives seconds."""
 
-    def __init__(self, monitor, config: DaemonConfig, master: str, outs: list[str], decision_log=None,
+    def __init__(self, policy, config: DaemonConfig, master: str, outs: list[str], decision_log=None,
                  clock=time.monotonic):
         if not outs:
             raise ValueError("at least one --out link is needed")
-        self.monitor = monitor
-        if monitor is not None:
-            monitor.defer = True  # see step(): the rest of an ATTITUDE waits until nothing else does
+        self.policy = policy
+        self.passthrough = isinstance(policy, PassThrough)  # sends no stop notice; logged at start
+        policy.defer = True  # see step(): the rest of an ATTITUDE waits until nothing else does
         self.config = config
         self.clock = clock
         lc = config.links
@@ -106,10 +62,10 @@ class Daemon:
         keys = [lc.master_key] + [lc.out_keys[i] if i < len(lc.out_keys) else None for i in range(len(outs))]
         names = ["master"] + [f"out{i + 1}" for i in range(len(outs))]
         self.ids = [config.identity.system_id or 1, config.identity.component_id]
-        self.links: list[_LinkState] = []
+        self.links: list[Channel] = []
         for i, (name, conn, key) in enumerate(zip(names, [master] + list(outs), keys)):
             secret = None if key is None else parse_key(key, "links.master_key" if i == 0 else f"links.out_keys[{i - 1}]")
-            self.links.append(_LinkState(name, Link(name, parse_connection(conn, lc.baud)), "vehicle" if i == 0 else "offboard",
+            self.links.append(Channel(name, Link(name, parse_connection(conn, lc.baud)), "vehicle" if i == 0 else "offboard",
                                          secret, i + 1, allow, self.ids))
         self.master = self.links[0]
         self.outs = self.links[1:]
@@ -146,8 +102,7 @@ class Daemon:
         self._next_heartbeat = now
         self._next_counters = now + self.config.log.counters_interval_s
         self.log.write({"event": "start", "t_s": round(now, 6), "links": {s.name: s.link.endpoint.text for s in self.links},
-                        "passthrough": self.monitor is None,
-                        "notes": [] if self.monitor is None else list(self.monitor.notes)})
+                        "passthrough": self.passthrough, "notes": list(self.policy.notes)})
 
     def request_stop(self) -> None:
         """Ask the loop to stop (safe from a signal handler)."""
@@ -158,6 +113,18 @@ class Daemon:
         except OSError:
             pass
 
+    def serve(self, signals=(signal.SIGTERM, signal.SIGINT)) -> None:
+        """``run()`` with each of ``signals`` asking it to stop (main thread only); the handlers
+        they had before are restored when it returns."""
+        previous = {s: signal.getsignal(s) for s in signals}
+        try:
+            for s in signals:
+                signal.signal(s, lambda *_: self.request_stop())
+            self.run()
+        finally:
+            for s, handler in previous.items():
+                signal.signal(s, handler)
+
     def run(self, until: float | None = None) -> None:
         """Serve until ``request_stop()`` (or the clock passes ``until``); then shut down."""
         try:
@@ -166,9 +133,23 @@ class Daemon:
         finally:
             self.shutdown()
 
-    def shutdown(self) -> None:
+    def shutdown(self, timeout_s: float = SHUTDOWN_TIMEOUT_S) -> None:
+        """Drain, in this order: what the links already hold is read and routed (each setpoint
+        decided) until nothing waits or ``timeout_s`` has passed on the clock; the policy's
+        deferred work; the stop notice (a STATUSTEXT, unless pass-through, while the vehicle link
+        is open); the last counters record; the log; the links. Only the first step waits on
+        traffic, so the rest always happens, whatever the links do."""
+        deadline = self.clock() + timeout_s
+        if self._wake_r is not None:  # open() completed
+            while self.clock() < deadline:
+                fds = self._link_fds(self.clock())
+                ready = self._ready(list(fds))
+                if not ready:
+                    break
+                self._read(fds, ready)
+            self._alarms(self.policy.flush())
         now = self.clock()
-        if self.monitor is not None and self.master.link.is_open:
+        if not self.passthrough and self.master.link.is_open:
             self._emit(Alarm("info", INFO, "MG mavguard stopping", now, True))
         self._write_counters(now, "stop")
         self.log.close()
@@ -183,13 +164,7 @@ class Daemon:
     def step(self, timeout_s: float) -> None:
         now = self.clock()
         self._timers(now)
-        fds = {self._wake_r.fileno(): None}
-        for st in self.links:
-            if st.link.is_open:
-                try:
-                    fds[st.link.fileno()] = st
-                except OSError:
-                    self._failed(st, now)
+        fds = {self._wake_r.fileno(): None, **self._link_fds(now)}
         wait = max(0.0, min(timeout_s, self._next_heartbeat - now))
         if now - self._last_rx < self.config.links.busy_poll_s:
             wait = 0.0  # links.busy_poll_s: spin rather than sleep for a while after a message
@@ -197,8 +172,28 @@ class Daemon:
             ready, _, _ = select.select(list(fds), [], [], wait)
         except InterruptedError:
             return
-        if ready:
-            self._last_rx = self.clock()
+        if not ready:
+            return
+        self._last_rx = self.clock()
+        self._read(fds, ready)
+        # the rest of the latest ATTITUDE (Kalman filter, detector) once nothing is waiting: a
+        # setpoint that came with it is decided and sent first
+        if not self._ready([fd for fd, st in fds.items() if st is not None and st.link.is_open]):
+            self._alarms(self.policy.flush())
+
+    def _link_fds(self, now: float) -> dict:
+        """File descriptor -> link, for the open links (one whose descriptor is gone has failed)."""
+        fds = {}
+        for st in self.links:
+            if st.link.is_open:
+                try:
+                    fds[st.link.fileno()] = st
+                except OSError:
+                    self._failed(st, now)
+        return fds
+
+    def _read(self, fds: dict, ready) -> None:
+        """Read and route everything waiting on the ``ready`` descriptors (``None``: the wake-up)."""
         for fd in ready:
             st = fds[fd]
             if st is None:
@@ -214,20 +209,17 @@ class Daemon:
                 continue
             for data in chunks_in:
                 self._receive(st, data)
-        if self.monitor is not None and ready:
-            # the rest of the latest ATTITUDE (Kalman filter, detector) once nothing is waiting: a
-            # setpoint that came with it is decided and sent first
-            if not self._waiting([fd for fd, st in fds.items() if st is not None and st.link.is_open]):
-                self._alarms(self.monitor.flush())
 
     @staticmethod
-    def _waiting(fds) -> bool:
-        """Whether any of the links' ``fds`` has bytes waiting now (a link that failed this turn is
-        closed, and left out by the caller)."""
+    def _ready(fds) -> list:
+        """Which of ``fds`` have bytes waiting now (a link that failed this turn is closed, and
+        left out by the caller)."""
+        if not fds:
+            return []
         try:
-            return bool(select.select(fds, [], [], 0.0)[0])
+            return select.select(fds, [], [], 0.0)[0]
         except (OSError, ValueError):  # InterruptedError included: decide again next turn
-            return False
+            return []
 
     def _timers(self, now: float) -> None:
         for st in self.links:
@@ -235,7 +227,7 @@ class Daemon:
                 try:
                     st.link.open()
                     st.delay = 0.0
-                    self._alarms([self._make_alarm("link", f"MG {st.name} link re-opened", now)])
+                    self._alarms([self.policy.alarm("link", f"MG {st.name} link re-opened", now)])
                 except Exception:
                     st.delay = min(max(st.delay * 2, self.config.links.reopen_delay_s), self.config.links.reopen_max_s)
                     st.retry_at = now + st.delay
@@ -247,24 +239,23 @@ class Daemon:
                 if st.link.is_open:
                     self._send_own(st, st.codec.heartbeat_encode(self.config.identity.mav_type, mavlink.MAV_AUTOPILOT_INVALID,
                                                                  0, 0, MAV_STATE_ACTIVE))
-        if self.monitor is not None:
-            self._alarms(self.monitor.tick(now))
+        self._alarms(self.policy.tick(now))
         if now >= self._next_counters:
             self._next_counters = now + self.config.log.counters_interval_s
             self._write_counters(now, "periodic")
 
-    def _failed(self, st: _LinkState, now: float) -> None:
+    def _failed(self, st: Channel, now: float) -> None:
         st.link.fail()
         st.delay = self.config.links.reopen_delay_s
         st.retry_at = now + st.delay
-        self._alarms([self._make_alarm("link", f"MG {st.name} link dropped", now)])
+        self._alarms([self.policy.alarm("link", f"MG {st.name} link dropped", now)])
 
     # ------------------------------------------------------------------ bytes in
-    def _receive(self, st: _LinkState, data: bytes) -> None:
+    def _receive(self, st: Channel, data: bytes) -> None:
         try:
             msgs = st.codec.parse_buffer(data) or []
         except Exception:  # a bad packet is counted, never fatal
-            self._count("bad_packets")
+            self.policy.count("bad_packets")
             return
         for msg in msgs:
             self.packets += 1
@@ -274,36 +265,37 @@ class Daemon:
             try:
                 self._route(st, msg, self.clock())
             except Exception as exc:  # noqa: BLE001 - one bad message must not stop the proxy
-                self._count("bad_packets")
+                self.policy.count("bad_packets")
                 self.log.write({"event": "error", "t_s": round(self.clock(), 6), "link": st.name, "error": repr(exc)[:200]})
 
-    def _bad(self, st: _LinkState, msg) -> None:
+    def _bad(self, st: Channel, msg) -> None:
         data = bytes(msg.data)
-        self._count("bad_packets")
+        self.policy.count("bad_packets")
         if "signature" in str(getattr(msg, "reason", "")).lower() and len(data) >= 10 and data[0] == 0xFD:
             msg_id = data[7] | data[8] << 8 | data[9] << 16
-            if msg_id == SETPOINT_ID and self.monitor is not None and st.role == "offboard":
-                now = self.clock()
+            if msg_id == SETPOINT_ID and st.role == "offboard":
                 unsigned = not (data[2] & mavlink.MAVLINK_IFLAG_SIGNED)
-                for item in self.monitor.rejected("unsigned" if unsigned else "bad signature", now, (data[5], data[6])):
+                for item in self.policy.rejected("unsigned" if unsigned else "bad signature", self.clock(), (data[5], data[6])):
                     self._act(item, None)
-            elif self.monitor is not None:
-                self.monitor.count("signing_rejected")
+            else:
+                self.policy.count("signing_rejected")
 
-    def _route(self, st: _LinkState, msg, now: float) -> None:
+    def _route(self, st: Channel, msg, now: float) -> None:
+        """Telemetry goes to every out; an offboard message the policy decides on (a setpoint the
+        Monitor answers with a ``Decision``) goes as decided, any other to the vehicle (and the
+        other outs)."""
         if st.role == "vehicle":
-            items = [] if self.monitor is None else self.monitor.on_message(msg, now, "vehicle")
+            items = self.policy.on_message(msg, now, "vehicle")
             for out in self.outs:
                 self._forward(out, msg)
             self._alarms(items)
             return
-        if msg.get_type() == "SET_ATTITUDE_TARGET" and self.monitor is not None:
-            items = self.monitor.on_message(msg, now, "offboard")
+        items = self.policy.on_message(msg, now, "offboard")
+        if any(isinstance(item, Decision) for item in items):
             for item in items:
                 self._act(item, msg)
             return
-        if self.monitor is not None:
-            self._alarms(self.monitor.on_message(msg, now, "offboard"))
+        self._alarms(items)
         self._forward(self.master, msg)
         if self.config.links.route_between_outs:
             for out in self.outs:
@@ -321,63 +313,40 @@ class Daemon:
             elif item.action in ("replace", "fallback") and item.setpoint is not None:
                 self._send_setpoint(item.setpoint, msg)
             rec = item.record()
-            rec["counters"] = {k: self.monitor.counters.get(k, 0) for k in LOGGED_COUNTERS}
+            rec["counters"] = self._logged_counters()
             self.log.write(rec)
 
     def _send_setpoint(self, fields: dict, request) -> None:
         st = self.master
         if not st.link.is_open:
             return
-        values = {k: fields[k] for k in _SETPOINT_FIELDS}
+        msg = mavlink.MAVLink_set_attitude_target_message(**{k: fields[k] for k in _SETPOINT_FIELDS})
         if self.config.identity.setpoint_source == "sender" and request is not None:
-            codec = st.resign
-            codec.srcSystem, codec.srcComponent = request.get_srcSystem(), request.get_srcComponent()
-            codec.seq = (request.get_seq() + 1) % 256
-            buf = mavlink.MAVLink_set_attitude_target_message(**values).pack(codec)
+            self._write(st, st.pack_as(msg, request))
         else:
             self._learn_ids()
-            buf = self._pack_own(st, mavlink.MAVLink_set_attitude_target_message(**values))
-        self._write(st, buf)
+            self._write(st, st.pack_own(msg))
 
-    def _forward(self, st: _LinkState, msg) -> None:
-        if not st.link.is_open:
-            return
-        buf = msg.get_msgbuf()
-        if st.key is not None and msg.get_type() != "UNKNOWN" and bytes(buf[:1]) == b"\xfd":
-            codec = st.resign
-            codec.srcSystem, codec.srcComponent, codec.seq = msg.get_srcSystem(), msg.get_srcComponent(), msg.get_seq()
-            try:
-                buf = msg.pack(codec)  # the same message under its own header, signed for this link
-            except Exception:  # noqa: BLE001 - a message pymavlink cannot re-pack goes as it came
-                pass
-        self._write(st, bytes(buf))
+    def _forward(self, st: Channel, msg) -> None:
+        if st.link.is_open:
+            self._write(st, st.forwarded(msg))
 
-    def _write(self, st: _LinkState, buf: bytes) -> None:
+    def _write(self, st: Channel, buf: bytes) -> None:
         try:
             st.link.write(buf)
         except OSError:
             self._failed(st, self.clock())
 
-    def _pack_own(self, st: _LinkState, msg) -> bytes:
-        buf = msg.pack(st.codec)
-        st.codec.seq = (st.codec.seq + 1) % 256
-        return buf
-
-    def _send_own(self, st: _LinkState, msg) -> None:
-        self._write(st, self._pack_own(st, msg))
+    def _send_own(self, st: Channel, msg) -> None:
+        self._write(st, st.pack_own(msg))
 
     def _learn_ids(self) -> None:
-        if self.config.identity.system_id is None and self.monitor is not None and self.monitor.vehicle is not None:
-            system = self.monitor.vehicle[0]
+        if self.config.identity.system_id is None and self.policy.vehicle is not None:
+            system = self.policy.vehicle[0]
             if system != self.ids[0]:
                 self.ids[0] = system
                 for st in self.links:
                     st.codec.srcSystem = system
-
-    def _make_alarm(self, kind: str, text: str, now: float) -> Alarm:
-        if self.monitor is not None:
-            return self.monitor.alarm(kind, text, now)
-        return Alarm(kind, INFO, text, now, False)
 
     def _alarms(self, items) -> None:
         for alarm in items:
@@ -386,8 +355,7 @@ class Daemon:
 
     def _emit(self, alarm: Alarm) -> None:
         rec = alarm.record()
-        if self.monitor is not None:
-            rec["counters"] = {k: self.monitor.counters.get(k, 0) for k in LOGGED_COUNTERS}
+        rec["counters"] = self._logged_counters()
         self.log.write(rec)
         if not alarm.send:
             return
@@ -399,12 +367,11 @@ class Daemon:
                 if st.link.is_open:
                     self._send_own(st, st.codec.statustext_encode(chunk.severity, chunk.text, chunk.id, chunk.chunk_seq))
 
-    def _count(self, name: str) -> None:
-        if self.monitor is not None:
-            self.monitor.count(name)
+    def _logged_counters(self) -> dict:
+        return {k: self.policy.counters.get(k, 0) for k in LOGGED_COUNTERS}
 
     def _write_counters(self, now: float, why: str) -> None:
-        counters = dict(self.monitor.counters) if self.monitor is not None else {}
+        counters = dict(self.policy.counters)
         counters["packets"] = self.packets
         self.log.write({"event": "counters", "t_s": round(now, 6), "why": why, "counters": counters,
                         "links": {s.name: {"open": s.link.is_open, "opens": s.link.opens, "failures": s.link.failures}

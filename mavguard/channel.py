@@ -1,0 +1,56 @@
+"""A link with its MAVLink codecs: how mavguard's own messages and forwarded ones are packed for it."""
+
+from __future__ import annotations
+
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from .link import Link
+from .signing import setup
+
+
+def _codec(system: int, component: int):
+    codec = mavlink.MAVLink(None, system, component)
+    codec.robust_parsing = True
+    return codec
+
+
+class Channel:
+    """A link with its codecs: ``codec`` parses what the link brings and packs mavguard's own
+    messages; ``resign`` (sharing the signing state) re-packs messages under another header.
+    ``retry_at`` and ``delay`` are when the daemon next tries to re-open a failed link."""
+
+    def __init__(self, name: str, link: Link, role: str, key: bytes | None, link_id: int, allow_unsigned: set[int], ids):
+        self.name, self.link, self.role, self.key = name, link, role, key
+        self.codec = _codec(*ids)
+        self.resign = _codec(*ids)
+        if key is not None:
+            setup(self.codec, key, link_id, allow_unsigned)
+            self.resign.signing = self.codec.signing
+        self.retry_at = 0.0
+        self.delay = 0.0
+
+    def pack_own(self, msg) -> bytes:
+        """``msg`` under mavguard's ids and this link's next sequence number."""
+        buf = msg.pack(self.codec)
+        self.codec.seq = (self.codec.seq + 1) % 256
+        return buf
+
+    def pack_as(self, msg, request) -> bytes:
+        """``msg`` under the ids of ``request``'s sender, numbered as the message after it."""
+        codec = self.resign
+        codec.srcSystem, codec.srcComponent = request.get_srcSystem(), request.get_srcComponent()
+        codec.seq = (request.get_seq() + 1) % 256
+        return msg.pack(codec)
+
+    def forwarded(self, msg) -> bytes:
+        """The bytes ``msg`` came as; on a signed link, the same message under its own header,
+        signed for this link (a message pymavlink cannot re-pack goes as it came)."""
+        buf = msg.get_msgbuf()
+        if self.key is not None and msg.get_type() != "UNKNOWN" and bytes(buf[:1]) == b"\xfd":
+            codec = self.resign
+            codec.srcSystem, codec.srcComponent, codec.seq = msg.get_srcSystem(), msg.get_srcComponent(), msg.get_seq()
+            try:
+                buf = msg.pack(codec)
+            except Exception:  # noqa: BLE001
+                pass
+        return bytes(buf)
