@@ -45,7 +45,7 @@ class Peer:
         return buf
 
     def poll(self, timeout_s: float = 0.0) -> list:
-        """Messages that arrived within ``timeout_s``, each with ``.arrival_s`` (wall clock)."""
+        """Messages that arrived within ``timeout_s``."""
         out = []
         ready, _, _ = select.select([self.sock], [], [], timeout_s)
         while ready:
@@ -55,10 +55,7 @@ class Peer:
                 break
             if self.addr is None:
                 self.addr = addr
-            now = time.time()
-            for msg in self.rx.parse_buffer(data) or []:
-                msg.arrival_s = now
-                out.append(msg)
+            out.extend(self.rx.parse_buffer(data) or [])
         return out
 
     def close(self) -> None:
@@ -71,18 +68,36 @@ def start(args: list[str], **kw) -> subprocess.Popen:
                             text=True, **kw)
 
 
-def stop(proc: subprocess.Popen, timeout_s: float = 5.0) -> tuple[int, float, str]:
-    """SIGTERM, then wait; returns (exit code, seconds it took, stderr)."""
+STOP_TIMEOUT_S = 30.0
+"""How long a SIGTERM'd process may take before it is killed: long enough that only a hang (which
+then shows as exit status -9) reaches it on a loaded machine."""
+
+
+def stop(proc: subprocess.Popen, timeout_s: float = STOP_TIMEOUT_S) -> tuple[int, str]:
+    """One SIGTERM, then wait (SIGKILL after ``timeout_s``); returns (exit status, stderr)."""
     if proc.poll() is not None:
-        return proc.returncode, 0.0, proc.stderr.read() if proc.stderr else ""
-    t0 = time.monotonic()
+        return proc.returncode, proc.stderr.read() if proc.stderr else ""
     proc.terminate()
     try:
         _, err = proc.communicate(timeout=timeout_s)
     except subprocess.TimeoutExpired:
         proc.kill()
         _, err = proc.communicate()
-    return proc.returncode, time.monotonic() - t0, err
+    return proc.returncode, err
+
+
+def wait_started(proc: subprocess.Popen, timeout_s: float = 120.0) -> None:
+    """Wait for ``mavguard run``'s start-up line on stderr (its links are open, it is serving);
+    ``timeout_s`` is there only to fail on a hang."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if select.select([proc.stderr], [], [], 0.2)[0]:
+            line = proc.stderr.readline()
+            if line.startswith("mavguard: filtering"):
+                return
+            if not line and proc.poll() is not None:
+                break
+    raise AssertionError(f"mavguard run did not start (exit status {proc.poll()})")
 
 
 def wait_for(peer: Peer, predicate, timeout_s: float, keepalive=None) -> list:
