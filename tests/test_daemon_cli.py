@@ -3,12 +3,17 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import pytest
 from daemon_peers import start
+from test_imports import imported_modules
 
+import mavguard
 from conftest import free_udp_port
 from mavguard.cli import main
+
+PACKAGE = Path(mavguard.__file__).parent
 
 pytestmark = pytest.mark.integration
 
@@ -58,9 +63,11 @@ def test_bad_model_and_bad_config_are_one_line_and_exit_2(capsys, tmp_path, quad
     assert code == 2 and "filter.candidates" in line and "1 .. 4096" in line
 
 
-def test_replay_is_not_there_yet(capsys):
-    assert main(["replay", "x.tlog", "--model", "m.mgm"]) == 2
-    assert "not yet implemented" in capsys.readouterr().err
+def test_the_cli_imports_the_bench_and_the_server_never_the_cli():
+    cli = imported_modules((PACKAGE / "cli.py").read_text(), "mavguard.cli")
+    assert {"mavguard.bench", "mavguard.serve"} <= cli
+    for name in ("bench", "serve", "daemon"):
+        assert "mavguard.cli" not in imported_modules((PACKAGE / f"{name}.py").read_text(), f"mavguard.{name}"), name
 
 
 @pytest.mark.slow

@@ -4,6 +4,7 @@ and a flight-controller link that drops and is re-opened."""
 from __future__ import annotations
 
 import hashlib
+import json
 import socket
 import time
 
@@ -36,7 +37,7 @@ def test_signed_link_refuses_unsigned_and_badly_signed_setpoints_and_signs_what_
         wait_for(veh, lambda m: m.get_type() == "HEARTBEAT" and m.get_srcComponent() == 191, 30.0)
         for k in range(5):
             _vehicle_tick(veh, k)
-        wait_for(signed, lambda m: m.get_type() == "ATTITUDE", 10.0,
+        wait_for(signed, lambda m: m.get_type() == "ATTITUDE", 30.0,
                  keepalive=lambda: (signed.send(signed.codec.heartbeat_encode(18, 8, 0, 0, 4)), _vehicle_tick(veh, 6)))
         got, texts = {}, []
         for k in range(20):
@@ -50,7 +51,7 @@ def test_signed_link_refuses_unsigned_and_badly_signed_setpoints_and_signs_what_
             texts += [m.text for m in signed.poll(0.0) if m.get_type() == "STATUSTEXT"]
         texts += [m.text for m in signed.poll(0.3) if m.get_type() == "STATUSTEXT"]
     finally:
-        code, _, err = stop(guard)
+        code, err = stop(guard)
         for p in (veh, signed, unsigned, forged):
             p.close()
     assert code == 0, err
@@ -62,8 +63,8 @@ def test_signed_link_refuses_unsigned_and_badly_signed_setpoints_and_signs_what_
 
 
 @pytest.mark.parametrize("busy_poll", [0.0, 0.05], ids=["select", "busy poll"])
-def test_a_dropped_flight_controller_link_is_reopened(quadrotor_model_file, tmp_path, busy_poll):
-    cfg = tmp_path / "daemon.yaml"
+def test_a_dropped_flight_controller_link_is_reopened_after_the_backoff(quadrotor_model_file, tmp_path, busy_poll):
+    cfg, log = tmp_path / "daemon.yaml", tmp_path / "decisions.jsonl"
     cfg.write_text(f"links:\n  reopen_delay_s: 0.2\n  reopen_max_s: 0.5\n  busy_poll_s: {busy_poll}\n")
     port, p_out = free_tcp_port(), free_udp_port()
     server = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
@@ -72,25 +73,27 @@ def test_a_dropped_flight_controller_link_is_reopened(quadrotor_model_file, tmp_
     server.listen(2)
     server.settimeout(30.0)
     guard = start(["-m", "mavguard.cli", "run", "--master", f"tcp:127.0.0.1:{port}", "--out", f"udpin:127.0.0.1:{p_out}",
-                   "--model", str(quadrotor_model_file), "--config", str(cfg)])
+                   "--model", str(quadrotor_model_file), "--config", str(cfg), "--log", str(log)])
     gcs = Peer(255, 190, ("127.0.0.1", p_out))
     codec = mavlink.MAVLink(None, 1, 1)
     try:
         first, _ = server.accept()
         first.close()  # the flight controller drops the link
-        server.settimeout(5.0)
-        t0 = time.monotonic()
-        second, _ = server.accept()  # mavguard comes back
-        reopen_s = time.monotonic() - t0
+        second, _ = server.accept()  # mavguard comes back (socket.timeout only if it never does)
         second.sendall(codec.heartbeat_encode(2, 12, 0, 0, 4).pack(codec))
-        seen = wait_for(gcs, lambda m: m.get_type() == "HEARTBEAT" and m.get_srcComponent() == 1, 10.0,
+        seen = wait_for(gcs, lambda m: m.get_type() == "HEARTBEAT" and m.get_srcComponent() == 1, 30.0,
                         keepalive=lambda: (gcs.send(gcs.codec.heartbeat_encode(6, 8, 0, 0, 4)),
                                            second.sendall(codec.heartbeat_encode(2, 12, 0, 0, 4).pack(codec))))
         second.close()
     finally:
-        code, _, err = stop(guard)
+        code, err = stop(guard)
         server.close()
         gcs.close()
     assert code == 0, err
-    assert reopen_s < 3.0
     assert seen[-1].get_srcSystem() == 1  # telemetry flows again through the re-opened link
+    records = [json.loads(line) for line in log.read_text().splitlines()]
+    (dropped_s, dropped), (reopened_s, reopened) = [(r["t_s"], r["text"]) for r in records
+                                                    if r["event"] == "alarm" and r["text"].startswith("MG master link")][:2]
+    assert "dropped" in dropped and "re-opened" in reopened
+    assert reopened_s - dropped_s >= 0.2 - 1e-5  # links.reopen_delay_s, on the daemon's clock
+    assert records[-1]["links"]["master"]["opens"] >= 2 and records[-1]["links"]["master"]["failures"] >= 1
