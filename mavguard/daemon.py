@@ -66,7 +66,7 @@ class Daemon:
         for i, (name, conn, key) in enumerate(zip(names, [master] + list(outs), keys)):
             secret = None if key is None else parse_key(key, "links.master_key" if i == 0 else f"links.out_keys[{i - 1}]")
             self.links.append(Channel(name, Link(name, parse_connection(conn, lc.baud)), "vehicle" if i == 0 else "offboard",
-                                         secret, i + 1, allow, self.ids))
+                                      secret, i + 1, allow, self.ids))
         self.master = self.links[0]
         self.outs = self.links[1:]
         self._log_path = decision_log if decision_log is not None else config.log.decision_log
@@ -162,6 +162,8 @@ class Daemon:
 
     # ------------------------------------------------------------------ one turn of the loop
     def step(self, timeout_s: float) -> None:
+        """Timers (re-opens, HEARTBEAT, the policy's tick, counters), then whatever the links bring
+        within ``timeout_s``, read and routed; then the policy's deferred work if nothing waits."""
         now = self.clock()
         self._timers(now)
         fds = {self._wake_r.fileno(): None, **self._link_fds(now)}
