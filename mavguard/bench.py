@@ -7,10 +7,10 @@
 2. Detector latency: ``Monitor.on_message`` on an ATTITUDE sample while armed and streaming
    (Kalman step, QoIs, critic, eq. 16).
 3. End to end over UDP loopback: a vehicle and an offboard peer in this process, the proxy in a
-   child process (``mavguard.serve``); each setpoint's time from the offboard socket to the vehicle socket, through a
-   pass-through proxy (the same event loop forwarding everything) and through mavguard, in the
-   same run with the same traffic. ``end_to_end_added_us`` is mavguard's percentile minus the
-   pass-through's.
+   child process (``python -m mavguard.serve``); each setpoint's time from the offboard socket to
+   the vehicle socket, through a pass-through proxy (the same event loop, ``PassThrough`` forwarding
+   everything) and through mavguard, in the same run with the same traffic.
+   ``end_to_end_added_us`` is mavguard's percentile minus the pass-through's.
 """
 
 from __future__ import annotations
