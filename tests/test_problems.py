@@ -11,7 +11,8 @@ from hypothesis import strategies as st
 
 from mavguard.box import InputBox
 from mavguard.errors import ConfigError
-from training.problems import BUILTIN, COST_MODELS, TEST_SET_SIZE, NoisyAnalytic, cost_of, get_problem
+from training.problem import COST_MODELS, TEST_SET_SIZE, cost_of
+from training.problems import BUILTIN, NoisyAnalytic, get_problem
 
 PROPS = settings(max_examples=150, deadline=None, derandomize=True, database=None)
 
@@ -282,7 +283,7 @@ def test_summary_keys(problems):
 
 
 def test_problem_without_truth_says_so():
-    from training.problems import Problem
+    from training.problem import Problem
     from mavguard.envelope import Envelope, Limit
 
     p = Problem("blind", InputBox(("a",), (0.0,), (1.0,)), Envelope(("y",), (Limit("y", "max", 1.0),)), simulator=None)

@@ -15,7 +15,7 @@ from mavguard.box import InputBox
 from mavguard.model import EnvelopeModel
 from mavguard.selector import Selector, SelectorSettings
 
-from .problems import Problem
+from .problem import Problem
 
 TABLE1_CANDIDATES = 1000
 TABLE1_SEED = 1

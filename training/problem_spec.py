@@ -44,7 +44,7 @@ from mavguard.config import from_mapping, load_yaml, option
 from mavguard.envelope import Envelope, Limit
 from mavguard.errors import ConfigError, SimulatorError
 
-from .problems import Problem, RunResult, cost_of
+from .problem import Problem, RunResult, cost_of
 
 
 @dataclass(frozen=True)
