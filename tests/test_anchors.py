@@ -7,8 +7,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from training.algorithm1 import Context, TrainConfig
 from training.anchors import (
-    SAMPLERS,
     AnchorError,
     BasudharMissoumSampler,
     BMConfig,
@@ -23,7 +23,10 @@ from training.anchors import (
 )
 from training.pool import CandidatePool
 from training.problems import get_problem
-from training.trainer import Context, TrainConfig, fit
+from training.samplers import SAMPLERS
+from training.trainer import fit
+
+ANCHORS = ("basudhar_missoum", "gp_straddle", "skactiveml_us")
 
 
 def _context(pool_size: int = 400, seed: int = 0) -> Context:
@@ -141,7 +144,7 @@ def bar2():
     return get_problem("bar2")
 
 
-@pytest.mark.parametrize("name", sorted(SAMPLERS))
+@pytest.mark.parametrize("name", ANCHORS)
 def test_every_anchor_runs_through_the_trainer_and_never_reuses_a_point(name, bar2):
     sampler = _checked(SAMPLERS[name])()
     config = TrainConfig(budget_runs=40, pool_size=3000, critic_steps=40, sampler_convergence=False)

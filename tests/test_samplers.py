@@ -1,4 +1,4 @@
-"""Each sampler's defining rule (training/samplers.py): greedy's two-sided least-|s| pick, the SAC
+"""Each sampler's defining rule (training/baselines.py, training/algorithm1.py): greedy's two-sided least-|s| pick, the SAC
 sampler's snapping (eq. 13) and boundary neighbourhoods (eq. 14), the adaptive tolerance (eq. 12),
 on hand-made pools and stub classifiers; then the same rules seen through full fits on bar2."""
 
@@ -7,18 +7,21 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from mavguard.errors import ConfigError
+from training.algorithm1 import (
+    Algorithm1Config,
+    Context,
+    GreedyACSampler,
+    SACSampler,
+    TrainConfig,
+    adaptive_tolerance,
+)
+from training.baselines import GreedySampler, RandomSampler
 from training.pool import CandidatePool
 from training.problems import get_problem
-from training.samplers import (
-    AdaptiveTolerance,
-    Algorithm1Config,
-    GreedyACSampler,
-    GreedySampler,
-    RandomSampler,
-    SACSampler,
-    make_sampler,
-)
-from training.trainer import Context, TrainConfig, fit
+from training.samplers import SAMPLERS as REGISTRY
+from training.samplers import make_sampler, missing_dependency
+from training.trainer import fit
 
 EPS_REF = 0.05
 
@@ -199,9 +202,9 @@ def test_sac_boundary_runs_remove_their_pool_neighbourhood_and_nothing_else():
 
 @pytest.mark.parametrize("d_t, eps_ref", [(0.5, 0.05), (2.0, 0.1), (0.3, 1.0)])
 def test_adaptive_tolerance_is_abs_d_t_rbar_clipped_to_0_2_and_5_eps_ref(d_t, eps_ref):
-    tol = AdaptiveTolerance(d_t=d_t)
+    cfg = Algorithm1Config(d_t=d_t)
     rbar = np.concatenate([np.linspace(-20 * eps_ref / d_t, 20 * eps_ref / d_t, 801), [0.0]])
-    eps = tol(rbar, eps_ref)
+    eps = adaptive_tolerance(rbar, eps_ref, cfg)
     lo, hi = 0.2 * eps_ref, 5.0 * eps_ref
     raw = np.abs(d_t) * np.abs(rbar)
     inside = (raw > lo) & (raw < hi)
@@ -209,7 +212,7 @@ def test_adaptive_tolerance_is_abs_d_t_rbar_clipped_to_0_2_and_5_eps_ref(d_t, ep
     np.testing.assert_allclose(eps[inside], raw[inside], rtol=1e-15, atol=0)
     np.testing.assert_allclose(eps[raw <= lo], lo, rtol=1e-15, atol=0)
     np.testing.assert_allclose(eps[raw >= hi], hi, rtol=1e-15, atol=0)
-    np.testing.assert_array_equal(tol(-rbar, eps_ref), eps)  # the sign of rbar does not matter
+    np.testing.assert_array_equal(adaptive_tolerance(-rbar, eps_ref, cfg), eps)  # the sign of rbar does not matter
 
 
 def test_critic_samplers_set_eq_12_from_the_critic_and_eps_max_before_it_has_data():
@@ -221,7 +224,7 @@ def test_critic_samplers_set_eq_12_from_the_critic_and_eps_max_before_it_has_dat
     sampler.observe(x[:5], -np.abs(x[:5, 0]), np.full(5, EPS_REF), ctx)
     rbar = sampler.critic_estimate(x)
     np.testing.assert_array_equal(rbar, sampler.sac.predict_reward(x))
-    np.testing.assert_array_equal(sampler.tolerance(x, ctx), AdaptiveTolerance()(rbar, EPS_REF))
+    np.testing.assert_array_equal(sampler.tolerance(x, ctx), adaptive_tolerance(rbar, EPS_REF))
 
 
 @pytest.mark.parametrize("sampler_cls", [RandomSampler, GreedySampler])
@@ -271,5 +274,24 @@ def test_adaptive_fits_keep_tolerances_in_bounds_and_follow_eq_12(bar2_fits, nam
     assert len(np.unique(eps)) > 1, "the tolerance never adapted"
     known = np.isfinite(rbar)
     assert known.sum() >= BUDGET // 2
-    np.testing.assert_allclose(eps[known], np.clip(AdaptiveTolerance().d_t * np.abs(rbar[known]), lo, hi), rtol=1e-12)
+    np.testing.assert_allclose(eps[known], np.clip(Algorithm1Config().d_t * np.abs(rbar[known]), lo, hi), rtol=1e-12)
     np.testing.assert_allclose(eps[~known], hi, rtol=1e-12)  # no critic yet: the loosest tolerance
+
+
+# --- the registry --------------------------------------------------------------------------------
+
+
+def test_the_registry_names_every_sampler_and_builds_each_afresh():
+    assert set(REGISTRY) == {"random", "greedy", "greedy_ac", "sac", "sac_paper", "basudhar_missoum",
+                             "gp_straddle", "skactiveml_us"}
+    for name in REGISTRY:
+        a, b = make_sampler(name), make_sampler(name)
+        assert a.name == name and a is not b
+    with pytest.raises(ConfigError, match="'nope' is not a sampler"):
+        make_sampler("nope")
+
+
+def test_a_sampler_whose_optional_package_is_missing_says_what_to_install():
+    factory = missing_dependency("skactiveml_us", "scikit-activeml")
+    with pytest.raises(ConfigError, match=r"'skactiveml_us' needs the optional package scikit-activeml.*pip install scikit-activeml"):
+        factory()

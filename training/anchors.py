@@ -17,12 +17,13 @@ under one classifier.
 
 The interface hands ``observe`` the reward ``-|f_hat|`` only; the sign (the label, and the margin
 the GP regresses) comes from ``ctx.last_f_hat``, the signed margins of the batch just run, which
-the trainer sets before calling ``observe``. A run is labelled as the trainer labels it: valid iff
-``f_hat >= 0``, a NaN margin invalid.
+the loop (`training.algorithm1.run`) sets before calling ``observe``. A run is labelled as the
+trainer labels it: valid iff ``f_hat >= 0``, a NaN margin invalid.
 """
 
 from __future__ import annotations
 
+import importlib.util
 import warnings
 from dataclasses import dataclass
 
@@ -37,8 +38,12 @@ from sklearn.svm import SVC
 
 from mavguard.errors import MavguardError
 
-from .samplers import Sampler
+from .sampler import Sampler
 from .svm import SVMConfig
+
+#: Whether the optional scikit-activeml package (the ``skactiveml_us`` anchor) is installed; decided
+#: once, here. `training.samplers` registers a factory that says what to install when it is not.
+SKACTIVEML_AVAILABLE = importlib.util.find_spec("skactiveml") is not None
 
 
 class AnchorError(MavguardError, RuntimeError):
@@ -70,7 +75,7 @@ class _AnchorSampler(Sampler):
         f = getattr(ctx, "last_f_hat", None)
         if f is None or len(f) != len(x_unit):
             raise AnchorError(self.name, "needs the signed margins of the runs in ctx.last_f_hat "
-                                         "(set by training.trainer.fit before observe)")
+                                         "(set by training.algorithm1.run before observe)")
         self.X_ = np.vstack([self.X_, np.asarray(x_unit, float)])
         self.f_ = np.concatenate([self.f_, np.asarray(f, float)])
 
@@ -404,9 +409,3 @@ class SkactivemlUncertaintySampler(_AnchorSampler):
                           batch_size=min(n, len(sub)))
         return ctx.pool.take(sub[np.asarray(chosen, int)])
 
-
-SAMPLERS = {
-    "basudhar_missoum": BasudharMissoumSampler,
-    "gp_straddle": GPStraddleSampler,
-    "skactiveml_us": SkactivemlUncertaintySampler,
-}

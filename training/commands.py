@@ -14,8 +14,9 @@ from mavguard.errors import ConfigError
 from mavguard.model import load_model, save_model
 
 from .evaluate import misclassification, table1
-from .problems import COST_MODELS, get_problem
-from .samplers import DEFAULT_SAMPLER, SAMPLERS, _register_anchors, make_sampler
+from .problem import COST_MODELS
+from .problems import get_problem
+from .samplers import DEFAULT_SAMPLER, SAMPLERS, make_sampler
 from .trainer import TrainConfig, fit
 
 
@@ -185,7 +186,6 @@ def cmd_bench(args) -> int:
 
 
 def add_subcommands(sub) -> None:
-    _register_anchors()
     p = sub.add_parser("fit", help="train an envelope model (Algorithm 1 or a baseline sampler) and write the model file",
                        description="Train an envelope model and write the model file. Built-in problems: "
                        "bar2, bar10, nonconvex, multimodal, disjoint2, disjoint4, quadrotor; or PROBLEM.yaml.")

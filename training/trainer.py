@@ -1,110 +1,32 @@
-"""The outer loop of Algorithm 1, shared by every sampler: propose, run, observe, refit the SVM.
+"""A fit: Algorithm 1's loop (`training.algorithm1.run`), then the critic the model ships and its
+error statistics (eq. 16-17, Theorem 2), written into an `EnvelopeModel`.
 
-One story, in the paper's order (Algorithm 1):
-
-    pool <- GenerateSamples(A)                           line 3
-    while SVM not converged and budget left:             line 4
-        for the sampler's inner loop:                    lines 5-18
-            a   <- sampler.propose()  (actor + eq. 13 for sac)
-            eps <- sampler.tolerance(a)  (eq. 12 for the adaptive ones)
-            y   <- SimulationRun(a, eps)                 line 10 (on an Executor, batched)
-            r   <- -|f_hat(y)|                           line 11, eq. 11
-            sampler.observe(a, r, eps)                   lines 12-17
-        SVM <- TrainClassifier(all runs, eps)            line 19
-        sampler.end_round()   (eq. 14 for sac)           lines 20-21
-
-Convergence (line 4): the share of a fixed check set whose predicted class changed since the last
-refit stays below ``converge_tol`` for ``converge_patience`` refits; or the run/cost budget is
-spent. Every run's noise comes from its own seeded stream (seed, run index), so results do not
-depend on the executor or on how runs are batched.
+The loop chooses and runs the inputs and refits the SVM; what happens after it is ours: a critic
+for the daemon's ``rbar(a)`` (the SAC's own ``Q_theta``, or a regression of the QoIs: `qoi_critic`),
+its held-out error by K-fold cross-validation, and the metadata of the model file.
 """
 
 from __future__ import annotations
 
 import concurrent.futures as cf
 import warnings
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 
 import numpy as np
 
 from mavguard.model import CriticParams, EnvelopeModel
 
-from .pool import CandidatePool
-from .problems import Problem, RunResult, cost_of
-from .samplers import Sampler
+from .algorithm1 import History, TrainConfig, reward_of, run
+from .problem import Problem, cost_of
 from .sac import SACConfig, StatelessSAC
-from .svm import ConstantClassifier, SVMConfig, fit_svm, label_flip_prob, svm_params
-
-
-@dataclass(frozen=True)
-class TrainConfig:
-    """What a fit is asked to do."""
-
-    budget_runs: int = 100
-    """Stop after this many simulation runs."""
-    budget_cost: float | None = None
-    """Stop once the total cost reaches this (units of one run at eps_ref)."""
-    eps_ref: float = 0.05
-    """Reference tolerance sigma0 of the fixed-tolerance samplers (--noise)."""
-    pool_size: int = 20_000
-    """Candidate pool size (Algorithm 1, line 3)."""
-    check_size: int = 2_000
-    """Fixed uniform check set for the class-change convergence rule."""
-    converge_tol: float = 0.0
-    """Stop when at most this share of the check set changes class between refits (0: budget only)."""
-    converge_patience: int = 3
-    """... for this many consecutive refits."""
-    batch: int = 1
-    """Runs proposed at once (set to the executor's width to keep it busy)."""
-    svm: SVMConfig = field(default_factory=SVMConfig)
-    sampler_convergence: bool = True
-    """Also stop when the sampler's own convergence rule says so (``Sampler.converged``; only
-    ``basudhar_missoum`` has one, CODES's exponential fit of its class-change rates)."""
-    critic_folds: int = 3
-    """K of the K-fold cross-validation that estimates the shipped critic's error (eq. 16-17,
-    Theorem 2); below 2, or with fewer than 2 K runs, the in-sample error is all there is."""
-    critic_steps: int = 3000
-    """Gradient steps for the post-hoc critic of samplers that train none themselves."""
-    shipped_critic: str = "qoi"
-    """The critic the model file carries for the daemon: ``qoi`` (ours: an MLP regression of the
-    QoIs, ``rbar = -|f_hat(q)|`` by the known limits; see `qoi_critic`) or ``reward`` (the paper's
-    ``Q_theta``: the SAC sampler's own critic, or a post-hoc one for samplers without)."""
-
-    def __post_init__(self):
-        if self.shipped_critic not in ("qoi", "reward"):
-            raise ValueError(f"shipped_critic {self.shipped_critic!r} is not 'qoi' or 'reward'")
-
-
-@dataclass
-class Context:
-    """What samplers may look at: the pool, the current classifier, the data so far."""
-
-    dim: int
-    pool: CandidatePool
-    rng: np.random.Generator
-    eps_ref: float
-    classifier: object = None
-    runs: int = 0
-    n_classes_seen: int = 0
-    last_f_hat: np.ndarray | None = None
-
-
-@dataclass
-class History:
-    x_unit: list = field(default_factory=list)
-    qois: list = field(default_factory=list)
-    f_hat: list = field(default_factory=list)
-    eps: list = field(default_factory=list)
-    cost: list = field(default_factory=list)
-    rbar_before: list = field(default_factory=list)
-    refits: list = field(default_factory=list)  # (runs, cost, changed_share)
-
-    def arrays(self):
-        return (np.asarray(self.x_unit), np.asarray(self.f_hat), np.asarray(self.eps), np.asarray(self.cost))
+from .sampler import Sampler
+from .svm import svm_params
 
 
 @dataclass
 class FitResult:
+    """A fitted model and how it was reached."""
+
     model: EnvelopeModel
     history: History
     classifier: object
@@ -112,90 +34,19 @@ class FitResult:
     cost: float
 
 
-#: Rewards are clipped here: a margin of 5 (five times a limit away) says "far from the boundary"
-#: as well as one of 5,000 does, and a pole of tan() (nonconvex) must not swamp the normalization.
-REWARD_FLOOR = -5.0
-
-
-def reward_of(f_hat) -> np.ndarray:
-    """eq. 11, ``r = -|f_hat|``, floored at ``REWARD_FLOOR``; a NaN QoI is as far as it gets."""
-    return np.maximum(-np.abs(np.nan_to_num(np.asarray(f_hat, float), nan=np.inf)), REWARD_FLOOR)
-
-
-def _run_batch(problem: Problem, a: np.ndarray, eps: np.ndarray, seeds, executor) -> RunResult:
-    if executor is None:
-        results = [problem.run(a[i:i + 1], eps[i:i + 1], np.random.default_rng(s)) for i, s in enumerate(seeds)]
-    else:
-        futs = [executor.submit(problem.run, a[i:i + 1], eps[i:i + 1], np.random.default_rng(s)) for i, s in enumerate(seeds)]
-        results = [f.result() for f in futs]
-    return RunResult(np.concatenate([r.qois for r in results]), np.concatenate([r.cost for r in results]))
-
-
 def fit(problem: Problem, sampler: Sampler, config: TrainConfig = TrainConfig(), seed: int = 0,
         executor: cf.Executor | None = None, progress=None) -> FitResult:
     """Train an envelope model on ``problem`` with ``sampler`` (Algorithm 1 for ``sac``)."""
-    root = np.random.SeedSequence(seed)
-    pool_ss, sampler_ss, check_ss = root.spawn(3)
-    ctx = Context(problem.dim, CandidatePool(problem.dim, config.pool_size, np.random.default_rng(pool_ss)),
-                  np.random.default_rng(sampler_ss), config.eps_ref)
-    check = np.random.default_rng(check_ss).uniform(-1, 1, size=(config.check_size, problem.dim))
-    hist = History()
-    sampler.start(ctx)
-    total_cost, last_labels, calm = 0.0, None, 0
-
-    def budget_left() -> int:
-        left = config.budget_runs - ctx.runs
-        if config.budget_cost is not None and total_cost >= config.budget_cost:
-            return 0
-        return left
-
-    while budget_left() > 0:  # line 4
-        for _ in range(max(1, sampler.round_size // config.batch)):  # lines 5-18
-            n = min(config.batch, budget_left())
-            if n <= 0:
-                break
-            x = sampler.propose(n, ctx)
-            eps = sampler.tolerance(x, ctx)
-            rbar = sampler.critic_estimate(x)
-            seeds = [[seed, 7, ctx.runs + i] for i in range(n)]
-            res = _run_batch(problem, problem.box.from_unit(x), eps, seeds, executor)  # line 10
-            f_hat = problem.envelope.f_hat(res.qois)
-            reward = reward_of(f_hat)  # eq. 11
-            for i in range(n):
-                hist.x_unit.append(x[i]); hist.qois.append(res.qois[i]); hist.f_hat.append(f_hat[i])
-                hist.eps.append(eps[i]); hist.cost.append(res.cost[i])
-                hist.rbar_before.append(np.nan if rbar is None else rbar[i])
-            ctx.runs += n
-            total_cost += float(res.cost.sum())
-            ctx.last_f_hat = f_hat  # signed margins of this batch, for samplers that regress them
-            sampler.observe(x, reward, eps, ctx)
-        X, F, E, _ = hist.arrays()
-        valid = np.nan_to_num(F, nan=-1.0) >= 0
-        ctx.n_classes_seen = len(np.unique(valid))
-        p_wrong = label_flip_prob(problem.envelope, np.asarray(hist.qois), E) if config.svm.weighting == "flip" else None
-        svc = fit_svm(X, valid, E, config.eps_ref, config.svm, p_wrong=p_wrong)  # line 19
-        ctx.classifier = svc if svc is not None else ConstantClassifier(1 if valid.all() else -1)
-        sampler.end_round(ctx)  # lines 20-21
-        labels = ctx.classifier.decision_function(check) >= 0
-        changed = 1.0 if last_labels is None else float(np.mean(labels != last_labels))
-        last_labels = labels
-        hist.refits.append((ctx.runs, total_cost, changed))
-        if progress is not None:
-            progress(ctx.runs, total_cost, changed, ctx.classifier)
-        calm = calm + 1 if changed <= config.converge_tol else 0
-        if config.converge_tol > 0 and calm >= config.converge_patience:
-            break
-        if config.sampler_convergence and sampler.converged:
-            break
-
+    loop = run(problem, sampler, config, seed, executor, progress)
+    hist = loop.history
     X, F, _, _ = hist.arrays()
     sac = getattr(sampler, "sac", None)
     if config.shipped_critic == "reward" and sac is not None:  # the paper's: the SAC's own Q_theta
         critic = CriticParams.from_export(sac.export_critic())
     else:  # samplers without a critic still ship one: the daemon needs rbar(a)
         critic = _fit_critic(X, np.asarray(hist.qois, float), reward_of(F), problem, seed, config)
-    model = _build_model(problem, sampler, config, seed, hist, ctx.classifier, critic, total_cost)
-    return FitResult(model, hist, ctx.classifier, ctx.runs, total_cost)
+    model = _build_model(problem, sampler, config, seed, hist, loop.classifier, critic, loop.cost)
+    return FitResult(model, hist, loop.classifier, loop.runs, loop.cost)
 
 
 def _fit_critic(X: np.ndarray, Q: np.ndarray, r: np.ndarray, problem: Problem, seed: int, config: TrainConfig) -> CriticParams:
