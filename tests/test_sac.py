@@ -7,7 +7,8 @@ import pytest
 import scipy.stats
 import torch
 
-from training.sac import SACConfig, StatelessSAC, critic_forward
+from mavguard.model import CriticParams
+from training.sac import SACConfig, StatelessSAC
 
 
 def _line_reward(x: np.ndarray) -> np.ndarray:
@@ -129,12 +130,12 @@ def test_relabel_replaces_rewards_and_the_critic_follows():
 
 
 @pytest.mark.parametrize("twins", [True, False])
-def test_critic_forward_reproduces_predict_reward(twins):
+def test_the_exported_critic_loaded_as_critic_params_reproduces_predict_reward(twins):
     sac = StatelessSAC(3, SACConfig(twin_critics=twins, steps_per_sample=5), seed=3)
     _run_on_policy(sac, lambda x: -np.abs(x[:, 0] * x[:, 1] - 0.1) * 7.0, 15)
     export = sac.export_critic()
     x = np.random.default_rng(4).uniform(-1.2, 1.2, (500, 3))
-    np.testing.assert_allclose(critic_forward(export, x), sac.predict_reward(x), rtol=0, atol=1e-6)
+    np.testing.assert_allclose(CriticParams.from_export(export).reward(x), sac.predict_reward(x), rtol=0, atol=1e-6)
 
     assert export["twins"] == (2 if twins else 1) == len(export["critics"])
     assert ("layers" in export) == (not twins)
@@ -150,9 +151,9 @@ def test_critic_forward_reproduces_predict_reward(twins):
         assert fan_in == 1
 
     # The export is a snapshot: training on does not change it.
-    before = critic_forward(export, x)
+    before = CriticParams.from_export(export).reward(x)
     _run_on_policy(sac, lambda x: -np.abs(x[:, 2]), 3)
-    np.testing.assert_array_equal(critic_forward(export, x), before)
+    np.testing.assert_array_equal(CriticParams.from_export(export).reward(x), before)
     assert not np.allclose(sac.predict_reward(x), before)
 
 

@@ -6,9 +6,10 @@ The paper frames input selection as an infinite-armed bandit: no state, no trans
 ``tanh`` into ``(-1, 1)^dim``. Everything here works in that unit box; the trainer maps to physical
 units at its edges.
 
-Reads top to bottom: the hyper-parameters, the squashed-Gaussian density, the learner
-(`StatelessSAC`: sample -> observe -> critic steps -> actor and temperature steps), and the
-pure-numpy critic inference (`critic_forward`) that the model file and the daemon use.
+Reads top to bottom: the hyper-parameters, the squashed-Gaussian density, and the learner
+(`StatelessSAC`: sample -> observe -> critic steps -> actor and temperature steps). Its critic
+leaves as plain arrays (`StatelessSAC.export_critic`), which `mavguard.model.CriticParams` loads
+and evaluates for the model file and the daemon. Algorithm 1 around it: `training.algorithm1`.
 
 Conventions follow CleanRL's ``sac_continuous_action.py`` and Stable-Baselines3 where the paper is
 silent: twin critics with the minimum in the actor loss, log-std squashed into [-5, 2], a learned
@@ -441,7 +442,7 @@ class StatelessSAC:
         "out_scale": float}``, each ``layers_k = [(W0, b0), (W1, b1), ...]`` of float64 arrays with
         ``W`` of shape (out, in): Linear -> ReLU -> ... -> Linear (no ReLU after the last). With a
         single critic, ``"layers"`` holds the same list as ``"critics"[0]``. Prediction =
-        ``min over k of (mlp_k(x) * out_scale + out_mean)``; see `critic_forward`.
+        ``min over k of (mlp_k(x) * out_scale + out_mean)``, as `mavguard.model.CriticParams` evaluates it.
         """
         k = self._critics.weights[0].shape[0]
         critics = [
@@ -492,25 +493,3 @@ class StatelessSAC:
         """The target entropy in use (``-dim`` unless configured)."""
         return self._target_entropy
 
-
-def critic_forward(export: dict, x_unit: np.ndarray) -> np.ndarray:
-    """Pure-numpy ``rbar(x)`` from `StatelessSAC.export_critic`, shape (n,).
-
-    For each critic: ``h = x``; for every layer ``h = h @ W.T + b``, ReLU between layers (not
-    after the last); ``q_k = h[:, 0] * out_scale + out_mean``. Result: ``min_k q_k``.
-    """
-    if export.get("activation") != "relu":
-        raise ValueError(f"export: unsupported activation {export.get('activation')!r}")
-    critics = export["critics"] if "critics" in export else [export["layers"]]
-    x = np.asarray(x_unit, dtype=np.float64)
-    if x.ndim != 2:
-        raise ValueError(f"x_unit: expected shape (n, dim), got {x.shape}")
-    outputs = []
-    for layers in critics:
-        h = x
-        for i, (weight, bias) in enumerate(layers):
-            h = h @ np.asarray(weight).T + np.asarray(bias)
-            if i < len(layers) - 1:
-                h = np.maximum(h, 0.0)
-        outputs.append(h[:, 0] * export["out_scale"] + export["out_mean"])
-    return np.min(outputs, axis=0)
