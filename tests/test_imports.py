@@ -1,7 +1,9 @@
-"""The direction of imports (DESIGN.md "Layout and the direction of imports", STYLE.md "Shape of the tree").
+"""The direction of imports (DESIGN.md "Layout and the direction of imports", STYLE.md "Shape of the tree"),
+and no import cycles among our modules.
 
 Every .py file is parsed with ``ast``, never imported, so a module that would misbehave on import
-is still checked, and lazy imports inside functions count as much as top-level ones.
+is still checked, and lazy imports inside functions count as much as top-level ones (a cycle hidden
+behind a function-level import is still a cycle).
 """
 
 from __future__ import annotations
@@ -15,7 +17,7 @@ REPO = Path(__file__).resolve().parents[1]
 
 #: The pure core of mavguard: arrays in, arrays out; no sockets, clocks, event loops or MAVLink.
 CORE_REQUIRED = ("envelope", "kinematics", "box", "errors", "model")
-CORE_OPTIONAL = ("selector", "detector", "estimator", "monitor")
+CORE_OPTIONAL = ("selector", "loops", "detector", "estimator", "monitor")
 CORE_FORBIDDEN = ("socket", "time", "asyncio", "selectors", "pymavlink")
 
 RULES = {
@@ -76,6 +78,84 @@ def _py_files(package: str) -> list[Path]:
     return sorted((REPO / package).rglob("*.py"))
 
 
+#: The packages whose module graph must be free of cycles.
+GRAPH_PACKAGES = ("mavguard", "training", "sitl_mock")
+
+
+def module_graph(sources: dict[str, tuple[str, bool]]) -> dict[str, set[str]]:
+    """``{module: the modules of ``sources`` it imports}``; ``sources`` maps a dotted module name to
+    ``(source, is_package)``. An imported name resolves to its longest prefix that is one of the
+    modules (``training.pool.CandidatePool`` -> ``training.pool``); names outside them are dropped.
+    ``from pkg import sub`` of a submodule ``sub`` depends on ``pkg.sub``, not on ``pkg/__init__``
+    (which is already being imported when one of its modules does that)."""
+
+    def resolve(name: str) -> str:
+        while name and name not in sources:
+            name = name.rpartition(".")[0]
+        return name
+
+    graph = {}
+    for mod, (source, is_package) in sources.items():
+        deps = set()
+        for node in ast.walk(ast.parse(source)):
+            if not isinstance(node, (ast.Import, ast.ImportFrom, ast.Call)):
+                continue
+            names = imported_modules(ast.unparse(node), mod, is_package)
+            if isinstance(node, ast.ImportFrom) and names:
+                target = min(names, key=len)  # the module imported from; the others are target.alias
+                subs = {n for n in names if n != target and n in sources}
+                deps |= subs
+                if len(subs) < len(node.names):
+                    deps.add(resolve(target))
+            else:
+                deps |= {resolve(n) for n in names}
+        graph[mod] = {d for d in deps if d and d != mod}
+    return graph
+
+
+def cycles(graph: dict[str, set[str]]) -> list[list[str]]:
+    """The import cycles of ``graph``: its strongly connected components of more than one module,
+    each sorted, in sorted order (Tarjan's algorithm, iterative)."""
+    index, low, on_stack, stack, found = {}, {}, set(), [], []
+    counter = 0
+    for root in sorted(graph):
+        if root in index:
+            continue
+        work = [(root, iter(sorted(graph[root])))]
+        index[root] = low[root] = counter; counter += 1
+        stack.append(root); on_stack.add(root)
+        while work:
+            node, children = work[-1]
+            for child in children:
+                if child not in index:
+                    index[child] = low[child] = counter; counter += 1
+                    stack.append(child); on_stack.add(child)
+                    work.append((child, iter(sorted(graph.get(child, ())))))
+                    break
+                if child in on_stack:
+                    low[node] = min(low[node], index[child])
+            else:
+                work.pop()
+                if work:
+                    parent = work[-1][0]
+                    low[parent] = min(low[parent], low[node])
+                if low[node] == index[node]:
+                    component = []
+                    while True:
+                        member = stack.pop(); on_stack.discard(member)
+                        component.append(member)
+                        if member == node:
+                            break
+                    if len(component) > 1:
+                        found.append(sorted(component))
+    return sorted(found)
+
+
+def _tree_sources() -> dict[str, tuple[str, bool]]:
+    files = [path for package in GRAPH_PACKAGES for path in _py_files(package)]
+    return {module_name(path): (path.read_text(), path.name == "__init__.py") for path in files}
+
+
 # ------------------------------------------------------------------------------ the checker itself
 
 
@@ -107,6 +187,22 @@ def test_checker_resolves_relative_imports():
     assert imported_modules("from ..x import y\n", "mavguard.sub.mod") >= {"mavguard.x"}
     assert module_name(REPO / "mavguard" / "__init__.py") == "mavguard"
     assert module_name(REPO / "mavguard" / "box.py") == "mavguard.box"
+
+
+def test_cycle_check_sees_lazy_imports_and_leaves_a_chain_alone():
+    lazy = {
+        "pkg": ("", True),
+        "pkg.a": ("from .b import thing\n", False),
+        "pkg.b": ("def f():\n    from . import a\n    return a\n", False),
+        "pkg.c": ("import pkg.a\nimport numpy\nfrom pkg import VERSION\n", False),
+    }
+    graph = module_graph(lazy)
+    assert graph == {"pkg": set(), "pkg.a": {"pkg.b"}, "pkg.b": {"pkg.a"}, "pkg.c": {"pkg", "pkg.a"}}
+    assert cycles(graph) == [["pkg.a", "pkg.b"]]
+    chain = {"pkg": ("", True), "pkg.a": ("from . import b\n", False), "pkg.b": ("from .c import x\n", False),
+             "pkg.c": ("", False)}
+    assert cycles(module_graph(chain)) == []
+    assert cycles({"x": {"y"}, "y": {"z"}, "z": {"x"}, "w": {"x"}}) == [["x", "y", "z"]]
 
 
 # ------------------------------------------------------------------------------ the tree
@@ -146,3 +242,10 @@ def test_every_file_parses():
     assert files
     for path in files:
         ast.parse(path.read_text(), filename=str(path))
+
+
+def test_no_import_cycles():
+    sources = _tree_sources()
+    assert {"mavguard.loops", "training.samplers", "training.anchors", "training.problems"} <= set(sources)
+    found = cycles(module_graph(sources))
+    assert not found, f"import cycles (lazy imports count): {found}"
