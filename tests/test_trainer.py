@@ -1,6 +1,7 @@
-"""The outer loop (training/trainer.py) and the evaluation (training/evaluate.py): seeded
-reproducibility, the SAC actor's concentration near the boundary, error statistics, Table 1 and
-misclassification, and predict/decision_function consistency (scikit-learn style)."""
+"""The outer loop (training/algorithm1.py), the fit around it (training/trainer.py) and the
+evaluation (training/evaluate.py): seeded reproducibility, a pinned seeded fit, the SAC actor's
+concentration near the boundary, error statistics, Table 1 and misclassification, and
+predict/decision_function consistency (scikit-learn style)."""
 
 from __future__ import annotations
 
@@ -233,3 +234,20 @@ def test_the_qoi_critic_learns_the_quadrotor_reward_from_300_noisy_runs():
     print(f"QoI critic, 300 noisy uniform runs: held-out reward error mean {err.mean():.4f}, q95 {np.quantile(err, 0.95):.4f}")
     # the reward critic's recipe on the same kind of data is ~0.16 off (README, "A model")
     assert err.mean() < 0.05
+
+
+# --- a pinned seeded fit ------------------------------------------------------------------------
+
+
+def test_a_30_run_bar2_sac_fit_reproduces_its_recorded_result(bar2):
+    """Recorded on the code before the training package was restructured (loop, samplers, problem
+    modules): any later restructuring must give the same runs, cost and classifier to 12 digits."""
+    res = fit(bar2, make_sampler("sac"), TrainConfig(budget_runs=30), seed=0)
+    m = res.model
+    assert res.runs == 30 and len(m.svm.support_vectors) == 14
+    assert res.cost == pytest.approx(72.14168228283674, rel=1e-12)
+    assert misclassification(m, bar2) == pytest.approx(0.0612, rel=1e-12)
+    assert float(np.sum(res.history.eps)) == pytest.approx(3.5072134511178805, rel=1e-12)
+    assert float(m.svm.intercept) == pytest.approx(-0.5046043967726044, rel=1e-12)
+    assert float(np.abs(m.svm.dual_coef).sum()) == pytest.approx(47.78329815700282, rel=1e-12)
+    assert m.error_stats["mean_err"] == pytest.approx(0.3679064734946204, rel=1e-12)
