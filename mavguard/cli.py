@@ -2,7 +2,7 @@
 
     mavguard run --master CONN --out CONN [--out CONN ...] --model MODEL [--config FILE] [--log FILE]
     mavguard bench --model MODEL [--json]
-    mavguard replay LOG --model MODEL [--out DIR] [--json]        (not yet implemented)
+    mavguard replay LOG [LOG ...] --model MODEL [--config FILE] [--out DIR] [--json] [--bench]
 
 Exit status: 0 on a clean stop (SIGTERM/SIGINT), 2 for a bad flag, config, model or connection
 string (one line on stderr saying what to change), 1 when a link cannot be opened.
@@ -50,11 +50,14 @@ def _parser() -> argparse.ArgumentParser:
     bench.add_argument("--json", action="store_true", help="one JSON document on stdout")
     bench.add_argument("--requests", type=int, default=2000, help="setpoints per measurement (default 2000)")
     bench.add_argument("--seed", type=int, default=0)
-    replay = sub.add_parser("replay", help="the monitor over a .tlog or DataFlash log (not yet implemented)")
-    replay.add_argument("log")
+    replay = sub.add_parser("replay", help="the monitor over .tlog or DataFlash .bin/.log files, with a report")
+    replay.add_argument("log", nargs="+", help=".tlog (MAVLink telemetry) or .bin/.log (ArduPilot DataFlash)")
     replay.add_argument("--model", required=True)
-    replay.add_argument("--out")
-    replay.add_argument("--json", action="store_true")
+    replay.add_argument("--config", help="daemon YAML (the run's own, to decide as it did)")
+    replay.add_argument("--out", metavar="DIR", help="write report.json, timeline.csv/.png, decisions.jsonl "
+                        "(DIR/LOGNAME/ for each of several logs, and an index)")
+    replay.add_argument("--json", action="store_true", help="one JSON document on stdout")
+    replay.add_argument("--bench", action="store_true", help="time a bare pymavlink parse and the replay of each log")
     return p
 
 
@@ -117,9 +120,49 @@ def cmd_bench(args) -> int:
 
 
 def cmd_replay(args) -> int:
-    # replay is its own issue: it will run mavguard.monitor.Monitor over pymavlink's log reader
-    print("mavguard replay: not yet implemented", file=sys.stderr)
-    return 2
+    from pathlib import Path
+
+    from .config import DaemonConfig, load
+    from .errors import LogError
+    from .model import load_model
+    from .replay import bench_replay, replay_log
+    from .report import document, summary, write_index, write_report
+
+    config = load(DaemonConfig, args.config) if args.config else DaemonConfig()
+    model = load_model(args.model)
+    _one_blas_thread()
+    docs, failed = [], 0
+    for path in args.log:
+        try:
+            if args.bench:
+                docs.append(bench_replay(path, model, config))
+                continue
+            result = replay_log(path, model, config)
+        except LogError as exc:
+            print(f"mavguard replay: {exc}", file=sys.stderr)
+            failed += 1
+            continue
+        if args.out:
+            folder = Path(args.out) if len(args.log) == 1 else Path(args.out) / Path(path).stem
+            doc = write_report(result, folder)
+        else:
+            doc = document(result)
+        docs.append(doc)
+        if not args.json:
+            print(summary(doc) + "\n", flush=True)
+    if args.bench and not args.json:
+        for b in docs:
+            print(f"{b['log']}: {b['bytes'] / 1e6:.2f} MB, {b['messages']} messages; bare pymavlink parse {b['parse_s']:.3f} s "
+                  f"({b['parse_mb_s']:.2f} MB/s), whole replay {b['replay_s']:.3f} s ({b['replay_mb_s']:.2f} MB/s): "
+                  f"{b['ratio']:.2f}x the parse's rate ({b['ratio_after_build']:.2f}x without building the Monitor, "
+                  f"{b['monitor_build_s']:.3f} s)")
+    if args.out and len(args.log) > 1 and not args.bench and docs:
+        index = write_index(docs, args.out)
+        if not args.json:
+            print(f"mavguard replay: {len(docs)} reports, index in {index}")
+    if args.json:
+        print(json.dumps(docs[0] if len(args.log) == 1 and docs else {"reports": docs}))
+    return 2 if failed else 0
 
 
 def main(argv: Sequence[str] | None = None) -> int:

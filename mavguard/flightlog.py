@@ -1,0 +1,240 @@
+"""Flight logs as one stream of MAVLink-shaped messages on the log's own clock.
+
+``read_log(path)`` opens a telemetry log (.tlog) or an ArduPilot DataFlash log (.bin/.log) through
+pymavlink's readers and yields ``(t_s, msg)``: ``t_s`` in seconds since the first timestamped
+message (as ../shared/logs/README.md counts them), ``msg`` a dict with ``mavpackettype``,
+``src_system``, ``src_component`` and the fields under pymavlink's names and units, which is what
+``Monitor.on_message`` takes. Raw log units end here:
+
+- .tlog: ATTITUDE, HEARTBEAT, RC_CHANNELS (RC_CHANNELS_RAW, renamed, in a log that has no
+  RC_CHANNELS) and SET_ATTITUDE_TARGET pass as recorded.
+- DataFlash: ATT (degrees, wrapped to ±pi as rad) with the latest IMU GyrX/Y/Z (rad/s) as
+  body rates becomes ATTITUDE; RCIN becomes RC_CHANNELS; MODE, EV (armed 10, disarmed 11) and ARM
+  become a HEARTBEAT whenever one changes and once a second; each IMU sample also comes as a
+  ``BODY_RATES`` record (mavguard's own, not MAVLink) for the timeline.
+
+``LogStats`` counts what was read, what was corrupt, and the timestamps that went backwards
+(``t_s`` is kept monotonic: a backwards jump continues from the previous time).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from collections import Counter
+from dataclasses import dataclass, field
+
+from .errors import LogError
+
+FORMATS = {".tlog": "tlog", ".bin": "dataflash", ".log": "dataflash"}
+TLOG_TYPES = ["ATTITUDE", "HEARTBEAT", "RC_CHANNELS", "RC_CHANNELS_RAW", "SET_ATTITUDE_TARGET", "BAD_DATA"]
+DATAFLASH_TYPES = ["ATT", "IMU", "RCIN", "MODE", "EV", "ARM", "MSG"]
+#: DataFlash event ids (ArduPilot's LogEvent): ARMED, DISARMED.
+EV_ARMED, EV_DISARMED = 10, 11
+MAV_TYPE_QUADROTOR, MAV_TYPE_GENERIC = 2, 0
+MAV_AUTOPILOT_ARDUPILOTMEGA = 3
+MAV_MODE_FLAG_SAFETY_ARMED = 128
+#: the source ids given to a DataFlash log's synthesized messages (the flight controller's)
+DATAFLASH_SOURCE = (1, 1)
+#: a timestamp after this many seconds since 1970 is a UNIX time (2001); before it, time since boot
+UNIX_AFTER_S = 1.0e9
+
+
+@dataclass
+class LogStats:
+    """What a reader saw: counts by type, corrupt packets, backwards timestamps, the clock."""
+
+    path: str
+    format: str
+    messages: int = 0
+    bad_messages: int = 0
+    bad_examples: list = field(default_factory=list)
+    backwards: list = field(default_factory=list)
+    by_type: Counter = field(default_factory=Counter)
+    first_timestamp: float | None = None
+    unix_time: bool = False
+    first_boot_s: float | None = None
+    duration_s: float = 0.0
+    unreadable: str | None = None
+    """Why reading stopped before the end of the file (a truncated or damaged log), or ``None``."""
+    firmware: str | None = None
+    receive_errors: int = 0
+    """pymavlink's own count of receive errors (a corrupt packet can count more than once)."""
+
+    def unix_s(self, t_s: float) -> float | None:
+        """The UNIX time of log time ``t_s`` where the log knows it, else ``None``."""
+        if not self.unix_time or self.first_timestamp is None:
+            return None
+        return self.first_timestamp + t_s + sum(b["by_s"] for b in self.backwards if b["t_s"] <= t_s)
+
+    def record(self) -> dict:
+        return {"format": self.format, "messages": self.messages, "bad_messages": self.bad_messages,
+                "bad_examples": self.bad_examples[:5], "backwards_timestamps": self.backwards,
+                "by_type": dict(sorted(self.by_type.items())), "unix_time_known": self.unix_time,
+                "first_unix_s": self.first_timestamp if self.unix_time else None,
+                "first_boot_s": self.first_boot_s, "duration_s": round(self.duration_s, 6),
+                "unreadable": self.unreadable, "firmware": self.firmware,
+                "receive_errors": self.receive_errors}
+
+
+def log_format(path) -> str:
+    """``tlog`` or ``dataflash`` from the file name, as pymavlink chooses its reader."""
+    ext = os.path.splitext(str(path))[1].lower()
+    if ext not in FORMATS:
+        raise LogError(path, f"unknown log format {ext or '(no extension)'!r}: known formats are "
+                             ".tlog (MAVLink telemetry) and .bin/.log (ArduPilot DataFlash)")
+    return FORMATS[ext]
+
+
+class _Clock:
+    """Log time since the first timestamp, kept monotonic; backwards jumps are counted."""
+
+    def __init__(self, stats: LogStats):
+        self.stats = stats
+        self.shift = 0.0
+        self.last: float | None = None
+
+    def __call__(self, timestamp: float) -> float:
+        st = self.stats
+        if st.first_timestamp is None:
+            st.first_timestamp = timestamp
+            st.unix_time = timestamp > UNIX_AFTER_S
+        t = timestamp - st.first_timestamp + self.shift
+        if self.last is not None and t < self.last:
+            st.backwards.append({"t_s": round(self.last, 6), "by_s": round(self.last - t, 6)})
+            self.shift += self.last - t
+            t = self.last
+        self.last = t
+        st.duration_s = t
+        return t
+
+
+def read_log(path, stats: LogStats | None = None):
+    """Yield ``(t_s, msg)`` over the log at ``path``; fill ``stats`` (a ``LogStats``) as it goes.
+
+    Raises ``LogError`` if the file cannot be opened or is of an unknown format; a log that breaks
+    off part way ends the stream and says why in ``stats.unreadable``.
+    """
+    fmt = log_format(path)
+    if not os.path.isfile(path):
+        raise LogError(path, "no such file")
+    if stats is None:
+        stats = LogStats(str(path), fmt)
+    from pymavlink import mavutil
+
+    try:
+        conn = mavutil.mavlink_connection(str(path))
+    except Exception as exc:  # pymavlink raises anything from struct.error to IndexError on a bad header
+        raise LogError(path, f"pymavlink cannot open it as {fmt}: {exc}") from exc
+    reader = _tlog if fmt == "tlog" else _dataflash
+    try:
+        yield from reader(conn, stats)
+    finally:
+        try:
+            conn.close()
+        except Exception:  # closing a half-read file must not hide why reading stopped
+            pass
+
+
+def _next(conn, types, stats):
+    try:
+        return conn.recv_match(type=types)
+    except Exception as exc:  # a truncated or damaged file: stop here and say so
+        stats.unreadable = f"reading stopped after {stats.messages} messages: {type(exc).__name__}: {exc}"
+        return None
+
+
+def _tlog(conn, stats):
+    clock = _Clock(stats)
+    has_rc = False
+    while (m := _next(conn, TLOG_TYPES, stats)) is not None:
+        kind = m.get_type()
+        if kind == "BAD_DATA":
+            stats.bad_messages += 1
+            if len(stats.bad_examples) < 5:
+                stats.bad_examples.append(str(getattr(m, "reason", "bad data")))
+            continue
+        stats.messages += 1
+        stats.by_type[kind] += 1
+        t_s = clock(m._timestamp)
+        if kind == "RC_CHANNELS_RAW":
+            if has_rc:
+                continue
+            kind = "RC_CHANNELS"
+        elif kind == "RC_CHANNELS":
+            has_rc = True
+        msg = m.to_dict()
+        msg["mavpackettype"] = kind
+        msg["src_system"], msg["src_component"] = m.get_srcSystem(), m.get_srcComponent()
+        if kind == "ATTITUDE" and stats.first_boot_s is None:
+            stats.first_boot_s = m.time_boot_ms / 1000.0 - t_s
+        yield t_s, msg
+    # with a type filter pymavlink drops corrupt packets without a BAD_DATA: its own count says how many
+    stats.receive_errors = int(getattr(conn.mav, "total_receive_errors", 0) or 0)
+    stats.bad_messages = max(stats.bad_messages, stats.receive_errors)
+
+
+def _wrap(deg: float) -> float:
+    rad = math.radians(deg)
+    return (rad + math.pi) % (2.0 * math.pi) - math.pi
+
+
+def _boot_s(m) -> float:
+    us = getattr(m, "TimeUS", None)
+    return us / 1e6 if us is not None else getattr(m, "TimeMS", 0) / 1000.0
+
+
+def _dataflash(conn, stats):
+    clock = _Clock(stats)
+    sysid, compid = DATAFLASH_SOURCE
+    mav_type, armed, mode = MAV_TYPE_GENERIC, False, 0
+    gyro = (0.0, 0.0, 0.0)
+    last_hb = -math.inf
+
+    def heartbeat():
+        return {"mavpackettype": "HEARTBEAT", "src_system": sysid, "src_component": compid, "type": mav_type,
+                "autopilot": MAV_AUTOPILOT_ARDUPILOTMEGA, "base_mode": MAV_MODE_FLAG_SAFETY_ARMED if armed else 0,
+                "custom_mode": mode, "system_status": 4 if armed else 3, "mavlink_version": 3}
+
+    while (m := _next(conn, DATAFLASH_TYPES, stats)) is not None:
+        kind = m.get_type()
+        if kind == "BAD_DATA":
+            stats.bad_messages += 1
+            continue
+        stats.messages += 1
+        stats.by_type[kind] += 1
+        t_s = clock(m._timestamp)
+        boot_s = _boot_s(m)
+        if stats.first_boot_s is None and kind != "MSG":
+            stats.first_boot_s = boot_s - t_s
+        changed = False
+        if kind == "IMU":
+            gyro = (float(m.GyrX), float(m.GyrY), float(m.GyrZ))
+            yield t_s, {"mavpackettype": "BODY_RATES", "src_system": sysid, "src_component": compid,
+                        "boot_s": boot_s, "p_rad_s": gyro[0], "q_rad_s": gyro[1], "r_rad_s": gyro[2]}
+            continue
+        if kind == "ATT":
+            yield t_s, {"mavpackettype": "ATTITUDE", "src_system": sysid, "src_component": compid,
+                        "time_boot_ms": int(round(boot_s * 1000.0)), "roll": _wrap(m.Roll), "pitch": _wrap(m.Pitch),
+                        "yaw": _wrap(m.Yaw), "rollspeed": gyro[0], "pitchspeed": gyro[1], "yawspeed": gyro[2]}
+        elif kind == "RCIN":
+            msg = {"mavpackettype": "RC_CHANNELS", "src_system": sysid, "src_component": compid,
+                   "time_boot_ms": int(round(boot_s * 1000.0)), "chancount": 14, "rssi": 255}
+            for i in range(1, 15):
+                msg[f"chan{i}_raw"] = int(getattr(m, f"C{i}", 0) or 0)
+            yield t_s, msg
+        elif kind == "MSG":
+            text = str(getattr(m, "Message", ""))
+            if stats.firmware is None and ("Copter" in text or "ArduSub" in text or "Plane" in text or "Rover" in text):
+                stats.firmware = text
+                mav_type = MAV_TYPE_QUADROTOR if "Copter" in text else MAV_TYPE_GENERIC
+                changed = True
+        elif kind == "MODE":
+            mode, changed = int(getattr(m, "ModeNum", getattr(m, "Mode", 0))), True
+        elif kind == "EV" and int(m.Id) in (EV_ARMED, EV_DISARMED):
+            armed, changed = int(m.Id) == EV_ARMED, True
+        elif kind == "ARM":
+            armed, changed = bool(int(getattr(m, "ArmState", 0))), True
+        if changed or t_s - last_hb >= 1.0:
+            last_hb = t_s
+            yield t_s, heartbeat()

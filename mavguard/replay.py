@@ -1,0 +1,319 @@
+"""Replay: the daemon's Monitor over a flight log, on the log's clock, and what it found.
+
+``replay_log(path, model)`` feeds every message of ``flightlog.read_log`` to one ``Monitor`` (the
+code ``mavguard run`` uses; only the clock differs) and returns a ``Replay``: the Monitor's
+decisions and alarms with their log times, its evaluated ATTITUDE samples, the armed intervals,
+and the timeline of body-rate samples. The timeline is evaluated afterwards in one batch: the
+measured body rates (IMU at its own rate in a DataFlash log, with the ATT angles interpolated to
+it; ATTITUDE's rates in a .tlog) through the kinematics give the QoIs ``[p, phi_dot, theta_dot]``
+and the envelope's margin, and the model's SVM gives its decision where the input is in the box.
+Intervals outside (margin < 0) and near (0 <= margin < ``near_margin``) the envelope come from
+that timeline; each outside interval says which alarm flagged it, or why none did.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .config import DaemonConfig
+from .flightlog import LogStats, log_format, read_log
+from .kinematics import body_to_euler_rates, wrap_pi
+from .monitor import Alarm, Decision, Monitor
+
+#: alarm kinds that flag an excursion from the envelope (measured, demanded or a fault)
+FLAG_KINDS = ("outside", "envelope", "fault", "sensor")
+#: consecutive Monitor samples outside before its ``outside`` warning (Monitor._check_outside)
+OUTSIDE_DEBOUNCE = 5
+
+
+def make_monitor(model, config: DaemonConfig | None = None) -> Monitor:
+    """The Monitor replay drives, built as ``mavguard run`` builds it."""
+    return Monitor(model, config or DaemonConfig())
+
+
+@dataclass
+class ReplaySettings:
+    """What replay calls near, how it groups samples, and how slow a stream may be."""
+
+    near_margin: float = 0.1
+    """a sample with envelope margin in [0, near_margin) is near the envelope"""
+    merge_gap_s: float = 0.1
+    """samples of one kind closer than this form one interval"""
+    min_rate_hz: float = 5.0
+    """an attitude stream slower than this is too low to judge short excursions"""
+    flag_window_s: float = 1.0
+    """an alarm up to this long before or after an outside interval flags it"""
+    tick_s: float = 0.1
+    """how often, in log time, the Monitor's time-driven checks run"""
+
+
+@dataclass
+class Replay:
+    """A replayed log: the Monitor's outputs, the timeline and the intervals."""
+
+    path: str
+    stats: LogStats
+    events: list = field(default_factory=list)
+    samples: dict = field(default_factory=dict)
+    timeline: dict = field(default_factory=dict)
+    armed: list = field(default_factory=list)
+    intervals: list = field(default_factory=list)
+    counters: dict = field(default_factory=dict)
+    notes: list = field(default_factory=list)
+    attitude_rate_hz: float = math.nan
+    slow_spans: list = field(default_factory=list)
+    limits: dict = field(default_factory=dict)
+
+    @property
+    def alarms(self) -> list:
+        return [e for e in self.events if isinstance(e, Alarm)]
+
+    @property
+    def decisions(self) -> list:
+        return [e for e in self.events if isinstance(e, Decision)]
+
+
+def replay_log(path, model, config: DaemonConfig | None = None, settings: ReplaySettings = ReplaySettings()) -> Replay:
+    """Replay ``path`` through a Monitor of ``model``; what could not be read is in ``stats``."""
+    stats = LogStats(str(path), log_format(path))
+    monitor = make_monitor(model, config)
+    out = Replay(str(path), stats, notes=list(monitor.notes))
+    att = {k: [] for k in ("t_s", "boot_s", "roll", "pitch", "yaw", "p", "q", "r", "margin", "fault_err",
+                           "fault_cutoff", "armed", "in_box")}
+    gyro = {k: [] for k in ("t_s", "boot_s", "p", "q", "r")}
+    armed_since, last_tick, t_s = None, -math.inf, 0.0
+    events = out.events
+    for t_s, msg in read_log(path, stats):
+        kind = msg["mavpackettype"]
+        if kind == "BODY_RATES":
+            for k, v in (("t_s", t_s), ("boot_s", msg["boot_s"]), ("p", msg["p_rad_s"]), ("q", msg["q_rad_s"]),
+                         ("r", msg["r_rad_s"])):
+                gyro[k].append(v)
+            continue
+        events += monitor.on_message(msg, t_s, "offboard" if kind == "SET_ATTITUDE_TARGET" else "vehicle")
+        if t_s - last_tick >= settings.tick_s:
+            last_tick = t_s
+            events += monitor.tick(t_s)
+        if kind == "ATTITUDE":
+            s = monitor.state
+            if s is not None and s.t_s == t_s:
+                for k, v in (("t_s", t_s), ("boot_s", s.vehicle_t_s), ("roll", s.angles[0]), ("pitch", s.angles[1]),
+                             ("yaw", s.angles[2]), ("p", s.body_rates[0]), ("q", s.body_rates[1]), ("r", s.body_rates[2]),
+                             ("margin", s.margin), ("fault_err", s.fault_err), ("fault_cutoff", s.fault_cutoff),
+                             ("armed", s.armed), ("in_box", s.in_box)):
+                    att[k].append(v)
+        elif kind == "HEARTBEAT":
+            if monitor.armed and armed_since is None:
+                armed_since = t_s
+            elif not monitor.armed and armed_since is not None:
+                out.armed.append([armed_since, t_s])
+                armed_since = None
+    events += monitor.flush()
+    if armed_since is not None:
+        out.armed.append([armed_since, t_s])
+        out.notes.append(f"the log ends at {t_s:.2f} s while armed (no disarm)")
+    if stats.unreadable:
+        out.notes.append(stats.unreadable)
+    out.counters = dict(monitor.counters)
+    out.samples = {k: np.asarray(v, float) for k, v in att.items()}
+    out.limits = {f"{lim.qoi}_{lim.kind}": lim.value for lim in model.envelope.limits}
+    _rates(out, settings)
+    out.timeline = _timeline(out.samples, {k: np.asarray(v, float) for k, v in gyro.items()}, model, out.armed)
+    out.intervals = _intervals(out, settings)
+    return out
+
+
+def _rates(out: Replay, settings: ReplaySettings) -> None:
+    """The attitude stream's median rate and the spans where it was slower than ``min_rate_hz``."""
+    t = out.samples["t_s"]
+    if t.size < 2:
+        out.notes.append("fewer than two attitude samples: nothing to judge")
+        return
+    dt = np.diff(t)
+    positive = dt[dt > 0]
+    out.attitude_rate_hz = float(1.0 / np.median(positive)) if positive.size else math.nan
+    slow = dt > 1.0 / settings.min_rate_hz
+    spans = []
+    for i in np.flatnonzero(slow):
+        if spans and abs(spans[-1][1] - t[i]) < 1e-9:
+            spans[-1][1] = float(t[i + 1])
+        else:
+            spans.append([float(t[i]), float(t[i + 1])])
+    out.slow_spans = spans
+    if out.attitude_rate_hz < settings.min_rate_hz:
+        out.notes.append(f"attitude at {out.attitude_rate_hz:.1f} Hz, below {settings.min_rate_hz:g} Hz: "
+                         "too low to judge short excursions")
+
+
+def _euler(roll, pitch, p, q, r) -> tuple:
+    """Euler rates where defined; NaN within the kinematics' margin of pitch ±90°."""
+    ok = np.abs(np.cos(pitch)) > 1e-3
+    rates = body_to_euler_rates(np.where(ok, roll, 0.0), np.where(ok, pitch, 0.0), p, q, r)
+    return tuple(np.where(ok, v, np.nan) for v in rates)
+
+
+def _timeline(att: dict, gyro: dict, model, armed: list) -> dict:
+    """Body-rate samples with angles, QoIs, envelope margin and SVM decision, in one batch."""
+    if gyro["t_s"].size and att["t_s"].size:
+        t = gyro["t_s"]
+        tl = {"t_s": t, "boot_s": gyro["boot_s"], "p": gyro["p"], "q": gyro["q"], "r": gyro["r"]}
+        # ATT angles at the IMU's times: roll and yaw unwrapped across ±pi first, so that a
+        # roll through 180° interpolates through 180° and not through 0
+        tl["pitch"] = np.interp(t, att["t_s"], att["pitch"])
+        for k in ("roll", "yaw"):
+            tl[k] = wrap_pi(np.interp(t, att["t_s"], np.unwrap(att[k])))
+    else:
+        tl = {k: att[k] for k in ("t_s", "boot_s", "roll", "pitch", "yaw", "p", "q", "r")}
+    t = tl["t_s"]
+    phi_dot, theta_dot, psi_dot = _euler(tl["roll"], tl["pitch"], tl["p"], tl["q"], tl["r"])
+    tl.update(phi_dot=phi_dot, theta_dot=theta_dot, psi_dot=psi_dot)
+    qois = np.column_stack([tl["p"], phi_dot, theta_dot])
+    finite = np.all(np.isfinite(qois), axis=1)
+    margin = np.full(t.size, np.nan)
+    if finite.any():
+        margin[finite] = model.envelope.f_hat(qois[finite])
+    tl["margin"] = margin
+    tl["armed"] = np.zeros(t.size, bool)
+    for start, end in armed:
+        tl["armed"] |= (t >= start) & (t <= end)
+    # the Monitor's own margin and detector statistic, held from its latest sample
+    idx = np.searchsorted(att["t_s"], t, side="right") - 1 if att["t_s"].size else np.full(t.size, -1)
+    att = dict(att, svm_decision=_svm(att, model))
+    for k in ("margin", "fault_err", "fault_cutoff", "svm_decision"):
+        col = np.full(t.size, np.nan)
+        if att["t_s"].size:
+            col[idx >= 0] = att[k][idx[idx >= 0]]
+        tl[f"monitor_{k}"] = col
+    return tl
+
+
+def _svm(att: dict, model) -> np.ndarray:
+    """The SVM's decision at the Monitor's samples (angles, gyro Euler rates), in one batch; NaN
+    outside the box. At the attitude rate, not the IMU's: the SVM's cost grows with its support."""
+    roll, pitch = att["roll"], att["pitch"]
+    a = np.column_stack([roll, pitch, att["yaw"], *_euler(roll, pitch, att["p"], att["q"], att["r"])])
+    inside = np.all(np.isfinite(a), axis=1)
+    inside[inside] = model.box.contains(a[inside])
+    svm = np.full(len(a), np.nan)
+    if inside.any():
+        svm[inside] = model.decision_function(a[inside])
+    return svm
+
+
+def _runs(t: np.ndarray, mask: np.ndarray, gap_s: float) -> list[tuple[int, int]]:
+    """Index ranges ``[i, j]`` of ``mask``'s samples, joining those closer than ``gap_s``."""
+    runs = []
+    for i in np.flatnonzero(mask):
+        if runs and t[i] - t[runs[-1][1]] <= gap_s:
+            runs[-1][1] = i
+        else:
+            runs.append([i, i])
+    return [(i, j) for i, j in runs]
+
+
+def _intervals(out: Replay, settings: ReplaySettings) -> list[dict]:
+    tl, att = out.timeline, out.samples
+    t, margin = tl["t_s"], tl["margin"]
+    found = []
+    with np.errstate(invalid="ignore"):
+        outside = margin < 0.0
+        near = (margin >= 0.0) & (margin < settings.near_margin)
+    for kind, mask in (("outside", outside), ("near", near & ~_widen(t, outside, settings.merge_gap_s))):
+        for i, j in _runs(t, mask, settings.merge_gap_s):
+            sl = slice(i, j + 1)
+            k = i + int(np.nanargmin(margin[sl]))
+            rec = {"start_s": round(float(t[i]), 4), "end_s": round(float(t[j]), 4), "kind": kind,
+                   "samples": int(mask[sl].sum()), "min_margin": round(float(margin[k]), 4),
+                   "peak_s": round(float(t[k]), 4),
+                   "qois_at_peak": [round(float(tl[c][k]), 4) for c in ("p", "phi_dot", "theta_dot")],
+                   "armed": bool(tl["armed"][sl].any()), "boot_s": round(float(tl["boot_s"][i]), 4),
+                   "unix_s": _round(out.stats.unix_s(float(t[i])))}
+            if kind == "outside":
+                rec.update(_judged(out, rec, float(t[i]), float(t[j]), att, settings))
+            found.append(rec)
+    found.sort(key=lambda r: (r["start_s"], r["kind"]))
+    return found
+
+
+def _widen(t, mask, gap_s):
+    """``mask`` grown by ``gap_s`` either side (a near sample beside an outside one is part of it)."""
+    if not mask.any():
+        return mask
+    ts = t[mask]
+    idx = np.searchsorted(ts, t)
+    before = np.abs(t - ts[np.clip(idx - 1, 0, ts.size - 1)])
+    after = np.abs(ts[np.clip(idx, 0, ts.size - 1)] - t)
+    return np.minimum(before, after) <= gap_s
+
+
+def _judged(out: Replay, rec: dict, start_s: float, end_s: float, att: dict, settings: ReplaySettings) -> dict:
+    """Which alarm flagged an outside interval, or why none did."""
+    lo, hi = start_s - settings.flag_window_s, end_s + settings.flag_window_s
+    flags = [a for a in out.alarms if a.kind in FLAG_KINDS and lo <= a.t_s <= hi]
+    inside = (att["t_s"] >= start_s) & (att["t_s"] <= end_s) if att["t_s"].size else np.zeros(0, bool)
+    seen = int(inside.sum())
+    run = best = 0
+    for m in att["margin"][inside] if seen else []:
+        run = run + 1 if m < 0 else 0
+        best = max(best, run)
+    info = {"monitor_samples": seen, "monitor_outside_in_a_row": best}
+    earlier = [a for a in out.alarms if a.kind == "outside" and a.t_s < lo]
+    if not flags and best >= OUTSIDE_DEBOUNCE and earlier:
+        flags = earlier[-1:]
+        info["note"] = (f"the monitor's outside warning at {flags[0].t_s:.2f} s had not cleared "
+                        "(its margin must rise above 0.05 first)")
+    if flags:
+        first = flags[0]
+        info.update(flagged=True, alarm={"t_s": round(first.t_s, 4), "kind": first.kind, "sent": first.send},
+                    delay_s=round(first.t_s - start_s, 4))
+        return info
+    if not rec["armed"]:
+        why = "disarmed: the monitor alarms only while armed"
+    elif any(s <= start_s <= e for s, e in out.slow_spans) or best == 0:
+        why = (f"attitude rate too low to judge: {end_s - start_s:.2f} s outside, {seen} monitor samples in it at "
+               f"{out.attitude_rate_hz:.1f} Hz, {best} of them outside")
+    else:
+        why = (f"debounce: the monitor saw {best} of its attitude samples outside in a row; "
+               f"its warning needs {OUTSIDE_DEBOUNCE}")
+    info.update(flagged=False, why=why)
+    return info
+
+
+def _round(v, digits=4):
+    return None if v is None else round(float(v), digits)
+
+
+def bench_replay(path, model, config: DaemonConfig | None = None, repeats: int = 2) -> dict:
+    """Seconds for a bare pymavlink parse of ``path`` (every message, nothing done with it) and for
+    the whole replay of it, alternated ``repeats`` times in this process; the best of each."""
+    import time
+
+    from pymavlink import mavutil
+
+    parse, whole, build = [], [], []
+    messages = 0
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        conn = mavutil.mavlink_connection(str(path))
+        messages = 0
+        while conn.recv_match() is not None:
+            messages += 1
+        conn.close()
+        parse.append(time.perf_counter() - t0)
+        t0 = time.perf_counter()
+        make_monitor(model, config)
+        build.append(time.perf_counter() - t0)
+        t0 = time.perf_counter()
+        result = replay_log(path, model, config)
+        whole.append(time.perf_counter() - t0)
+    size = os.path.getsize(path)
+    p, w, b = min(parse), min(whole), min(build)
+    return {"log": str(path), "bytes": size, "messages": messages, "parse_s": round(p, 4), "replay_s": round(w, 4),
+            "monitor_build_s": round(b, 4), "replay_after_build_s": round(w - b, 4),
+            "parse_mb_s": round(size / p / 1e6, 3), "replay_mb_s": round(size / w / 1e6, 3),
+            "ratio": round(p / w, 3), "ratio_after_build": round(p / max(w - b, 1e-9), 3),
+            "attitude_samples": int(result.samples["t_s"].size), "timeline_samples": int(result.timeline["t_s"].size)}
