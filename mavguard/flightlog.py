@@ -19,6 +19,8 @@ message (as ../shared/logs/README.md counts them), ``msg`` a dict with ``mavpack
 
 from __future__ import annotations
 
+import contextlib
+import io
 import math
 import os
 from collections import Counter
@@ -58,6 +60,9 @@ class LogStats:
     unreadable: str | None = None
     """Why reading stopped before the end of the file (a truncated or damaged log), or ``None``."""
     firmware: str | None = None
+    skipped_bytes: int = 0
+    """bytes of a DataFlash log that were not part of any message"""
+    skipped_at: int = -2
     receive_errors: int = 0
     """pymavlink's own count of receive errors (a corrupt packet can count more than once)."""
 
@@ -74,7 +79,7 @@ class LogStats:
                 "first_unix_s": self.first_timestamp if self.unix_time else None,
                 "first_boot_s": self.first_boot_s, "duration_s": round(self.duration_s, 6),
                 "unreadable": self.unreadable, "firmware": self.firmware,
-                "receive_errors": self.receive_errors}
+                "receive_errors": self.receive_errors, "skipped_bytes": self.skipped_bytes}
 
 
 def log_format(path) -> str:
@@ -122,13 +127,20 @@ def read_log(path, stats: LogStats | None = None):
         stats = LogStats(str(path), fmt)
     from pymavlink import mavutil
 
+    noise = io.StringIO()
     try:
-        conn = mavutil.mavlink_connection(str(path))
+        # the DataFlash reader indexes the file here; its compiled indexer writes a line per bad
+        # byte to the process's stderr, which is caught and counted instead
+        with _fd2_into(noise):
+            conn = mavutil.mavlink_connection(str(path))
+        _skipped(noise, stats)
     except Exception as exc:  # pymavlink raises anything from struct.error to IndexError on a bad header
         raise LogError(path, f"pymavlink cannot open it as {fmt}: {exc}") from exc
     reader = _tlog if fmt == "tlog" else _dataflash
     try:
         yield from reader(conn, stats)
+        if stats.messages == 0 and stats.unreadable is None:
+            stats.unreadable = f"no message could be read: is it a {fmt} log?"
     finally:
         try:
             conn.close()
@@ -136,18 +148,62 @@ def read_log(path, stats: LogStats | None = None):
             pass
 
 
-def _next(conn, types, stats):
+@contextlib.contextmanager
+def _fd2_into(sink: io.StringIO):
+    """File descriptor 2 (and ``sys.stderr``) into ``sink`` for the duration."""
+    import sys
+    import tempfile
+
+    sys.stderr.flush()
+    saved = os.dup(2)
+    with tempfile.TemporaryFile(mode="w+b") as tmp:
+        os.dup2(tmp.fileno(), 2)
+        try:
+            with contextlib.redirect_stderr(sink):
+                yield
+        finally:
+            sys.stderr.flush()
+            os.dup2(saved, 2)
+            os.close(saved)
+            tmp.seek(0)
+            sink.write(tmp.read().decode("utf-8", "replace"))
+
+
+def _next(conn, types, stats, noise: io.StringIO):
+    """The next message of ``types``; pymavlink's DataFlash reader prints a line per bad byte,
+    which goes to ``noise`` (and is counted) instead of stderr."""
     try:
-        return conn.recv_match(type=types)
+        with contextlib.redirect_stderr(noise):
+            return conn.recv_match(type=types)
     except Exception as exc:  # a truncated or damaged file: stop here and say so
         stats.unreadable = f"reading stopped after {stats.messages} messages: {type(exc).__name__}: {exc}"
         return None
 
 
+def _skipped(noise: io.StringIO, stats: LogStats) -> None:
+    """Count DataFlash's ``bad header 0x.. at OFFSET`` lines: one corrupt region per run of offsets."""
+    text = noise.getvalue()
+    if not text:
+        return
+    noise.seek(0)
+    noise.truncate()
+    for line in text.splitlines():
+        parts = line.split()
+        if len(parts) >= 5 and parts[:2] == ["bad", "header"] and parts[-2] == "at" and parts[-1].isdigit():
+            offset = int(parts[-1])
+            if offset != stats.skipped_at + 1:
+                stats.bad_messages += 1
+                if len(stats.bad_examples) < 5:
+                    stats.bad_examples.append(f"unreadable bytes from offset {offset}")
+            stats.skipped_at = offset
+            stats.skipped_bytes += 1
+
+
 def _tlog(conn, stats):
     clock = _Clock(stats)
     has_rc = False
-    while (m := _next(conn, TLOG_TYPES, stats)) is not None:
+    noise = io.StringIO()
+    while (m := _next(conn, TLOG_TYPES, stats, noise)) is not None:
         kind = m.get_type()
         if kind == "BAD_DATA":
             stats.bad_messages += 1
@@ -172,6 +228,9 @@ def _tlog(conn, stats):
     # with a type filter pymavlink drops corrupt packets without a BAD_DATA: its own count says how many
     stats.receive_errors = int(getattr(conn.mav, "total_receive_errors", 0) or 0)
     stats.bad_messages = max(stats.bad_messages, stats.receive_errors)
+    left = conn.mav.buf_len() if hasattr(conn.mav, "buf_len") else 0
+    if left and stats.unreadable is None:
+        stats.unreadable = f"the log ends part-way through a packet ({left} bytes left over)"
 
 
 def _wrap(deg: float) -> float:
@@ -196,7 +255,9 @@ def _dataflash(conn, stats):
                 "autopilot": MAV_AUTOPILOT_ARDUPILOTMEGA, "base_mode": MAV_MODE_FLAG_SAFETY_ARMED if armed else 0,
                 "custom_mode": mode, "system_status": 4 if armed else 3, "mavlink_version": 3}
 
-    while (m := _next(conn, DATAFLASH_TYPES, stats)) is not None:
+    noise = io.StringIO()
+    while (m := _next(conn, DATAFLASH_TYPES, stats, noise)) is not None:
+        _skipped(noise, stats)
         kind = m.get_type()
         if kind == "BAD_DATA":
             stats.bad_messages += 1
@@ -238,3 +299,4 @@ def _dataflash(conn, stats):
         if changed or t_s - last_hb >= 1.0:
             last_hb = t_s
             yield t_s, heartbeat()
+    _skipped(noise, stats)

@@ -274,8 +274,8 @@ def _judged(out: Replay, rec: dict, start_s: float, end_s: float, att: dict, set
     if not rec["armed"]:
         why = "disarmed: the monitor alarms only while armed"
     elif any(s <= start_s <= e for s, e in out.slow_spans) or best == 0:
-        why = (f"attitude rate too low to judge: {end_s - start_s:.2f} s outside, {seen} monitor samples in it at "
-               f"{out.attitude_rate_hz:.1f} Hz, {best} of them outside")
+        why = (f"attitude rate too low to judge: {rec['samples']} body-rate samples ({end_s - start_s:.2f} s) outside; "
+               f"of the monitor's attitude samples ({out.attitude_rate_hz:.1f} Hz) {seen} fall in it, none outside")
     else:
         why = (f"debounce: the monitor saw {best} of its attitude samples outside in a row; "
                f"its warning needs {OUTSIDE_DEBOUNCE}")
