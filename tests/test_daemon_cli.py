@@ -58,9 +58,9 @@ def test_bad_model_and_bad_config_are_one_line_and_exit_2(capsys, tmp_path, quad
     assert code == 2 and "filter.candidates" in line and "1 .. 4096" in line
 
 
-def test_replay_is_not_there_yet(capsys):
+def test_replay_without_its_model_says_which_file(capsys):
     assert main(["replay", "x.tlog", "--model", "m.mgm"]) == 2
-    assert "not yet implemented" in capsys.readouterr().err
+    assert "m.mgm" in capsys.readouterr().err
 
 
 @pytest.mark.slow
