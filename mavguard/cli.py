@@ -155,7 +155,7 @@ def cmd_replay(args) -> int:
             print(f"{b['log']}: {b['bytes'] / 1e6:.2f} MB, {b['messages']} messages; bare pymavlink parse {b['parse_s']:.3f} s "
                   f"({b['parse_mb_s']:.2f} MB/s), whole replay {b['replay_s']:.3f} s ({b['replay_mb_s']:.2f} MB/s): "
                   f"{b['ratio']:.2f}x the parse's rate ({b['ratio_after_build']:.2f}x without building the Monitor, "
-                  f"{b['monitor_build_s']:.3f} s)")
+                  f"{b['monitor_build_s']:.3f} s); of it, reading {b['read_s']:.3f} s, the Monitor and the report the rest")
     if args.out and len(args.log) > 1 and not args.bench and docs:
         index = write_index(docs, args.out)
         if not args.json:

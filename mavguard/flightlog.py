@@ -238,9 +238,12 @@ def _wrap(deg: float) -> float:
     return (rad + math.pi) % (2.0 * math.pi) - math.pi
 
 
-def _boot_s(m) -> float:
-    us = getattr(m, "TimeUS", None)
-    return us / 1e6 if us is not None else getattr(m, "TimeMS", 0) / 1000.0
+def _time_field(m) -> tuple[str, float]:
+    """The boot-time field of a DataFlash message type and its scale to seconds."""
+    names = getattr(m, "_fieldnames", ())
+    if "TimeUS" in names:
+        return "TimeUS", 1e-6
+    return ("TimeMS", 1e-3) if "TimeMS" in names else ("", 0.0)
 
 
 def _dataflash(conn, stats):
@@ -249,6 +252,7 @@ def _dataflash(conn, stats):
     mav_type, armed, mode = MAV_TYPE_GENERIC, False, 0
     gyro = (0.0, 0.0, 0.0)
     last_hb = -math.inf
+    time_fields: dict[str, tuple[str, float]] = {}
 
     def heartbeat():
         return {"mavpackettype": "HEARTBEAT", "src_system": sysid, "src_component": compid, "type": mav_type,
@@ -265,8 +269,9 @@ def _dataflash(conn, stats):
         stats.messages += 1
         stats.by_type[kind] += 1
         t_s = clock(m._timestamp)
-        boot_s = _boot_s(m)
-        if stats.first_boot_s is None and kind != "MSG":
+        name, scale = time_fields.get(kind) or time_fields.setdefault(kind, _time_field(m))
+        boot_s = getattr(m, name) * scale if name else math.nan
+        if stats.first_boot_s is None and kind != "MSG" and name:
             stats.first_boot_s = boot_s - t_s
         changed = False
         if kind == "IMU":
