@@ -229,7 +229,7 @@ def _intervals(out: Replay, settings: ReplaySettings) -> list[dict]:
             rec = {"start_s": round(float(t[i]), 4), "end_s": round(float(t[j]), 4), "kind": kind,
                    "samples": int(mask[sl].sum()), "min_margin": round(float(margin[k]), 4),
                    "peak_s": round(float(t[k]), 4),
-                   "qois_at_peak": [round(float(tl[c][k]), 4) for c in ("p", "phi_dot", "theta_dot")],
+                   "qois_at_peak": [_round(tl[c][k]) for c in ("p", "phi_dot", "theta_dot")],
                    "armed": bool(tl["armed"][sl].any()), "boot_s": round(float(tl["boot_s"][i]), 4),
                    "unix_s": _round(out.stats.unix_s(float(t[i])))}
             if kind == "outside":
@@ -284,7 +284,8 @@ def _judged(out: Replay, rec: dict, start_s: float, end_s: float, att: dict, set
 
 
 def _round(v, digits=4):
-    return None if v is None else round(float(v), digits)
+    """``v`` rounded, ``None`` for no value or a non-finite one (JSON has no NaN)."""
+    return None if v is None or not math.isfinite(float(v)) else round(float(v), digits)
 
 
 def bench_replay(path, model, config: DaemonConfig | None = None, repeats: int = 2) -> dict:

@@ -159,7 +159,7 @@ def summary(doc: dict) -> str:
     lines.append(f"  outside the envelope while armed: {len(armed_out)} intervals "
                  f"({len(outside) - len(armed_out)} more while disarmed); near it: {len(near)} intervals")
     for i in armed_out:
-        q = i["qois_at_peak"]
+        q = [math.nan if v is None else v for v in i["qois_at_peak"]]
         verdict = (f"flagged by '{i['alarm']['kind']}' at {i['alarm']['t_s']:.2f} s" if i.get("flagged")
                    else f"not flagged: {i['why']}")
         lines.append(f"    {i['start_s']:8.2f}-{i['end_s']:8.2f} s  margin {i['min_margin']:+.2f} at {i['peak_s']:.2f} s "

@@ -92,6 +92,10 @@ def test_the_flip_is_flagged_within_half_a_second_of_the_full_pitch_stick(flip):
     assert outside and abs(outside[0].t_s - FLIP_STICK_S) <= 0.6  # the measured excursion, after 5 samples
     assert flip.armed == [[pytest.approx(61.147, abs=0.01), pytest.approx(242.602, abs=0.01)]]
     assert any("no disarm" in n for n in flip.notes)
+    from mavguard.report import document, summary
+
+    json.dumps(document(flip), allow_nan=False)  # gimbal lock in the tumble leaves no NaN in the JSON
+    assert "flagged by 'envelope' at 227.22 s" in summary(document(flip))
 
 
 def test_copter30_raises_no_alarm_while_disarmed_though_carried_past_90_degrees_roll(copter30):
@@ -133,7 +137,10 @@ def test_an_attitude_stream_at_one_hertz_is_too_low_to_judge(quadrotor_model, tm
 def test_cli_writes_the_report_and_json_with_the_design_keys(quadrotor_model_file, tmp_path, capsys):
     out = tmp_path / "one"
     assert main(["replay", str(SUB), "--model", str(quadrotor_model_file), "--out", str(out), "--json"]) == 0
-    doc = json.loads(capsys.readouterr().out)
+    def no_nan(name):
+        raise AssertionError(f"{name} in the JSON document")
+
+    doc = json.loads(capsys.readouterr().out, parse_constant=no_nan)
     for key in ("log", "duration_s", "messages", "bad_messages", "armed", "intervals", "alarms"):
         assert key in doc
     assert all({"t_s", "kind", "severity", "text"} <= set(a) for a in doc["alarms"])
@@ -141,7 +148,7 @@ def test_cli_writes_the_report_and_json_with_the_design_keys(quadrotor_model_fil
     assert doc["bad_messages"] == 4 and doc["clock"]["t0_unix_s"] == pytest.approx(1683220541.055, abs=0.01)
     for name in ("report.json", "timeline.csv", "timeline.png", "decisions.jsonl"):
         assert (out / name).stat().st_size > 0
-    assert json.loads((out / "report.json").read_text())["alarms"] == doc["alarms"]
+    assert json.loads((out / "report.json").read_text(), parse_constant=no_nan)["alarms"] == doc["alarms"]
     header = (out / "timeline.csv").read_text().splitlines()[0].split(",")
     assert header[:2] == ["t_s", "boot_s"] and "margin" in header
 
