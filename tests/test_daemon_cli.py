@@ -70,6 +70,11 @@ def test_the_cli_imports_the_bench_and_the_server_never_the_cli():
         assert "mavguard.cli" not in imported_modules((PACKAGE / f"{name}.py").read_text(), f"mavguard.{name}"), name
 
 
+def test_replay_without_its_model_says_which_file(capsys):
+    assert main(["replay", "x.tlog", "--model", "m.mgm"]) == 2
+    assert "m.mgm" in capsys.readouterr().err
+
+
 @pytest.mark.slow
 def test_bench_json_carries_the_contract_keys(quadrotor_model_file):
     rc, out, err = _run(["bench", "--model", str(quadrotor_model_file), "--json", "--requests", "200"], timeout=240)
