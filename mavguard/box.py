@@ -9,6 +9,13 @@ import numpy as np
 from .errors import ConfigError
 
 
+def unit_coordinates(a, lo, span):
+    """Physical coordinates to the unit box, ``2 (a - lo) / span - 1`` with ``span = hi - lo``: the map
+    every learner's input goes through (`InputBox.to_unit`, the selector's paper mode; the compiled
+    loops of `mavguard.loops` repeat it once, in a numba function, as numba cannot call this one)."""
+    return 2.0 * (a - lo) / span - 1.0
+
+
 @dataclass(frozen=True)
 class InputBox:
     """Per-dimension bounds of the input space ``A`` (paper Section II)."""
@@ -41,8 +48,7 @@ class InputBox:
 
     def to_unit(self, a) -> np.ndarray:
         """Physical inputs → ``[-1, 1]^n`` (affine; points outside the box map outside)."""
-        a = np.asarray(a, float)
-        return 2.0 * (a - self.lo) / (self.hi - self.lo) - 1.0
+        return unit_coordinates(np.asarray(a, float), self.lo, self.hi - self.lo)
 
     def from_unit(self, x) -> np.ndarray:
         """``[-1, 1]^n`` → physical inputs."""
