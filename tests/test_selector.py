@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from mavguard import loops
@@ -132,28 +132,44 @@ def test_paper_mode_is_algorithm_2(quadrotor_model, rates):
 
 request_rates = st.lists(st.floats(-6.0, 6.0, allow_nan=False), min_size=3, max_size=3)
 angles = st.lists(st.floats(-1.2, 1.2, allow_nan=False), min_size=2, max_size=2)
+N_EXAMPLES, MIN_REACHED = 60, 30  # half the examples must return a setpoint to be checked
 
 
-@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
-@given(rates=request_rates, att=angles, yaw=st.floats(-3.1, 3.1), seed=st.integers(0, 2**31 - 1),
-       mode=st.sampled_from(["minimax", "paper"]))
-def test_never_returns_a_setpoint_the_svm_rejects(quadrotor_model, rates, att, yaw, seed, mode):
-    sel = Selector(quadrotor_model, _settings(quadrotor_model, mode=mode, sigma_alpha=0.3))
-    a = _level(rates, att[0], att[1], yaw)
-    out = sel.select(a, np.random.default_rng(seed))
-    if out.a is not None:
+def test_never_returns_a_setpoint_the_svm_rejects(quadrotor_model):
+    """Whatever the request (rates up to 6 rad/s, angles a little beyond the box), a setpoint the
+    selector returns is one the SVM accepts, in the box, at the measured state. Requests it
+    answers with nothing prove nothing, so at least ``MIN_REACHED`` of the ``N_EXAMPLES`` derandomized
+    examples must reach the checks."""
+    reached = {"minimax": 0, "paper": 0}
+
+    @settings(max_examples=N_EXAMPLES, database=None)
+    @given(rates=request_rates, att=angles, yaw=st.floats(-3.1, 3.1), seed=st.integers(0, 2**31 - 1),
+           mode=st.sampled_from(["minimax", "paper"]))
+    def case(rates, att, yaw, seed, mode):
+        sel = Selector(quadrotor_model, _settings(quadrotor_model, mode=mode, sigma_alpha=0.3))
+        a = _level(rates, att[0], att[1], yaw)
+        out = sel.select(a, np.random.default_rng(seed))
+        if out.a is None:
+            return
+        reached[mode] += 1
         assert quadrotor_model.predict_valid(out.a[None])[0]
         assert quadrotor_model.box.contains(out.a)[0]
         np.testing.assert_array_equal(out.a[:3], a[:3])
         if mode == "minimax":
             # its end point clears the bound (Theorem 2), and, picked as the closest, it is valid at
             # every perturbed state; its path may join the request's segment instead of running
-            # straight from zero rates (Selector.walk), so check() need not certify it
+            # straight from zero rates (PathMinima.walk), so check() need not certify it
             assert abs(quadrotor_model.critic_reward(out.a[None])[0]) >= sel.settings.error_bound - 1e-12
             if out.kind in ("request", "closest"):
-                rows = np.repeat(out.a[None], len(sel._state_rows), axis=0)
-                rows[:, :3] = sel._state_rows
+                sel.judged.weights(a[:3])
+                rows = np.repeat(out.a[None], len(sel.judged.rows), axis=0)
+                rows[:, :3] = sel.judged.rows
                 assert quadrotor_model.decision_function(rows).min() >= -5e-3  # the worst case is ranked in float32
+
+    case()
+    print(f"setpoints checked: {reached}")
+    assert sum(reached.values()) >= MIN_REACHED, f"only {reached} of {N_EXAMPLES} examples returned a setpoint"
+    assert min(reached.values()) > 0, f"a mode never returned a setpoint: {reached}"
 
 
 def test_settings_are_checked():
@@ -190,14 +206,17 @@ def test_error_bound_rules_of_the_model_file_statistics():
 def _brute_force_pick(sel, a, rng):
     """The minimax rule with every candidate's own path walked (no shortcuts, no budget)."""
     s = sel.settings
-    cand = sel._candidates(a, rng, s.line_candidates)
-    sel.check(a)  # the selector's perturbed states at a's measured state (drawn once per state)
-    states = sel._state_rows
-    full = np.repeat(a[None, :], len(states), axis=0)
-    full[:, sel.states] = states
-    dec = np.array([[sel.model.decision_function(np.r_[st[:3], c[3:]][None])[0] for st in full] for c in cand])
+    # the candidates as the module docstring has them: the request, line points towards zero rates, perturbations
+    t = np.arange(1, s.line_candidates + 1) / (s.line_candidates + 1)
+    cand = np.repeat(a[None, :], 1 + t.size + s.candidates, axis=0)
+    cand[1: 1 + t.size, 3:] = a[3:] + t[:, None] * (0.0 - a[3:])
+    cand[1 + t.size:, 3:] = a[3:] + rng.normal(0.0, s.sigma_alpha, size=(s.candidates, 3))
+    sel.judged.weights(a[:3])  # the selector's perturbed states at a's measured state (drawn once per state)
+    states = sel.judged.rows
+    dec = np.array([[sel.model.decision_function(np.r_[st, c[3:]][None])[0] for st in states] for c in cand])
     nominal, worst = dec[:, 0], dec.min(axis=1)
-    ok = sel._in_box(cand) & (nominal >= 0) & (sel.path_min(cand) >= s.candidate_bound)
+    in_box = np.all((cand >= sel.model.box.lo) & (cand <= sel.model.box.hi), axis=1)
+    ok = in_box & (nominal >= 0) & (sel.path_min(cand) >= s.candidate_bound)
     dist = np.linalg.norm(cand[:, 3:] - a[3:], axis=1)
     robust = np.flatnonzero(ok & (worst >= 0))
     if robust.size:
@@ -218,7 +237,7 @@ def test_the_fast_minimax_search_agrees_with_walking_every_path(quadrotor_model)
         ref = _brute_force_pick(sel, a, np.random.default_rng(k))
         if fast.a is not None:  # whatever the shortcuts, what comes out is valid and clears the bound at its end
             assert quadrotor_model.decision_function(fast.a[None])[0] >= 0
-            assert abs(sel._rbar_unit(sel._unit(fast.a[None]))[0]) >= 0.1
+            assert abs(quadrotor_model.critic_reward(fast.a[None])[0]) >= 0.1
         agree += (fast.a is None and ref is None) or (fast.a is not None and ref is not None and np.allclose(fast.a, ref))
     # the line candidates' paths are read off the request's segment, a different grid of the same
     # spacing, and a perturbed candidate's path joins that segment instead of running straight from

@@ -1,0 +1,139 @@
+"""The SVM's decision factored over the split of an input into measured state and controls.
+
+The RBF kernel factorizes, ``k(x, sv) = k_s(x_s, sv_s) k_c(x_c, sv_c)``, so the decisions of
+``n_candidates`` control rows at each of ``n_states`` state rows cost ``(n_candidates + n_states)
+x n_sv`` exponentials instead of their product. The state half (``dual_coef * k_s``) is computed
+once per measured state (`JudgedStates`) and shared by a setpoint's check and its selection.
+Decisions come in float64 (equal to the model's own up to rounding, `DEC_GUARD`) for a request
+and for a confirmed pick, and in float32 for the search's many candidates (half the time and
+memory; the pick is confirmed in float64). The large operations (the matmuls and exponentials)
+are numpy; the small ones are compiled loops (`mavguard.loops`).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from . import loops
+
+DEC_GUARD = 1e-9
+"""What a factored decision must reach to count as valid: it rounds differently from the model's
+decision (observed < 1e-12)."""
+
+
+def _as_slice(index: np.ndarray):
+    """A slice for contiguous indices (indexing by it is a view), else the index array."""
+    if index.size and np.array_equal(index, np.arange(index[0], index[0] + index.size)):
+        return slice(int(index[0]), int(index[0]) + index.size)
+    return index
+
+
+class FactoredKernel:
+    """The decision function of ``svm`` (`SVMParams`) over inputs of ``box`` whose ``controls``
+    (indices) a setpoint may change; the other dimensions, ``states``, are the measured state."""
+
+    def __init__(self, svm, box, controls):
+        self.controls = np.asarray(controls, np.int64)
+        if self.controls.size == 0 or np.any(self.controls < 0) or np.any(self.controls >= box.dim):
+            raise ValueError(f"controls {list(controls)} must index the {box.dim} input dimensions")
+        self.states = np.setdiff1d(np.arange(box.dim), self.controls)
+        self.state_index = _as_slice(self.states)
+        """Indexes an input's measured state: a slice (a view) where the states are contiguous."""
+        sv = np.asarray(svm.support_vectors, float)
+        self.gamma = float(svm.gamma)
+        self.dual_coef = np.asarray(svm.dual_coef, float)
+        self.intercept = float(svm.intercept)
+        self.control_factor = self.factor(sv[:, self.controls], self.gamma)
+        self.state_factor = self.factor(sv[:, self.states], self.gamma)
+        # the search's many candidates run in float32 (half the time and memory); the pick is
+        # confirmed in float64 (`decisions64`), as is every request the fast path checks
+        self.control_factor32 = self.control_factor.astype(np.float32)
+        self.control_rows = np.ascontiguousarray(self.control_factor.T)  # (n_sv, n_c + 2): one support vector per row
+        lo, hi = box.lo, box.hi
+        span = hi - lo
+        self.lo_c, self.hi_c, self.scale_c = lo[self.controls], hi[self.controls], 2.0 / span[self.controls]
+        self.lo_s, self.hi_s, self.scale_s = lo[self.states], hi[self.states], 2.0 / span[self.states]
+
+    @staticmethod
+    def factor(sv, gamma) -> np.ndarray:
+        """``B`` with ``[x, |x|^2, 1] @ B = -gamma |x - sv|^2`` for every support vector (one matmul,
+        then clip and exp in place: a third of the passes over the ``n x n_sv`` array)."""
+        g = gamma
+        return np.vstack([2.0 * g * sv.T, np.full((1, len(sv)), -g), -g * (sv * sv).sum(1)[None, :]])
+
+    @staticmethod
+    def kernel(x, factor) -> np.ndarray:
+        """``exp(-gamma |x - sv|^2)`` of each row of ``x`` (unit box) and each support vector."""
+        n, d = x.shape
+        xa = np.empty((n, d + 2), factor.dtype)
+        xa[:, :d] = x
+        xa[:, d] = (x * x).sum(1)
+        xa[:, d + 1] = 1.0
+        e = xa @ factor
+        np.minimum(e, 0.0, out=e)  # -gamma |x - sv|^2 <= 0, against round-off
+        return np.exp(e, out=e)
+
+    def state_unit(self, x) -> np.ndarray:
+        """Measured states (physical units) in the unit box."""
+        return (x - self.lo_s) * self.scale_s - 1.0
+
+    def state_weights(self, states_unit) -> np.ndarray:
+        """``dual_coef * k_s(state rows)``, ``(n_sv, n_rows)``: the state half of the decisions."""
+        return self.dual_coef[:, None] * self.kernel(states_unit, self.state_factor).T
+
+    def decisions(self, controls_unit, states_unit) -> np.ndarray:
+        """Decisions of every control row combined with every state row, ``(n_c, n_s)``, unit box
+        (equal to the model's decision up to float64 rounding)."""
+        kc = self.kernel(np.asarray(controls_unit, float), self.control_factor)
+        return kc @ self.state_weights(np.asarray(states_unit, float)) + self.intercept
+
+    def decisions64(self, a, w) -> np.ndarray:
+        """Float64 decisions of input ``a``'s controls (physical units) at each state row whose state
+        half is ``w`` (`JudgedStates.weights`), ``(n_rows,)``."""
+        return loops.dec_row64(a, self.controls, self.lo_c, self.scale_c, self.control_rows, w, self.intercept)
+
+    def search32(self, cand, w32) -> np.ndarray:
+        """Float32 decisions, less the intercept, of every candidate row's controls (physical units)
+        at each state row whose state half is ``w32``, ``(n_cand, n_rows)``."""
+        e = loops.search_rows32(cand, self.controls, self.lo_c, self.scale_c) @ self.control_factor32
+        return np.exp(e, out=e) @ w32
+
+
+class JudgedStates:
+    """The states an input at a measured state is judged at, and the kernel's state half there.
+
+    For measured ``state``: the state itself (row 0), the state moved ``+-sigma_state`` along each
+    measured axis, and ``perturbations`` random ones ``N(0, sigma_state)`` (seeded by ``seed``,
+    drawn once per measured state). Kept for the latest state: a setpoint's check and its
+    selection share it, and the selector's ``prepare`` computes it when the ATTITUDE comes.
+    """
+
+    def __init__(self, kernel: FactoredKernel, sigma_state: float, perturbations: int, seed: int):
+        self.kernel, self.sigma_state, self.perturbations = kernel, sigma_state, perturbations
+        n_s = kernel.states.size
+        self._cross = None if sigma_state <= 0 or n_s == 0 else sigma_state * np.vstack([np.eye(n_s), -np.eye(n_s)])
+        self._rng = np.random.default_rng(seed)
+        self._key: bytes | None = None
+        self.rows: np.ndarray | None = None
+        """The latest state's rows (physical units), ``(n_rows, n_states)``."""
+        self.w: np.ndarray | None = None
+        """Their state half in float64, ``(n_sv, n_rows)``, one support vector per row."""
+        self.w32: np.ndarray | None = None
+        """The same in float32, for `FactoredKernel.search32`."""
+
+    def weights(self, state) -> np.ndarray:
+        """The float64 state half ``w`` at measured ``state``, computed if it is a new one."""
+        state = np.asarray(state, float)
+        key = state.tobytes()
+        if key != self._key:
+            rows = [state[None, :]]
+            if self._cross is not None:
+                rows.append(state + self._cross)
+            if self.perturbations and self.sigma_state > 0:
+                rows.append(state + self._rng.normal(0.0, self.sigma_state, size=(self.perturbations, state.size)))
+            self.rows = np.vstack(rows)
+            w = self.kernel.state_weights(self.kernel.state_unit(self.rows))
+            self.w32 = w.astype(np.float32)  # the search's BLAS call (its layout fixes its rounding)
+            self.w = np.ascontiguousarray(w)  # one support vector per row, for `loops.dec_row64`
+            self._key = key
+        return self.w
