@@ -8,7 +8,7 @@ group of them is one compiled loop. The large operations stay in numpy (its ``ex
 are vectorized; a compiled scalar loop is 5-10x slower at them).
 
 Everything is float64 except the search's candidate kernel, which the caller runs in float32
-(`search_rows32`). The formulas are the selector's (see its module docstring for the maths); they
+(`search_rows32`). The formulas are the selector's and its certificate's (`mavguard.certificate`); they
 round as the numpy expressions they replace, term for term, so a decision does not depend on
 which one ran. Compiled on first use and cached on disk (numba ``cache=True``: next to this
 file, else in the user's cache directory, or under ``NUMBA_CACHE_DIR``); `warm` compiles or loads
@@ -35,8 +35,16 @@ def _min(x, y):
 
 @njit(**_JIT)
 def _unit(x, lo, span):
-    """A physical coordinate in the unit box, as ``InputBox.to_unit``: ``2 (x - lo) / (hi - lo) - 1``."""
+    """``2 (x - lo) / span - 1``: `box.unit_coordinates` (numba cannot call it) for every critic input."""
     return 2.0 * (x - lo) / span - 1.0
+
+
+@njit(**_JIT)
+def _kernel_unit(x, lo, scale):
+    """A control as the SVM kernel maps it, ``(x - lo) scale - 1``, ``scale = 2 / span`` (the states:
+    `FactoredKernel.state_unit`). It differs from `_unit` in the last bit of up to 14 % of the angles,
+    which moves recorded decisions (tests/data/golden) by up to 8e-10: a change of decisions to make on purpose."""
+    return (x - lo) * scale - 1.0
 
 
 @njit(**_JIT)
@@ -61,7 +69,7 @@ def _put_point(out, o, row, cidx, base, s, lo, span):
 
 @njit(**_JIT)
 def pair(left, right, h, lipschitz):
-    """The pair rule (selector docstring, 3.): what the stretch between neighbours with
+    """The pair rule (`mavguard.certificate`): what the stretch between neighbours with
     ``|rbar|`` = ``left``, ``right``, ``h`` apart, clears."""
     return 0.5 * (left + right) - 0.5 * lipschitz * h
 
@@ -75,7 +83,7 @@ def dec_row64(a, cidx, lo_c, scale_c, kt, w, b):
     u = np.empty(n_c)
     sq = 0.0
     for j in range(n_c):
-        u[j] = (a[cidx[j]] - lo_c[j]) * scale_c[j] - 1.0
+        u[j] = _kernel_unit(a[cidx[j]], lo_c[j], scale_c[j])
         sq += u[j] * u[j]
     n_rows = w.shape[1]
     out = np.zeros(n_rows)
@@ -120,7 +128,7 @@ def search_rows32(cand, cidx, lo_c, scale_c):
     for i in range(n):
         sq = 0.0
         for j in range(n_c):
-            u = (cand[i, cidx[j]] - lo_c[j]) * scale_c[j] - 1.0
+            u = _kernel_unit(cand[i, cidx[j]], lo_c[j], scale_c[j])
             xa[i, j] = u
             sq += u * u
         xa[i, n_c] = sq
@@ -310,7 +318,7 @@ def first_clear(order, start, value, pending, bound):
 def walk_points(order, start, pending, value, budget, cand, cidx, anchor, m_star, path_k, seg, lo, span):
     """The pending candidates of ``order[start:]`` to walk (at most ``budget``, the others count as
     uncertified: value -inf), and the inner points of each one's segment from the request's grid
-    point ``m*`` (selector `_PathMinima.walk`), at about the request's spacing, unit box. Returns
+    point ``m*`` (`certificate.PathMinima.walk`), at about the request's spacing, unit box. Returns
     ``(todo, points ((len(todo) (kk - 1), dim)), length, kk)``."""
     todo = np.empty(order.shape[0] - start, np.int64)
     n = 0

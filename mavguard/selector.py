@@ -8,9 +8,9 @@ critic's distance clears its maximum error ``r_err_max``. We certify an input ``
 2. the SVM calls it valid at the measured state and at perturbations of it: ``+-sigma_state``
    along each measured axis and ``M`` random ``N(0, sigma_state)`` ones, drawn once per measured
    state (ours: the state is a few ms old and noisy by the time the setpoint flies), and
-3. ``|rbar| >= error_bound`` at ``a`` *and along the segment from the anchor (the fallback
-   input, zero rates) to ``a``* in the controllable dimensions, by the pair rule of `mavguard.certificate` (``path_points = 0``:
-   Theorem 2 at ``a`` alone).
+3. ``|rbar| >= error_bound`` at ``a`` *and along the segment from the anchor (the fallback input,
+   zero rates) to ``a``* in the controllable dimensions, by the pair rule of `mavguard.certificate`
+   (``path_points = 0``: Theorem 2 at ``a`` alone).
 
 ``minimax`` mode (DESIGN.md): the candidates are the request, ``line_candidates`` points on the
 segment from the request to the anchor, and ``D`` perturbations ``request + N(0, sigma_alpha)`` of
@@ -237,8 +237,8 @@ class Selector:
         """Algorithm 2, lines 1–13, vectorized (strict ``>`` keeps the first maximum)."""
         cand = self._candidates(a, rng, _NO_LINE)
         valid = np.all((cand >= self._lo) & (cand <= self._hi), axis=-1) & (self.model.decision_function(cand) >= 0.0)
-        critic = self.certificate.critic
-        r = np.abs(critic.reward(unit_coordinates(cand, self._lo, self.certificate.span))) if critic is not None else np.zeros(len(cand))
+        critic, span = self.certificate.critic, self.certificate.span
+        r = np.abs(critic.reward(unit_coordinates(cand, self._lo, span))) if critic is not None else np.zeros(len(cand))
         better = valid[1:] & (r[1:] > r[0])
         pick = 1 + int(np.argmax(np.where(better, r[1:], -np.inf))) if better.any() else 0
         if not valid[pick]:

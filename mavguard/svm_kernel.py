@@ -74,7 +74,9 @@ class FactoredKernel:
         return np.exp(e, out=e)
 
     def state_unit(self, x) -> np.ndarray:
-        """Measured states (physical units) in the unit box."""
+        """Measured states (physical units) in the unit box, ``(x - lo) scale - 1`` with ``scale = 2 /
+        span``, as the compiled loops map the controls (`loops._kernel_unit`, which says why it is not
+        `box.unit_coordinates`)."""
         return (x - self.lo_s) * self.scale_s - 1.0
 
     def state_weights(self, states_unit) -> np.ndarray:

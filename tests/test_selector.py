@@ -206,7 +206,7 @@ def test_error_bound_rules_of_the_model_file_statistics():
 def _brute_force_pick(sel, a, rng):
     """The minimax rule with every candidate's own path walked (no shortcuts, no budget)."""
     s = sel.settings
-    # the candidates as the module docstring has them: the request, line points towards zero rates, perturbations
+    # the candidates as the selector's docstring has them: the request, line points towards zero rates, perturbations
     t = np.arange(1, s.line_candidates + 1) / (s.line_candidates + 1)
     cand = np.repeat(a[None, :], 1 + t.size + s.candidates, axis=0)
     cand[1: 1 + t.size, 3:] = a[3:] + t[:, None] * (0.0 - a[3:])
@@ -241,7 +241,7 @@ def test_the_fast_minimax_search_agrees_with_walking_every_path(quadrotor_model)
         agree += (fast.a is None and ref is None) or (fast.a is not None and ref is not None and np.allclose(fast.a, ref))
     # the line candidates' paths are read off the request's segment, a different grid of the same
     # spacing, and a perturbed candidate's path joins that segment instead of running straight from
-    # zero rates (Selector walk): a candidate whose path grazes the bound can come out either way
+    # zero rates (PathMinima.walk): a candidate whose path grazes the bound can come out either way
     print(f"fast search agrees with walking every path in {agree} of {n} requests")
     assert agree >= 0.9 * n, f"{agree} of {n} agree"
 
