@@ -116,3 +116,16 @@ def test_mismatched_lengths_and_empty_box():
 def test_as_dict_round_trips():
     box = InputBox(("phi", "theta"), (-1.0, -2.0), (1.0, 2.0))
     assert InputBox.from_dict(box.as_dict()) == box
+
+
+def test_the_compiled_unit_map_is_the_box_map_to_the_bit():
+    """The selector's compiled loops repeat `unit_coordinates` (numba cannot call it); the critic's
+    inputs must not depend on which copy made them."""
+    from mavguard import loops
+    from mavguard.box import unit_coordinates
+
+    box = InputBox(("phi", "psi", "p"), (-np.pi / 3, -np.pi, -4.0), (np.pi / 3, np.pi, 4.0))
+    a = box.uniform(500, np.random.default_rng(5)) * 1.1
+    want = unit_coordinates(a, box.lo, box.hi - box.lo)
+    np.testing.assert_array_equal(box.to_unit(a), want)
+    np.testing.assert_array_equal(loops.to_unit(a, box.lo, box.hi - box.lo), want)
