@@ -157,15 +157,11 @@ class Selector:
         """What the segment anchor → each row of ``a`` clears (``(n,)``, `PathCertificate.path_min`)."""
         return self.certificate.path_min(a)
 
-    def _decisions64(self, a) -> np.ndarray:
-        """Float64 decisions of input ``a`` at each state it is judged at (column 0: the measured state)."""
-        return self.kernel.decisions64(a, self.judged.weights(a[self._s]))
-
     def check(self, a) -> Check:
         """Certify one input (module docstring, 1–3)."""
         a = np.ascontiguousarray(a, float).reshape(-1)  # one layout: the compiled loops are built for it
         in_box = loops.in_box(a, self._lo, self._hi)
-        dec = self._decisions64(a)
+        dec = self.kernel.decisions64(a, self.judged.weights(a[self._s]))  # at every judged state, column 0 measured
         decision = float(dec[0])
         valid = decision >= DEC_GUARD
         rbar, pmin = float("nan"), float("nan")
@@ -201,7 +197,8 @@ class Selector:
             return Selection(None, "none", float("nan"), float("nan"), float("nan"), len(cand))
         self.judged.weights(a[self._s])  # every candidate is judged at the states its request is checked at
         dec32 = kernel.search32(cand, self.judged.w32)  # (candidate, state) decisions less the intercept
-        worst, dist, order, rest, first = loops.rank(dec32, kernel.intercept, cand, self._cidx, kernel.lo_c, kernel.hi_c)
+        worst, dist, order, rest, first = loops.rank(dec32, kernel.intercept, cand, self._cidx, kernel.lo_c,
+                                                     kernel.hi_c)
         paths = PathMinima(self.certificate, cand, first, self._bound, s.max_path_checks)
         pick = self._first_certified(cand, order, paths)
         if pick is not None:
@@ -228,7 +225,7 @@ class Selector:
                 paths.walk(order, i)  # the next pending paths, in this order
                 continue
             # the float32 kernels of the search round differently from the model's decision: confirm
-            if self._decisions64(cand[j])[0] >= DEC_GUARD:
+            if self.kernel.decisions64(cand[j], self.judged.w)[0] >= DEC_GUARD:
                 return j
             i += 1
         return None
