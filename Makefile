@@ -10,10 +10,12 @@ $(BIN)/python:
 	$(PY) -m venv $(VENV) || python3 -m venv $(VENV)
 	$(BIN)/pip install --quiet --upgrade pip
 
+# Everything: the daemon plus the train extra (torch, scikit-learn, ...) and the test tools.
 # torch first, pinned to the CPU build: a bare torch requirement pulls a CUDA build of several GB.
+# (A companion computer needs only `pip install .`: see README, "Install".)
 $(STAMP): pyproject.toml | $(BIN)/python
 	$(BIN)/pip install --quiet "torch==2.13.0"
-	$(BIN)/pip install --quiet -e ".[test,gcs,anchors]"
+	$(BIN)/pip install --quiet -e ".[train,test,gcs,anchors,dask]"
 	touch $(STAMP)
 
 venv: $(STAMP)
