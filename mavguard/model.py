@@ -1,34 +1,22 @@
-"""The model file: one trained envelope — SVM, critic, error statistics, and what produced them.
+"""A trained envelope — SVM, critic, error statistics, and what produced them — and its file.
 
-Layout (all integers little-endian)::
-
-    b"MVGMODEL"  | u16 format version | u32 header length | header (UTF-8 JSON)
-                 | u64 payload length | payload (torch.save of a flat dict of tensors)
-                 | 32-byte SHA-256 of everything before it
-
-Loading executes nothing from the file: the header is JSON and the payload is read with
-``torch.load(..., weights_only=True)``; a wrong version, a truncated file or a checksum mismatch is
-refused with ``ModelFileError``. Inference is plain numpy, so the daemon's hot path never enters
-torch.
+The file's format (version 2, a safetensors file with mavguard's metadata and a checksum) is in
+`mavguard.model_file`; loading executes nothing from the file and needs neither torch nor
+scikit-learn. Inference is plain numpy, so the daemon's hot path never enters torch.
 """
 
 from __future__ import annotations
 
-import hashlib
-import io
-import json
-import struct
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from .box import InputBox
-from .envelope import Envelope
+from .envelope import Envelope, Limit
 from .errors import ModelFileError
+from .model_file import FORMAT_VERSION, decode, encode
 
-MAGIC = b"MVGMODEL"
-FORMAT_VERSION = 1
 
 
 @dataclass
@@ -201,21 +189,17 @@ class EnvelopeModel:
             raise ModelFileError(self.meta.get("path", "model"), "this model has no critic (sampler without one)")
         return self.critic.reward(self.box.to_unit(a))
 
-    # ------------------------------------------------------------------ serialization
-    def _tensors(self) -> dict:
-        t = {
-            "svm.support_vectors": self.svm.support_vectors,
-            "svm.dual_coef": self.svm.dual_coef,
-        }
+    # ------------------------------------------------------------------ the file's contents
+    def to_parts(self) -> tuple[dict, dict]:
+        """``(header, arrays)``: the JSON-able description and the float64 arrays of the model.
+        ``meta["path"]`` (where a loaded model came from) is not part of it."""
+        arrays = {"svm.support_vectors": self.svm.support_vectors, "svm.dual_coef": self.svm.dual_coef}
         if self.critic is not None:
             for k, layers in enumerate(self.critic.critics):
                 for i, (w, b) in enumerate(layers):
-                    t[f"critic.{k}.{i}.weight"] = w
-                    t[f"critic.{k}.{i}.bias"] = b
-        return t
-
-    def _header(self) -> dict:
-        return {
+                    arrays[f"critic.{k}.{i}.weight"] = w
+                    arrays[f"critic.{k}.{i}.bias"] = b
+        header = {
             "box": self.box.as_dict(),
             "envelope": self.envelope.as_dict(),
             "svm": {"intercept": self.svm.intercept, "gamma": self.svm.gamma},
@@ -228,8 +212,66 @@ class EnvelopeModel:
                 "out_scale": _plain(self.critic.out_scale),
             },
             "error_stats": self.error_stats,
-            "meta": self.meta,
+            "meta": {k: v for k, v in self.meta.items() if k != "path"},
         }
+        return header, arrays
+
+    @classmethod
+    def from_parts(cls, header: dict, arrays: dict, path="model") -> "EnvelopeModel":
+        """The model that `to_parts` described; ``ModelFileError`` naming ``path`` if they do not fit."""
+        try:
+            svm = SVMParams(arrays["svm.support_vectors"], arrays["svm.dual_coef"], float(header["svm"]["intercept"]),
+                            float(header["svm"]["gamma"]))
+            critic = None
+            if header["critic"] is not None:
+                c = header["critic"]
+                twins = [[(arrays[f"critic.{k}.{i}.weight"], arrays[f"critic.{k}.{i}.bias"]) for i in range(c["layers"])]
+                         for k in range(c["twins"])]
+                # version-1 files from before QoI critics hold reward critics
+                critic = CriticParams(twins, c["activation"], c["out_mean"], c["out_scale"], c.get("output", "reward"))
+            model = cls(InputBox.from_dict(header["box"]), Envelope.from_dict(header["envelope"]), svm, critic,
+                        dict(header.get("error_stats", {})), dict(header.get("meta", {})))
+            _check_shapes(model)
+        except (KeyError, ValueError, TypeError, AttributeError, IndexError) as exc:
+            raise ModelFileError(path, f"inconsistent contents: {type(exc).__name__}: {exc}") from None
+        model.meta["path"] = str(path)
+        return model
+
+    def require(self, inputs, qois, limits=None) -> None:
+        """Refuse (``ModelFileError``) a model for other inputs, QoIs or limits than the caller's.
+
+        ``inputs`` and ``qois`` are names in order; ``limits`` (``Limit`` objects or their
+        ``as_dict()`` form, in any order; ``None`` checks names only) are compared by QoI, kind,
+        value and scale, so a model trained for another constraint set is not used by mistake.
+        """
+        path = self.meta.get("path", "model")
+        if tuple(self.box.names) != tuple(inputs) or tuple(self.envelope.qois) != tuple(qois):
+            raise ModelFileError(path, f"inputs {list(self.box.names)} / QoIs {list(self.envelope.qois)} do not match the "
+                                       f"daemon's {list(inputs)} / {list(qois)}")
+        if limits is None:
+            return
+        want = sorted(_limit_key(lim) for lim in limits)
+        have = sorted(_limit_key(lim) for lim in self.envelope.limits)
+        if want != have:
+            raise ModelFileError(path, f"the model was trained for the limits {_limits_text(have)}, the daemon is set "
+                                       f"for {_limits_text(want)}: use a model trained for these limits, or set them")
+
+
+def _check_shapes(model: EnvelopeModel) -> None:
+    """``ValueError`` unless the arrays chain: support vectors ``(n, dim)`` with ``n`` dual
+    coefficients, and each critic layer's ``W (out, in)``, ``b (out,)`` feeding the next from ``dim``."""
+    dim, sv, coef = model.box.dim, model.svm.support_vectors, model.svm.dual_coef
+    if sv.ndim != 2 or sv.shape[1] != dim or coef.shape != (sv.shape[0],):
+        raise ValueError(f"support vectors {sv.shape} and dual coefficients {coef.shape} do not fit {dim} inputs")
+    for twin in [] if model.critic is None else model.critic.critics:
+        width = dim
+        for i, (w, b) in enumerate(twin):
+            if w.ndim != 2 or w.shape[1] != width or b.shape != (w.shape[0],):
+                raise ValueError(f"critic layer {i}: weight {w.shape} and bias {b.shape} do not take {width} inputs")
+            width = w.shape[0]
+        n_out = len(model.envelope.qois) if model.critic.output == "qoi" else 1
+        if width != n_out:
+            raise ValueError(f"the critic gives {width} outputs where {n_out} are needed")
 
 
 def _plain(value):
@@ -238,17 +280,20 @@ def _plain(value):
     return float(arr) if arr.ndim == 0 else [float(v) for v in arr]
 
 
+def _limit_key(lim) -> tuple:
+    d = lim.as_dict() if isinstance(lim, Limit) else Limit(str(lim["qoi"]), str(lim["kind"]), float(lim["value"]),
+                                                           None if lim.get("scale") is None else float(lim["scale"])).as_dict()
+    return d["qoi"], d["kind"], d["value"], d["scale"]
+
+
+def _limits_text(keys) -> str:
+    return ", ".join(f"{q} {'<=' if k == 'max' else '>='} {v:g} (scale {s:g})" for q, k, v, s in keys)
+
+
 def save_model(model: EnvelopeModel, path) -> Path:
     """Write ``model`` to ``path`` (atomically: a partial file never replaces a good one)."""
-    import torch
-
     path = Path(path)
-    header = json.dumps(model._header(), sort_keys=True, allow_nan=False).encode()
-    buf = io.BytesIO()
-    torch.save({k: torch.from_numpy(np.ascontiguousarray(v, dtype=np.float64)) for k, v in model._tensors().items()}, buf)
-    payload = buf.getvalue()
-    body = MAGIC + struct.pack("<HI", FORMAT_VERSION, len(header)) + header + struct.pack("<Q", len(payload)) + payload
-    data = body + hashlib.sha256(body).digest()
+    data = encode(*model.to_parts())
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.name + ".part")
     tmp.write_bytes(data)
@@ -258,51 +303,14 @@ def save_model(model: EnvelopeModel, path) -> Path:
 
 def load_model(path) -> EnvelopeModel:
     """Read a model file; refuse anything that is not exactly what ``save_model`` wrote."""
-    import torch
-
     path = Path(path)
     try:
         data = path.read_bytes()
     except OSError as exc:
         raise ModelFileError(path, f"cannot read: {exc.strerror}") from None
-    fixed = len(MAGIC) + 6
-    if data[: len(MAGIC)] != MAGIC[: len(data)] or len(data) == 0:
-        raise ModelFileError(path, "not a mavguard model file (train one with `mavguard-train fit ... --out MODEL`)")
-    if len(data) < fixed:
-        raise ModelFileError(path, f"truncated ({len(data)} bytes)")
-    version, hlen = struct.unpack_from("<HI", data, len(MAGIC))
-    if version != FORMAT_VERSION:
-        raise ModelFileError(path, f"model format version {version}; this mavguard reads version {FORMAT_VERSION}: retrain or use a matching mavguard")
-    if len(data) < fixed + hlen + 8 + 32:
-        raise ModelFileError(path, f"truncated ({len(data)} bytes)")
-    (plen,) = struct.unpack_from("<Q", data, fixed + hlen)
-    end = fixed + hlen + 8 + plen
-    if len(data) != end + 32:
-        raise ModelFileError(path, f"truncated or padded: {len(data)} bytes where {end + 32} were written")
-    if hashlib.sha256(data[:end]).digest() != data[end:]:
-        raise ModelFileError(path, "checksum mismatch: the file was altered or damaged")
-    try:
-        header = json.loads(data[fixed: fixed + hlen])
-    except ValueError as exc:
-        raise ModelFileError(path, f"inconsistent contents: the header is not JSON ({exc})") from None
-    try:
-        tensors = torch.load(io.BytesIO(data[fixed + hlen + 8: end]), weights_only=True)
-    except Exception as exc:  # weights_only refuses anything but tensors; say so, never run it
-        raise ModelFileError(path, f"payload is not a plain tensor dict ({type(exc).__name__})") from None
-    if not isinstance(tensors, dict) or not all(isinstance(v, torch.Tensor) for v in tensors.values()):
-        raise ModelFileError(path, "payload is not a plain tensor dict")
-    try:
-        arrays = {str(k): v.numpy() for k, v in tensors.items()}
-        svm = SVMParams(arrays["svm.support_vectors"], arrays["svm.dual_coef"], float(header["svm"]["intercept"]), float(header["svm"]["gamma"]))
-        critic = None
-        if header["critic"] is not None:
-            c = header["critic"]
-            twins = [[(arrays[f"critic.{k}.{i}.weight"], arrays[f"critic.{k}.{i}.bias"]) for i in range(c["layers"])] for k in range(c["twins"])]
-            # files from before QoI critics hold reward critics
-            critic = CriticParams(twins, c["activation"], c["out_mean"], c["out_scale"], c.get("output", "reward"))
-        model = EnvelopeModel(InputBox.from_dict(header["box"]), Envelope.from_dict(header["envelope"]), svm, critic,
-                              header.get("error_stats", {}), header.get("meta", {}))
-    except (KeyError, ValueError, TypeError, RuntimeError) as exc:
-        raise ModelFileError(path, f"inconsistent contents: {exc}") from None
-    model.meta["path"] = str(path)
-    return model
+    return model_from_bytes(data, path)
+
+
+def model_from_bytes(data: bytes, path="model") -> EnvelopeModel:
+    """The model in a model file's bytes (``path`` names it in errors); checks as `load_model`."""
+    return EnvelopeModel.from_parts(*decode(data, path), path)

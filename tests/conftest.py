@@ -63,8 +63,8 @@ def build_quadrotor_model(path, seed: int = 0, n_near: int = 1000, n_uniform: in
     return model
 
 
-#: Bump when build_quadrotor_model changes, so a cached model file is rebuilt.
-MODEL_BUILDER_VERSION = 2
+#: Bump when build_quadrotor_model or the model file format changes, so a cached model file is rebuilt.
+MODEL_BUILDER_VERSION = 3
 
 
 @pytest.fixture(scope="session", autouse=True)

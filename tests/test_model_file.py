@@ -1,27 +1,38 @@
-"""The model file (mavguard/model.py): a trained envelope survives save -> load unchanged, and
-anything else (tampered, truncated, another version, not a model, a payload that would run code)
-is refused with ModelFileError and executes nothing."""
+"""The model file (mavguard/model.py, mavguard/model_file.py): a trained envelope survives save ->
+load bit for bit, any other file (a changed byte, truncated, padded, another version, not a model)
+is refused with ModelFileError and executes nothing, a version-1 file says how to convert it and
+converts to the same arrays, and the daemon's path works with torch and scikit-learn unimportable."""
 
 from __future__ import annotations
 
+import ast
 import hashlib
 import io
 import json
 import os
 import pickle
 import struct
+import subprocess
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
 
+from mavguard.envelope import Limit
 from mavguard.errors import ModelFileError
-from mavguard.model import FORMAT_VERSION, MAGIC, EnvelopeModel, load_model, save_model
+from mavguard.model import EnvelopeModel, SVMParams, load_model, model_from_bytes, save_model
+from mavguard.model_file import FORMAT_VERSION, encode
+from training.cli import main as train_main
+from training.convert import convert
 from training.problems import get_problem
 from training.samplers import make_sampler
 from training.trainer import TrainConfig, fit
 
-FIXED = len(MAGIC) + 6  # magic, u16 version, u32 header length
+from test_imports import imported_modules
+
+REPO = Path(__file__).resolve().parents[1]
 
 
 @pytest.fixture(scope="module")
@@ -50,38 +61,55 @@ def model_bytes(trained) -> bytes:
     return trained[3].read_bytes()
 
 
-def regions(data: bytes) -> dict:
-    """Byte ranges of the file's fields."""
-    (hlen,) = struct.unpack_from("<I", data, len(MAGIC) + 2)
-    (plen,) = struct.unpack_from("<Q", data, FIXED + hlen)
-    end = FIXED + hlen + 8 + plen
-    assert len(data) == end + 32
-    return {
-        "magic": (0, len(MAGIC)),
-        "version": (len(MAGIC), len(MAGIC) + 2),
-        "header_length": (len(MAGIC) + 2, FIXED),
-        "header": (FIXED, FIXED + hlen),
-        "payload_length": (FIXED + hlen, FIXED + hlen + 8),
-        "payload": (FIXED + hlen + 8, end),
-        "checksum": (end, end + 32),
-    }
+def split(data: bytes) -> tuple[dict, bytes]:
+    """The safetensors header (parsed) and the tensor data of a file."""
+    (n,) = struct.unpack_from("<Q", data)
+    return json.loads(data[8:8 + n]), data[8 + n:]
 
 
-def resealed(data: bytes, *, version: int | None = None, header: bytes | None = None,
-             payload: bytes | None = None) -> bytes:
-    """The file with some fields replaced and a valid checksum over the result."""
-    r = regions(data)
-    v = struct.unpack_from("<H", data, len(MAGIC))[0] if version is None else version
-    h = data[slice(*r["header"])] if header is None else header
-    p = data[slice(*r["payload"])] if payload is None else payload
-    body = MAGIC + struct.pack("<HI", v, len(h)) + h + struct.pack("<Q", len(p)) + p
-    return body + hashlib.sha256(body).digest()
+def frame(header_text: bytes, body: bytes) -> bytes:
+    return struct.pack("<Q", len(header_text)) + header_text + body
+
+
+def resealed(data: bytes, *, description=None, arrays=None, metadata=None) -> bytes:
+    """The file with its model description, arrays or metadata entries replaced, written as
+    save_model writes and with a valid checksum over the result."""
+    model = model_from_bytes(data)
+    d, a = model.to_parts()
+    out = encode(d if description is None else description, a if arrays is None else arrays)
+    if metadata:
+        header, body = split(out)
+        header["__metadata__"].update(metadata)
+        meta = {k: v for k, v in header["__metadata__"].items() if k != "sha256"}
+        canon = lambda h: json.dumps(h, sort_keys=True, separators=(",", ":")).encode()  # noqa: E731
+        header["__metadata__"]["sha256"] = hashlib.sha256(canon({**header, "__metadata__": meta}) + body).hexdigest()
+        text = canon(header)
+        out = frame(text + b" " * (-len(text) % 8), body)
+    return out
 
 
 def write(tmp_path, data: bytes, name="m.mgm"):
     path = tmp_path / name
     path.write_bytes(data)
     return path
+
+
+def write_v1(model: EnvelopeModel, path, header: dict | None = None) -> Path:
+    """``model`` in format version 1 (magic, u16 version, JSON header, torch.save payload, SHA-256),
+    as mavguard wrote it before version 2."""
+    description, arrays = model.to_parts()
+    text = json.dumps(description if header is None else header, sort_keys=True).encode()
+    buf = io.BytesIO()
+    torch.save({k: torch.from_numpy(np.ascontiguousarray(v, dtype=np.float64)) for k, v in arrays.items()}, buf)
+    body = b"MVGMODEL" + struct.pack("<HI", 1, len(text)) + text + struct.pack("<Q", len(buf.getvalue())) + buf.getvalue()
+    path = Path(path)
+    path.write_bytes(body + hashlib.sha256(body).digest())
+    return path
+
+
+def same_bits(a, b) -> bool:
+    a, b = np.asarray(a), np.asarray(b)
+    return a.dtype == b.dtype == np.float64 and a.shape == b.shape and a.tobytes() == b.tobytes()
 
 
 # --- round trip ---------------------------------------------------------------------------------
@@ -94,8 +122,8 @@ def test_decision_function_survives_save_and_load(trained):
     expected = res.classifier.decision_function(problem.box.to_unit(test))
     np.testing.assert_allclose(loaded.decision_function(test), expected, rtol=0, atol=1e-9)
     np.testing.assert_array_equal(loaded.decision_function(test), res.model.decision_function(test))
-    np.testing.assert_array_equal(loaded.svm.support_vectors, res.classifier.support_vectors_)
-    np.testing.assert_array_equal(loaded.svm.dual_coef, res.classifier.dual_coef_[0])
+    assert same_bits(loaded.svm.support_vectors, res.classifier.support_vectors_)
+    assert same_bits(loaded.svm.dual_coef, res.classifier.dual_coef_[0])
     assert loaded.svm.intercept == res.classifier.intercept_[0] and loaded.svm.gamma == res.classifier._gamma
 
 
@@ -106,12 +134,16 @@ def test_critic_survives_save_and_load(trained):
     np.testing.assert_array_equal(loaded.critic_reward(test), res.model.critic_reward(test))
     torch_rbar = sampler.sac.predict_reward(problem.box.to_unit(test))
     np.testing.assert_allclose(loaded.critic_reward(test), torch_rbar, rtol=0, atol=1e-9)
+    for twin, twin_back in zip(res.model.critic.critics, loaded.critic.critics):
+        for (w, b), (w2, b2) in zip(twin, twin_back):
+            assert same_bits(w, w2) and same_bits(b, b2)
 
 
 def test_a_qoi_critic_survives_save_and_load_and_applies_the_limits(trained_qoi):
     problem, res, path = trained_qoi
     loaded = load_model(path)
     assert loaded.critic.output == res.model.critic.output == "qoi"
+    assert same_bits(loaded.critic.out_mean, res.model.critic.out_mean)
     test = problem.test_set[:2000]
     np.testing.assert_array_equal(loaded.critic_reward(test), res.model.critic_reward(test))
     q = loaded.critic.qois(problem.box.to_unit(test))
@@ -121,16 +153,18 @@ def test_a_qoi_critic_survives_save_and_load_and_applies_the_limits(trained_qoi)
     assert np.median(np.abs(q[:, 1] - problem.truth(test)[:, 1])) < 0.3
 
 
-def test_a_model_file_from_before_qoi_critics_still_loads_as_a_reward_critic(trained, tmp_path):
-    data = trained[3].read_bytes()
-    r = regions(data)
-    header = json.loads(data[slice(*r["header"])])
-    assert header["critic"].pop("output") == "reward"
-    old = write(tmp_path, resealed(data, header=json.dumps(header, sort_keys=True).encode()))
-    loaded = load_model(old)
-    assert loaded.critic.output == "reward"
-    test = trained[0].test_set[:500]
-    np.testing.assert_array_equal(loaded.critic_reward(test), trained[1].model.critic_reward(test))
+def test_arrays_round_trip_bit_for_bit_whatever_their_bits(trained, tmp_path):
+    # every float64 bit pattern: signed zeros, subnormals, infinities, NaNs with payloads
+    m = trained[1].model
+    rng = np.random.default_rng(11)
+    bits = rng.integers(0, 2**63, size=(40, 2), dtype=np.uint64) | (rng.integers(0, 2, (40, 2), dtype=np.uint64) << 63)
+    special = np.array([0.0, -0.0, 5e-324, -2.2e-308, np.inf, -np.inf, np.nan, 1.0], float)
+    bits[:4] = special.view(np.uint64).reshape(4, 2)
+    bits[5, 0] = 0x7FF0_0000_0000_0001  # a signalling NaN
+    sv = bits.view(np.float64)
+    svm = SVMParams(sv, sv[:, 0].copy(), m.svm.intercept, m.svm.gamma)
+    loaded = load_model(save_model(EnvelopeModel(m.box, m.envelope, svm, m.critic, m.error_stats, m.meta), tmp_path / "b.mgm"))
+    assert same_bits(loaded.svm.support_vectors, sv) and same_bits(loaded.svm.dual_coef, sv[:, 0])
 
 
 def test_meta_error_stats_box_and_envelope_survive_save_and_load(trained):
@@ -155,57 +189,67 @@ def test_a_model_without_critic_round_trips_and_says_it_has_none(trained, tmp_pa
     assert not list(tmp_path.glob("*.part"))
 
 
-def test_saving_is_deterministic(trained, tmp_path):
+def test_saving_is_deterministic_and_a_loaded_model_saves_to_the_same_bytes(trained, tmp_path):
     _, res, _, path = trained
-    again = save_model(res.model, tmp_path / "again.mgm")
-    assert again.read_bytes() == path.read_bytes()
+    assert save_model(res.model, tmp_path / "again.mgm").read_bytes() == path.read_bytes()
+    # where it was loaded from is not part of the file
+    assert save_model(load_model(path), tmp_path / "resaved.mgm").read_bytes() == path.read_bytes()
 
 
-# --- refused: tampered, truncated, wrong version, not a model ---------------------------------
+def test_the_file_is_a_safetensors_file_that_the_safetensors_package_reads(trained):
+    from safetensors import safe_open
+    from safetensors.numpy import load_file
+
+    _, res, _, path = trained
+    arrays = load_file(str(path))
+    description, want = res.model.to_parts()
+    assert arrays.keys() == want.keys() and all(same_bits(arrays[k], want[k]) for k in want)
+    with safe_open(str(path), "np") as f:
+        meta = f.metadata()
+    assert FORMAT_VERSION == 2 and (meta["format"], meta["format_version"]) == ("mavguard-model", "2")
+    assert json.loads(meta["model"]) == json.loads(json.dumps(description)) and len(meta["sha256"]) == 64
 
 
-def _positions(lo: int, hi: int, k: int, rng) -> list:
-    inner = rng.integers(lo, hi, size=min(k, hi - lo)).tolist()
-    return sorted({lo, hi - 1, *inner})
+# --- refused: a changed byte, truncated, padded, another version, not a model ------------------
 
 
-@pytest.mark.parametrize("region", ["header", "payload", "checksum"])
-def test_a_tampered_byte_is_refused_as_a_checksum_mismatch(model_bytes, tmp_path, region):
-    lo, hi = regions(model_bytes)[region]
-    rng = np.random.default_rng(sum(map(ord, region)))
-    for pos in _positions(lo, hi, 40, rng):
-        for flip in (0x01, 0xFF):
-            data = bytearray(model_bytes)
-            data[pos] ^= flip
-            with pytest.raises(ModelFileError, match="checksum"):
-                load_model(write(tmp_path, bytes(data)))
-
-
-@pytest.mark.parametrize("region", ["magic", "version", "header_length", "payload_length"])
-def test_a_tampered_byte_in_the_framing_is_refused(model_bytes, tmp_path, region):
-    lo, hi = regions(model_bytes)[region]
-    for pos in range(lo, hi):
-        for flip in (0x01, 0x80):
+def test_every_changed_byte_of_the_header_and_framing_is_refused(model_bytes):
+    (n,) = struct.unpack_from("<Q", model_bytes)
+    for pos in range(8 + n):
+        for flip in (0x01, 0x20, 0x80):
             data = bytearray(model_bytes)
             data[pos] ^= flip
             with pytest.raises(ModelFileError):
-                load_model(write(tmp_path, bytes(data)))
+                model_from_bytes(bytes(data))
 
 
-@pytest.mark.parametrize("keep", ["inside header", "inside payload", "all but the last byte"])
+def test_a_changed_byte_in_the_arrays_is_refused_as_a_checksum_mismatch(model_bytes):
+    (n,) = struct.unpack_from("<Q", model_bytes)
+    rng = np.random.default_rng(3)
+    positions = sorted({8 + n, len(model_bytes) - 1, *rng.integers(8 + n, len(model_bytes), 200).tolist()})
+    for pos in positions:
+        for flip in (0x01, 0xFF):
+            data = bytearray(model_bytes)
+            data[pos] ^= flip
+            with pytest.raises(ModelFileError, match="checksum mismatch"):
+                model_from_bytes(bytes(data))
+
+
+def test_a_header_that_means_the_same_but_is_not_as_written_is_refused(model_bytes):
+    header, body = split(model_bytes)
+    for text in (json.dumps(header, sort_keys=True).encode(), json.dumps(header, sort_keys=True, separators=(",", ":")).encode() + b"\t",
+                 json.dumps(header, separators=(",", ":")).encode()):
+        with pytest.raises(ModelFileError, match="altered"):
+            model_from_bytes(frame(text, body))
+
+
+@pytest.mark.parametrize("keep", ["inside the length", "inside the header", "inside the arrays", "all but the last byte"])
 def test_a_truncated_file_is_refused(model_bytes, tmp_path, keep):
-    r = regions(model_bytes)
-    n = {"inside header": r["header"][0] + 10, "inside payload": (r["payload"][0] + r["payload"][1]) // 2,
-         "all but the last byte": len(model_bytes) - 1}[keep]
+    (n,) = struct.unpack_from("<Q", model_bytes)
+    cut = {"inside the length": 5, "inside the header": 8 + n // 2, "inside the arrays": 8 + n + 100,
+           "all but the last byte": len(model_bytes) - 1}[keep]
     with pytest.raises(ModelFileError, match="truncated"):
-        load_model(write(tmp_path, model_bytes[:n]))
-
-
-@pytest.mark.parametrize("n", [len(MAGIC), len(MAGIC) + 1, FIXED - 1, FIXED])
-def test_a_file_cut_right_after_the_magic_is_called_truncated(model_bytes, tmp_path, n):
-    # It starts like a model file; "not a mavguard model file" would send the user the wrong way.
-    with pytest.raises(ModelFileError, match="truncated"):
-        load_model(write(tmp_path, model_bytes[:n]))
+        load_model(write(tmp_path, model_bytes[:cut]))
 
 
 def test_a_padded_file_is_refused(model_bytes, tmp_path):
@@ -213,19 +257,27 @@ def test_a_padded_file_is_refused(model_bytes, tmp_path):
         load_model(write(tmp_path, model_bytes + b"\0"))
 
 
-@pytest.mark.parametrize("version", [0, FORMAT_VERSION + 1, 65535])
-def test_another_format_version_is_refused(model_bytes, tmp_path, version):
-    data = resealed(model_bytes, version=version)  # checksum valid: only the version is wrong
-    with pytest.raises(ModelFileError, match="version") as info:
-        load_model(write(tmp_path, data))
-    assert str(version) in str(info.value)
+@pytest.mark.parametrize("version", ["0", "1", "3", "65535", ""])
+def test_another_format_version_is_refused(model_bytes, version):
+    data = resealed(model_bytes, metadata={"format_version": version})  # checksum valid: only the version is wrong
+    with pytest.raises(ModelFileError, match=f"format version {version};"):
+        model_from_bytes(data)
 
 
-def test_reseal_helper_reproduces_the_file(model_bytes):
-    assert resealed(model_bytes) == model_bytes  # so the refusals above are about the one change
+def test_the_reseal_helper_reproduces_the_file(model_bytes):
+    assert resealed(model_bytes) == model_bytes
+    assert resealed(model_bytes, metadata={"format_version": "2"}) == model_bytes  # so the refusals above are about the one change
 
 
-@pytest.mark.parametrize("kind", ["empty", "text", "torch checkpoint", "json", "directory", "missing"])
+def test_a_version_1_file_is_refused_with_the_command_that_converts_it(trained, tmp_path):
+    old = write_v1(trained[1].model, tmp_path / "old.mgm")
+    with pytest.raises(ModelFileError, match=r"format version 1 .*mavguard-train convert OLD NEW") as info:
+        load_model(old)
+    assert "mavguard[train]" in str(info.value) and str(old) in str(info.value)
+
+
+@pytest.mark.parametrize("kind", ["empty", "text", "torch checkpoint", "pickle", "json", "plain safetensors",
+                                  "directory", "missing"])
 def test_a_non_model_file_is_refused(tmp_path, kind):
     path = tmp_path / "thing"
     if kind == "empty":
@@ -234,12 +286,51 @@ def test_a_non_model_file_is_refused(tmp_path, kind):
         path.write_text("hello, I am not a model\n")
     elif kind == "torch checkpoint":
         torch.save({"svm.support_vectors": torch.zeros(2, 2)}, path)
+    elif kind == "pickle":
+        path.write_bytes(pickle.dumps({"svm.support_vectors": np.zeros((2, 2))}))
     elif kind == "json":
         path.write_text('{"svm": {"intercept": 0.0, "gamma": 1.0}}')
+    elif kind == "plain safetensors":
+        from safetensors.numpy import save_file
+
+        save_file({"svm.support_vectors": np.zeros((2, 2))}, str(path), metadata={"format": "other"})
     elif kind == "directory":
         path.mkdir()
-    with pytest.raises(ModelFileError):
+    with pytest.raises(ModelFileError, match="not a mavguard model file|cannot read"):
         load_model(path)
+
+
+@pytest.mark.parametrize("description", [{}, {"svm": {}}, {"box": 3}])
+def test_a_sealed_description_that_is_not_a_model_is_refused(model_bytes, description):
+    with pytest.raises(ModelFileError, match="inconsistent"):
+        model_from_bytes(resealed(model_bytes, description=description))
+
+
+@pytest.mark.parametrize("change", ["an array missing", "a critic layer of another width", "float32 in the table",
+                                    "a hole between arrays"])
+def test_a_sealed_tensor_table_that_does_not_fit_the_model_is_refused(model_bytes, change):
+    model = model_from_bytes(model_bytes)
+    description, arrays = model.to_parts()
+    if change == "an array missing":
+        del arrays["svm.dual_coef"]
+        data = encode(description, arrays)
+    elif change == "a critic layer of another width":
+        arrays["critic.0.1.weight"] = arrays["critic.0.1.weight"][:, :-1]
+        data = encode(description, arrays)
+    else:
+        header, body = split(model_bytes)
+        name = sorted(k for k in header if k != "__metadata__")[0]
+        if change == "float32 in the table":
+            header[name]["dtype"] = "F32"
+        else:
+            header[name]["data_offsets"][0] += 8
+        meta = {k: v for k, v in header["__metadata__"].items() if k != "sha256"}
+        canon = lambda h: json.dumps(h, sort_keys=True, separators=(",", ":")).encode()  # noqa: E731
+        header["__metadata__"]["sha256"] = hashlib.sha256(canon({**header, "__metadata__": meta}) + body).hexdigest()
+        text = canon(header)
+        data = frame(text + b" " * (-len(text) % 8), body)
+    with pytest.raises(ModelFileError, match="inconsistent|altered"):
+        model_from_bytes(data)
 
 
 # --- loading executes nothing from the file ---------------------------------------------------
@@ -255,57 +346,165 @@ class _MakesMarker:
         return (os.mkdir, (self.marker,))
 
 
-def _hostile_payload(kind: str, marker) -> bytes:
-    if kind == "plain pickle":
-        return pickle.dumps({"svm.support_vectors": _MakesMarker(marker)}, protocol=2)
-    buf = io.BytesIO()
-    torch.save({"svm.support_vectors": _MakesMarker(marker)}, buf)  # torch's zip format
-    return buf.getvalue()
-
-
-@pytest.mark.parametrize("kind", ["plain pickle", "torch zip"])
-def test_a_payload_that_would_run_code_is_refused_and_runs_nothing(model_bytes, tmp_path, kind):
-    # The control: without weights_only this payload really runs code.
+@pytest.mark.parametrize("where", ["as the whole file", "as the tensor data", "as the model description"])
+def test_a_pickle_that_would_run_code_is_refused_and_runs_nothing(model_bytes, tmp_path, where):
     control = tmp_path / "control"
-    if kind == "plain pickle":
-        pickle.loads(_hostile_payload(kind, control))
-    else:
-        torch.load(io.BytesIO(_hostile_payload(kind, control)), weights_only=False)
-    assert control.exists()
+    pickle.loads(pickle.dumps(_MakesMarker(control)))
+    assert control.exists()  # the payload really runs code when unpickled
 
     marker = tmp_path / "marker"
-    path = write(tmp_path, resealed(model_bytes, payload=_hostile_payload(kind, marker)))
-    try:
-        load_model(path)
-        outcome = "loaded"
-    except ModelFileError:
-        outcome = "refused"
-    except Exception as exc:  # noqa: BLE001 - reported below, after the marker check
-        outcome = f"{type(exc).__name__} escaped load_model instead of ModelFileError"
-    assert not marker.exists(), "loading the model file executed code from it"
-    assert outcome == "refused"
-
-
-def _tensor_file(obj) -> bytes:
-    buf = io.BytesIO()
-    torch.save(obj, buf)
-    return buf.getvalue()
-
-
-@pytest.mark.parametrize("kind", ["empty", "garbage", "a list of tensors", "a non-tensor value", "tensors missing"])
-def test_a_sealed_payload_that_is_not_the_tensor_dict_is_refused(model_bytes, tmp_path, kind):
-    payload = {
-        "empty": b"",
-        "garbage": b"\x80\x02this is not a tensor file at all",
-        "a list of tensors": _tensor_file([torch.zeros(2)]),
-        "a non-tensor value": _tensor_file({"svm.support_vectors": 3, "svm.dual_coef": torch.zeros(1)}),
-        "tensors missing": _tensor_file({"other": torch.zeros(2)}),
-    }[kind]
+    hostile = pickle.dumps({"svm.support_vectors": _MakesMarker(marker)})
+    header, body = split(model_bytes)
+    if where == "as the whole file":
+        data = hostile
+    elif where == "as the tensor data":
+        data = model_bytes[: len(model_bytes) - len(body)] + hostile
+    else:
+        data = resealed(model_bytes, metadata={"model": hostile.decode("latin-1")})
     with pytest.raises(ModelFileError):
-        load_model(write(tmp_path, resealed(model_bytes, payload=payload)))
+        load_model(write(tmp_path, data))
+    assert not marker.exists(), "loading the model file executed code from it"
 
 
-@pytest.mark.parametrize("header", [b"not json", b"[1, 2, 3]", b'{"svm": {}}'])
-def test_a_sealed_header_that_is_not_a_model_header_is_refused(model_bytes, tmp_path, header):
-    with pytest.raises(ModelFileError, match="inconsistent"):
-        load_model(write(tmp_path, resealed(model_bytes, header=header)))
+def test_the_daemon_package_imports_no_pickle_torch_or_sklearn():
+    files = sorted((REPO / "mavguard").rglob("*.py"))
+    assert len(files) > 10
+    bad = {}
+    for path in files:
+        mods = imported_modules(path.read_text(), ".".join(path.relative_to(REPO).with_suffix("").parts))
+        hits = sorted(m for m in mods if m.split(".")[0] in ("pickle", "torch", "sklearn", "dill", "joblib", "matplotlib"))
+        if hits:
+            bad[path.name] = hits
+    assert not bad, bad
+
+
+_BLOCKED = """
+import sys
+class Blocker:
+    def find_spec(self, name, path=None, target=None):
+        if name.split(".")[0] in ("torch", "sklearn", "matplotlib"):
+            raise ImportError(f"{name} is blocked")
+sys.meta_path.insert(0, Blocker())
+"""
+
+_DAEMON_PATH = _BLOCKED + """
+import contextlib, io
+from mavguard.cli import main
+help_text = io.StringIO()
+with contextlib.redirect_stdout(help_text):
+    try:
+        main(["run", "--help"])
+    except SystemExit as exc:
+        assert exc.code == 0, exc.code
+assert "--model" in help_text.getvalue()
+
+from mavguard.config import DaemonConfig
+from mavguard.model import load_model
+from mavguard.monitor import Decision, Monitor
+model = load_model(sys.argv[1])
+monitor = Monitor(model, DaemonConfig())
+vehicle, offboard = {"src_system": 1, "src_component": 1}, {"src_system": 255, "src_component": 190}
+monitor.on_message({"mavpackettype": "HEARTBEAT", "type": 2, "autopilot": 12, "base_mode": 128,
+                    "custom_mode": 6 << 16, "system_status": 4, **vehicle}, 0.0)
+monitor.on_message({"mavpackettype": "ATTITUDE", "time_boot_ms": 0, "roll": 0.0, "pitch": 0.0, "yaw": 0.0,
+                    "rollspeed": 0.0, "pitchspeed": 0.0, "yawspeed": 0.0, **vehicle}, 0.0)
+def decide(p):
+    out = monitor.on_message({"mavpackettype": "SET_ATTITUDE_TARGET", "time_boot_ms": 1, "target_system": 1,
+                              "target_component": 1, "type_mask": 128, "q": [1.0, 0.0, 0.0, 0.0], "body_roll_rate": p,
+                              "body_pitch_rate": 0.0, "body_yaw_rate": 0.0, "thrust": 0.5,
+                              "thrust_body": [0.0, 0.0, 0.0], **offboard}, 0.01, "offboard")
+    (d,) = [o for o in out if isinstance(o, Decision)]
+    return d.action
+loaded = sorted({m.split(".")[0] for m in sys.modules} & {"torch", "sklearn", "matplotlib", "pickle"})
+print(decide(0.3), decide(3.8), loaded)
+"""
+
+
+@pytest.mark.integration
+def test_the_daemon_path_works_with_torch_and_sklearn_unimportable(quadrotor_model_file):
+    blocked = subprocess.run([sys.executable, "-c", _BLOCKED + "import torch"], capture_output=True, text=True, timeout=60)
+    assert blocked.returncode != 0 and "torch is blocked" in blocked.stderr  # the blocker works
+    run = subprocess.run([sys.executable, "-c", _DAEMON_PATH, str(quadrotor_model_file)], capture_output=True, text=True,
+                         timeout=240, cwd=REPO)
+    assert run.returncode == 0, run.stderr
+    forwarded, replaced, loaded = run.stdout.split(maxsplit=2)
+    assert (forwarded, replaced) == ("forward", "replace")
+    assert "torch" not in loaded and "sklearn" not in loaded and "matplotlib" not in loaded
+
+
+# --- conversion from version 1 ------------------------------------------------------------------
+
+
+def test_convert_writes_the_same_model_in_the_current_format(trained_qoi, tmp_path):
+    problem, res, path = trained_qoi
+    old = write_v1(res.model, tmp_path / "old.mgm")
+    new = convert(old, tmp_path / "new.mgm")
+    assert new.read_bytes() == path.read_bytes()  # exactly what save_model writes for the model
+    loaded = load_model(new)
+    test = problem.test_set[:1000]
+    np.testing.assert_array_equal(loaded.critic_reward(test), res.model.critic_reward(test))
+    np.testing.assert_array_equal(loaded.decision_function(test), res.model.decision_function(test))
+
+
+def test_mavguard_train_convert_converts_in_place_and_refuses_a_current_file(trained, tmp_path, capsys):
+    old = write_v1(trained[1].model, tmp_path / "m.mgm")
+    assert train_main(["convert", str(old), str(old)]) == 0
+    assert "format version 2" in capsys.readouterr().out
+    assert old.read_bytes() == trained[3].read_bytes()
+    assert train_main(["convert", str(old), str(tmp_path / "again.mgm")]) == 2
+    assert "needs no conversion" in capsys.readouterr().err and not (tmp_path / "again.mgm").exists()
+
+
+def test_a_version_1_file_from_before_qoi_critics_converts_to_a_reward_critic(trained, tmp_path):
+    model = trained[1].model
+    header = model.to_parts()[0]
+    assert header["critic"].pop("output") == "reward"
+    loaded = load_model(convert(write_v1(model, tmp_path / "old.mgm", header=header), tmp_path / "new.mgm"))
+    assert loaded.critic.output == "reward"
+    test = trained[0].test_set[:500]
+    np.testing.assert_array_equal(loaded.critic_reward(test), model.critic_reward(test))
+
+
+def test_a_damaged_version_1_file_is_not_converted(trained, tmp_path):
+    data = bytearray(write_v1(trained[1].model, tmp_path / "old.mgm").read_bytes())
+    data[len(data) // 2] ^= 1
+    with pytest.raises(ModelFileError, match="checksum"):
+        convert(write(tmp_path, bytes(data), "bad.mgm"), tmp_path / "new.mgm")
+    assert not (tmp_path / "new.mgm").exists()
+
+
+# --- the constraint set ----------------------------------------------------------------------
+
+
+def test_require_accepts_the_models_own_inputs_qois_and_limits_in_any_order(quadrotor_model):
+    env = quadrotor_model.envelope
+    as_dicts = [{k: v for k, v in lim.as_dict().items() if k != "scale" or lim.kind == "min"} for lim in env.limits]
+    quadrotor_model.require(quadrotor_model.box.names, env.qois)
+    quadrotor_model.require(quadrotor_model.box.names, env.qois, env.limits[::-1])
+    quadrotor_model.require(quadrotor_model.box.names, env.qois, as_dicts)
+
+
+@pytest.mark.parametrize("change", ["a value", "a kind", "a scale", "one missing", "one more"])
+def test_require_refuses_a_model_trained_for_another_constraint_set(quadrotor_model, change):
+    limits = list(quadrotor_model.envelope.limits)
+    first = limits[0]
+    if change == "a value":
+        limits[0] = Limit(first.qoi, first.kind, first.value * 0.9)
+    elif change == "a kind":
+        limits[0] = Limit(first.qoi, "min" if first.kind == "max" else "max", first.value, first.s)
+    elif change == "a scale":
+        limits[0] = Limit(first.qoi, first.kind, first.value, first.s * 2)
+    elif change == "one missing":
+        limits.pop()
+    else:
+        limits.append(Limit(first.qoi, first.kind, first.value * 0.5))
+    with pytest.raises(ModelFileError, match="trained for the limits .* set for"):
+        quadrotor_model.require(quadrotor_model.box.names, quadrotor_model.envelope.qois, limits)
+
+
+def test_require_refuses_other_inputs_or_qois(quadrotor_model):
+    names, qois = quadrotor_model.box.names, quadrotor_model.envelope.qois
+    with pytest.raises(ModelFileError, match="do not match"):
+        quadrotor_model.require(names[::-1], qois)
+    with pytest.raises(ModelFileError, match="do not match"):
+        quadrotor_model.require(names, qois[:2])

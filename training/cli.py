@@ -12,6 +12,7 @@ import sys
 import mavguard  # noqa: F401  (sets MAVLINK20 before anything imports pymavlink)
 from mavguard.errors import MavguardError
 
+from . import convert
 from .problems import BUILTIN, get_problem
 
 
@@ -44,6 +45,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("problems", help="list the built-in problems and their measured valid share")
     p.add_argument("--json", action="store_true", help="print one JSON document")
     p.set_defaults(func=cmd_problems)
+    convert.add_subcommand(sub)
 
     try:
         from . import commands
