@@ -1,6 +1,7 @@
 """``make demo``: mavguard between a mocked quadrotor and a scripted offboard program, in real time.
 
-1. trains a quadrotor envelope model (or reuses ``models/quadrotor.mgm``);
+1. trains a quadrotor envelope model (or reuses ``models/quadrotor.mgm`` if it loads: one of an older
+   format version is trained again);
 2. starts ``mavguard-sim`` with a scenario that injects a roll-gyro fault and an ATTITUDE dropout;
 3. starts ``mavguard run`` between them;
 4. flies a scripted offboard client through it: calm body-rate setpoints, then safe and unsafe
@@ -50,8 +51,15 @@ def _port() -> int:
 
 def train() -> None:
     if MODEL.exists():
-        print(f"model: reusing {MODEL.relative_to(ROOT)}")
-        return
+        from mavguard.errors import ModelFileError
+        from mavguard.model import load_model
+
+        try:  # a file of an older format version (or a damaged one) is trained again
+            load_model(MODEL)
+            print(f"model: reusing {MODEL.relative_to(ROOT)}")
+            return
+        except ModelFileError as exc:
+            print(f"model: not reusing it: {exc}")
     print("model: training (mavguard-train fit --problem quadrotor --sampler sac --budget 300 --seed 0) ...", flush=True)
     t0 = time.monotonic()
     subprocess.run(_tool("mavguard-train") + ["fit", "--problem", "quadrotor", "--sampler", "sac", "--budget", "300",
