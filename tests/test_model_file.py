@@ -366,9 +366,10 @@ def test_a_pickle_that_would_run_code_is_refused_and_runs_nothing(model_bytes, t
     assert not marker.exists(), "loading the model file executed code from it"
 
 
-def test_the_daemon_package_imports_no_pickle_torch_or_sklearn():
-    files = sorted((REPO / "mavguard").rglob("*.py"))
-    assert len(files) > 10
+def test_the_lean_install_imports_no_pickle_torch_or_sklearn():
+    # mavguard (daemon, replay, bench) and sitl_mock (mavguard-sim): what `pip install mavguard` runs
+    files = sorted((REPO / "mavguard").rglob("*.py")) + sorted((REPO / "sitl_mock").rglob("*.py"))
+    assert len(files) > 20
     bad = {}
     for path in files:
         mods = imported_modules(path.read_text(), ".".join(path.relative_to(REPO).with_suffix("").parts))
