@@ -15,7 +15,7 @@ import numpy as np
 from .box import InputBox
 from .envelope import Envelope, Limit
 from .errors import ModelFileError
-from .model_file import FORMAT_VERSION, decode, encode
+from .model_file import decode, encode
 
 
 

@@ -21,6 +21,9 @@ from mavguard.errors import MavguardError, ModelFileError
 from mavguard.model import EnvelopeModel, load_model, save_model
 from mavguard.model_file import FORMAT_VERSION, V1_MAGIC
 
+DESCRIPTION = (f"Rewrite a version-1 model file (a torch payload) in format version {FORMAT_VERSION}: the same arrays, "
+               "bit for bit, and the same header; the new file is read back and compared before this returns.")
+
 
 def read_v1(path) -> EnvelopeModel:
     """The model in a version-1 file, checked as version 1 checked it (framing, length, SHA-256)."""
@@ -82,7 +85,7 @@ def convert(old, new) -> Path:
 
 def add_subcommand(sub) -> None:
     p = sub.add_parser("convert", help=f"rewrite a version-1 model file (torch payload) in format version {FORMAT_VERSION}",
-                       description=__doc__.splitlines()[0])
+                       description=DESCRIPTION)
     p.add_argument("old", help="the version-1 model file")
     p.add_argument("new", help="where to write the converted file (may be OLD itself)")
     p.set_defaults(func=cmd_convert)
@@ -95,7 +98,7 @@ def cmd_convert(args) -> int:
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m training.convert", description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(prog="python -m training.convert", description=DESCRIPTION)
     sub = ap.add_subparsers(dest="command", required=True)
     add_subcommand(sub)
     args = ap.parse_args(["convert", *(sys.argv[1:] if argv is None else argv)])
