@@ -23,6 +23,10 @@ filter:                           # Setpoint filter (Section V.A, Theorem 2, Alg
   allow_senders: []               # e.g. ['255:190', '1:191']; SYSID:COMPID of the offboard senders allowed to send setpoints ('*' matches any); empty = anyone
   fallback_thrust: 0.5            # thrust of a fallback when the request's is not finite and no checked one was seen (0.0 .. 1.0)
   seed: 0                         # seed of the selector's random perturbations (0 .. 4294967295)
+  edge_guard: true                # at the edge of the trained box: replace a request that would carry the attitude out of the box within edge_horizon_s by one that keeps it inside
+  edge_time_constant_s: 0.05      # the rate loop's time constant in the edge look-ahead (first order) (0.0 .. 5.0)
+  edge_horizon_s: 0.2             # how far the edge look-ahead looks (s); null = the setpoint period (time since the sender's previous setpoint) (0.001 .. 5.0)
+  edge_margin_rad: 0.03           # the look-ahead keeps roll and pitch this far inside the box (rad) (0.0 .. 0.5)
 
 detector:                         # Fault detection (Section V.B, eq. 16–17).
   enabled: true                   # run the fault detector (needs a model with a critic)

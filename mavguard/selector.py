@@ -175,14 +175,17 @@ class Selector:
         certified = in_box and valid and pmin >= self.settings.error_bound and float(dec.min()) >= DEC_GUARD
         return Check(in_box, decision, rbar, pmin, bool(certified))
 
-    def select(self, a, rng: np.random.Generator) -> Selection:
-        """The safe input to send in place of request ``a`` (or ``Selection.a is None``)."""
+    def select(self, a, rng: np.random.Generator, control_bounds=None) -> Selection:
+        """The safe input to send in place of request ``a`` (or ``Selection.a is None``).
+
+        ``control_bounds`` ``(lo, hi)``, in the controls' order, narrows the controls a minimax
+        candidate may take within the box (the filter's edge look-ahead); ``None``: the box."""
         a = np.ascontiguousarray(a, float).reshape(-1)  # one layout: the compiled loops are built for it
         if not np.all(np.isfinite(a)):
             return Selection(None, "none", float("nan"), float("nan"), float("nan"), 0)
         if self.settings.mode == "paper":
             return self._select_paper(a, rng)
-        return self._select_minimax(a, rng)
+        return self._select_minimax(a, rng, control_bounds)
 
     def _candidates(self, a, rng, line_t) -> np.ndarray:
         """Rows: the request, the points ``a + t (anchor - a)`` for ``t`` in ``line_t``, the ``D`` perturbations."""
@@ -190,15 +193,16 @@ class Selector:
         noise = rng.normal(0.0, s.sigma_alpha, size=(s.candidates, self._cidx.size)) if s.candidates else _NO_NOISE
         return loops.candidates(a, self._cidx, line_t, self.anchor, noise)
 
-    def _select_minimax(self, a, rng) -> Selection:
+    def _select_minimax(self, a, rng, control_bounds=None) -> Selection:
         s, kernel = self.settings, self.kernel
         cand = self._candidates(a, rng, self._line_t)
         if not loops.in_box(a[self._s], kernel.lo_s, kernel.hi_s):  # the measured state is outside the box
             return Selection(None, "none", float("nan"), float("nan"), float("nan"), len(cand))
+        lo_c, hi_c = (kernel.lo_c, kernel.hi_c) if control_bounds is None else (
+            np.maximum(kernel.lo_c, control_bounds[0]), np.minimum(kernel.hi_c, control_bounds[1]))
         self.judged.weights(a[self._s])  # every candidate is judged at the states its request is checked at
         dec32 = kernel.search32(cand, self.judged.w32)  # (candidate, state) decisions less the intercept
-        worst, dist, order, rest, first = loops.rank(dec32, kernel.intercept, cand, self._cidx, kernel.lo_c,
-                                                     kernel.hi_c)
+        worst, dist, order, rest, first = loops.rank(dec32, kernel.intercept, cand, self._cidx, lo_c, hi_c)
         paths = PathMinima(self.certificate, cand, first, self._bound, s.max_path_checks)
         pick = self._first_certified(cand, order, paths)
         if pick is not None:

@@ -109,6 +109,28 @@ def certifiable_share(model, error_bound: float, n: int = 2000) -> float | None:
     return float(ok.mean())
 
 
+def edge_bounds(angles_rad, euler_rates_rad_s, lo, hi, horizon_s: float, time_constant_s: float,
+                margin_rad: float, rate_lo, rate_hi) -> tuple[np.ndarray, np.ndarray]:
+    """The Euler-rate commands ``(lo, hi)`` (roll, pitch, yaw) that keep roll and pitch within
+    ``[lo + margin, hi - margin]`` after ``horizon_s``, for a rate loop that follows its command
+    to first order with ``time_constant_s`` from the present rates ``euler_rates_rad_s`` (the
+    attitude's kinematics held over the horizon), within ``[rate_lo, rate_hi]``. Yaw wraps and
+    is not bounded. When no command in range keeps an angle inside, its bound is the rate
+    limit that turns it back hardest.
+
+    The angle moves ``c (H - g) + w g`` with ``g = tau (1 - exp(-H / tau))`` for command ``c``
+    and present rate ``w``."""
+    h, tau = float(horizon_s), float(time_constant_s)
+    g = tau * (1.0 - math.exp(-h / tau)) if tau > 0.0 else 0.0
+    gain = max(h - g, 1e-9)
+    c_lo, c_hi = np.array(rate_lo, float), np.array(rate_hi, float)
+    for i in (0, 1):
+        low = (lo[i] + margin_rad - angles_rad[i] - euler_rates_rad_s[i] * g) / gain
+        high = (hi[i] - margin_rad - angles_rad[i] - euler_rates_rad_s[i] * g) / gain
+        c_lo[i], c_hi[i] = min(max(c_lo[i], low), rate_hi[i]), max(min(c_hi[i], high), rate_lo[i])
+    return c_lo, c_hi
+
+
 def _rounded(value, digits):
     """``value`` rounded for the decision log, ``None`` if it is not a finite number."""
     v = finite_number(value)
@@ -145,6 +167,8 @@ class SetpointFilter:
                               f"or get the fallback; a model trained on more runs has a tighter bound")
         self.rng = np.random.default_rng(settings.seed)
         self.command = NO_COMMAND
+        self._last_setpoint_t_s: dict = {}
+        """Each sender's previous setpoint time: the setpoint period of the edge look-ahead."""
         self.last_thrust: float | None = None
         """Thrust of the latest setpoint let through, for a fallback whose request has none."""
 
@@ -181,23 +205,57 @@ class SetpointFilter:
         except SingularAttitudeError:
             return self._unchecked("outside_box", sp, state, info)
         a = np.array([*angles, *euler])
+        bounds = self._edge(sp, state, phi, theta)
+        held = None if bounds is None else np.clip(a[3:], *bounds)
+        if held is not None and np.array_equal(held, a[3:]):
+            held = None
+        if held is not None:  # the request would leave the box: the one nearest it that stays inside
+            a = np.array([*angles, *held])
+            info["edge"] = [round(float(v), 5) for v in held]
         check = self.selector.check(a)
         info.update(decision=round(check.decision, 5), rbar=None if math.isnan(check.rbar) else round(check.rbar, 5),
                     attitude=[round(v, 4) for v in angles], attitude_age_s=round(t_s - state.t_s, 4))
+        if check.certified and held is None:
+            return self._accept(rates, sp, info)
         if check.certified:
-            return self._accept(rates, sp, info)
-        sel = self.selector.select(a, self.rng)
-        info["selector"] = sel.kind
-        if sel.a is None:
-            return self._fallback("no_safe_candidate", sp, state, info, alarm="fallback")
-        if sel.kind == "request":
-            return self._accept(rates, sp, info)
-        new_rates = [float(v) for v in euler_rates_to_body(phi, theta, *sel.a[3:].tolist())]
+            sel_a, kind = a, "edge"
+        else:
+            sel = self.selector.select(a, self.rng, bounds)
+            info["selector"] = sel.kind
+            if sel.a is None:
+                return self._fallback("no_safe_candidate", sp, state, info, alarm="fallback")
+            if sel.kind == "request" and held is None:
+                return self._accept(rates, sp, info)
+            sel_a, kind = sel.a, ("edge" if sel.kind == "request" else sel.kind)
+        return self._replace(sel_a, kind, rates, phi, theta, sp, info)
+
+    def _edge(self, sp: Setpoint, state, phi: float, theta: float):
+        """The edge look-ahead's Euler-rate bounds at ``state`` (`edge_bounds`), or ``None`` when off."""
+        s = self.settings
+        previous, self._last_setpoint_t_s[sp.sender] = self._last_setpoint_t_s.get(sp.sender), sp.t_s
+        if not s.edge_guard:
+            return None
+        horizon_s = s.edge_horizon_s
+        if horizon_s is None:
+            horizon_s = 0.02 if previous is None else min(max(sp.t_s - previous, 0.005), 0.5)
+        try:
+            now = body_to_euler_rates(phi, theta, *state.body_rates_rad_s.tolist())
+        except SingularAttitudeError:
+            return None
+        if not all(math.isfinite(v) for v in now):
+            return None
+        box = self.selector.model.box
+        return edge_bounds(state.angles_rad, now, box.lo, box.hi, horizon_s, s.edge_time_constant_s,
+                           s.edge_margin_rad, self.selector.kernel.lo_c, self.selector.kernel.hi_c)
+
+    def _replace(self, sel_a, kind, rates, phi, theta, sp: Setpoint, info):
+        t_s = sp.t_s
+        new_rates = [float(v) for v in euler_rates_to_body(phi, theta, *sel_a[3:].tolist())]
         info["change_rad_s"] = round(math.dist(new_rates, rates), 5)
         self.counters["replaced"] += 1
         self._remember(new_rates, sp)
         text = f"MG setpoint replaced {rates[0]:.1f},{rates[1]:.1f},{rates[2]:.1f}"
-        return [Decision("replace", sel.kind, t_s, replaced_fields(sp, new_rates), info), Event("replaced", text, t_s, info)]
+        return [Decision("replace", kind, t_s, replaced_fields(sp, new_rates), info), Event("replaced", text, t_s, info)]
 
     def _accept(self, rates, sp: Setpoint, info):
         self.counters["forwarded"] += 1
