@@ -23,6 +23,13 @@ filter:                           # Setpoint filter (Section V.A, Theorem 2, Alg
   allow_senders: []               # e.g. ['255:190', '1:191']; SYSID:COMPID of the offboard senders allowed to send setpoints ('*' matches any); empty = anyone
   fallback_thrust: 0.5            # thrust of a fallback when the request's is not finite and no checked one was seen (0.0 .. 1.0)
   seed: 0                         # seed of the selector's random perturbations (0 .. 4294967295)
+  limits:                         # the envelope's limits the daemon is set for: a model file trained for other limits is refused at start-up; null = check the inputs' and QoIs' names only
+    - {qoi: p, kind: max, value: 3.5}
+    - {qoi: p, kind: min, value: -3.5}
+    - {qoi: phi_dot, kind: max, value: 2.5}
+    - {qoi: phi_dot, kind: min, value: -2.5}
+    - {qoi: theta_dot, kind: max, value: 2.5}
+    - {qoi: theta_dot, kind: min, value: -2.5}
   edge_guard: true                # at the edge of the trained box: replace a request that would carry the attitude out of the box within edge_horizon_s by one that keeps it inside
   edge_time_constant_s: 0.05      # the rate loop's time constant in the edge look-ahead (first order) (0.0 .. 5.0)
   edge_horizon_s: 0.2             # how far the edge look-ahead looks (s); null = the setpoint period (time since the sender's previous setpoint) (0.001 .. 5.0)

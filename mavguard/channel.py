@@ -26,6 +26,8 @@ class Channel:
         if key is not None:
             setup(self.codec, key, link_id, allow_unsigned)
             self.resign.signing = self.codec.signing
+        self.datagrams = link.endpoint.kind in ("udpin", "udpout")
+        """Each read is one datagram of whole frames (UDP), not a piece of a byte stream."""
         self.retry_at = 0.0
         self.delay = 0.0
 

@@ -207,6 +207,7 @@ class FilterConfig(Checked):
     allow_senders: list[str] = option(factory=list, doc="SYSID:COMPID of the offboard senders allowed to send setpoints ('*' matches any); empty = anyone")
     fallback_thrust: float = option(0.5, lo=0.0, hi=1.0, doc="thrust of a fallback when the request's is not finite and no checked one was seen")
     seed: int = option(0, lo=0, hi=2**32 - 1, doc="seed of the selector's random perturbations")
+    limits: list[dict[str, Any]] | None = option(None, doc="the envelope's limits [{qoi, kind, value, scale?}] the daemon is set for: a model file trained for other limits is refused at start-up; null = check the inputs' and QoIs' names only")
     edge_guard: bool = option(True, doc="at the edge of the trained box: replace a request that would carry the attitude out of the box within edge_horizon_s by one that keeps it inside")
     edge_time_constant_s: float = option(0.05, lo=0.0, hi=5.0, doc="the rate loop's time constant in the edge look-ahead (first order)")
     edge_horizon_s: float | None = option(0.2, lo=0.001, hi=5.0, doc="how far the edge look-ahead looks (s); null = the setpoint period (time since the sender's previous setpoint)")

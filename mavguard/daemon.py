@@ -41,6 +41,8 @@ MAV_STATE_ACTIVE = 4
 SETPOINT_ID = mavlink.MAVLINK_MSG_ID_SET_ATTITUDE_TARGET
 _SETPOINT_FIELDS = tuple(mavlink.MAVLink_set_attitude_target_message.fieldnames)
 LOGGED_COUNTERS = ("setpoints", "forwarded", "replaced", "fallback", "dropped", "alarms", "bad_packets")
+MAX_BATCH = 4096
+"""Most datagrams or stream chunks read from one offboard link in one turn (the flood bound)."""
 SHUTDOWN_TIMEOUT_S = 0.5
 """How long ``shutdown()`` goes on reading what the links still hold before it closes them."""
 
@@ -206,11 +208,19 @@ class Daemon:
                 continue
             try:
                 chunks_in = st.link.read()
+                while st.role == "offboard" and len(chunks_in) < MAX_BATCH and len(chunks_in) % 256 == 0 and chunks_in:
+                    more = st.link.read()  # all that waits: the newest setpoint of a flood is decided
+                    if not more:
+                        break
+                    chunks_in += more
             except OSError:
                 self._failed(st, self.clock())
                 continue
-            for data in chunks_in:
-                self._receive(st, data)
+            msgs = [m for data in chunks_in for m in self._parse(st, data)]
+            if st.role == "offboard" and not self.passthrough:
+                msgs = self._newest_setpoints(msgs)
+            for msg in msgs:
+                self._receive_one(st, msg)
 
     @staticmethod
     def _ready(fds) -> list:
@@ -254,21 +264,58 @@ class Daemon:
 
     # ------------------------------------------------------------------ bytes in
     def _receive(self, st: Channel, data: bytes) -> None:
+        for msg in self._parse(st, data):
+            self._receive_one(st, msg)
+
+    def _parse(self, st: Channel, data: bytes) -> list:
+        """The messages in ``data``; what cannot be parsed is counted as bad packets."""
+        codec = st.codec
         try:
-            msgs = st.codec.parse_buffer(data) or []
+            msgs = codec.parse_buffer(data) or []
         except Exception:  # a bad packet is counted, never fatal
             self.policy.count("bad_packets")
+            msgs = []
+        if st.datagrams and codec.buf_len() > 0:
+            # a datagram holds whole frames: what is left is a truncated frame (or a length byte that
+            # lies), and waiting for the next datagram would let it swallow a good frame
+            self.policy.count("bad_packets")
+            codec.buf, codec.buf_index, codec.expected_length = bytearray(), 0, mavlink.HEADER_LEN_V1 + 2
+        self.packets += len(msgs)
+        return msgs
+
+    def _newest_setpoints(self, msgs: list) -> list:
+        """A batch read at once from an offboard link with only each sender's newest setpoint: the
+        older ones are superseded (a drop decision each, counted), so a flood queues at most one
+        setpoint per sender and what is decided is the latest."""
+        newest = {}
+        for i, msg in enumerate(msgs):
+            if msg.get_type() == "SET_ATTITUDE_TARGET":
+                newest[(msg.get_srcSystem(), msg.get_srcComponent())] = i
+        if len(newest) == sum(m.get_type() == "SET_ATTITUDE_TARGET" for m in msgs):
+            return msgs
+        keep, now = [], self.clock()
+        for i, msg in enumerate(msgs):
+            if msg.get_type() == "SET_ATTITUDE_TARGET" and newest[(msg.get_srcSystem(), msg.get_srcComponent())] != i:
+                for item in self.policy.superseded(now, (msg.get_srcSystem(), msg.get_srcComponent())):
+                    self._act(item, None)
+            else:
+                keep.append(msg)
+        return keep
+
+    def _receive_one(self, st: Channel, msg) -> None:
+        kind = msg.get_type()
+        if kind == "BAD_DATA":
+            self._bad(st, msg)
             return
-        for msg in msgs:
-            self.packets += 1
-            if msg.get_type() == "BAD_DATA":
-                self._bad(st, msg)
-                continue
-            try:
-                self._route(st, msg, self.clock())
-            except Exception as exc:  # noqa: BLE001 - one bad message must not stop the proxy
-                self.policy.count("bad_packets")
-                self.log.write({"event": "error", "t_s": round(self.clock(), 6), "link": st.name, "error": repr(exc)[:200]})
+        if kind.startswith("UNKNOWN"):
+            self.policy.count("unknown_ids")  # forwarded unchanged, as a router does; counted
+        elif bytes(msg.get_msgbuf()[:1]) == b"\xfe":
+            self.policy.count("mavlink1")  # parsed and routed as any other; counted
+        try:
+            self._route(st, msg, self.clock())
+        except Exception as exc:  # noqa: BLE001 - one bad message must not stop the proxy
+            self.policy.count("bad_packets")
+            self.log.write({"event": "error", "t_s": round(self.clock(), 6), "link": st.name, "error": repr(exc)[:200]})
 
     def _bad(self, st: Channel, msg) -> None:
         data = bytes(msg.data)

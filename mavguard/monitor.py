@@ -33,7 +33,8 @@ from dataclasses import dataclass, field
 from .alarms import Alarm, AlarmGate, Event
 from .config import AlarmConfig, DaemonConfig, DetectorConfig, EstimatorConfig, FilterConfig, IdentityConfig, LinkConfig, RcConfig
 from .decode import AttitudeDecoder, decode_heartbeat, decode_setpoint, decode_sticks, message_type, source
-from .errors import ModelFileError
+from .envelope import Limit
+from .errors import ConfigError
 from .health import Health, VehicleState
 from .setpoint_filter import Decision, SetpointFilter, error_bound_of  # error_bound_of: for the callers that import it from here
 from .sticks import PilotSticks
@@ -45,7 +46,7 @@ INPUTS = ("phi", "theta", "psi", "phi_dot", "theta_dot", "psi_dot")
 QOIS = ("p", "phi_dot", "theta_dot")
 COUNTERS = ("setpoints", "forwarded", "replaced", "fallback", "dropped", "unchecked", "attitude_setpoints",
             "alarms", "alarms_held", "telemetry", "foreign_attitude", "bad_attitude", "bad_packets",
-            "signing_rejected")
+            "signing_rejected", "superseded")
 
 
 @dataclass(frozen=True)
@@ -69,14 +70,25 @@ class MonitorSettings:
                    vehicle_timeout_s=config.links.vehicle_timeout_s)
 
 
+def _limits(items) -> list[Limit] | None:
+    """``filter.limits`` as `Limit`s (``None`` stays ``None``); a malformed item is a ``ConfigError``."""
+    if items is None:
+        return None
+    out = []
+    for i, item in enumerate(items):
+        try:
+            out.append(Limit(str(item["qoi"]), str(item["kind"]), float(item["value"]),
+                             None if item.get("scale") is None else float(item["scale"])))
+        except (KeyError, TypeError, ValueError) as exc:
+            raise ConfigError(f"filter.limits[{i}]", f"{item!r} is not a limit ({exc})", "{qoi, kind, value, scale?}") from None
+    return out
+
+
 class Monitor:
     """``on_message(msg, t_s, origin)`` with ``origin`` ``"vehicle"`` or ``"offboard"``; ``tick(t_s)``."""
 
     def __init__(self, model, settings: MonitorSettings = MonitorSettings()):
-        if tuple(model.box.names) != INPUTS or tuple(model.envelope.qois) != QOIS:
-            raise ModelFileError(model.meta.get("path", "model"),
-                                 f"inputs {list(model.box.names)} / QoIs {list(model.envelope.qois)} do not match the daemon's "
-                                 f"{list(INPUTS)} / {list(QOIS)}: train a quadrotor model (mavguard-train fit --problem quadrotor)")
+        model.require(INPUTS, QOIS, _limits(settings.filter.limits))
         self.model = model
         self.settings = settings
         self.defer = False
@@ -139,6 +151,14 @@ class Monitor:
         self.counters["signing_rejected"] += 1
         info = {"sender": None if sender is None else f"{sender[0]}:{sender[1]}"}
         return self._emit([Decision("drop", reason, t_s, None, info), Event("signing", f"MG {reason} setpoint refused", t_s, info)])
+
+    def superseded(self, t_s: float, sender) -> list:
+        """A setpoint a newer one from the same sender replaced before it was decided (a flood):
+        counted as received and dropped, one drop decision, no alarm."""
+        self.counters["setpoints"] += 1
+        self.counters["dropped"] += 1
+        self.counters["superseded"] += 1
+        return [Decision("drop", "superseded", t_s, None, {"sender": f"{sender[0]}:{sender[1]}"})]
 
     def alarm(self, kind: str, text: str, t_s: float, info=None) -> Alarm:
         """An alarm raised outside the Monitor (a link dropped): same gating and rate limits."""

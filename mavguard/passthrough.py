@@ -29,6 +29,9 @@ class PassThrough:
     def rejected(self, reason: str, t_s: float, sender=None) -> list:
         return []
 
+    def superseded(self, t_s: float, sender=None) -> list:
+        return []
+
     def count(self, name: str, n: int = 1) -> None:
         pass
 

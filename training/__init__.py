@@ -6,6 +6,10 @@ intra-op thread pool costs more than it gives (measured: 1.3 ms per gradient ste
 fits and simulations in separate processes (see ``trainer`` and ``bench``).
 """
 
-import torch as _torch
-
-_torch.set_num_threads(1)
+try:
+    import torch as _torch
+except ModuleNotFoundError as _exc:  # the lean install: mavguard-train says what to install
+    if _exc.name != "torch":
+        raise
+else:
+    _torch.set_num_threads(1)

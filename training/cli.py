@@ -64,6 +64,12 @@ def main(argv=None) -> int:
     except MavguardError as exc:
         print(f"mavguard-train: error: {exc}", file=sys.stderr)
         return 2
+    except ModuleNotFoundError as exc:  # a lean install (pip install mavguard) has neither torch nor scikit-learn
+        if exc.name not in ("torch", "sklearn"):
+            raise
+        print(f"mavguard-train: error: training needs {exc.name}, which this install lacks: pip install 'mavguard[train]'",
+              file=sys.stderr)
+        return 2
     except KeyboardInterrupt:
         print("mavguard-train: interrupted", file=sys.stderr)
         return 130
