@@ -103,6 +103,12 @@ class Attitude:
         return self.p_rad_s, self.q_rad_s, self.r_rad_s
 
 
+MAX_ANGLE_RAD = 3.2
+"""ATTITUDE's angles are within +-pi (a little more for rounding)."""
+MAX_RATE_RAD_S = 40.0
+"""Beyond any gyro's range (2000 deg/s is 34.9 rad/s): such a rate is a broken sample."""
+
+
 class AttitudeDecoder:
     """ATTITUDE messages of one vehicle, in order: keeps the previous ``time_boot_ms`` for ``dt_s``."""
 
@@ -110,9 +116,11 @@ class AttitudeDecoder:
         self.last_boot_ms: int | None = None
 
     def decode(self, msg, t_s: float) -> Attitude | None:
-        """The sample, or None if an angle or rate is not a finite number (the clock is left as it was)."""
+        """The sample, or None if an angle or rate is not a finite number or not one a vehicle can
+        report (an angle beyond ``MAX_ANGLE_RAD``, a rate beyond ``MAX_RATE_RAD_S``); the clock is
+        then left as it was."""
         values = [_get(msg, k) for k in ("roll", "pitch", "yaw", "rollspeed", "pitchspeed", "yawspeed")]
-        if not finite(values):
+        if not finite(values) or max(map(abs, values[:3])) > MAX_ANGLE_RAD or max(map(abs, values[3:])) > MAX_RATE_RAD_S:
             return None
         ms = int(_get(msg, "time_boot_ms", 0) or 0)
         # from the integer milliseconds: a fixed telemetry rate gives one dt, not a spread of float round-offs
