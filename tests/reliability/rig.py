@@ -54,7 +54,8 @@ class Rig:
         """Serve a few turns; collect what reached the vehicle."""
         for _ in range(turns):
             self.daemon.step(0.0)
-        self.at_vehicle += [m for m in self.vehicle.poll(0.0) if m.get_type() != "BAD_DATA"]
+        if self.vehicle.sock.fileno() >= 0:  # a test may have closed it: the vehicle went away
+            self.at_vehicle += [m for m in self.vehicle.poll(0.0) if m.get_type() != "BAD_DATA"]
         self.client.poll(0.0)
 
     def telemetry(self, roll: float = 0.0, pitch: float = 0.0, rates=(0.0, 0.0, 0.0), heartbeat: bool = True) -> None:
