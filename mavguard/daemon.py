@@ -320,14 +320,17 @@ class Daemon:
     def _bad(self, st: Channel, msg) -> None:
         data = bytes(msg.data)
         self.policy.count("bad_packets")
-        if "signature" in str(getattr(msg, "reason", "")).lower() and len(data) >= 10 and data[0] == 0xFD:
-            msg_id = data[7] | data[8] << 8 | data[9] << 16
-            if msg_id == SETPOINT_ID and st.role == "offboard":
-                unsigned = not (data[2] & mavlink.MAVLINK_IFLAG_SIGNED)
-                for item in self.policy.rejected("unsigned" if unsigned else "bad signature", self.clock(), (data[5], data[6])):
-                    self._act(item, None)
-            else:
-                self.policy.count("signing_rejected")
+        if "signature" not in str(getattr(msg, "reason", "")).lower() or len(data) < 10 or data[0] not in (0xFD, 0xFE):
+            return
+        if data[0] == 0xFD:
+            msg_id, sender, unsigned = data[7] | data[8] << 8 | data[9] << 16, (data[5], data[6]), not data[2] & mavlink.MAVLINK_IFLAG_SIGNED
+        else:  # MAVLink 1 has no signature
+            msg_id, sender, unsigned = data[5], (data[3], data[4]), True
+        if msg_id == SETPOINT_ID and st.role == "offboard":
+            for item in self.policy.rejected("unsigned" if unsigned else "bad signature", self.clock(), sender):
+                self._act(item, None)
+        else:
+            self.policy.count("signing_rejected")
 
     def _route(self, st: Channel, msg, now: float) -> None:
         """Telemetry goes to every out; an offboard message the policy decides on (a setpoint the

@@ -9,6 +9,8 @@ data). We accept unsigned only the message names the config lists, and never a s
 from __future__ import annotations
 
 import hashlib
+import hmac
+import struct
 import time
 
 from .errors import ConfigError
@@ -52,10 +54,31 @@ def message_ids(names, mavlink_module) -> set[int]:
 
 
 def setup(codec, secret: bytes, link_id: int, allow_unsigned_ids: set[int], now_s: float | None = None) -> None:
-    """Sign everything ``codec`` packs and check what it parses."""
+    """Sign everything ``codec`` packs and check what it parses (with `check_signature`)."""
     allowed = frozenset(allow_unsigned_ids)
     codec.signing.secret_key = secret
     codec.signing.sign_outgoing = True
     codec.signing.link_id = int(link_id) & 0xFF
     codec.signing.timestamp = initial_timestamp(now_s)
     codec.signing.allow_unsigned_callback = lambda _mav, msg_id: msg_id in allowed
+    codec.check_signature = lambda msgbuf, system, component: check_signature(codec.signing, msgbuf, system, component)
+
+
+def check_signature(signing, msgbuf, system: int, component: int) -> bool:
+    """Whether a signed frame's signature is good and its timestamp fresh, as the MAVLink 2 signing
+    rules say: newer than the last from its stream (link id, system, component), or for a new
+    stream not more than a minute behind ours. Only a frame with a good signature moves a stream's
+    timestamp or ours: pymavlink's own check moves the stream's before it checks the signature,
+    so that one forged frame with a timestamp far ahead would lock the real sender out."""
+    digest = hashlib.sha256(signing.secret_key + bytes(msgbuf[:-6])).digest()[:6]
+    if not hmac.compare_digest(digest, bytes(msgbuf[-6:])):
+        return False
+    low, high = struct.unpack("<IH", bytes(msgbuf[-12:-6]))
+    timestamp = low + (high << 32)
+    stream = (msgbuf[-13], system, component)
+    last = signing.stream_timestamps.get(stream)
+    if (last is not None and timestamp <= last) or (last is None and timestamp + 6000 * 1000 < signing.timestamp):
+        return False
+    signing.stream_timestamps[stream] = timestamp
+    signing.timestamp = max(signing.timestamp, timestamp)
+    return True
