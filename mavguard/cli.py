@@ -3,6 +3,7 @@
     mavguard run --master CONN --out CONN [--out CONN ...] --model MODEL [--config FILE] [--log FILE]
     mavguard bench --model MODEL [--json]
     mavguard replay LOG [LOG ...] --model MODEL [--config FILE] [--out DIR] [--json] [--bench]
+    mavguard stress --model MODEL [--minutes M] [--frames N] [--json]
 
 Exit status: 0 on a clean stop (SIGTERM/SIGINT), 2 for a bad flag, config, model or connection
 string (one line on stderr saying what to change), 1 when a link cannot be opened.
@@ -57,6 +58,12 @@ def _parser() -> argparse.ArgumentParser:
                         "(DIR/LOGNAME/ for each of several logs, and an index)")
     replay.add_argument("--json", action="store_true", help="one JSON document on stdout")
     replay.add_argument("--bench", action="store_true", help="time a bare pymavlink parse and the replay of each log")
+    stress = sub.add_parser("stress", help="the reliability suite at scale against live daemons: bad bytes, faults, "
+                            "security, the held request at the box edge, a soak")
+    stress.add_argument("--model", required=True)
+    stress.add_argument("--minutes", type=float, default=1.0, help="soak length (default 1; 0 = no soak)")
+    stress.add_argument("--frames", type=int, default=100_000, help="bad frames per link (default 100,000)")
+    stress.add_argument("--json", action="store_true", help="one JSON document on stdout")
     return p
 
 
@@ -158,9 +165,17 @@ def cmd_replay(args) -> int:
     return 2 if failed else 0
 
 
+def cmd_stress(args) -> int:
+    from .model import load_model
+    from .stress_run import main_report
+
+    load_model(args.model)  # a bad model file is a usage error here, not in a child daemon
+    return main_report(args)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     args = _parser().parse_args(argv)
-    handler = {"run": cmd_run, "bench": cmd_bench, "replay": cmd_replay}[args.command]
+    handler = {"run": cmd_run, "bench": cmd_bench, "replay": cmd_replay, "stress": cmd_stress}[args.command]
     code = _dispatch(handler, args)
     if argv is None and args.command == "run":
         # the daemon has drained: log closed, links closed. The interpreter's own teardown (torch's

@@ -426,6 +426,6 @@ class Daemon:
         counters = dict(self.policy.counters)
         counters["packets"] = self.packets
         self.log.write({"event": "counters", "t_s": round(now, 6), "why": why, "counters": counters,
-                        "links": {s.name: {"open": s.link.is_open, "opens": s.link.opens, "failures": s.link.failures}
-                                  for s in self.links}})
+                        "links": {s.name: {"open": s.link.is_open, "opens": s.link.opens, "failures": s.link.failures,
+                                           "kernel_drops": s.link.kernel_drops()} for s in self.links}})
 

@@ -232,6 +232,22 @@ class Link:
                 return
             raise
 
+    def kernel_drops(self) -> int | None:
+        """Datagrams the kernel dropped for this UDP socket (its receive queue was full), from
+        ``/proc/net/udp``; ``None`` for other links or where that file is not there."""
+        if self.endpoint.kind not in ("udpin", "udpout") or self._sock is None:
+            return None
+        port = f":{self._sock.getsockname()[1]:04X}"
+        try:
+            with open("/proc/net/udp") as fh:
+                for line in fh.readlines()[1:]:
+                    cols = line.split()
+                    if cols[1].endswith(port):
+                        return int(cols[-1])
+        except (OSError, ValueError, IndexError):
+            return None
+        return None
+
     @property
     def has_peer(self) -> bool:
         if self.endpoint.kind in ("udpin", "udpout"):
