@@ -68,6 +68,12 @@ def write_report(replay, folder, plot: bool = True) -> dict:
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     doc = document(replay)
+    if plot:
+        try:
+            import matplotlib  # noqa: F401  (the lean install may have none; everything else is written)
+        except ImportError:
+            plot = False
+            doc["notes"] = [*doc["notes"], "timeline.png not drawn: matplotlib is not installed (pip install matplotlib)"]
     (folder / "report.json").write_text(json.dumps(doc, indent=1) + "\n")
     tl = replay.timeline
     with open(folder / "timeline.csv", "w", newline="") as fh:

@@ -367,13 +367,20 @@ def test_a_pickle_that_would_run_code_is_refused_and_runs_nothing(model_bytes, t
 
 
 def test_the_lean_install_imports_no_pickle_torch_or_sklearn():
-    # mavguard (daemon, replay, bench) and sitl_mock (mavguard-sim): what `pip install mavguard` runs
+    # mavguard (daemon, replay, bench) and sitl_mock (mavguard-sim): what `pip install mavguard` runs.
+    # The one exception: replay's timeline PNG imports matplotlib inside the function that draws it.
     files = sorted((REPO / "mavguard").rglob("*.py")) + sorted((REPO / "sitl_mock").rglob("*.py"))
     assert len(files) > 20
     bad = {}
     for path in files:
-        mods = imported_modules(path.read_text(), ".".join(path.relative_to(REPO).with_suffix("").parts))
+        text = path.read_text()
+        mods = imported_modules(text, ".".join(path.relative_to(REPO).with_suffix("").parts))
         hits = sorted(m for m in mods if m.split(".")[0] in ("pickle", "torch", "sklearn", "dill", "joblib", "matplotlib"))
+        if path.name == "report.py":
+            top = {a.name for node in ast.parse(text).body if isinstance(node, ast.Import) for a in node.names}
+            top |= {node.module for node in ast.parse(text).body if isinstance(node, ast.ImportFrom) and node.module}
+            assert not any(m.startswith("matplotlib") for m in top), "report.py imports matplotlib at module level"
+            hits = [m for m in hits if not m.startswith("matplotlib")]
         if hits:
             bad[path.name] = hits
     assert not bad, bad
@@ -401,9 +408,9 @@ assert "--model" in help_text.getvalue()
 
 from mavguard.config import DaemonConfig
 from mavguard.model import load_model
-from mavguard.monitor import Decision, Monitor
+from mavguard.monitor import Decision, Monitor, MonitorSettings
 model = load_model(sys.argv[1])
-monitor = Monitor(model, DaemonConfig())
+monitor = Monitor(model, MonitorSettings.of(DaemonConfig()))
 vehicle, offboard = {"src_system": 1, "src_component": 1}, {"src_system": 255, "src_component": 190}
 monitor.on_message({"mavpackettype": "HEARTBEAT", "type": 2, "autopilot": 12, "base_mode": 128,
                     "custom_mode": 6 << 16, "system_status": 4, **vehicle}, 0.0)
