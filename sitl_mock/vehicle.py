@@ -222,7 +222,7 @@ class Vehicle:
                                             yaw if target[2] is None else target[2])
         if cfg.rate_limit_rad_s is not None:
             self.cmd = tuple(_clip(c, cfg.rate_limit_rad_s) for c in self.cmd)  # type: ignore
-        self._integrate(dt_s)
+        self.integrate(dt_s)
 
     def _setpoint_fresh(self, t_s: float) -> bool:
         return self._sp_t_s is not None and t_s - self._sp_t_s <= self.config.offboard_timeout_s
@@ -236,7 +236,8 @@ class Vehicle:
         yaw_dot = yaw_rate if target[2] is None else _clip(gain * wrap_pi(target[2] - yaw), limit)
         return euler_to_body_rates(roll, pitch, roll_dot, pitch_dot, yaw_dot)
 
-    def _integrate(self, dt_s: float) -> None:
+    def integrate(self, dt_s: float) -> None:
+        """Advance the rate loop (first order towards ``cmd``) and the attitude quaternion by ``dt_s``."""
         if dt_s != self._alpha_dt:
             self._alpha = tuple(-math.expm1(-dt_s / tau)  # type: ignore[assignment]
                                 for tau in self.config.rate_time_constant_s)

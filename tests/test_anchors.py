@@ -262,6 +262,6 @@ def test_skactiveml_waits_for_two_runs_of_each_class():
     x = _grid(4)
     f = np.where(np.arange(16) == 5, 1.0, -1.0)  # one valid run only
     _feed(us, ctx, x, f)
-    assert us._in_initial_design()
+    assert us.in_initial_design()
     _feed(us, ctx, np.array([[0.95, 0.95]]), np.array([0.5]))
-    assert not us._in_initial_design()
+    assert not us.in_initial_design()

@@ -190,7 +190,7 @@ def test_log_prob_of_a_full_covariance_policy_integrates_to_one(oblique_bandit):
 def test_reparameterized_log_prob_matches_log_prob(oblique_bandit):
     # The actor loss uses the log pi of the reparameterized path; it must be the same density.
     with torch.no_grad():
-        a, log_pi = oblique_bandit._rsample(500)
+        a, log_pi = oblique_bandit.rsample(500)
     np.testing.assert_allclose(log_pi.numpy(), oblique_bandit.log_prob(a.numpy()), atol=1e-8)
 
 

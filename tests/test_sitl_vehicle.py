@@ -82,7 +82,7 @@ def test_quaternion_integration_follows_the_euler_rate_equations(roll, pitch, p,
     vehicle.rates = (p, q, r)
     vehicle.cmd = (p, q, r)
     for _ in range(100):
-        vehicle._integrate(DT)
+        vehicle.integrate(DT)
     state = (roll, pitch, 0.0)
     h = DT / 10
     for _ in range(1000):

@@ -79,7 +79,8 @@ class _AnchorSampler(Sampler):
         self.X_ = np.vstack([self.X_, np.asarray(x_unit, float)])
         self.f_ = np.concatenate([self.f_, np.asarray(f, float)])
 
-    def _in_initial_design(self) -> bool:
+    def in_initial_design(self) -> bool:
+        """True while the sampler still draws its initial design: too few runs, or one class only."""
         return len(self.f_) < self.initial_design or len(np.unique(self.y_)) < 2
 
     def _subset(self, ctx, m: int) -> np.ndarray:
@@ -225,7 +226,7 @@ class BasudharMissoumSampler(_AnchorSampler):
         self._check_labels = labels
 
     def propose(self, n: int, ctx) -> np.ndarray:
-        if self.svm_ is None or self._in_initial_design():
+        if self.svm_ is None or self.in_initial_design():
             self.kinds_ += ["init"] * n
             return super().propose(n, ctx)
         out, pending = [], []
@@ -304,7 +305,7 @@ class GPStraddleSampler(_AnchorSampler):
         self._seed = int(ctx.rng.integers(2**31))
         self._n_at_hyperfit = 0
 
-    def _in_initial_design(self) -> bool:  # a regression needs no second class
+    def in_initial_design(self) -> bool:  # a regression needs no second class
         return len(self.f_) < self.initial_design
 
     def _fit_gp(self) -> GaussianProcessRegressor:
@@ -330,7 +331,7 @@ class GPStraddleSampler(_AnchorSampler):
 
     def propose(self, n: int, ctx) -> np.ndarray:
         ctx.pool.ensure(n)
-        if self._in_initial_design():
+        if self.in_initial_design():
             return super().propose(n, ctx)
         self.gp_ = self._fit_gp()
         sub = self._subset(ctx, self.config.n_candidates)
@@ -378,7 +379,7 @@ class SkactivemlUncertaintySampler(_AnchorSampler):
         super().start(ctx)
         self.initial_design = self.config.initial_design
 
-    def _in_initial_design(self) -> bool:
+    def in_initial_design(self) -> bool:
         counts = np.array([np.sum(self.y_ == -1), np.sum(self.y_ == 1)])
         return len(self.f_) < self.initial_design or counts.min() < 2
 
@@ -397,7 +398,7 @@ class SkactivemlUncertaintySampler(_AnchorSampler):
         from skactiveml.pool import UncertaintySampling
 
         ctx.pool.ensure(n)
-        if self._in_initial_design():
+        if self.in_initial_design():
             return super().propose(n, ctx)
         seed = int(ctx.rng.integers(2**31))
         clf = self._classifier(seed).fit(self.X_, self.y_.astype(float))

@@ -258,7 +258,7 @@ class StatelessSAC:
             scale_tril = scale_tril + torch.tril(self._tril_raw, diagonal=-1)
         return scale_tril
 
-    def _rsample(self, n: int) -> tuple[torch.Tensor, torch.Tensor]:
+    def rsample(self, n: int) -> tuple[torch.Tensor, torch.Tensor]:
         """Reparameterized actions a = tanh(mu + L eps) and their log pi(a) (f_phi of eq. 10)."""
         log_diag = self._log_diag()
         eps = torch.randn(n, self.dim, generator=self._gen, dtype=_DTYPE)
@@ -270,7 +270,7 @@ class StatelessSAC:
         if not _is_int(n) or n < 0:
             raise ValueError(f"n = {n!r}: must be an int >= 0")
         with torch.no_grad(), _torch_threads(self.config.torch_threads):
-            a, _ = self._rsample(int(n))
+            a, _ = self.rsample(int(n))
         return np.clip(a.numpy(), -1.0 + _BOX_MARGIN, 1.0 - _BOX_MARGIN)
 
     def log_prob(self, x_unit: np.ndarray) -> np.ndarray:
@@ -407,7 +407,7 @@ class StatelessSAC:
             p.requires_grad_(False)
         try:
             for _ in range(n_steps):
-                a, log_pi = self._rsample(c.actor_batch_size)
+                a, log_pi = self.rsample(c.actor_batch_size)
                 alpha = self._log_alpha.detach().exp()
                 loss = (alpha * log_pi - self._q(a).min(dim=0).values).mean()
                 if c.autotune_alpha:  # detached parts: the two losses share one backward pass
