@@ -1,8 +1,9 @@
 """mavguard-sim over real sockets on loopback: a plain pymavlink client, MAVProxy, the CLI.
 
 The simulator runs as a subprocess (``python -m sitl_mock``, which is ``mavguard-sim``). Ports
-come from binding port 0. The only timing asserted is the ATTITUDE rate (±10 %); the rate-loop
-and levelling checks use the simulator's own clock (``time_boot_ms`` and the ground truth).
+come from binding port 0. The only timing asserted is the ATTITUDE rate (±10 %, on the vehicle's
+clock); the rate-loop and levelling checks use the simulator's own clock (``time_boot_ms`` and the
+ground truth).
 """
 
 import math
@@ -115,17 +116,17 @@ def test_pymavlink_client_arms_flies_rates_and_sees_the_timeout_level_it(tmp_pat
             1, 1, mavutil.mavlink.MAV_TYPE_QUADROTOR, mavutil.mavlink.MAV_AUTOPILOT_PX4)
         assert mavutil.mode_string_v10(hb) == "STABILIZED"
 
-        # ATTITUDE at the configured 100 Hz: arrivals over 3 s of wall time, the rate taken
-        # between the first and the last arrival (so a stall at either edge cannot bias it)
+        # ATTITUDE at the configured 100 Hz on the vehicle's own clock (time_boot_ms): samples
+        # per second of vehicle time between the first and the last, over about 3 s of arrivals
         drain(client)
-        arrivals, start = [], time.monotonic()
+        boot_ms, start = [], time.monotonic()
         while time.monotonic() - start < 3.0:
             msg = recv(client, 0.05)
             if msg is not None and msg.get_type() == "ATTITUDE":
-                arrivals.append(time.monotonic())
-        assert len(arrivals) > 100
-        rate_hz = (len(arrivals) - 1) / (arrivals[-1] - arrivals[0])
-        print(f"ATTITUDE at {rate_hz:.1f} Hz (configured 100)")
+                boot_ms.append(msg.time_boot_ms)
+        assert len(boot_ms) > 100
+        rate_hz = 1000.0 * (len(boot_ms) - 1) / (boot_ms[-1] - boot_ms[0])
+        print(f"ATTITUDE at {rate_hz:.1f} Hz of vehicle time (configured 100)")
         assert 0.9 * 100 <= rate_hz <= 1.1 * 100
 
         client.mav.command_long_send(1, 1, mavutil.mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0,
