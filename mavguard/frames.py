@@ -20,7 +20,7 @@ MALFORMED = ("random", "truncated", "bad_crc", "bad_length")
 UNKNOWN_ID = 0xABCDE  # no dialect defines it
 
 
-def _crc(body: bytes, extra: int) -> bytes:
+def frame_crc(body: bytes, extra: int) -> bytes:
     crc = x25crc(body)
     crc.accumulate(bytes([extra]))
     return struct.pack("<H", crc.crc)
@@ -30,13 +30,13 @@ def mavlink1(msg, system: int, component: int, seq: int = 0) -> bytes:
     """``msg`` (packed once already) as a MAVLink 1 frame: the full payload, one id byte."""
     payload = bytes(msg.get_payload() or b"").ljust(msg.unpacker.size, b"\0")[:msg.unpacker.size]
     body = bytes([len(payload), seq & 0xFF, system, component, msg.id & 0xFF]) + payload
-    return b"\xfe" + body + _crc(body, msg.crc_extra)
+    return b"\xfe" + body + frame_crc(body, msg.crc_extra)
 
 
 def unknown_id(rng: np.random.Generator, system: int, component: int) -> bytes:
     payload = rng.bytes(int(rng.integers(1, 40)))
     body = bytes([len(payload), 0, 0, 0, system, component]) + struct.pack("<I", UNKNOWN_ID)[:3] + payload
-    return b"\xfd" + body + _crc(body, 0)
+    return b"\xfd" + body + frame_crc(body, 0)
 
 
 def bad_frame(kind: str, good: bytes, rng: np.random.Generator, v1: bytes, ids=(255, 190)) -> bytes:

@@ -42,7 +42,7 @@ ATTACKS = ("unsigned", "bad_signature", "replayed", "old_timestamp", "tampered_l
 HB = (2, 12, 129, 6 << 16, 4)  # quadrotor, PX4, armed, OFFBOARD, active
 
 
-def _port(kind=socket.SOCK_DGRAM) -> int:
+def free_port(kind=socket.SOCK_DGRAM) -> int:
     with socket.socket(socket.AF_INET, kind) as s:
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
@@ -135,7 +135,7 @@ class Daemon:
         return {"exit": code, "counters": counters[-1]["counters"] if counters else {}}
 
 
-def _setpoint(codec, tag, rates, mask=128):
+def setpoint_message(codec, tag, rates, mask=128):
     return codec.set_attitude_target_encode(tag, 1, 1, mask, [1.0, 0.0, 0.0, 0.0], *rates, 0.5)
 
 
@@ -167,7 +167,7 @@ class Pair:
         deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline:
             self.tick()
-            self.client.send(_setpoint(self.client.codec, tag, (0.05, 0.0, 0.0)))
+            self.client.send(setpoint_message(self.client.codec, tag, (0.05, 0.0, 0.0)))
             self.probes += 1
             if any(m.time_boot_ms == tag for m in self.collect(0.05)):
                 return True
@@ -175,7 +175,7 @@ class Pair:
 
 
 def bad_bytes(pair: Pair, daemon: Daemon, frames: int, batch: int = 200) -> dict:
-    sources = {"offboard": (FrameSource(lambda c, n: _setpoint(c, 10_000_000 + n % 1_000_000, (3.5, 0.0, 0.0)), 255, 190, 1),
+    sources = {"offboard": (FrameSource(lambda c, n: setpoint_message(c, 10_000_000 + n % 1_000_000, (3.5, 0.0, 0.0)), 255, 190, 1),
                             pair.client),
                "vehicle": (FrameSource(lambda c, n: c.attitude_encode(n, 1.3, 0.0, 0.0, 0.0, 0.0, 0.0), 1, 1, 2), pair.vehicle)}
     out, tag = {}, 1
@@ -208,7 +208,7 @@ def faults(pair: Pair, daemon: Daemon) -> dict:
     last = time.monotonic()  # telemetry stops here; setpoints go on at 100 Hz
     end, k = last + 0.6, 0
     while time.monotonic() < end:
-        pair.client.send(_setpoint(pair.client.codec, 910_000 + k, (0.1, 0.0, 0.0)))
+        pair.client.send(setpoint_message(pair.client.codec, 910_000 + k, (0.1, 0.0, 0.0)))
         k += 1
         pair.collect(0.01)
     recs = [r for r in daemon.records(last) if r["event"] == "decision"]
@@ -242,7 +242,7 @@ def flood(pair: Pair, daemon: Daemon, seconds: float = 3.0, rate_hz: float = 100
     while (now := time.monotonic()) < t0 + seconds:
         while sent < (now - t0) * rate_hz:
             tag = 930_000 + sent
-            pair.client.send(_setpoint(pair.client.codec, tag, (0.1, 0.0, 0.0)))
+            pair.client.send(setpoint_message(pair.client.codec, tag, (0.1, 0.0, 0.0)))
             sent_at[tag] = time.monotonic()
             sent += 1
         if n_att < (now - t0) * 250:
@@ -278,7 +278,7 @@ def kill_restart(pair: Pair, daemon: Daemon) -> dict:
 
 def security(model, workdir: Path, n: int = 50) -> dict:
     secret = hashlib.sha256(KEY.encode()).digest()
-    p_tcp, p_out = _port(socket.SOCK_STREAM), _port()
+    p_tcp, p_out = free_port(socket.SOCK_STREAM), free_port()
     server = socket.create_server(("127.0.0.1", p_tcp))
     server.settimeout(120.0)
     daemon = Daemon(model, workdir, "signed", f"tcp:127.0.0.1:{p_tcp}", f"udpin:127.0.0.1:{p_out}",
@@ -298,7 +298,7 @@ def security(model, workdir: Path, n: int = 50) -> dict:
 
     for _ in range(20):
         tick()
-        client.send(_setpoint(client.codec, 1, (0.05, 0.0, 0.0)))
+        client.send(setpoint_message(client.codec, 1, (0.05, 0.0, 0.0)))
         time.sleep(0.02)
     results = {}
     for kind in ATTACKS:
@@ -306,7 +306,7 @@ def security(model, workdir: Path, n: int = 50) -> dict:
         for i in range(n):
             tick()
             tag = 50_000 + 1000 * ATTACKS.index(kind) + i
-            captured = client.send(_setpoint(client.codec, tag - 500, (3.5, 0.0, 0.0)))
+            captured = client.send(setpoint_message(client.codec, tag - 500, (3.5, 0.0, 0.0)))
             client.raw(_attack(kind, captured, secret, tag))
             time.sleep(0.005)
         time.sleep(0.2)
@@ -344,14 +344,14 @@ def _attack(kind: str, captured: bytes, secret: bytes, tag: int) -> bytes:
         setup(codec, secret if kind != "bad_signature" else hashlib.sha256(b"not the key").digest(), 7, set())
         if kind == "old_timestamp":
             codec.signing.timestamp = initial_timestamp() - 120 * 100_000
-    msg = _setpoint(codec, tag, (3.5, 0.0, 0.0))
+    msg = setpoint_message(codec, tag, (3.5, 0.0, 0.0))
     buf = msg.pack(codec)
     return mavlink1(msg, 255, 190) if kind == "mavlink1" else buf
 
 
 def soak(model, workdir: Path, minutes: float) -> dict:
     """A fresh daemon; 100 Hz setpoints, 250 Hz ATTITUDE, 1 Hz HEARTBEAT, in real time."""
-    p_master, p_out = _port(), _port()
+    p_master, p_out = free_port(), free_port()
     daemon = Daemon(model, workdir, "soak", f"udpin:127.0.0.1:{p_master}", f"udpin:127.0.0.1:{p_out}")
     pair = Pair(p_master, p_out)
     pair.probe(1)
@@ -368,7 +368,7 @@ def soak(model, workdir: Path, minutes: float) -> dict:
             n_att += 1
         while n_sp < (now - t0) * 100:
             p = 3.0 * math.sin(0.2 * n_sp / 100)  # some are certified, some replaced
-            pair.client.send(_setpoint(pair.client.codec, 2_000_000 + n_sp, (p, 0.0, 0.0)))
+            pair.client.send(setpoint_message(pair.client.codec, 2_000_000 + n_sp, (p, 0.0, 0.0)))
             n_sp += 1
         if "warm_mb" not in rss and now >= warm_at:
             rss["warm_mb"] = round(daemon.rss_mb(), 1)

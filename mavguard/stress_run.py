@@ -17,7 +17,7 @@ import time
 from pathlib import Path
 
 from . import stress
-from .stress import Daemon, Pair, Peer, _port, _setpoint
+from .stress import Daemon, Pair, Peer, free_port, setpoint_message
 
 HELD_SCENARIO = """\
 name: stress_held_roll
@@ -32,7 +32,7 @@ offboard: {arm_s: 0.5, mode_s: 1.5, mode: OFFBOARD, segments: []}
 def held_request(model, workdir: Path, box_roll_rad: float) -> dict:
     if importlib.util.find_spec("sitl_mock") is None:
         return {"skipped": "sitl_mock is not installed"}
-    p_master, p_out = _port(), _port()
+    p_master, p_out = free_port(), free_port()
     daemon = Daemon(model, workdir, "held", f"udpin:127.0.0.1:{p_master}", f"udpin:127.0.0.1:{p_out}")
     scenario = workdir / "held.yaml"
     scenario.write_text(HELD_SCENARIO)
@@ -46,7 +46,7 @@ def held_request(model, workdir: Path, box_roll_rad: float) -> dict:
             holding = 4.0 <= now - t0 < 6.0
             if holding and t_hold is None:
                 t_hold = now
-            client.send(_setpoint(client.codec, int(1000 * (now - t0)), (3.5 if holding else 0.0, 0.0, 0.0)))
+            client.send(setpoint_message(client.codec, int(1000 * (now - t0)), (3.5 if holding else 0.0, 0.0, 0.0)))
             end = now + 0.02
             while time.monotonic() < end:
                 roll += [(time.monotonic(), m.roll) for m in client.poll(0.005) if m.get_type() == "ATTITUDE"]
@@ -71,7 +71,7 @@ def run_stress(model_path, minutes: float, frames: int, workdir=None) -> dict:
     box_roll = float(load_model(model_path).box.hi[0])
     work = Path(workdir or tempfile.mkdtemp(prefix="mavguard-stress-"))
     report = {"model": str(model_path), "workdir": str(work)}
-    p_master, p_out = _port(), _port()
+    p_master, p_out = free_port(), free_port()
     daemon = Daemon(model_path, work, "plain", f"udpin:127.0.0.1:{p_master}", f"udpin:127.0.0.1:{p_out}",
                     "links:\n  vehicle_timeout_s: 1.0\n")
     pair = Pair(p_master, p_out)

@@ -6,6 +6,7 @@ from __future__ import annotations
 import gc
 import json
 import math
+import time
 from dataclasses import replace
 
 from daemon_peers import Peer, mavlink
@@ -37,15 +38,19 @@ class Rig:
         self.daemon = Daemon(self.monitor, config, f"udpout:127.0.0.1:{p_master}", [f"udpin:127.0.0.1:{p_out}"],
                              decision_log=self.log_path)
         self.daemon.open()
+        self.open = True
         self.k = 0
+        self.last_heartbeat_s = None
+        """The clock just before the latest HEARTBEAT was sent (the daemon read it later)."""
         self.at_vehicle: list = []
         self.client.send(self.client.codec.heartbeat_encode(18, 8, 0, 0, 4))
         self.pump()
         self.telemetry()
 
     def close(self) -> None:
-        if self.daemon._wake_r is not None:
+        if self.open:
             self.daemon.shutdown(timeout_s=0.0)
+            self.open = False
         for p in (self.vehicle, self.client):
             p.close()
         gc.unfreeze()  # Daemon.open() froze what existed; give the test process its collector back
@@ -63,6 +68,7 @@ class Rig:
         self.k += 1
         codec = self.vehicle.codec
         if heartbeat:
+            self.last_heartbeat_s = time.monotonic()
             self.vehicle.send(codec.heartbeat_encode(QUAD, PX4, ARMED, OFFBOARD, 4))
         self.vehicle.send(codec.attitude_encode(10 * self.k, roll, pitch, 0.0, *rates))
         self.pump()

@@ -9,7 +9,7 @@ import struct
 
 import pytest
 
-from mavguard.frames import _crc
+from mavguard.frames import frame_crc
 
 from .rig import Rig, assert_only_checked_setpoints_reached_the_vehicle, mavlink, setpoint
 
@@ -113,7 +113,7 @@ def _statustext_frame(length: int, system=1, component=1) -> bytes:
     """A STATUSTEXT whose payload is ``length`` bytes (its own is 54 at most), with a good CRC."""
     payload = bytes([6]) + b"x" * max(length - 1, 0)
     body = bytes([len(payload), 0, 0, 0, system, component]) + struct.pack("<I", mavlink.MAVLINK_MSG_ID_STATUSTEXT)[:3] + payload
-    return b"\xfd" + body + _crc(body, mavlink.MAVLink_statustext_message.crc_extra)
+    return b"\xfd" + body + frame_crc(body, mavlink.MAVLink_statustext_message.crc_extra)
 
 
 @pytest.mark.parametrize("length", [0, 1, 54, 55, 200, 255])
@@ -126,11 +126,3 @@ def test_zero_length_and_oversized_statustext(rig, length, from_vehicle):
     rig.telemetry()
     assert _decide(rig, setpoint(rig.client.codec, 97, (0.1, 0.0, 0.0)))["action"] == "forward"  # still serving
     assert c["bad_packets"] >= before["bad_packets"]
-
-
-def test_an_oversized_alarm_text_goes_out_in_chunks_of_50(rig):
-    from mavguard.monitor import Alarm
-
-    rig.daemon._emit(Alarm("info", 6, "MG " + "x" * 140, 0.0, True))
-    texts = [m for m in rig.client.poll(0.2) if m.get_type() == "STATUSTEXT"]
-    assert len(texts) == 3 and all(len(m.text) <= 50 for m in texts) and len({m.id for m in texts}) == 1

@@ -73,7 +73,7 @@ def test_the_udp_flight_controller_link_drops_and_comes_back(quadrotor_model, tm
         _pump_for(rig, 0.2, telemetry=True, tag0=1000)
         port = rig.vehicle.port
         rig.vehicle.close()  # the flight controller goes away (its port refuses)
-        t_gone = rig.monitor._last_heartbeat_t_s  # on the daemon's clock, as it read the last HEARTBEAT
+        t_gone = rig.last_heartbeat_s  # the daemon's clock (time.monotonic) before the last HEARTBEAT
         _pump_for(rig, 0.5, telemetry=False, tag0=2000)
         rig.vehicle = Peer(1, 1, bind_port=port)  # and comes back on its port
         t_back = time.monotonic()
