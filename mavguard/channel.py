@@ -31,6 +31,20 @@ class Channel:
         self.retry_at = 0.0
         self.delay = 0.0
 
+    def parse(self, data: bytes) -> tuple[list, int]:
+        """``(messages, bad)``: the messages in ``data``, and 1 if pymavlink failed on it or, on UDP,
+        bytes were left over. A datagram holds whole frames: what is left is a truncated frame (or
+        a length byte that lies), and waiting for the next datagram would let it swallow a good frame."""
+        codec, bad = self.codec, 0
+        try:
+            msgs = codec.parse_buffer(data) or []
+        except Exception:  # noqa: BLE001 - a bad packet is counted, never fatal
+            msgs, bad = [], 1
+        if self.datagrams and codec.buf_len() > 0:
+            codec.buf, codec.buf_index, codec.expected_length = bytearray(), 0, mavlink.HEADER_LEN_V1 + 2
+            bad = 1
+        return msgs, bad
+
     def pack_own(self, msg) -> bytes:
         """``msg`` under mavguard's ids and this link's next sequence number."""
         buf = msg.pack(self.codec)

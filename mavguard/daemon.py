@@ -34,7 +34,7 @@ from .decision_log import DecisionLog
 from .link import Link, parse_connection
 from .monitor import Alarm, Decision
 from .passthrough import PassThrough
-from .signing import message_ids, parse_key
+from .signing import message_ids, parse_key, refused_frame
 from .statustext import INFO, TextIds, chunks
 
 MAV_STATE_ACTIVE = 4
@@ -220,7 +220,7 @@ class Daemon:
             if st.role == "offboard" and not self.passthrough:
                 msgs = self._newest_setpoints(msgs)
             for msg in msgs:
-                self._receive_one(st, msg)
+                self._receive(st, msg)
 
     @staticmethod
     def _ready(fds) -> list:
@@ -263,23 +263,11 @@ class Daemon:
         self._alarms([self.policy.alarm("link", f"MG {st.name} link dropped", now)])
 
     # ------------------------------------------------------------------ bytes in
-    def _receive(self, st: Channel, data: bytes) -> None:
-        for msg in self._parse(st, data):
-            self._receive_one(st, msg)
-
     def _parse(self, st: Channel, data: bytes) -> list:
-        """The messages in ``data``; what cannot be parsed is counted as bad packets."""
-        codec = st.codec
-        try:
-            msgs = codec.parse_buffer(data) or []
-        except Exception:  # a bad packet is counted, never fatal
-            self.policy.count("bad_packets")
-            msgs = []
-        if st.datagrams and codec.buf_len() > 0:
-            # a datagram holds whole frames: what is left is a truncated frame (or a length byte that
-            # lies), and waiting for the next datagram would let it swallow a good frame
-            self.policy.count("bad_packets")
-            codec.buf, codec.buf_index, codec.expected_length = bytearray(), 0, mavlink.HEADER_LEN_V1 + 2
+        """The messages in ``data`` (`Channel.parse`); what cannot be parsed is counted as bad packets."""
+        msgs, bad = st.parse(data)
+        if bad:
+            self.policy.count("bad_packets", bad)
         self.packets += len(msgs)
         return msgs
 
@@ -302,7 +290,7 @@ class Daemon:
                 keep.append(msg)
         return keep
 
-    def _receive_one(self, st: Channel, msg) -> None:
+    def _receive(self, st: Channel, msg) -> None:
         kind = msg.get_type()
         if kind == "BAD_DATA":
             self._bad(st, msg)
@@ -320,12 +308,10 @@ class Daemon:
     def _bad(self, st: Channel, msg) -> None:
         data = bytes(msg.data)
         self.policy.count("bad_packets")
-        if "signature" not in str(getattr(msg, "reason", "")).lower() or len(data) < 10 or data[0] not in (0xFD, 0xFE):
+        refused = refused_frame(data, str(getattr(msg, "reason", "")))
+        if refused is None:
             return
-        if data[0] == 0xFD:
-            msg_id, sender, unsigned = data[7] | data[8] << 8 | data[9] << 16, (data[5], data[6]), not data[2] & mavlink.MAVLINK_IFLAG_SIGNED
-        else:  # MAVLink 1 has no signature
-            msg_id, sender, unsigned = data[5], (data[3], data[4]), True
+        msg_id, sender, unsigned = refused
         if msg_id == SETPOINT_ID and st.role == "offboard":
             for item in self.policy.rejected("unsigned" if unsigned else "bad signature", self.clock(), sender):
                 self._act(item, None)

@@ -82,3 +82,14 @@ def check_signature(signing, msgbuf, system: int, component: int) -> bool:
     signing.stream_timestamps[stream] = timestamp
     signing.timestamp = max(signing.timestamp, timestamp)
     return True
+
+
+def refused_frame(data: bytes, reason: str) -> tuple[int, tuple[int, int], bool] | None:
+    """``(message id, sender, unsigned)`` of a frame pymavlink refused for its signature (its bad
+    data and reason), or ``None`` for a frame refused for anything else. A MAVLink 1 frame has no
+    signature: on a signed link it is refused as unsigned."""
+    if "signature" not in reason.lower() or len(data) < 10 or data[0] not in (0xFD, 0xFE):
+        return None
+    if data[0] == 0xFD:
+        return data[7] | data[8] << 8 | data[9] << 16, (data[5], data[6]), not data[2] & 0x01
+    return data[5], (data[3], data[4]), True
