@@ -3,7 +3,11 @@ SET_ATTITUDE_TARGET — forward (certified), replace (the selector's choice), fa
 
 A setpoint that cannot be checked (sender not allowed, model mismatch, a number that is not
 finite, no or stale attitude, a state outside the trained box) is never forwarded: it gets the
-fallback or is dropped (``FilterConfig.unchecked``). `FilterConfig` is the filter's settings; the
+fallback or is dropped (``FilterConfig.unchecked``). At the edge of the box a request that would
+carry roll or pitch out of it within ``edge_horizon_s`` (a first-order rate loop from the measured
+rates, `edge_bounds`) is bounded to the nearest one that keeps them inside (reason ``edge``), and
+the selector searches within those bounds, so the vehicle is held in the box instead of bouncing
+between a replacement and the fallback. `FilterConfig` is the filter's settings; the
 selector's (`SelectorSettings`) are made from it with the critic error bounds the model file
 gives (`filter_bounds`, the one place they are computed).
 """
