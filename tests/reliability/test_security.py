@@ -167,3 +167,12 @@ def test_nothing_evaluates_code_from_a_model_file(tmp_path):
         with pytest.raises(ModelFileError):
             load_model(path)
     assert not marker.exists()
+
+
+def test_filter_limits_must_each_name_a_qoi_kind_and_value(quadrotor_model):
+    from mavguard.monitor import Monitor, MonitorSettings
+
+    cfg = DaemonConfig()
+    with pytest.raises(ConfigError, match=r"filter.limits\[0\]"):
+        Monitor(quadrotor_model, MonitorSettings(filter=replace(cfg.filter, limits=[{"qoi": "p", "kind": "max"}])))
+    Monitor(quadrotor_model, MonitorSettings(filter=replace(cfg.filter, limits=[lim.as_dict() for lim in quadrotor_model.envelope.limits])))
