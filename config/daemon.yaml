@@ -90,6 +90,7 @@ links:                            # Links and signing.
   reopen_max_s: 5.0               # longest wait between re-open attempts (0.01 .. 600.0)
   vehicle_timeout_s: 3.0          # no HEARTBEAT from the vehicle for this long: link lost alarm (0.1 .. 600.0)
   route_between_outs: true        # forward messages from one --out to the other --out links too (a ground station sees the companion)
+  setpoint_queue: 8               # of the setpoints one sender has waiting when the daemon reads, the newest this many are decided and the older ones dropped as superseded (counted, logged): a flood cannot queue up (1 .. 4096)
   busy_poll_s: 0.0                # after a message, poll for the next one without sleeping for this long: the CPU and its caches stay warm, which cuts the added latency, and a core stays busy; 0 = off (sleep in select) (0.0 .. 10.0)
   master_key: null                # MAVLink 2 signing key of the flight-controller link: 64 hex digits, or a passphrase (SHA-256 of it, as MAVProxy)
   out_keys: []                    # signing keys of the --out links in order (null = unsigned link)

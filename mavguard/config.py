@@ -300,6 +300,7 @@ class LinkConfig(Checked):
     reopen_max_s: float = option(5.0, lo=0.01, hi=600.0, doc="longest wait between re-open attempts")
     vehicle_timeout_s: float = option(3.0, lo=0.1, hi=600.0, doc="no HEARTBEAT from the vehicle for this long: link lost alarm")
     route_between_outs: bool = option(True, doc="forward messages from one --out to the other --out links too (a ground station sees the companion)")
+    setpoint_queue: int = option(8, lo=1, hi=4096, doc="of the setpoints one sender has waiting when the daemon reads, the newest this many are decided and the older ones dropped as superseded (counted, logged): a flood cannot queue up")
     busy_poll_s: float = option(0.0, lo=0.0, hi=10.0, doc="after a message, poll for the next one without sleeping for this long: the CPU and its caches stay warm, which cuts the added latency, and a core stays busy; 0 = off (sleep in select)")
     master_key: str | None = option(None, doc="MAVLink 2 signing key of the flight-controller link: 64 hex digits, or a passphrase (SHA-256 of it, as MAVProxy)")
     out_keys: list[str | None] = option(factory=list, doc="signing keys of the --out links in order (null = unsigned link)")

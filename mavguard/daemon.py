@@ -272,23 +272,24 @@ class Daemon:
         return msgs
 
     def _newest_setpoints(self, msgs: list) -> list:
-        """A batch read at once from an offboard link with only each sender's newest setpoint: the
-        older ones are superseded (a drop decision each, counted), so a flood queues at most one
-        setpoint per sender and what is decided is the latest."""
-        newest = {}
+        """A batch read at once from an offboard link with only each sender's newest
+        ``links.setpoint_queue`` setpoints: the older ones are superseded (a drop decision each,
+        counted), so a flood cannot queue up and what is decided is the latest."""
+        keep_n, seen, order = self.config.links.setpoint_queue, {}, []
         for i, msg in enumerate(msgs):
             if msg.get_type() == "SET_ATTITUDE_TARGET":
-                newest[(msg.get_srcSystem(), msg.get_srcComponent())] = i
-        if len(newest) == sum(m.get_type() == "SET_ATTITUDE_TARGET" for m in msgs):
+                seen.setdefault((msg.get_srcSystem(), msg.get_srcComponent()), []).append(i)
+        old = {i for idx in seen.values() for i in idx[:-keep_n]}
+        if not old:
             return msgs
-        keep, now = [], self.clock()
+        now = self.clock()
         for i, msg in enumerate(msgs):
-            if msg.get_type() == "SET_ATTITUDE_TARGET" and newest[(msg.get_srcSystem(), msg.get_srcComponent())] != i:
-                for item in self.policy.superseded(now, (msg.get_srcSystem(), msg.get_srcComponent())):
-                    self._act(item, None)
-            else:
-                keep.append(msg)
-        return keep
+            if i not in old:
+                order.append(msg)
+                continue
+            for item in self.policy.superseded(now, (msg.get_srcSystem(), msg.get_srcComponent())):
+                self._act(item, None)
+        return order
 
     def _receive(self, st: Channel, msg) -> None:
         kind = msg.get_type()

@@ -154,12 +154,12 @@ def test_the_tcp_flight_controller_link_drops_and_is_reopened(quadrotor_model, t
 def test_a_10x_setpoint_flood_queues_one_per_sender_and_every_setpoint_has_one_decision(quadrotor_model, tmp_path):
     rig = Rig(quadrotor_model, tmp_path)
     try:
-        turns, burst = 50, 10
+        turns, burst = 50, 12
         n0 = len(rig.decisions())
         for t in range(turns):
             rig.telemetry()
             for b in range(burst):
-                rig.send(setpoint(rig.client.codec, 10 * t + b, (0.1, 0.0, 0.0)))
+                rig.send(setpoint(rig.client.codec, 100 * t + b, (0.1, 0.0, 0.0)))
             rig.pump(1)
         rig.pump()
         decisions = rig.decisions()[n0:]
@@ -167,10 +167,12 @@ def test_a_10x_setpoint_flood_queues_one_per_sender_and_every_setpoint_has_one_d
         c = rig.monitor.counters
     finally:
         rig.close()
+    queue = DaemonConfig().links.setpoint_queue
+    assert burst > queue
     assert len(decisions) == turns * burst  # one decision per setpoint received
-    assert c["superseded"] == turns * (burst - 1)
-    assert sum(d["reason"] == "superseded" for d in decisions) == turns * (burst - 1)
-    assert len(got) == turns and all(tag % 10 == burst - 1 for tag in got)  # the newest of each burst
+    assert c["superseded"] == turns * (burst - queue)
+    assert sum(d["reason"] == "superseded" for d in decisions) == turns * (burst - queue)
+    assert len(got) == turns * queue and all(tag % 100 >= burst - queue for tag in got)  # the newest of each burst
     print(f"flood: {turns * burst} setpoints, {c['superseded']} superseded (counted), {len(got)} decided and sent")
 
 
