@@ -318,7 +318,10 @@ def security(model, workdir: Path, n: int = 50) -> dict:
     conn.close()
     conn, _ = server.accept()
     conn.setblocking(False)
-    recs = [r for r in daemon.records(t_drop) if r["event"] == "alarm" and r["kind"] == "link"]
+    deadline, recs = time.monotonic() + 10.0, []
+    while time.monotonic() < deadline and not any("re-opened" in r["text"] for r in recs):
+        time.sleep(0.05)  # the daemon logs the re-open after it connected
+        recs = [r for r in daemon.records(t_drop) if r["event"] == "alarm" and r["kind"] == "link"]
     tick()
     stopped = daemon.stop()
     conn.close()
