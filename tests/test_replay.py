@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from sitl_logs import merged_tlog
 from test_flightlog import BIN, COPTER30, SUB, raw_tlog, write_tlog
 
 from mavguard.cli import main
@@ -173,37 +174,6 @@ def test_cli_names_the_known_formats_for_an_unknown_one(quadrotor_model_file, tm
     assert ".tlog" in err and ".bin/.log" in err and "Traceback" not in err
 
 
-def _merged_tlog(scenario: Path, tmp_path: Path, seed: int = 5) -> Path:
-    """A lockstep sitl_mock flight as one .tlog: what the vehicle sent (its --record) and, in
-    order, the setpoints its scripted companion flew (from the ground truth), packed as MAVLink 2
-    SET_ATTITUDE_TARGET from the companion's ids, as a recorder on the companion's link sees both."""
-    import subprocess
-    import sys
-
-    from pymavlink.dialects.v20 import common as mavlink
-
-    truth, tlog = tmp_path / "truth.jsonl", tmp_path / "run.tlog"
-    subprocess.run([sys.executable, "-m", "sitl_mock", "--lockstep", "--scenario", str(scenario), "--seed", str(seed),
-                    "--truth", str(truth), "--record", str(tlog)], check=True, capture_output=True, timeout=120)
-    setpoints = [r for r in map(json.loads, truth.read_text().splitlines()) if r["kind"] == "setpoint"]
-    codec = mavlink.MAVLink(None)
-    merged, i = [], 0
-    for ts, buf in raw_tlog(tlog):
-        while i < len(setpoints) and setpoints[i]["t_s"] <= ts:
-            r = setpoints[i]
-            i += 1
-            codec.srcSystem, codec.srcComponent = r["sysid"], r["compid"]
-            f = r["fields"]
-            msg = codec.set_attitude_target_encode(f["time_boot_ms"], f["target_system"], f["target_component"],
-                                                   f["type_mask"], f["q"], f["body_roll_rate"], f["body_pitch_rate"],
-                                                   f["body_yaw_rate"], f["thrust"])
-            merged.append((r["t_s"], msg.pack(codec)))
-        merged.append((ts, buf))
-    path = tmp_path / "merged.tlog"
-    write_tlog(path, merged)
-    return path
-
-
 @pytest.mark.integration
 @pytest.mark.slow
 def test_a_recorded_sitl_flight_replays_to_the_decisions_the_monitor_gave_on_its_messages(quadrotor_model, tmp_path):
@@ -215,7 +185,7 @@ def test_a_recorded_sitl_flight_replays_to_the_decisions_the_monitor_gave_on_its
 
     from mavguard.replay import make_monitor
 
-    path = _merged_tlog(Path(__file__).parent / "data" / "daemon" / "gyro_bias_60s.yaml", tmp_path)
+    path = merged_tlog(Path(__file__).parent / "data" / "daemon" / "gyro_bias_60s.yaml", tmp_path)
     monitor, ref, last_tick, t0 = make_monitor(quadrotor_model), [], -math.inf, None
     conn = mavutil.mavlink_connection(str(path))
     while (msg := conn.recv_match(type=["ATTITUDE", "HEARTBEAT", "RC_CHANNELS", "SET_ATTITUDE_TARGET"])) is not None:

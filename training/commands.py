@@ -1,4 +1,4 @@
-"""The ``fit`` and ``evaluate`` subcommands of ``mavguard-train`` (DESIGN.md, "Command line")."""
+"""The ``fit``, ``evaluate``, ``bench`` and ``refine`` subcommands of ``mavguard-train`` (DESIGN.md, "Command line")."""
 
 from __future__ import annotations
 
@@ -185,6 +185,49 @@ def cmd_bench(args) -> int:
     return 0
 
 
+def cmd_refine(args) -> int:
+    from .flightdata import FlightDataSettings, check_quadrotor, flight_samples
+    from .refine import RefineSettings, refine
+
+    src, out = Path(args.model), Path(args.out)
+    if out.is_dir():
+        raise ConfigError("--out", f"{out} is a directory", "a file path, e.g. models/quadrotor-refined.mgm")
+    if out.exists() and src.exists() and out.resolve() == src.resolve():
+        raise ConfigError("--out", f"{out} is the model being refined", "a new file: the refined model is for review, never written over the one in use")
+    model = load_model(src)
+    check_quadrotor(model)
+    meta = model.meta
+    problem = get_problem(args.problem or meta.get("problem", "quadrotor"), cost_model=meta.get("cost_model", "monte_carlo"),
+                          eps_ref=float(meta.get("eps_ref", 0.05)))
+    settings = RefineSettings(supersede_radius=args.supersede_radius, sim_runs=args.sim_runs, seed=args.seed,
+                              flight=FlightDataSettings(settle_s=args.settle_s, stride_s=args.stride_s))
+    flights = flight_samples(args.logs, model.box, settings.flight)
+    result = refine(model, problem, flights, settings)
+    save_model(result.model, out)
+    doc = {"model": str(out), "from": str(src), "problem": problem.name, **result.summary}
+    if args.json:
+        _json_out(doc)
+        return 0
+    es = doc["error_stats"]
+    fc = doc["flight_critic_error"]
+    print(f"{src} + {len(args.logs)} log(s): {doc['flight_samples']} real runs ({100 * doc['flight_valid_share']:.1f} % valid) "
+          f"joined {doc['simulation_runs']} simulation runs ({doc['simulation_source']}; {doc['superseded_runs']} superseded)")
+    for lg in doc["logs"]:
+        print(f"  {lg['log']}: {lg['rate_setpoints']} rate setpoints, {lg['settled_samples']} settled samples, "
+              f"{lg['samples']} used ({lg.get('outside_box', 0)} outside the box){'; ' + lg['unreadable'] if lg['unreadable'] else ''}")
+    print(f"  class changed on {100 * doc['box_changed_share']:.2f} % of the box (valid {100 * doc['box_valid_share']['before']:.1f} -> "
+          f"{100 * doc['box_valid_share']['after']:.1f} %), on {100 * doc['flown_changed_share']:.2f} % of the flown region "
+          f"(valid {100 * doc['flown_valid_share']['before']:.1f} -> {100 * doc['flown_valid_share']['after']:.1f} %)")
+    for key in ("mean_err", "sigma_err", "q95_err", "r_err_max"):
+        print(f"  critic {key}: {es['before'][key]} -> {es['after'][key]}")
+    if fc:
+        held = es["after_flight_held_out"]
+        print(f"  critic error on the flight runs: old critic mean {fc['before']['mean_err']}, q95 {fc['before']['q95_err']}; "
+              f"new critic held out mean {held['mean_err']}, q95 {held['q95_err']}")
+    print(f"refined model written to {out} (for review: the daemon loads a model only at start)")
+    return 0
+
+
 def add_subcommands(sub) -> None:
     p = sub.add_parser("fit", help="train an envelope model (Algorithm 1 or a baseline sampler) and write the model file",
                        description="Train an envelope model and write the model file. Built-in problems: "
@@ -228,3 +271,22 @@ def add_subcommands(sub) -> None:
     p.add_argument("--out", required=True, metavar="DIR", help="folder for cells.jsonl (as they finish), cells.csv, cells.json, summary.md")
     p.add_argument("--json", action="store_true", help="print one JSON document, no progress bar")
     p.set_defaults(func=cmd_bench)
+
+    p = sub.add_parser("refine", help="refit the envelope with real flight data from logs; writes a new model file for review",
+                       description="Join the real runs in flight logs (the measured attitude with each settled offboard body-rate "
+                       "setpoint, and the gyro's answer) to the model's simulation runs, refit the classifier and the critic, "
+                       "recompute the detector's error statistics and write a new model file, with a summary of the change. "
+                       "The daemon never changes its model in flight.")
+    p.add_argument("model", metavar="MODEL")
+    p.add_argument("logs", nargs="+", metavar="LOG", help=".tlog or DataFlash .bin/.log files")
+    p.add_argument("--out", required=True, metavar="MODEL2", help="the new model file (not MODEL)")
+    p.add_argument("--problem", default=None, help="the simulator's problem (default: the model's)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the refit (default 0)")
+    p.add_argument("--supersede-radius", type=float, default=0.1, metavar="D",
+                   help="leave out simulation runs this close to a real run, normalized input space (default 0.1)")
+    p.add_argument("--sim-runs", type=int, default=None, metavar="N",
+                   help="uniform simulation runs when the model's fit cannot be re-run (default: the model's run count)")
+    p.add_argument("--settle-s", type=float, default=0.3, metavar="S", help="a setpoint counts once held this long (default 0.3)")
+    p.add_argument("--stride-s", type=float, default=0.05, metavar="S", help="at most one real run per this much log time (default 0.05)")
+    p.add_argument("--json", action="store_true", help="print one JSON document")
+    p.set_defaults(func=cmd_refine)
