@@ -100,6 +100,10 @@ class Monitor:
         self._last_heartbeat_t_s: float | None = None
         self._link_lost = False
         self._stale = False
+        self.stale_after_s: float | None = None
+        """Age at which `tick` calls the attitude stale; ``None``: ``filter.max_attitude_age_s``, as the
+        daemon does. Replay raises it for a log recorded slower than that age (its own policy); the
+        setpoint filter's own age check is unchanged."""
 
     def on_message(self, msg, t_s: float, origin: str = "vehicle") -> list:
         kind = message_type(msg)
@@ -123,7 +127,7 @@ class Monitor:
             if t_s - self._last_heartbeat_t_s > self.settings.vehicle_timeout_s:
                 self._link_lost = True
                 events.append(Event("link", "MG vehicle link lost", t_s))
-        max_age_s = self.settings.filter.max_attitude_age_s
+        max_age_s = self.stale_after_s or self.settings.filter.max_attitude_age_s
         if self.armed and self.state is not None and not self._stale and t_s - self.state.t_s > max_age_s:
             self._stale = True
             events.append(Event("stale", f"MG attitude stale >{max_age_s:g}s", t_s))

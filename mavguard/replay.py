@@ -16,6 +16,7 @@ from __future__ import annotations
 import math
 import os
 from dataclasses import dataclass, field
+from statistics import median
 
 import numpy as np
 
@@ -48,6 +49,12 @@ class ReplaySettings:
     """an alarm up to this long before or after an outside interval flags it"""
     tick_s: float = 0.1
     """how often, in log time, the Monitor's time-driven checks run"""
+    stale_factor: float = 2.5
+    """replay's staleness policy: the attitude is stale after this many times the median interval
+    of the latest attitude samples, when that is longer than the daemon's ``max_attitude_age_s``
+    (a log recorded at 1 Hz is not a link that went stale every second)"""
+    stale_window: int = 25
+    """attitude intervals the median is taken over"""
 
 
 @dataclass
@@ -66,6 +73,7 @@ class Replay:
     attitude_rate_hz: float = math.nan
     slow_spans: list = field(default_factory=list)
     limits: dict = field(default_factory=dict)
+    staleness: dict = field(default_factory=dict)
 
     @property
     def alarms(self) -> list:
@@ -86,6 +94,8 @@ def replay_log(path, model, config: DaemonConfig | None = None, settings: Replay
     gyro = {k: [] for k in ("t_s", "boot_s", "p", "q", "r")}
     armed_since, last_tick, t_s = None, -math.inf, 0.0
     events = out.events
+    max_age_s = monitor.settings.filter.max_attitude_age_s
+    daemon_stale, shadow_stale = 0, False  # what the daemon's own age rule would have raised
     for t_s, msg in read_log(path, stats):
         kind = msg["mavpackettype"]
         if kind == "BODY_RATES":
@@ -97,6 +107,9 @@ def replay_log(path, model, config: DaemonConfig | None = None, settings: Replay
         if t_s - last_tick >= settings.tick_s:
             last_tick = t_s
             events += monitor.tick(t_s)
+            st = monitor.state
+            if monitor.armed and st is not None and not shadow_stale and t_s - st.t_s > max_age_s:
+                shadow_stale, daemon_stale = True, daemon_stale + 1
         if kind == "ATTITUDE":
             s = monitor.state
             if s is not None and s.t_s == t_s:
@@ -105,6 +118,12 @@ def replay_log(path, model, config: DaemonConfig | None = None, settings: Replay
                              ("margin", s.margin), ("fault_err", s.fault_err), ("fault_cutoff", s.fault_cutoff),
                              ("armed", s.armed), ("in_box", s.in_box)):
                     att[k].append(v)
+                shadow_stale = False
+                n = len(att["t_s"])
+                if n >= 4 and (n <= settings.stale_window or n % 10 == 0):
+                    recent = att["t_s"][-settings.stale_window - 1:]
+                    policy_s = settings.stale_factor * median(b - a for a, b in zip(recent, recent[1:]))
+                    monitor.stale_after_s = policy_s if policy_s > max_age_s else None
         elif kind == "HEARTBEAT":
             if monitor.armed and armed_since is None:
                 armed_since = t_s
@@ -121,6 +140,7 @@ def replay_log(path, model, config: DaemonConfig | None = None, settings: Replay
     out.samples = {k: np.asarray(v, float) for k, v in att.items()}
     out.limits = {f"{lim.qoi}_{lim.kind}": lim.value for lim in model.envelope.limits}
     _rates(out, settings)
+    _staleness(out, monitor, max_age_s, daemon_stale, settings)
     out.timeline = _timeline(out.samples, {k: np.asarray(v, float) for k, v in gyro.items()}, model, out.armed)
     out.intervals = _intervals(out, settings)
     return out
@@ -146,6 +166,31 @@ def _rates(out: Replay, settings: ReplaySettings) -> None:
     if out.attitude_rate_hz < settings.min_rate_hz:
         out.notes.append(f"attitude at {out.attitude_rate_hz:.1f} Hz, below {settings.min_rate_hz:g} Hz: "
                          "too low to judge short excursions")
+
+
+def _staleness(out: Replay, monitor: Monitor, max_age_s: float, daemon_stale: int, settings: ReplaySettings) -> None:
+    """Replay's staleness policy as the report states it, and whether the log's attitude rate lets
+    a setpoint be judged: the daemon checks a setpoint only against attitude younger than
+    ``max_age_s``, so a log whose intervals pass that age (more than 5 % of them while armed) is too
+    slow to say what the daemon would have done with a setpoint."""
+    t, armed = out.samples["t_s"], out.samples["armed"].astype(bool)
+    dt = np.diff(t)
+    long_gaps = (dt > max_age_s) & armed[:-1] if dt.size else np.zeros(0, bool)
+    armed_gaps = int(armed[:-1].sum()) if dt.size else 0
+    share = float(long_gaps.sum() / armed_gaps) if armed_gaps else 0.0
+    med = float(np.median(dt[dt > 0])) if (dt > 0).any() else math.nan
+    replay_age = monitor.stale_after_s or max_age_s
+    out.staleness = {"daemon_max_age_s": max_age_s, "replay_stale_after_s": round(replay_age, 4),
+                     "median_interval_s": None if not math.isfinite(med) else round(med, 4),
+                     "armed_gaps_beyond_daemon_age": int(long_gaps.sum()), "armed_gap_share": round(share, 4),
+                     "daemon_stale_alarms": daemon_stale,
+                     "setpoints_judgeable": share <= 0.05}
+    if share > 0.05:
+        out.notes.append(
+            f"attitude at {out.attitude_rate_hz:.1f} Hz: {100 * share:.0f} % of its armed intervals are longer than the "
+            f"{max_age_s:g} s the daemon allows a setpoint's attitude, so the rate is too low to judge the setpoints "
+            f"(the daemon's own rule would have raised {daemon_stale} 'attitude stale' alarms); replay calls it "
+            f"stale only after {settings.stale_factor:g} x the median interval ({replay_age:.2f} s)")
 
 
 def _euler(roll, pitch, p, q, r) -> tuple:

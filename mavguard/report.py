@@ -52,7 +52,7 @@ def document(replay) -> dict:
                   "t0_utc": _utc(st.unix_s(0.0)) if st.unix_time else None,
                   "backwards_timestamps": st.backwards},
         "attitude_rate_hz": _r(replay.attitude_rate_hz, 3), "rate_too_low_spans": [[_r(a), _r(b)] for a, b in replay.slow_spans],
-        "decisions": dict(decisions), "counters": replay.counters, "limits": replay.limits,
+        "decisions": dict(decisions), "counters": replay.counters, "limits": replay.limits, "staleness": replay.staleness,
         "unreadable": st.unreadable, "notes": replay.notes, "read": st.record(),
     }
 

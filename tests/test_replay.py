@@ -111,11 +111,27 @@ def test_copter30_raises_no_alarm_while_disarmed_though_carried_past_90_degrees_
     assert not [a for a in copter30.alarms if a.send and armed[1] < a.t_s < 500.0]  # disarm to well past the carry
 
 
+def test_a_log_slower_than_the_daemons_attitude_age_says_so_once_instead_of_alarming_stale(copter30):
+    """copter30's ATTITUDE comes at ~5.8 Hz, most intervals beyond the daemon's 0.2 s: one statement
+    that setpoints cannot be judged, and "stale" only for a gap of 2.5 median intervals."""
+    st = copter30.staleness
+    assert st["setpoints_judgeable"] is False and st["armed_gap_share"] > 0.5 and st["daemon_stale_alarms"] > 100
+    assert st["replay_stale_after_s"] > st["daemon_max_age_s"] == 0.2
+    stale = [a for a in copter30.alarms if a.kind == "stale"]
+    assert len(stale) <= 3, stale
+    dt = np.diff(copter30.samples["t_s"])
+    for a in stale:  # each one a real gap in the log, longer than replay's policy
+        i = np.searchsorted(copter30.samples["t_s"], a.t_s) - 1
+        assert dt[i] > st["replay_stale_after_s"]
+    assert sum("too low to judge the setpoints" in n for n in copter30.notes) == 1
+
+
 def test_the_rov_replays_to_the_end_and_its_report_counts_the_corrupt_packets(quadrotor_model):
     r = replay_log(SUB, quadrotor_model)
     assert r.stats.bad_messages == 4 and r.stats.duration_s == pytest.approx(263.4, abs=0.1)
     assert r.samples["t_s"][-1] == pytest.approx(263.4, abs=0.2)
     assert [a.kind for a in r.alarms if a.send] == ["mismatch"]  # MAV_TYPE 12, a submarine: not the model's
+    assert r.staleness["setpoints_judgeable"] is True and r.staleness["replay_stale_after_s"] == 0.2  # 20 Hz: the daemon's own rule
 
 
 def test_an_attitude_stream_at_one_hertz_is_too_low_to_judge(quadrotor_model, tmp_path):
@@ -133,6 +149,8 @@ def test_an_attitude_stream_at_one_hertz_is_too_low_to_judge(quadrotor_model, tm
     r = replay_log(path, quadrotor_model)
     assert r.attitude_rate_hz == pytest.approx(1.0, abs=0.2)
     assert any("too low to judge" in n for n in r.notes) and r.slow_spans
+    assert r.staleness["replay_stale_after_s"] == pytest.approx(2.5, abs=0.3) and not [a for a in r.alarms if a.kind == "stale"]
+    assert any("too low to judge the setpoints" in n for n in r.notes)
 
 
 def test_cli_writes_the_report_and_json_with_the_design_keys(quadrotor_model_file, tmp_path, capsys):
