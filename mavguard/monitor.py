@@ -100,6 +100,9 @@ class Monitor:
         self._last_heartbeat_t_s: float | None = None
         self._link_lost = False
         self._stale = False
+        self.prepare_selector = True
+        """Compute the selector's state half with each ATTITUDE sample (`Selector.prepare`), ahead
+        of the setpoints; replay turns it off for a log that cannot hold a setpoint."""
         self.stale_after_s: float | None = None
         """Age at which `tick` calls the attitude stale; ``None``: ``filter.max_attitude_age_s``, as the
         daemon does. Replay raises it for a log recorded slower than that age (its own policy); the
@@ -162,7 +165,7 @@ class Monitor:
         done, events = self.health.finish(pending, self.armed)
         if self.state is pending.state:
             self.state = done
-            if done.in_box:
+            if done.in_box and self.prepare_selector:
                 self.selector.prepare(done.angles_rad)
         return self._emit(events)
 

@@ -55,6 +55,9 @@ class ReplaySettings:
     (a log recorded at 1 Hz is not a link that went stale every second)"""
     stale_window: int = 25
     """attitude intervals the median is taken over"""
+    prepare_selector: str = "auto"
+    """``auto``: skip the selector's per-sample state half in a DataFlash log, which holds no
+    setpoint (the pilot-demand check then computes it when it needs it); ``always``: as the daemon"""
 
 
 @dataclass
@@ -89,6 +92,9 @@ def replay_log(path, model, config: DaemonConfig | None = None, settings: Replay
     stats = LogStats(str(path), log_format(path))
     monitor = make_monitor(model, config)
     out = Replay(str(path), stats, notes=list(monitor.notes))
+    # a DataFlash log holds no offboard setpoint (flightlog makes none of it): the selector's
+    # per-sample state half, which only setpoints use, is left out
+    monitor.prepare_selector = settings.prepare_selector == "always" or stats.format != "dataflash"
     att = {k: [] for k in ("t_s", "boot_s", "roll", "pitch", "yaw", "p", "q", "r", "margin", "fault_err",
                            "fault_cutoff", "armed", "in_box")}
     gyro = {k: [] for k in ("t_s", "boot_s", "p", "q", "r")}

@@ -99,6 +99,13 @@ def test_the_flip_is_flagged_within_half_a_second_of_the_full_pitch_stick(flip):
     assert "flagged by 'envelope' at 227.22 s" in summary(document(flip))
 
 
+def test_skipping_the_selectors_per_sample_work_in_a_dataflash_log_changes_no_event(flip, quadrotor_model):
+    from mavguard.replay import ReplaySettings
+
+    full = replay_log(BIN, quadrotor_model, settings=ReplaySettings(prepare_selector="always"))
+    assert [e.record() for e in flip.events] == [e.record() for e in full.events] and flip.events
+
+
 def test_copter30_raises_no_alarm_while_disarmed_though_carried_past_90_degrees_roll(copter30):
     (armed,) = copter30.armed
     assert armed[0] == pytest.approx(137.9, abs=0.1) and armed[1] == pytest.approx(472.3, abs=0.1)
