@@ -51,7 +51,7 @@ outputs:
   --truth FILE   JSON lines of the ground truth: true and measured state at every ATTITUDE
                  sample, every setpoint received, faults, arming, modes (schema:
                  python -c 'import sitl_mock.truth as t; print(t.__doc__)')
-  --record FILE  a .tlog of everything sent (readable by mavlogdump.py, MAVProxy, QGC)
+  --record FILE  a .tlog of everything sent to a peer (readable by mavlogdump.py, MAVProxy, QGC)
 
 examples:
   mavguard-sim --connect udpout:127.0.0.1:14550 --scenario config/scenarios/nominal.yaml

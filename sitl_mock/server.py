@@ -68,9 +68,10 @@ class _Runner:
     def _send(self, outs: list[Outbound]) -> None:
         for out in outs:
             packet = self.codec.encode(out)
-            if self.link is not None:
-                self.link.send(packet)
-            if self.tlog is not None:
+            # the record holds what was sent: on a link, what reached a peer (an udpin link
+            # sends nothing until a peer has spoken); without a link, everything
+            sent = self.link.send(packet) if self.link is not None else True
+            if self.tlog is not None and sent:
                 self.tlog.write(self._t_us(out), packet)
 
     def _receive(self) -> None:

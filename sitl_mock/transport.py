@@ -70,7 +70,8 @@ class Link:
     def recv(self) -> list[tuple[object, bytes]]:
         raise NotImplementedError
 
-    def send(self, data: bytes) -> None:
+    def send(self, data: bytes) -> bool:
+        """Send ``data`` to every peer; False if it reached none (no peer known yet, or an error)."""
         raise NotImplementedError
 
     def close(self) -> None:
@@ -112,12 +113,15 @@ class UdpLink(Link):
                     self.peers.pop(1 if self.endpoint.kind == "udpout" else 0)
             out.append((peer, data))
 
-    def send(self, data: bytes) -> None:
+    def send(self, data: bytes) -> bool:
+        sent = False
         for peer in self.peers:
             try:
                 self.sock.sendto(data, peer)
+                sent = True
             except OSError:
                 self.send_errors += 1
+        return sent
 
     def describe(self) -> str:
         host, port = self.sock.getsockname()[:2]
@@ -190,17 +194,19 @@ class TcpLink(Link):
             out.append((self.endpoint, data))
         return out
 
-    def send(self, data: bytes) -> None:
+    def send(self, data: bytes) -> bool:
         if self.client is None:
-            return
+            return False
         try:
             self.client.sendall(data)
+            return True
         except BlockingIOError:
             self.send_errors += 1  # the peer is not reading: drop rather than stall the clock
         except OSError as exc:
             self.send_errors += 1
             if exc.errno != errno.EAGAIN:
                 self._drop_client()
+        return False
 
     def describe(self) -> str:
         if self.listener is not None:
