@@ -27,13 +27,14 @@ from dataclasses import dataclass, field, fields, replace
 import numpy as np
 from scipy.spatial import cKDTree
 
+from mavguard.errors import ConfigError
 from mavguard.model import EnvelopeModel
 
 from .algorithm1 import History, TrainConfig, reward_of
 from .flightdata import FlightDataSettings, FlightSamples, check_quadrotor
 from .problem import Problem
 from .samplers import SAMPLERS, make_sampler
-from .svm import SVMConfig, fit_svm, label_flip_prob, svm_params
+from .svm import ConstantClassifier, SVMConfig, fit_svm, label_flip_prob, svm_params
 from .trainer import MIN_STAT_RUNS, _critic_rewards, _fit_critic, cross_validated_rewards, error_stats, fit
 
 #: error statistics compared before and after in the summary
@@ -136,8 +137,6 @@ def refine(model: EnvelopeModel, problem: Problem, flights: FlightSamples, setti
     by `simulation_runs` when not given). Raises ``ConfigError`` for a non-quadrotor model."""
     check_quadrotor(model)
     if len(flights) == 0:
-        from mavguard.errors import ConfigError
-
         raise ConfigError("LOG", "the logs hold no settled offboard body-rate setpoint while armed, inside the model's box",
                           "logs with SET_ATTITUDE_TARGET body rates (type_mask 128) and the vehicle's ATTITUDE")
     sim = sim if sim is not None else simulation_runs(model, problem, settings)
@@ -161,8 +160,6 @@ def refine(model: EnvelopeModel, problem: Problem, flights: FlightSamples, setti
                               flight_flip_prob(env, flights.qois, flights.sigma)])
     svc = fit_svm(X, valid, E, config.eps_ref, config.svm, p_wrong=p_wrong)
     if svc is None:
-        from .svm import ConstantClassifier
-
         svc = ConstantClassifier(1 if valid.all() else -1)
     hist = History(x_unit=list(X), qois=list(Q), f_hat=list(F), eps=list(E))
     critic = _fit_critic(X, Q, reward_of(F), problem, settings.seed, config)
