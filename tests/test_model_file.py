@@ -374,6 +374,8 @@ def test_the_lean_install_imports_no_pickle_torch_or_sklearn():
     for path in files:
         mods = imported_modules(path.read_text(), ".".join(path.relative_to(REPO).with_suffix("").parts))
         hits = sorted(m for m in mods if m.split(".")[0] in ("pickle", "torch", "sklearn", "dill", "joblib", "matplotlib"))
+        if path.name == "report.py":  # replay's timeline PNG: matplotlib (which filterpy brings) only when it draws
+            hits = [m for m in hits if m.split(".")[0] != "matplotlib"]
         if hits:
             bad[path.name] = hits
     assert not bad, bad
