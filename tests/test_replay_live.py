@@ -5,8 +5,13 @@ What is compared, and why this way: the daemon decides on its own clock (``time.
 in the order its sockets deliver; the simulator's .tlog stamps each packet with the UNIX time it
 was sent, and the companion (this test) stamps each setpoint it sends with the UNIX time too. The
 merged .tlog (the simulator's record and the companion's setpoints, by time) is what a recorder on
-the companion's link would hold. Setpoints come from one sender over loopback, so the k-th decision
-of replay is the k-th of the daemon; they must agree in action and reason. Alarms must be the
+the companion's link would hold. The companion answers every second ATTITUDE the daemon forwards
+(on a 20 ms timer while none comes), so each setpoint reaches the daemon after that sample and ~10 ms
+before the next, in the log as on the link: the two links' relative order, which the stamps cannot
+pin down to the millisecond, is then the same on both sides. Setpoints come from one sender over
+loopback, so the k-th decision of replay is the k-th of the daemon; they must agree in action and
+reason, except a setpoint within ``ORDER_S`` of an ATTITUDE in the log or within ``EDGE_S`` of the
+attitude age limit on both sides (either may fall on either side). Alarms must be the
 same kinds in the same order, at the same times within ``ALARM_TOL_S`` once the daemon's clock is
 mapped to the log's (the median offset of the matched decisions): the daemon runs its time checks
 on every turn of its loop and replay at every message here (``tick_s = 0``), and a message reaches
@@ -33,6 +38,7 @@ DATA = Path(__file__).parent / "data" / "daemon"
 ALARM_TOL_S = 0.1
 MAX_AGE_S = 0.2  # filter.max_attitude_age_s, the default
 EDGE_S = 0.02
+ORDER_S = 0.002
 UNSAFE = (3.8, 0.0, 0.3)
 CONFIG = """\
 detector:
@@ -61,11 +67,14 @@ def _fly(model_file, tmp: Path, until_s: float = 17.0):
     sent, sim_t, vehicle = [], [0.0, time.monotonic()], {"armed": False, "mode": 0}
 
     def pump(timeout=0.0):
+        n = 0
         for msg in client.poll(timeout):
             if msg.get_type() == "ATTITUDE":
                 sim_t[:] = [msg.time_boot_ms / 1000.0, time.monotonic()]
+                n += 1
             elif msg.get_type() == "HEARTBEAT" and (msg.get_srcSystem(), msg.get_srcComponent()) == (1, 1):
                 vehicle.update(armed=bool(msg.base_mode & 128), mode=(msg.custom_mode >> 16) & 0xFF)
+        return n
 
     def setpoint(tag, rates):
         msg = client.codec.set_attitude_target_encode(tag, 1, 1, 128, [1.0, 0.0, 0.0, 0.0], *rates, 0.5)
@@ -75,9 +84,9 @@ def _fly(model_file, tmp: Path, until_s: float = 17.0):
     try:
         hb = lambda: client.send(client.codec.heartbeat_encode(18, 8, 0, 0, 4))  # noqa: E731
         wait_for(client, lambda m: m.get_type() == "ATTITUDE", 30.0, keepalive=hb)
-        tag, next_hb, next_cmd, unsafe_done = 1, 0.0, time.monotonic() + 0.3, 0
+        tag, next_hb, next_cmd, unsafe_done, seen, next_timer = 1, 0.0, time.monotonic() + 0.3, 0, 0, 0.0
         while True:
-            pump(0.0)
+            seen += pump(0.005)
             t = sim_t[0] + (time.monotonic() - sim_t[1])
             if t >= until_s:
                 break
@@ -91,11 +100,15 @@ def _fly(model_file, tmp: Path, until_s: float = 17.0):
                 elif vehicle["mode"] != 6:
                     client.send(client.codec.command_long_encode(1, 1, 176, 0, 1, 6, 0, 0, 0, 0, 0))
             rates = (0.15 * math.sin(2 * math.pi * t / 4), 0.1 * math.cos(2 * math.pi * t / 4), 0.0)
-            if 6.0 <= t and unsafe_done < 3 and t >= 6.0 + unsafe_done:  # three unsafe requests, 1 s apart
-                rates, unsafe_done = UNSAFE, unsafe_done + 1
-            setpoint(tag, rates)
-            tag += 1
-            time.sleep(0.018)
+            # a setpoint right after every second ATTITUDE the daemon forwarded (so the daemon and the
+            # log agree on which sample came first: the next one is ~10 ms away), or every 20 ms
+            # while no ATTITUDE comes (the dropout)
+            if seen >= 2 or (time.monotonic() - sim_t[1] > 0.05 and time.monotonic() >= next_timer):
+                seen, next_timer = 0, time.monotonic() + 0.02
+                if unsafe_done < 3 and t >= 6.0 + unsafe_done:  # three unsafe requests, 1 s apart
+                    rates, unsafe_done = UNSAFE, unsafe_done + 1
+                setpoint(tag, rates)
+                tag += 1
         end = time.monotonic() + 0.5
         while time.monotonic() < end:
             pump(0.05)
@@ -133,8 +146,12 @@ def test_replay_of_a_live_flight_gives_the_daemons_decisions_and_alarms(quadroto
           f"replay {[(k, round(t, 3)) for k, t in rep_al]}")
     # a setpoint that came within EDGE_S of the attitude age limit may fall on either side of it: the
     # daemon measured the age on its clock at arrival, replay on the send stamps
-    edge = [k for k, *_ in diff if {live_dec[k]["reason"], rep_dec[k]["reason"]} & {"stale"}
-            and all(abs(r.get("attitude_age_s", math.inf) - MAX_AGE_S) <= EDGE_S for r in (live_dec[k], rep_dec[k]))]
+    # daemon measured the age on its clock at arrival, replay on the send stamps; and one sent within
+    # ORDER_S of an ATTITUDE may have reached the daemon on the other side of it
+    att_t = got.samples["t_s"]
+    near_att = lambda t: att_t.size > 0 and float(np.abs(att_t - t).min()) <= ORDER_S  # noqa: E731
+    edge = [k for k, *_ in diff if near_att(rep_dec[k]["t_s"]) or ({live_dec[k]["reason"], rep_dec[k]["reason"]} & {"stale"}
+            and all(abs(r.get("attitude_age_s", math.inf) - MAX_AGE_S) <= EDGE_S for r in (live_dec[k], rep_dec[k])))]
     print("on the edge of the attitude age:", [(live_dec[k], rep_dec[k]) for k in edge])
     assert [d for d in diff if d[0] not in edge] == [] and len(edge) <= 2
     assert "replace" in actions and "forward" in actions
