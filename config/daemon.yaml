@@ -23,6 +23,17 @@ filter:                           # Setpoint filter (Section V.A, Theorem 2, Alg
   allow_senders: []               # e.g. ['255:190', '1:191']; SYSID:COMPID of the offboard senders allowed to send setpoints ('*' matches any); empty = anyone
   fallback_thrust: 0.5            # thrust of a fallback when the request's is not finite and no checked one was seen (0.0 .. 1.0)
   seed: 0                         # seed of the selector's random perturbations (0 .. 4294967295)
+  limits:                         # the envelope's limits the daemon is set for: a model file trained for other limits is refused at start-up; null = check the inputs' and QoIs' names only
+    - {qoi: p, kind: max, value: 3.5}
+    - {qoi: p, kind: min, value: -3.5}
+    - {qoi: phi_dot, kind: max, value: 2.5}
+    - {qoi: phi_dot, kind: min, value: -2.5}
+    - {qoi: theta_dot, kind: max, value: 2.5}
+    - {qoi: theta_dot, kind: min, value: -2.5}
+  edge_guard: true                # at the edge of the trained box: replace a request that would carry the attitude out of the box within edge_horizon_s by one that keeps it inside
+  edge_time_constant_s: 0.05      # the rate loop's time constant in the edge look-ahead (first order) (0.0 .. 5.0)
+  edge_horizon_s: 0.2             # how far the edge look-ahead looks (s); null = the setpoint period (time since the sender's previous setpoint) (0.001 .. 5.0)
+  edge_margin_rad: 0.03           # the look-ahead keeps roll and pitch this far inside the box (rad) (0.0 .. 0.5)
 
 detector:                         # Fault detection (Section V.B, eq. 16–17).
   enabled: true                   # run the fault detector (needs a model with a critic)
@@ -79,6 +90,7 @@ links:                            # Links and signing.
   reopen_max_s: 5.0               # longest wait between re-open attempts (0.01 .. 600.0)
   vehicle_timeout_s: 3.0          # no HEARTBEAT from the vehicle for this long: link lost alarm (0.1 .. 600.0)
   route_between_outs: true        # forward messages from one --out to the other --out links too (a ground station sees the companion)
+  setpoint_queue: 8               # of the setpoints one sender has waiting when the daemon reads, the newest this many are decided and the older ones dropped as superseded (counted, logged): a flood cannot queue up (1 .. 4096)
   busy_poll_s: 0.0                # after a message, poll for the next one without sleeping for this long: the CPU and its caches stay warm, which cuts the added latency, and a core stays busy; 0 = off (sleep in select) (0.0 .. 10.0)
   master_key: null                # MAVLink 2 signing key of the flight-controller link: 64 hex digits, or a passphrase (SHA-256 of it, as MAVProxy)
   out_keys: []                    # signing keys of the --out links in order (null = unsigned link)

@@ -207,6 +207,11 @@ class FilterConfig(Checked):
     allow_senders: list[str] = option(factory=list, doc="SYSID:COMPID of the offboard senders allowed to send setpoints ('*' matches any); empty = anyone")
     fallback_thrust: float = option(0.5, lo=0.0, hi=1.0, doc="thrust of a fallback when the request's is not finite and no checked one was seen")
     seed: int = option(0, lo=0, hi=2**32 - 1, doc="seed of the selector's random perturbations")
+    limits: list[dict[str, Any]] | None = option(None, doc="the envelope's limits [{qoi, kind, value, scale?}] the daemon is set for: a model file trained for other limits is refused at start-up; null = check the inputs' and QoIs' names only")
+    edge_guard: bool = option(True, doc="at the edge of the trained box: replace a request that would carry the attitude out of the box within edge_horizon_s by one that keeps it inside")
+    edge_time_constant_s: float = option(0.05, lo=0.0, hi=5.0, doc="the rate loop's time constant in the edge look-ahead (first order)")
+    edge_horizon_s: float | None = option(0.2, lo=0.001, hi=5.0, doc="how far the edge look-ahead looks (s); null = the setpoint period (time since the sender's previous setpoint)")
+    edge_margin_rad: float = option(0.03, lo=0.0, hi=0.5, doc="the look-ahead keeps roll and pitch this far inside the box (rad)")
 
 
 @dataclass(frozen=True)
@@ -295,6 +300,7 @@ class LinkConfig(Checked):
     reopen_max_s: float = option(5.0, lo=0.01, hi=600.0, doc="longest wait between re-open attempts")
     vehicle_timeout_s: float = option(3.0, lo=0.1, hi=600.0, doc="no HEARTBEAT from the vehicle for this long: link lost alarm")
     route_between_outs: bool = option(True, doc="forward messages from one --out to the other --out links too (a ground station sees the companion)")
+    setpoint_queue: int = option(8, lo=1, hi=4096, doc="of the setpoints one sender has waiting when the daemon reads, the newest this many are decided and the older ones dropped as superseded (counted, logged): a flood cannot queue up")
     busy_poll_s: float = option(0.0, lo=0.0, hi=10.0, doc="after a message, poll for the next one without sleeping for this long: the CPU and its caches stay warm, which cuts the added latency, and a core stays busy; 0 = off (sleep in select)")
     master_key: str | None = option(None, doc="MAVLink 2 signing key of the flight-controller link: 64 hex digits, or a passphrase (SHA-256 of it, as MAVProxy)")
     out_keys: list[str | None] = option(factory=list, doc="signing keys of the --out links in order (null = unsigned link)")

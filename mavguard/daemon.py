@@ -34,13 +34,15 @@ from .decision_log import DecisionLog
 from .link import Link, parse_connection
 from .monitor import Alarm, Decision
 from .passthrough import PassThrough
-from .signing import message_ids, parse_key
+from .signing import message_ids, parse_key, refused_frame
 from .statustext import INFO, TextIds, chunks
 
 MAV_STATE_ACTIVE = 4
 SETPOINT_ID = mavlink.MAVLINK_MSG_ID_SET_ATTITUDE_TARGET
 _SETPOINT_FIELDS = tuple(mavlink.MAVLink_set_attitude_target_message.fieldnames)
 LOGGED_COUNTERS = ("setpoints", "forwarded", "replaced", "fallback", "dropped", "alarms", "bad_packets")
+MAX_BATCH = 4096
+"""Most datagrams or stream chunks read from one offboard link in one turn (the flood bound)."""
 SHUTDOWN_TIMEOUT_S = 0.5
 """How long ``shutdown()`` goes on reading what the links still hold before it closes them."""
 
@@ -206,11 +208,19 @@ class Daemon:
                 continue
             try:
                 chunks_in = st.link.read()
+                while st.role == "offboard" and len(chunks_in) < MAX_BATCH and len(chunks_in) % 256 == 0 and chunks_in:
+                    more = st.link.read()  # all that waits: the newest setpoint of a flood is decided
+                    if not more:
+                        break
+                    chunks_in += more
             except OSError:
                 self._failed(st, self.clock())
                 continue
-            for data in chunks_in:
-                self._receive(st, data)
+            msgs = [m for data in chunks_in for m in self._parse(st, data)]
+            if st.role == "offboard" and not self.passthrough:
+                msgs = self._newest_setpoints(msgs)
+            for msg in msgs:
+                self._receive(st, msg)
 
     @staticmethod
     def _ready(fds) -> list:
@@ -253,34 +263,61 @@ class Daemon:
         self._alarms([self.policy.alarm("link", f"MG {st.name} link dropped", now)])
 
     # ------------------------------------------------------------------ bytes in
-    def _receive(self, st: Channel, data: bytes) -> None:
-        try:
-            msgs = st.codec.parse_buffer(data) or []
-        except Exception:  # a bad packet is counted, never fatal
-            self.policy.count("bad_packets")
-            return
-        for msg in msgs:
-            self.packets += 1
-            if msg.get_type() == "BAD_DATA":
-                self._bad(st, msg)
+    def _parse(self, st: Channel, data: bytes) -> list:
+        """The messages in ``data`` (`Channel.parse`); what cannot be parsed is counted as bad packets."""
+        msgs, bad = st.parse(data)
+        if bad:
+            self.policy.count("bad_packets", bad)
+        self.packets += len(msgs)
+        return msgs
+
+    def _newest_setpoints(self, msgs: list) -> list:
+        """A batch read at once from an offboard link with only each sender's newest
+        ``links.setpoint_queue`` setpoints: the older ones are superseded (a drop decision each,
+        counted), so a flood cannot queue up and what is decided is the latest."""
+        keep_n, seen, order = self.config.links.setpoint_queue, {}, []
+        for i, msg in enumerate(msgs):
+            if msg.get_type() == "SET_ATTITUDE_TARGET":
+                seen.setdefault((msg.get_srcSystem(), msg.get_srcComponent()), []).append(i)
+        old = {i for idx in seen.values() for i in idx[:-keep_n]}
+        if not old:
+            return msgs
+        now = self.clock()
+        for i, msg in enumerate(msgs):
+            if i not in old:
+                order.append(msg)
                 continue
-            try:
-                self._route(st, msg, self.clock())
-            except Exception as exc:  # noqa: BLE001 - one bad message must not stop the proxy
-                self.policy.count("bad_packets")
-                self.log.write({"event": "error", "t_s": round(self.clock(), 6), "link": st.name, "error": repr(exc)[:200]})
+            for item in self.policy.superseded(now, (msg.get_srcSystem(), msg.get_srcComponent())):
+                self._act(item, None)
+        return order
+
+    def _receive(self, st: Channel, msg) -> None:
+        kind = msg.get_type()
+        if kind == "BAD_DATA":
+            self._bad(st, msg)
+            return
+        if kind.startswith("UNKNOWN"):
+            self.policy.count("unknown_ids")  # forwarded unchanged, as a router does; counted
+        elif bytes(msg.get_msgbuf()[:1]) == b"\xfe":
+            self.policy.count("mavlink1")  # parsed and routed as any other; counted
+        try:
+            self._route(st, msg, self.clock())
+        except Exception as exc:  # noqa: BLE001 - one bad message must not stop the proxy
+            self.policy.count("bad_packets")
+            self.log.write({"event": "error", "t_s": round(self.clock(), 6), "link": st.name, "error": repr(exc)[:200]})
 
     def _bad(self, st: Channel, msg) -> None:
         data = bytes(msg.data)
         self.policy.count("bad_packets")
-        if "signature" in str(getattr(msg, "reason", "")).lower() and len(data) >= 10 and data[0] == 0xFD:
-            msg_id = data[7] | data[8] << 8 | data[9] << 16
-            if msg_id == SETPOINT_ID and st.role == "offboard":
-                unsigned = not (data[2] & mavlink.MAVLINK_IFLAG_SIGNED)
-                for item in self.policy.rejected("unsigned" if unsigned else "bad signature", self.clock(), (data[5], data[6])):
-                    self._act(item, None)
-            else:
-                self.policy.count("signing_rejected")
+        refused = refused_frame(data, str(getattr(msg, "reason", "")))
+        if refused is None:
+            return
+        msg_id, sender, unsigned = refused
+        if msg_id == SETPOINT_ID and st.role == "offboard":
+            for item in self.policy.rejected("unsigned" if unsigned else "bad signature", self.clock(), sender):
+                self._act(item, None)
+        else:
+            self.policy.count("signing_rejected")
 
     def _route(self, st: Channel, msg, now: float) -> None:
         """Telemetry goes to every out; an offboard message the policy decides on (a setpoint the
@@ -376,6 +413,6 @@ class Daemon:
         counters = dict(self.policy.counters)
         counters["packets"] = self.packets
         self.log.write({"event": "counters", "t_s": round(now, 6), "why": why, "counters": counters,
-                        "links": {s.name: {"open": s.link.is_open, "opens": s.link.opens, "failures": s.link.failures}
-                                  for s in self.links}})
+                        "links": {s.name: {"open": s.link.is_open, "opens": s.link.opens, "failures": s.link.failures,
+                                           "kernel_drops": s.link.kernel_drops()} for s in self.links}})
 
