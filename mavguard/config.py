@@ -241,6 +241,8 @@ class EstimatorConfig(Checked):
                                       doc="spectral density of the white angular acceleration that drives the rates ((rad/s^2)^2 s = rad^2/s^3)")
     initial_rate_std_rad_s: float = option(2.0, lo=1e-6, hi=100.0, doc="prior spread of the Euler rates when the filter (re)starts (rad/s)")
     max_gap_s: float = option(0.5, lo=0.001, hi=60.0, doc="a longer gap between ATTITUDE samples restarts the filter")
+    singular_pitch_rad: float = option(1.4, lo=0.5, hi=1.57,
+                                       doc="beyond this |pitch| the Euler rates are near-singular: nothing is judged from them")
 
 
 @dataclass(frozen=True)

@@ -4,7 +4,19 @@ One filter over six states ``[phi, phi_dot, theta, theta_dot, psi, psi_dot]``, b
 per axis: a constant-rate model driven by white angular acceleration, measuring the three
 angles. It gives the Euler rates independently of the gyro (the fault detector compares the
 two) and smooths the angle noise. Its settings are `EstimatorConfig`. The filter holds no clock:
-every step gets its ``dt_s``. Yaw is measured modulo 2 pi: the residual is wrapped, the state kept in [-pi, pi).
+every step gets its ``dt_s``.
+
+Through the wraps and the singularity:
+- roll and yaw are measured modulo 2 pi: their residuals are wrapped, their states kept in [-pi, pi);
+- pitch cannot pass ±pi/2 in Euler angles: the same rotation is also ``(phi + pi, ±pi - theta,
+  psi + pi)``, and when the vehicle goes over the top the reported angles jump to that other
+  branch. The filter measures whichever branch lies nearer its prediction, so it keeps tracking
+  an unfolded pitch beyond ±pi/2 instead of seeing a jump; `angles` and `rates` are reported on
+  the standard branch (pitch in [-pi/2, pi/2]);
+- near ±pi/2 the Euler rates themselves are unbounded (``psi_dot = (q sin phi + r cos phi) / cos
+  theta``): while ``|pitch| > singular_pitch_rad`` the filter says so (`singular`) and nothing
+  should be judged from its rates (the filter runs on: on the unfolded branch a pitch loop's
+  rates stay smooth).
 """
 
 from __future__ import annotations
@@ -30,6 +42,7 @@ class AttitudeEstimator:
         self._kf.H = h
         self._kf.R = np.eye(3) * settings.angle_noise_rad ** 2
         self._started = False
+        self._singular = False
         self._fq: dict[float, tuple[np.ndarray, np.ndarray]] = {}
 
     @property
@@ -37,13 +50,31 @@ class AttitudeEstimator:
         return self._started
 
     @property
+    def folded(self) -> bool:
+        """The state's pitch is beyond ±pi/2 (the vehicle is over the top of a loop)."""
+        return abs(self._kf.x[2, 0]) > 0.5 * np.pi
+
+    @property
+    def singular(self) -> bool:
+        """The latest pitch is within the band where Euler rates cannot be judged."""
+        return self._singular
+
+    @property
     def angles(self) -> np.ndarray:
-        return self._kf.x[list(_ANGLE), 0].copy()
+        """Estimated ``[phi, theta, psi]`` (rad), pitch in [-pi/2, pi/2]."""
+        x = self._kf.x[list(_ANGLE), 0].copy()
+        if self.folded:
+            x = np.array([x[0] + np.pi, np.copysign(np.pi, x[1]) - x[1], x[2] + np.pi])
+            x[[0, 2]] = wrap_pi(x[[0, 2]])
+        return x
 
     @property
     def rates(self) -> np.ndarray:
-        """Estimated Euler rates ``[phi_dot, theta_dot, psi_dot]`` (rad/s)."""
-        return self._kf.x[list(_RATE), 0].copy()
+        """Estimated Euler rates ``[phi_dot, theta_dot, psi_dot]`` (rad/s) of the standard branch."""
+        x = self._kf.x[list(_RATE), 0].copy()
+        if self.folded:
+            x[1] = -x[1]
+        return x
 
     @property
     def covariance(self) -> np.ndarray:
@@ -61,6 +92,7 @@ class AttitudeEstimator:
         var[list(_RATE)] = self.settings.initial_rate_std_rad_s ** 2
         self._kf.P = np.diag(var)
         self._started = True
+        self._singular = abs(z[1]) > self.settings.singular_pitch_rad
 
     def predict(self, dt_s: float) -> None:
         dt = float(dt_s)
@@ -77,9 +109,25 @@ class AttitudeEstimator:
 
     def update(self, angles_rad) -> None:
         z = np.asarray(angles_rad, float).reshape(3).copy()
-        z[2] = self._kf.x[4, 0] + float(wrap_pi(z[2] - self._kf.x[4, 0]))  # wrapped yaw residual
+        pred = self._kf.x[list(_ANGLE), 0]
+        z_other = np.array([z[0] + np.pi, np.copysign(np.pi, z[1]) - z[1], z[2] + np.pi])  # the same rotation
+        z, far = self._near(z, pred), self._near(z_other, pred)
+        if np.sum((far - pred) ** 2) < np.sum((z - pred) ** 2):
+            z = far  # over the top: measure the unfolded branch
+        self._singular = abs(angles_rad[1]) > self.settings.singular_pitch_rad
         self._kf.update(z.reshape(3, 1))
         self._tidy()
+
+    @staticmethod
+    def _near(z, pred):
+        """``z`` moved by whole turns to within pi of the prediction (wrapped residuals); roll and
+        pitch already within pi are left exactly as they are."""
+        z = z.copy()
+        for i in (0, 1):
+            if abs(z[i] - pred[i]) > np.pi:
+                z[i] = pred[i] + float(wrap_pi(z[i] - pred[i]))
+        z[2] = pred[2] + float(wrap_pi(z[2] - pred[2]))
+        return z
 
     def step(self, angles_rad, dt_s: float | None):
         """One sample: restart on the first one or after a gap, else predict then update.
@@ -97,6 +145,9 @@ class AttitudeEstimator:
         return self.angles, self.rates
 
     def _tidy(self) -> None:
+        for i in (0, 2):  # roll and the unfolded pitch: a whole turn is the same attitude
+            if not -np.pi <= self._kf.x[i, 0] < np.pi:
+                self._kf.x[i, 0] = float(wrap_pi(self._kf.x[i, 0]))
         self._kf.x[4, 0] = float(wrap_pi(self._kf.x[4, 0]))
         p = self._kf.P
         self._kf.P = 0.5 * (p + p.T)
