@@ -230,6 +230,28 @@ class DetectorConfig(Checked):
     tracking_time_constant_s: float = option(0.05, lo=0.0, hi=5.0,
                                              doc="expected rate-loop lag: the command is low-passed with it before the critic sees it (0 = raw)")
     stream_timeout_s: float = option(0.5, lo=0.01, hi=10.0, doc="a setpoint stream is active while the last checked setpoint is younger than this")
+    offboard_modes: list[int] = option(factory=lambda: [6 << 16, 4],
+                                       doc="HEARTBEAT custom_mode values in which the vehicle flies the offboard setpoints "
+                                           "(PX4 OFFBOARD = 393216, ArduCopter GUIDED = 4); [] = any mode")
+    statistic: str = option("standardized", choices=("standardized", "paper"),
+                            doc="standardized: eq. 16's residual over its expected size at the input and manoeuvre, against z_limit; "
+                                "paper: eq. 16-17 as printed (|r - rbar| against mean + k sigma of the calibration), for Fig. 15")
+    z_limit: float = option(5.0, lo=0.5, hi=1000.0, doc="standardized statistic: the cutoff's floor (in expected sizes)")
+    tracking_uncertainty: float = option(1.0, lo=0.0, hi=10.0,
+                                         doc="in a transient the vehicle may be off the lag model by this share of the demand's distance from it")
+    kf_lag_s: float = option(0.05, lo=0.0, hi=1.0,
+                             doc="the Kalman filter's Euler rates trail changing ones by about this: the expected error is this times their rate of change")
+    critic_error_quantile: float = option(0.995, lo=0.5, hi=0.99999,
+                                          doc="the critic's error scale per bin of rbar: this quantile of the held-out errors")
+    sensor_statistic: str = option("nis", choices=("nis", "gap"),
+                                   doc="nis: the gyro carries the measured attitude forward, innovation against its covariance (chi-square); "
+                                       "gap: the largest gap between the gyro's and the Kalman filter's Euler rates against a calibrated cutoff")
+    gyro_noise_rad_s: float = option(0.005, lo=1e-6, hi=10.0, doc="standard deviation of the gyro's body rates (rad/s)")
+    nis_windows_s: list[float] = option(factory=lambda: [0.1, 0.4], lo=0.005, hi=10.0,
+                                        doc="spans over which the gyro carries the attitude forward (s): short reacts fast, long sees small biases")
+    nis_alpha: float = option(1e-7, lo=1e-15, hi=0.1, doc="chi-square tail probability of the NIS cutoff (per sample and window, no fault)")
+    nis_time_resolution_s: float = option(0.0005, lo=0.0, hi=0.1, doc="timestamp resolution (half of time_boot_ms' 1 ms)")
+    frozen_samples: int = option(5, lo=0, hi=10000, doc="this many exactly equal readings in a row on one axis: a stuck sensor (0 = off)")
 
 
 @dataclass(frozen=True)
@@ -243,6 +265,7 @@ class EstimatorConfig(Checked):
     max_gap_s: float = option(0.5, lo=0.001, hi=60.0, doc="a longer gap between ATTITUDE samples restarts the filter")
     singular_pitch_rad: float = option(1.4, lo=0.5, hi=1.57,
                                        doc="beyond this |pitch| the Euler rates are near-singular: nothing is judged from them")
+    unwrap: bool = option(True, doc="unwrap roll as well as yaw and follow pitch over ±90°; false = yaw only, to replay logs recorded so")
 
 
 @dataclass(frozen=True)

@@ -31,10 +31,14 @@ class FaultDetector:
     """eq. 16–17 on the critic's error (reward units). Feed one error per live input with
     ``update``; it returns ``"raised"``, ``"cleared"`` or None."""
 
-    def __init__(self, initial_cutoff: float, settings: DetectorConfig = DetectorConfig()):
+    def __init__(self, initial_cutoff: float, settings: DetectorConfig = DetectorConfig(), *, floor: float | None = None,
+                 k_sigma: float | None = None, alarm_while_calibrating: bool | None = None):
         if not (initial_cutoff >= 0 and math.isfinite(initial_cutoff)):
             raise ValueError(f"initial cutoff must be finite and >= 0, got {initial_cutoff!r}")
         self.settings = settings
+        self._floor = settings.min_cutoff_reward if floor is None else float(floor)
+        self._k_sigma = settings.k_sigma if k_sigma is None else float(k_sigma)
+        self._eager = settings.alarm_while_calibrating if alarm_while_calibrating is None else bool(alarm_while_calibrating)
         self.initial_cutoff = float(initial_cutoff)
         self._cutoff = max(self.initial_cutoff, self.floor)
         self._n = 0
@@ -47,16 +51,16 @@ class FaultDetector:
     @property
     def k_sigma(self) -> float:
         """k of the recalibrated cutoff ``mean + k sigma``."""
-        return self.settings.k_sigma
+        return self._k_sigma
 
     @property
     def floor(self) -> float:
         """The cutoff never goes below this (the unit of the errors fed in)."""
-        return self.settings.min_cutoff_reward
+        return self._floor
 
     @property
     def alarm_while_calibrating(self) -> bool:
-        return self.settings.alarm_while_calibrating
+        return self._eager
 
     @property
     def calibrating(self) -> bool:

@@ -17,6 +17,10 @@ Through the wraps and the singularity:
   theta``): while ``|pitch| > singular_pitch_rad`` the filter says so (`singular`) and nothing
   should be judged from its rates (the filter runs on: on the unfolded branch a pitch loop's
   rates stay smooth).
+
+``unwrap: false`` wraps the yaw residual only, as the filter did before it handled the other
+two; a roll through ±pi then looks like a jump of 2 pi. It is there to replay decision logs
+recorded with that filter (``tests/golden_decisions.py``), not for flying.
 """
 
 from __future__ import annotations
@@ -77,6 +81,11 @@ class AttitudeEstimator:
         return x
 
     @property
+    def rate_variances(self) -> np.ndarray:
+        """Variances of the estimated Euler rates (rad^2/s^2)."""
+        return np.diag(self._kf.P)[list(_RATE)].copy()
+
+    @property
     def covariance(self) -> np.ndarray:
         return self._kf.P.copy()
 
@@ -110,10 +119,13 @@ class AttitudeEstimator:
     def update(self, angles_rad) -> None:
         z = np.asarray(angles_rad, float).reshape(3).copy()
         pred = self._kf.x[list(_ANGLE), 0]
-        z_other = np.array([z[0] + np.pi, np.copysign(np.pi, z[1]) - z[1], z[2] + np.pi])  # the same rotation
-        z, far = self._near(z, pred), self._near(z_other, pred)
-        if np.sum((far - pred) ** 2) < np.sum((z - pred) ** 2):
-            z = far  # over the top: measure the unfolded branch
+        if self.settings.unwrap:
+            z_other = np.array([z[0] + np.pi, np.copysign(np.pi, z[1]) - z[1], z[2] + np.pi])  # the same rotation
+            z, far = self._near(z, pred), self._near(z_other, pred)
+            if np.sum((far - pred) ** 2) < np.sum((z - pred) ** 2):
+                z = far  # over the top: measure the unfolded branch
+        else:
+            z[2] = pred[2] + float(wrap_pi(z[2] - pred[2]))
         self._singular = abs(angles_rad[1]) > self.settings.singular_pitch_rad
         self._kf.update(z.reshape(3, 1))
         self._tidy()
@@ -145,7 +157,7 @@ class AttitudeEstimator:
         return self.angles, self.rates
 
     def _tidy(self) -> None:
-        for i in (0, 2):  # roll and the unfolded pitch: a whole turn is the same attitude
+        for i in (0, 2) if self.settings.unwrap else ():  # roll and the unfolded pitch: a whole turn is the same attitude
             if not -np.pi <= self._kf.x[i, 0] < np.pi:
                 self._kf.x[i, 0] = float(wrap_pi(self._kf.x[i, 0]))
         self._kf.x[4, 0] = float(wrap_pi(self._kf.x[4, 0]))

@@ -1,14 +1,19 @@
-"""Health checks on the vehicle's ATTITUDE: the Kalman filter, eq. 16–17, the sensor check and
+"""Health checks on the vehicle's ATTITUDE: the Kalman filter, eq. 16–17, the sensor checks and
 the outside-envelope warning.
 
 Each sample comes in two steps. `Health.sample` at once: what the setpoint filter needs (the
 angles, their age, whether they are in the trained box) and the demanded rates low-passed
 through the rate loop's lag. `Health.finish` later (the daemon defers it; replay and tests do it
 at once): the Kalman filter's Euler rates, the QoIs ``[p, phi_dot, theta_dot]``, margin and
-reward; the fault detector (eq. 16–17) on the critic's error while armed in the box; the sensor
-check (the gyro's Euler rates against the Kalman filter's: not in the paper, but a sensor fault
-breaks it whatever the critic's quality); and a WARNING when the measured state stays outside
-the envelope. Settings: `DetectorConfig`, `EstimatorConfig`.
+reward; the fault detector on the critic's error while armed in the box (``detector.statistic``:
+``standardized``, eq. 16's residual over its expected size, `mavguard.residual`; or ``paper``,
+eq. 16–17 as printed); the sensor checks, which need no critic (``detector.sensor_statistic``:
+``nis``, the gyro carrying the attitude forward, `mavguard.consistency`; or ``gap``, the gyro's
+Euler rates against the Kalman filter's), and the frozen-sensor check; and a WARNING when the
+measured state stays outside the envelope. Where the pitch is near ±90° (the estimator's
+``singular`` band, and 0.25 s after it) the Euler rates are not judged: no QoIs, no critic check, no envelope warning,
+one NOTICE that says so; the NIS check goes on (quaternions have no singularity). Settings:
+`DetectorConfig`, `EstimatorConfig`.
 """
 
 from __future__ import annotations
@@ -21,10 +26,16 @@ import numpy as np
 from .alarms import Event
 from .config import DetectorConfig, EstimatorConfig
 from .decode import Attitude
+from .consistency import FrozenCheck, GyroAttitudeCheck
 from .detector import FaultDetector, SensorCheck, model_cutoff
 from .errors import SingularAttitudeError
 from .estimator import AttitudeEstimator
 from .kinematics import body_to_euler_rates
+from .residual import CriticErrorModel, expected_size, qois_of_inputs
+
+QOI_NAMES = ("p", "phi_dot", "theta_dot")
+SETTLE_AFTER_SINGULAR_S = 0.25
+"""After the singular band the filter's Euler rates catch up with the jump they did not see: not judged for this long."""
 
 OUTSIDE_SAMPLES = 5
 """Samples in a row outside the envelope before the WARNING."""
@@ -60,6 +71,7 @@ class PendingSample:
     dt_s: float | None
     commanded: bool
     demand_rad_s: np.ndarray
+    raw_demand_rad_s: np.ndarray = None
 
 
 class Health:
@@ -71,44 +83,60 @@ class Health:
         self.settings = settings
         self.notes: list[str] = []
         self.estimator = AttitudeEstimator(estimator)
+        self.standardized = settings.statistic == "standardized"
         self.detector: FaultDetector | None = None
+        self.critic_error: CriticErrorModel | None = None
         if settings.enabled and model.critic is not None:
-            try:
-                initial = model_cutoff(model.error_stats, settings.k_sigma)
-            except ValueError:
-                initial = 1.0
-                self.notes.append("the model has no error statistics: the detector starts from a cutoff of 1.0")
-            self.detector = FaultDetector(initial, settings)
-        self.sensor_check = SensorCheck(settings) if settings.enabled and settings.sensor_check else None
+            if self.standardized:
+                self.critic_error = _critic_error_of(model, settings.critic_error_quantile)
+                self.detector = FaultDetector(settings.z_limit, settings, floor=settings.z_limit)
+            else:
+                try:
+                    initial = model_cutoff(model.error_stats, settings.k_sigma)
+                except ValueError:
+                    initial = 1.0
+                    self.notes.append("the model has no error statistics: the detector starts from a cutoff of 1.0")
+                self.detector = FaultDetector(initial, settings)
+        checks = settings.enabled and settings.sensor_check
+        self.sensor_check = SensorCheck(settings) if checks and settings.sensor_statistic == "gap" else None
+        self.gyro_check = GyroAttitudeCheck(settings, estimator.angle_noise_rad) if checks and settings.sensor_statistic == "nis" else None
+        self.frozen = FrozenCheck(settings) if checks else None
+        self._singular = False
+        self._judged_from_t_s = -math.inf
+        self._prev_q_a: np.ndarray | None = None
         self.demand_rad_s = np.zeros(3)
         """The demanded body rates low-passed with ``tracking_time_constant_s`` (what the vehicle should fly)."""
         self._outside_n = 0
         self._outside = False
 
-    def _demand(self, t_s, command, pilot_rates_rad_s) -> tuple[np.ndarray, bool]:
-        """Body rates the vehicle should be following: the checked command, else the pilot's in a
-        rate mode, else zero; and whether anything demands them."""
-        if t_s - command.t_s < self.settings.stream_timeout_s:
+    def _demand(self, t_s, command, pilot_rates_rad_s, custom_mode=None) -> tuple[np.ndarray, bool]:
+        """Body rates the vehicle should be following: the checked command while the vehicle is in
+        an offboard mode (``detector.offboard_modes``; a stream before the mode switch is not
+        flown), else the pilot's in a rate mode, else zero; and whether anything demands them."""
+        modes = self.settings.offboard_modes
+        offboard = not modes or custom_mode is None or custom_mode in modes
+        if offboard and t_s - command.t_s < self.settings.stream_timeout_s:
             return command.body_rates_rad_s, True
         if pilot_rates_rad_s is not None:
             return pilot_rates_rad_s, True
         return np.zeros(3), False
 
-    def sample(self, att: Attitude, armed: bool, command, pilot_rates_rad_s) -> tuple[VehicleState, PendingSample]:
+    def sample(self, att: Attitude, armed: bool, command, pilot_rates_rad_s, custom_mode: int | None = None
+               ) -> tuple[VehicleState, PendingSample]:
         """``command`` is the filter's latest `Command`; ``pilot_rates_rad_s`` the sticks' demand
-        when they fly rates, else None."""
+        when they fly rates, else None; ``custom_mode`` the vehicle's HEARTBEAT mode."""
         angles = np.array(att.angles_rad, float)
         body = np.array(att.body_rates_rad_s, float)
         box = self.model.box
         in_box = bool(np.all((angles >= box.lo[:3]) & (angles <= box.hi[:3])))
-        demand, commanded = self._demand(att.t_s, command, pilot_rates_rad_s)
+        demand, commanded = self._demand(att.t_s, command, pilot_rates_rad_s, custom_mode)
         if att.dt_s is not None and att.dt_s > 0:
             tau = self.settings.tracking_time_constant_s
             gain = 1.0 if tau <= 0 else 1.0 - math.exp(-att.dt_s / tau)
             self.demand_rad_s = self.demand_rad_s + gain * (demand - self.demand_rad_s)
         nan3 = np.full(3, math.nan)
         state = VehicleState(att.t_s, att.vehicle_t_s, angles, body, nan3, nan3, nan3, math.nan, math.nan, in_box, armed)
-        return state, PendingSample(state, att.dt_s, commanded, self.demand_rad_s)
+        return state, PendingSample(state, att.dt_s, commanded, self.demand_rad_s, np.asarray(demand, float))
 
     def finish(self, pending: PendingSample, armed: bool) -> tuple[VehicleState, list[Event]]:
         """The rest of a sample (module docstring); ``armed`` is the vehicle's state now (the
@@ -116,22 +144,59 @@ class Health:
         state, dt = pending.state, pending.dt_s
         angles, body, t_s = state.angles_rad, state.body_rates_rad_s, state.t_s
         _, euler_kf = self.estimator.step(angles, dt)
+        if self.estimator.singular:
+            self._judged_from_t_s = t_s + SETTLE_AFTER_SINGULAR_S
+        singular = t_s < self._judged_from_t_s
         try:
             euler_gyro = np.array(body_to_euler_rates(angles[0], angles[1], *body), float)
         except SingularAttitudeError:
             euler_gyro = np.full(3, np.nan)
+        out = []
+        if singular:
+            euler_kf = euler_gyro = np.full(3, np.nan)
+            if not self._singular and state.armed:
+                out.append(Event("singular", f"MG pitch {math.degrees(angles[1]):.0f}deg: rates not judged", t_s))
+        self._singular = singular
         qois = np.array([body[0], euler_kf[0], euler_kf[1]])
         margin = float(self.model.envelope.f_hat(qois[None])[0])
-        out = []
         err, cutoff = math.nan, math.nan
-        if self.detector is not None and state.armed and state.in_box:
-            err, cutoff, event = self._detect(angles, euler_kf, margin, pending.commanded, pending.demand_rad_s)
+        if self.detector is not None and state.armed and state.in_box and not singular:
+            err, cutoff, event, axis = self._detect(angles, euler_kf, qois, margin, pending)
             if event == "raised":
-                out.append(Event("fault", f"MG FAULT critic err {err:.3f}>{cutoff:.3f}", t_s,
-                                 {"err": round(err, 5), "cutoff": round(cutoff, 5)}))
+                if self.standardized:
+                    text = f"MG FAULT critic z {err:.1f}>{cutoff:.1f} {axis}"
+                else:
+                    text = f"MG FAULT critic err {err:.3f}>{cutoff:.3f}"
+                out.append(Event("fault", text, t_s, {"err": round(err, 5), "cutoff": round(cutoff, 5)}
+                                 | ({"axis": axis} if self.standardized else {})))
             elif event == "cleared":
                 out.append(Event("fault_cleared", "MG fault cleared", t_s, {"cutoff": round(cutoff, 5)}))
-        if self.sensor_check is not None and state.armed and dt is not None and np.all(np.isfinite(euler_gyro)):
+        if state.armed:
+            out += self._sensors(state, dt, euler_gyro, euler_kf)
+        done = replace(state, euler_rates_gyro_rad_s=euler_gyro, euler_rates_kf_rad_s=euler_kf, qois=qois, margin=margin,
+                       reward=-abs(margin), fault_err=err, fault_cutoff=cutoff)
+        return done, out + self._check_outside(margin, qois, t_s, armed)
+
+    def _sensors(self, state, dt, euler_gyro, euler_kf):
+        """The checks that need no critic: frozen readings, and the gyro against the attitude."""
+        out, t_s = [], state.t_s
+        if self.frozen is not None:
+            channel, event = self.frozen.update(tuple(state.angles_rad) + tuple(state.body_rates_rad_s))
+            if event == "raised":
+                sensor = "attitude" if channel in ("roll", "pitch", "yaw") else "gyro"
+                out.append(Event("frozen", f"MG FAULT {sensor} {channel} frozen", t_s, {"channel": channel}))
+            elif event == "cleared":
+                out.append(Event("frozen_cleared", "MG sensor readings move again", t_s))
+        if self.gyro_check is not None:
+            nis, axis, event = self.gyro_check.update(state.vehicle_t_s, state.angles_rad, state.body_rates_rad_s,
+                                                      self.estimator.settings.max_gap_s)
+            check = self.gyro_check.detector
+            if event == "raised":
+                out.append(Event("sensor", f"MG FAULT gyro/attitude NIS {nis:.0f}>{check.cutoff:.0f} {axis}", t_s,
+                                 {"nis": round(nis, 2), "cutoff": round(check.cutoff, 2), "axis": axis}))
+            elif event == "cleared":
+                out.append(Event("sensor_cleared", "MG gyro/attitude agree again", t_s))
+        if self.sensor_check is not None and dt is not None and np.all(np.isfinite(euler_gyro)) and np.all(np.isfinite(euler_kf)):
             diff = np.abs(euler_gyro - euler_kf)
             gap = float(diff.max())
             event = self.sensor_check.update(gap)
@@ -141,26 +206,42 @@ class Health:
                                  {"gap_rad_s": round(gap, 4), "cutoff": round(self.sensor_check.cutoff, 4)}))
             elif event == "cleared":
                 out.append(Event("sensor_cleared", "MG gyro/attitude agree again", t_s))
-        done = replace(state, euler_rates_gyro_rad_s=euler_gyro, euler_rates_kf_rad_s=euler_kf, qois=qois, margin=margin,
-                       reward=-abs(margin), fault_err=err, fault_cutoff=cutoff)
-        return done, out + self._check_outside(margin, qois, t_s, armed)
+        return out
 
-    def _detect(self, angles, euler_kf, margin, commanded, demand_rad_s):
-        """eq. 16: |r_observed - rbar(a)| against the cutoff, ``a`` as DESIGN.md's fault detection says."""
-        if commanded:
+    def _detect(self, angles, euler_kf, qois, margin, pending):
+        """eq. 16: |r_observed - rbar(a)|, ``a`` as DESIGN.md's fault detection says; as printed
+        against the cutoff, or standardized by its expected size (`mavguard.residual`).
+        Returns (statistic, cutoff, event, axis)."""
+        if pending.commanded:
             try:
-                rates = np.array(body_to_euler_rates(angles[0], angles[1], *demand_rad_s), float)
+                rates = np.array(body_to_euler_rates(angles[0], angles[1], *pending.demand_rad_s), float)
+                raw = np.array(body_to_euler_rates(angles[0], angles[1], *pending.raw_demand_rad_s), float)
             except SingularAttitudeError:
-                return math.nan, math.nan, None
+                return math.nan, math.nan, None, None
         else:
-            rates = euler_kf
+            rates = raw = euler_kf
         a = np.concatenate([angles, rates])
         if not self.model.box.contains(a)[0]:
-            return math.nan, self.detector.cutoff, None
+            return math.nan, self.detector.cutoff, None, None
         rbar = float(self.model.critic_reward(a[None])[0])
         err = abs(-abs(margin) - rbar)
-        event = self.detector.update(err)
-        return err, self.detector.cutoff, event
+        if not self.standardized:
+            return err, self.detector.cutoff, self.detector.update(err), None
+        q_a = qois_of_inputs(a)[0]
+        q_raw = qois_of_inputs(np.concatenate([angles, raw]))[0]
+        var = self.estimator.rate_variances
+        noise = np.array([self.settings.gyro_noise_rad_s ** 2 + (var[0] + var[2] * math.sin(angles[1]) ** 2
+                                                                  if not pending.commanded else 0.0),
+                          var[0], var[1]])
+        lag = np.zeros(3)  # the Kalman filter's Euler rates trail fast-changing ones by about kf_lag_s
+        if self._prev_q_a is not None and pending.dt_s:
+            lag[1:] = self.settings.kf_lag_s * np.abs(q_a[1:] - self._prev_q_a[1:]) / pending.dt_s
+        self._prev_q_a = q_a
+        dq = np.sqrt(noise + (self.settings.tracking_uncertainty * np.abs(q_raw - q_a)) ** 2 + lag ** 2)
+        expected, _ = expected_size(self.model.envelope, self.critic_error.scale(rbar), q_a, dq)
+        z = err / expected
+        axis = QOI_NAMES[int(np.argmax(np.abs(qois - q_a) / dq))]
+        return z, self.detector.cutoff, self.detector.update(z), axis
 
     def _check_outside(self, margin, qois, t_s, armed):
         """The measured state outside the envelope for 5 samples in a row: one WARNING per excursion."""
@@ -177,3 +258,11 @@ class Health:
             if margin > INSIDE_AGAIN_MARGIN:
                 self._outside = False
         return []
+
+
+def _critic_error_of(model, quantile: float) -> CriticErrorModel:
+    """The model's critic error model, fitted once per loaded model (`CriticErrorModel.fit`)."""
+    cache = model.__dict__.setdefault("_critic_error_models", {})
+    if quantile not in cache:
+        cache[quantile] = CriticErrorModel.fit(model, quantile=quantile)
+    return cache[quantile]

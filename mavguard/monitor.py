@@ -205,7 +205,7 @@ class Monitor:
             return out
         self._stale = False
         self.state, self._pending = self.health.sample(att, self.armed, self.filter.command,
-                                                       self.sticks.flown_rates_rad_s(self.custom_mode))
+                                                       self.sticks.flown_rates_rad_s(self.custom_mode), self.custom_mode)
         if not self.defer:
             out += self.flush()
         return out

@@ -21,6 +21,9 @@ SEVERITY = {
     "fault_cleared": NOTICE,
     "sensor": CRITICAL,           # the gyro and the attitude sequence disagree (no critic needed)
     "sensor_cleared": NOTICE,
+    "frozen": CRITICAL,           # a sensor repeats one reading exactly: stuck
+    "frozen_cleared": NOTICE,
+    "singular": NOTICE,           # pitch near ±90°: Euler rates not judged
     "replaced": WARNING,          # a setpoint was changed by the selector
     "fallback": ERROR,            # nothing safe was found near a setpoint: fallback sent
     "unchecked": ERROR,           # a setpoint could not be checked (stale, NaN, box, sender...)

@@ -1,0 +1,229 @@
+"""The gyro against the attitude: does integrating the gyro carry one measured attitude to the next?
+
+`GyroAttitudeCheck`: each ATTITUDE sample's measured attitude ``q_k`` (a quaternion of its Euler
+angles) is compared with the attitude ``window_s`` earlier, ``q_j``, carried forward by the
+gyro's body rates (trapezoidal rates, exact rotation per interval). The innovation is the small
+rotation between the two, in the body frame at ``k`` (rad):
+``nu = 2 vec(q_hat_k^-1 q_k)``, ``q_hat_k = q_j prod exp(w dt / 2)``. Its covariance, under no
+fault:
+
+- the angle noise of both samples, mapped from Euler angles to body rotations
+  (``sigma_a^2 E E^T``, ``E`` the Euler-rate-to-body-rate matrix, the earlier one rotated into
+  the current body frame);
+- the gyro noise integrated over the window (``sigma_g^2 sum dt^2``);
+- the trapezoidal rule's own error where the rates bend (``(sum dt |d2w| / 6)^2``) and the
+  timestamps' resolution (``(|w| dt_res)^2`` at each end).
+
+The normalized innovation squared ``NIS = nu^T S^-1 nu`` is chi-square with 3 degrees of freedom
+when nothing is wrong, whatever the manoeuvre (the rates enter only through the integration), and
+nothing here is singular: quaternions have no gimbal lock. Several windows run side by side (a
+short one reacts fast to a large fault, a long one sees a small bias or drift); the largest NIS
+over them goes to a `mavguard.detector.FaultDetector` whose floor is the chi-square quantile
+``1 - nis_alpha``. The axis named is the body axis with the largest standardized innovation.
+
+`FrozenCheck`: a real sensor's noise never repeats a float exactly; ``frozen_samples`` identical
+readings in a row on any axis of the gyro or the attitude is a stuck sensor (a noiseless
+simulator would trip it too: set ``frozen_samples: 0`` there).
+
+Pure: samples in, NIS and events out; time is the vehicle's, from the samples.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+
+import numpy as np
+
+from .config import DetectorConfig
+from .detector import FaultDetector
+
+AXES = ("roll", "pitch", "yaw")
+FROZEN_CHANNELS = ("roll", "pitch", "yaw", "p", "q", "r")
+
+
+def chi2_quantile(p: float, dof: int = 3) -> float:
+    """The chi-square quantile ``p`` with ``dof`` degrees of freedom."""
+    from scipy.stats import chi2
+
+    return float(chi2.ppf(p, dof))
+
+
+def quat_from_euler(roll: float, pitch: float, yaw: float) -> tuple[float, float, float, float]:
+    """Unit quaternion (w, x, y, z) of ZYX Euler angles (rad), body to world."""
+    cr, sr = math.cos(roll / 2), math.sin(roll / 2)
+    cp, sp = math.cos(pitch / 2), math.sin(pitch / 2)
+    cy, sy = math.cos(yaw / 2), math.sin(yaw / 2)
+    return (cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy,
+            cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy)
+
+
+def quat_mul(a, b):
+    aw, ax, ay, az = a
+    bw, bx, by, bz = b
+    return (aw * bw - ax * bx - ay * by - az * bz, aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx, aw * bz + ax * by - ay * bx + az * bw)
+
+
+def quat_conj(a):
+    return (a[0], -a[1], -a[2], -a[3])
+
+
+def quat_exp(w_rad_s, dt_s: float):
+    """The rotation of body rates ``w`` held for ``dt_s``."""
+    p, q, r = w_rad_s
+    norm = math.sqrt(p * p + q * q + r * r)
+    if norm * dt_s < 1e-12:
+        return (1.0, 0.5 * p * dt_s, 0.5 * q * dt_s, 0.5 * r * dt_s)
+    s = math.sin(0.5 * norm * dt_s) / norm
+    return (math.cos(0.5 * norm * dt_s), p * s, q * s, r * s)
+
+
+def rotation_vector(qq) -> np.ndarray:
+    """The small rotation of a quaternion (rad), ``2 vec(q)`` with ``w >= 0``."""
+    sign = 1.0 if qq[0] >= 0 else -1.0
+    return 2.0 * sign * np.array(qq[1:])
+
+
+def rotation_matrix(qq) -> np.ndarray:
+    w, x, y, z = qq
+    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+                     [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+                     [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
+
+
+def euler_jacobian(roll: float, pitch: float) -> np.ndarray:
+    """``E``: body rotation (rad) of small Euler-angle changes (rad), ``d_body = E d_euler``."""
+    sr, cr, sp, cp = math.sin(roll), math.cos(roll), math.sin(pitch), math.cos(pitch)
+    return np.array([[1.0, 0.0, -sp], [0.0, cr, sr * cp], [0.0, -sr, cr * cp]])
+
+
+class _Sample:
+    __slots__ = ("t_s", "q", "w", "gyro_q", "ee", "var_gyro", "bend")
+
+    def __init__(self, t_s, q, w, gyro_q, ee, var_gyro, bend):
+        self.t_s, self.q, self.w, self.gyro_q, self.ee = t_s, q, w, gyro_q, ee
+        self.var_gyro, self.bend = var_gyro, bend
+        """``gyro_q``: the gyro integrated since the start; ``var_gyro`` and ``bend``: running sums
+        of the gyro noise variance and of the integration error bound since the start."""
+
+
+class GyroAttitudeCheck:
+    """``update(t_s, angles_rad, body_rates_rad_s)`` → (NIS, axis, event) on the vehicle's clock;
+    ``reset()`` after a gap. Settings: `DetectorConfig` (``nis_*``, ``gyro_noise_rad_s``) and
+    the attitude noise ``angle_noise_rad``."""
+
+    def __init__(self, settings: DetectorConfig, angle_noise_rad: float):
+        self.settings = settings
+        self.var_angle = angle_noise_rad ** 2
+        self.var_gyro = settings.gyro_noise_rad_s ** 2
+        self.windows_s = tuple(sorted(settings.nis_windows_s))
+        self.threshold = chi2_quantile(1.0 - settings.nis_alpha)
+        self.detector = FaultDetector(self.threshold, settings, floor=self.threshold, k_sigma=settings.sensor_k_sigma,
+                                      alarm_while_calibrating=False)
+        self._samples: deque[_Sample] = deque()
+        self.last_nis = math.nan
+
+    def reset(self) -> None:
+        self._samples.clear()
+
+    def update(self, t_s: float, angles_rad, body_rates_rad_s, max_gap_s: float = 0.5):
+        roll, pitch, yaw = (float(v) for v in angles_rad)
+        w = tuple(float(v) for v in body_rates_rad_s)
+        if self._samples and not (0.0 < t_s - self._samples[-1].t_s <= max_gap_s):
+            self.reset()
+        q = quat_from_euler(roll, pitch, yaw)
+        ee = euler_jacobian(roll, pitch)
+        ee = ee @ ee.T
+        if not self._samples:
+            self._samples.append(_Sample(t_s, q, w, (1.0, 0.0, 0.0, 0.0), ee, 0.0, 0.0))
+            return math.nan, None, None
+        prev = self._samples[-1]
+        dt = t_s - prev.t_s
+        mean_w = tuple(0.5 * (a + b) for a, b in zip(prev.w, w))
+        gyro_q = quat_mul(prev.gyro_q, quat_exp(mean_w, dt))
+        n = math.sqrt(sum(c * c for c in gyro_q))
+        gyro_q = tuple(c / n for c in gyro_q)
+        bend = 0.0
+        if len(self._samples) >= 2:  # second difference of the rates: where the trapezoid is off
+            before = self._samples[-2]
+            bend = dt / 6.0 * math.sqrt(sum((c - 2 * b + a) ** 2 for a, b, c in zip(before.w, prev.w, w)))
+        cur = _Sample(t_s, q, w, gyro_q, ee, prev.var_gyro + self.var_gyro * dt * dt, prev.bend + bend)
+        self._samples.append(cur)
+        while len(self._samples) > 2 and t_s - self._samples[1].t_s >= self.windows_s[-1]:
+            self._samples.popleft()
+        nis, axis = math.nan, None
+        for window in self.windows_s:
+            old = self._oldest_within(t_s, window)
+            if old is None:
+                continue
+            value, ax = self._nis(old, cur)
+            if not (value <= nis):  # the larger (NaN loses)
+                nis, axis = value, ax
+        self.last_nis = nis
+        if not math.isfinite(nis):
+            return nis, None, None
+        return nis, axis, self.detector.update(nis)
+
+    def _oldest_within(self, t_s, window):
+        """The earliest kept sample at most ``window`` old, if it spans at least half of it."""
+        for s in self._samples:
+            if t_s - s.t_s <= window + 1e-9:
+                return s if t_s - s.t_s >= 0.5 * window else None
+        return None
+
+    def _nis(self, old: _Sample, cur: _Sample):
+        rel = quat_mul(quat_conj(old.gyro_q), cur.gyro_q)  # the gyro's rotation from old to cur
+        q_hat = quat_mul(old.q, rel)
+        nu = rotation_vector(quat_mul(quat_conj(q_hat), cur.q))
+        r = rotation_matrix(rel).T  # old body frame to the current one
+        res = self.settings.nis_time_resolution_s
+        cov = self.var_angle * (cur.ee + r @ old.ee @ r.T)
+        extra = (cur.var_gyro - old.var_gyro) + (cur.bend - old.bend) ** 2
+        extra += (res * (math.hypot(*cur.w) + math.hypot(*old.w))) ** 2
+        cov = cov + extra * np.eye(3)
+        try:
+            sol = np.linalg.solve(cov, nu)
+        except np.linalg.LinAlgError:
+            return math.nan, None
+        z = nu / np.sqrt(np.diag(cov))
+        return float(nu @ sol), AXES[int(np.argmax(np.abs(z)))]
+
+
+class FrozenCheck:
+    """``update(values)`` with the six readings ``[roll, pitch, yaw, p, q, r]`` → (channel, event):
+    ``"raised"`` when one has repeated exactly ``frozen_samples`` times in a row, ``"cleared"``
+    after ``clear_after`` samples with none frozen."""
+
+    def __init__(self, settings: DetectorConfig):
+        self.settings = settings
+        self._last: tuple[float, ...] | None = None
+        self._same = [0] * 6
+        self._active = False
+        self._fresh = 0
+
+    @property
+    def active(self) -> bool:
+        return self._active
+
+    def update(self, values) -> tuple[str | None, str | None]:
+        values = tuple(float(v) for v in values)
+        n = self.settings.frozen_samples
+        if n <= 0:
+            return None, None
+        if self._last is not None:
+            self._same = [s + 1 if v == old else 0 for s, v, old in zip(self._same, values, self._last)]
+        self._last = values
+        worst = int(np.argmax(self._same))
+        frozen = self._same[worst] + 1 >= n
+        if frozen:
+            self._fresh = 0
+            if not self._active:
+                self._active = True
+                return FROZEN_CHANNELS[worst], "raised"
+        elif self._active:
+            self._fresh += 1
+            if self._fresh >= self.settings.clear_after:
+                self._active = False
+                return None, "cleared"
+        return None, None

@@ -1,0 +1,85 @@
+"""How large eq. 16's residual should be at an input and a manoeuvre, so that it can be standardized.
+
+The residual ``r_observed - rbar(a)`` has two parts when nothing is wrong:
+
+- the critic's own error at ``a``, ``r(q(a)) - rbar(a)``. `CriticErrorModel` measures it at load
+  on held-out inputs drawn over the trained box (seeded; the QoIs of an input are the
+  quadrotor's kinematics, ``p = phi_dot - psi_dot sin(theta)``, so the true reward of every
+  held-out input is exact) and keeps, per bin of the critic's own ``rbar``, the error's
+  ``quantile`` as a scale (a conformal bound, divided by the normal quantile of the same level so
+  that it reads as one standard deviation);
+- the measured QoIs' distance from the QoIs of ``a``: sensor noise, the Kalman filter's spread,
+  and the rate loop's lag in a transient (the vehicle is between the demand it was given and the
+  lag model of it; ``tracking_uncertainty`` times that distance is its expected error). Each
+  QoI's expected deviation ``dq_j`` is pushed through the reward: the larger of
+  ``|r(q(a) ± dq_j e_j) - r(q(a))|`` (the reward is piecewise linear with kinks, so one-sided
+  differences, not a derivative).
+
+``expected = sqrt(s_c(rbar)^2 + sum_j dr_j^2)``; the standardized statistic is
+``|r_observed - rbar(a)| / expected``, compared with ``detector.z_limit``.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .kinematics import euler_rates_to_body
+
+HELD_OUT_SEED = 20261216
+"""Seed of the held-out inputs: the same error model for the same model file."""
+
+
+def reward_of_qois(envelope, qois: np.ndarray) -> np.ndarray:
+    """``-|f_hat(q)|`` of QoI rows ``[p, phi_dot, theta_dot]``."""
+    return -np.abs(envelope.f_hat(qois))
+
+
+def qois_of_inputs(a: np.ndarray) -> np.ndarray:
+    """``[p, phi_dot, theta_dot]`` of inputs ``[phi, theta, psi, phi_dot, theta_dot, psi_dot]`` (rows)."""
+    a = np.atleast_2d(np.asarray(a, float))
+    p, _, _ = euler_rates_to_body(a[:, 0], a[:, 1], a[:, 3], a[:, 4], a[:, 5])
+    return np.stack([np.asarray(p, float) * np.ones(len(a)), a[:, 3], a[:, 4]], axis=1)
+
+
+class CriticErrorModel:
+    """Per-bin scale of the critic's error against ``rbar`` (module docstring)."""
+
+    def __init__(self, edges: np.ndarray, scales: np.ndarray, n: int, quantile: float):
+        self.edges = np.asarray(edges, float)
+        self.scales = np.asarray(scales, float)
+        self.n = int(n)
+        self.quantile = float(quantile)
+
+    @classmethod
+    def fit(cls, model, n: int = 20000, bins: int = 12, quantile: float = 0.995) -> CriticErrorModel:
+        from scipy.stats import norm
+
+        rng = np.random.default_rng(HELD_OUT_SEED)
+        a = rng.uniform(model.box.lo, model.box.hi, size=(n, len(model.box.lo)))
+        rbar = model.critic_reward(a)
+        err = np.abs(reward_of_qois(model.envelope, qois_of_inputs(a)) - rbar)
+        edges = np.quantile(rbar, np.linspace(0.0, 1.0, bins + 1))
+        which = np.clip(np.searchsorted(edges, rbar, side="right") - 1, 0, bins - 1)
+        z = float(norm.ppf(0.5 + 0.5 * quantile))
+        scales = np.array([np.quantile(err[which == b], quantile) / z if np.any(which == b) else np.quantile(err, quantile) / z
+                           for b in range(bins)])
+        return cls(edges, scales, n, quantile)
+
+    def scale(self, rbar: float) -> float:
+        b = int(np.clip(np.searchsorted(self.edges, rbar, side="right") - 1, 0, len(self.scales) - 1))
+        return float(self.scales[b])
+
+
+def expected_size(envelope, critic_scale: float, q_expected: np.ndarray, dq: np.ndarray) -> tuple[float, np.ndarray]:
+    """``(expected, dr)``: the residual's expected size and each QoI's share ``dr_j`` of it."""
+    q = np.asarray(q_expected, float).reshape(3)
+    rows = np.empty((7, 3))
+    rows[:] = q
+    for j in range(3):
+        rows[1 + 2 * j, j] += dq[j]
+        rows[2 + 2 * j, j] -= dq[j]
+    r = reward_of_qois(envelope, rows)
+    dr = np.array([max(abs(r[1 + 2 * j] - r[0]), abs(r[2 + 2 * j] - r[0])) for j in range(3)])
+    return math.sqrt(critic_scale ** 2 + float(np.sum(dr ** 2))), dr
