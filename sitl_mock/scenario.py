@@ -18,7 +18,8 @@ from sitl_mock.errors import ScenarioError
 from sitl_mock.modes import mode_names, offboard_mode
 
 AUTOPILOTS = ("px4", "ardupilot")
-FAULT_KINDS = ("noise", "bias", "drift", "stuck", "dropout", "spoof")
+FAULT_KINDS = ("noise", "bias", "drift", "stuck", "dropout", "spoof", "gain", "motor")
+VEHICLE_FAULTS = ("gain", "motor")
 SENSOR_NAMES = ("gyro", "attitude")
 AXIS_NAMES = ("roll", "pitch", "yaw")
 SPOOF_FIELDS = ("roll_rad", "pitch_rad", "yaw_rad", "p_rad_s", "q_rad_s", "r_rad_s")
@@ -280,6 +281,8 @@ _FAULT_KEYS = {
     "stuck": ("sensor", "axes", "value"),
     "dropout": (),
     "spoof": ("sysid", "compid", "rate_hz", "values", "heartbeat"),
+    "gain": ("axes", "factor"),
+    "motor": ("value",),
 }
 
 
@@ -291,8 +294,9 @@ def _fault(s: _Section, sensors: SensorConfig, vehicle: VehicleConfig) -> Fault:
     if end_s is not None and end_s <= start_s:
         s.fail("end_s", f"must be after start_s ({start_s:g}) or null, got {end_s:g}")
     common: dict[str, Any] = {"kind": kind, "start_s": start_s, "end_s": end_s}
-    if kind in ("noise", "bias", "drift", "stuck"):
-        common["sensor"] = s.choice("sensor", "gyro", SENSOR_NAMES)
+    if kind in ("noise", "bias", "drift", "stuck", "gain"):
+        if kind != "gain":
+            common["sensor"] = s.choice("sensor", "gyro", SENSOR_NAMES)
         axes = s.data.get("axes", list(AXIS_NAMES))
         if (not isinstance(axes, list) or not axes or any(a not in AXIS_NAMES for a in axes)
                 or len(set(axes)) != len(axes)):
@@ -305,6 +309,10 @@ def _fault(s: _Section, sensors: SensorConfig, vehicle: VehicleConfig) -> Fault:
         if base == 0.0:
             s.fail("factor", f"multiplies the nominal {common['sensor']} noise, which is 0 in "
                              "sensors; give that a positive standard deviation")
+    elif kind == "gain":
+        common["factor"] = s.number("factor", None, 0.01, 100.0)
+    elif kind == "motor":
+        common["value"] = s.triple("value", None, -1000.0, 1000.0)
     elif kind == "bias":
         common["value"] = s.triple("value", None, -100.0, 100.0)
     elif kind == "drift":

@@ -100,7 +100,7 @@ class Sensors:
         offset = [0.0] * 6
         stuck: list[tuple[int, Fault, int]] = []
         for index, fault in enumerate(self.schedule.faults):
-            if fault.kind in ("dropout", "spoof"):
+            if fault.kind in ("dropout", "spoof", "gain", "motor"):  # not sensor faults
                 continue
             if not self.schedule.active(index, tick):
                 self._held.pop(index, None)

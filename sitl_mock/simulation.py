@@ -24,7 +24,7 @@ from sitl_mock import messages as m
 from sitl_mock.modes import (behaviour, custom_mode_number, mode_from_command, mode_from_set_mode,
                              offboard_mode)
 from sitl_mock.pilot import Pilot
-from sitl_mock.scenario import AXIS_NAMES, Fault, Scenario, SetpointSegment
+from sitl_mock.scenario import AXIS_NAMES, VEHICLE_FAULTS, Fault, Scenario, SetpointSegment
 from sitl_mock.sensors import FaultSchedule, Measurement, Sensors, first_tick
 from sitl_mock.truth import SCHEMA_VERSION
 from sitl_mock.vehicle import Vehicle, body_to_euler_rates, quat_from_euler
@@ -55,7 +55,11 @@ class Stream:
 def _fault_params(index: int, fault: Fault) -> dict[str, Any]:
     params: dict[str, Any] = {"index": index, "fault": fault.kind, "start_s": fault.start_s,
                               "end_s": fault.end_s}
-    if fault.kind in ("noise", "bias", "drift", "stuck"):
+    if fault.kind == "gain":
+        params.update(axes=[AXIS_NAMES[a] for a in fault.axes], factor=fault.factor)
+    elif fault.kind == "motor":
+        params.update(value=list(fault.value))  # type: ignore[arg-type]
+    elif fault.kind in ("noise", "bias", "drift", "stuck"):
         params.update(sensor=fault.sensor, axes=[AXIS_NAMES[a] for a in fault.axes])
         params.update({"noise": {"factor": fault.factor}, "bias": {"value": fault.value},
                        "drift": {"rate": fault.rate}, "stuck": {"value": fault.value}}[fault.kind])
@@ -101,6 +105,20 @@ class Simulation:
         self._script_stream = Stream(script.rate_hz, v.physics_rate_hz) if script else None
         self._peers: set[tuple[int, int]] = set()
         self._last_control = self.vehicle.control
+        self._vehicle_faults = [(i, f) for i, f in enumerate(scenario.faults) if f.kind in VEHICLE_FAULTS]
+
+    def _apply_vehicle_faults(self) -> None:
+        """The vehicle faults active at this tick, onto the vehicle (``loop_gain``, ``disturbance_rad_s2``)."""
+        gain, dist = [1.0, 1.0, 1.0], [0.0, 0.0, 0.0]
+        for i, f in self._vehicle_faults:
+            if not self.schedule.active(i, self.tick):
+                continue
+            if f.kind == "gain":
+                for axis in f.axes:
+                    gain[axis] *= f.factor
+            else:
+                dist = [d + v for d, v in zip(dist, f.value)]  # type: ignore[arg-type]
+        self.vehicle.loop_gain, self.vehicle.disturbance_rad_s2 = tuple(gain), tuple(dist)  # type: ignore[assignment]
 
     @property
     def t_s(self) -> float:
@@ -125,6 +143,8 @@ class Simulation:
     def step(self) -> list[m.Outbound]:
         """Advance one physics tick; return the messages due at the new tick."""
         t0 = self.t_s
+        if self._vehicle_faults:
+            self._apply_vehicle_faults()
         self.vehicle.step(self.dt_s, t0, self.pilot.sticks(t0))
         if self.vehicle.control != self._last_control:
             self._record({"kind": "control", "t_s": t0, "control": self.vehicle.control,

@@ -14,7 +14,11 @@ Model
   so after ``n tau`` a step response has covered ``1 - exp(-n)`` of the way.
 - The attitude controller (levelling, STABILIZED, attitude setpoints) is proportional on
   Euler-angle errors, limited, and mapped to body rates by ``euler_to_body_rates``.
-- Sensor faults do not touch this state: they corrupt what is reported, not the vehicle.
+- Sensor faults do not touch this state: they corrupt what is reported, not the vehicle. Vehicle
+  faults do (the simulation sets them while active): ``loop_gain`` multiplies each axis' rate-loop
+  gain (a weaker loop: time constant ``tau / gain``), and ``disturbance_rad_s2`` is an angular
+  acceleration the loop has to fight (a motor's thrust lost: the rate settles ``tau d`` off its
+  command). Both stay exact for a command held over a step (the lag tracks ``cmd + tau d``).
 
 Setpoints follow PX4's handling of SET_ATTITUDE_TARGET (``mavlink_receiver.cpp`` and
 ``MulticopterRateControl``): with ``type_mask`` bit 128 (ignore attitude) set, the body rates
@@ -131,6 +135,9 @@ class Vehicle:
         self._sp_thrust = 0.0
         self._alpha_dt: float | None = None
         self._alpha = (0.0, 0.0, 0.0)
+        self.loop_gain: tuple[float, float, float] = (1.0, 1.0, 1.0)
+        self.disturbance_rad_s2: tuple[float, float, float] = (0.0, 0.0, 0.0)
+        self._alpha_gain = self.loop_gain
 
     # ---- what the outside can do ------------------------------------------------------
 
@@ -237,12 +244,16 @@ class Vehicle:
         return euler_to_body_rates(roll, pitch, roll_dot, pitch_dot, yaw_dot)
 
     def _integrate(self, dt_s: float) -> None:
-        if dt_s != self._alpha_dt:
-            self._alpha = tuple(-math.expm1(-dt_s / tau)  # type: ignore[assignment]
-                                for tau in self.config.rate_time_constant_s)
-            self._alpha_dt = dt_s
+        if dt_s != self._alpha_dt or self.loop_gain != self._alpha_gain:
+            self._alpha = tuple(-math.expm1(-dt_s * g / tau)  # type: ignore[assignment]
+                                for tau, g in zip(self.config.rate_time_constant_s, self.loop_gain))
+            self._alpha_dt, self._alpha_gain = dt_s, self.loop_gain
+        target = self.cmd
+        if any(self.disturbance_rad_s2):
+            target = tuple(c + d * tau / g for c, d, tau, g in zip(self.cmd, self.disturbance_rad_s2,
+                                                                   self.config.rate_time_constant_s, self.loop_gain))
         self.rates = tuple(w + (c - w) * a  # type: ignore[assignment]
-                           for w, c, a in zip(self.rates, self.cmd, self._alpha))
+                           for w, c, a in zip(self.rates, target, self._alpha))
         p, q, r = self.rates
         norm = math.sqrt(p * p + q * q + r * r)
         if norm > 0.0:

@@ -57,6 +57,15 @@ faults:                       # each active on samples with start_s <= t_s < end
     values: {roll_rad: 0.3, pitch_rad: -0.2, yaw_rad: 0.0, p_rad_s: 0.0, q_rad_s: 0.0, r_rad_s: 0.0}  # the spoofed ATTITUDE fields (rad, rad/s; omitted = 0)
     start_s: 22.0             # first affected sample: t_s >= start_s
     end_s: 25.0               # samples with t_s >= end_s are clean again (null = to the end)
+  - kind: gain                # the vehicle's rate loop weakens: its gain times factor (tau / factor)
+    axes: [roll]              # any of roll, pitch, yaw
+    factor: 0.3               # 0.01..100
+    start_s: 25.5             # first affected physics tick: t_s >= start_s
+    end_s: 26.5               # back to normal at end_s (null = to the end)
+  - kind: motor               # a motor's thrust lost: an angular acceleration the rate loop fights
+    value: [15.0, 15.0, 0.0]  # rad/s^2 per axis (roll, pitch, yaw)
+    start_s: 27.0             # first affected physics tick: t_s >= start_s
+    end_s: 28.0               # back to normal at end_s (null = to the end)
 
 pilot:                        # scripted RC sticks (sent as RC_CHANNELS; flies STABILIZE/ACRO only)
   interpolation: linear       # step or linear
