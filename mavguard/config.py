@@ -251,6 +251,11 @@ class DetectorConfig(Checked):
                                         doc="spans over which the gyro carries the attitude forward (s): short reacts fast, long sees small biases")
     nis_alpha: float = option(1e-7, lo=1e-15, hi=0.1, doc="chi-square tail probability of the NIS cutoff (per sample and window, no fault)")
     nis_time_resolution_s: float = option(0.0005, lo=0.0, hi=0.1, doc="timestamp resolution (half of time_boot_ms' 1 ms)")
+    tracking_check: bool = option(True, doc="also check that the vehicle follows the offboard body rates (gyro one sample ahead of a rate-loop model)")
+    rate_time_constants_s: list[float] = option(factory=lambda: [0.05, 0.05, 0.1], lo=0.001, hi=5.0,
+                                                doc="the vehicle's rate-loop time constant per axis (roll, pitch, yaw), for the tracking check")
+    rate_tau_uncertainty: float = option(0.3, lo=0.0, hi=10.0, doc="how well those time constants are known (a share of the lag's step)")
+    tracking_window: int = option(10, lo=1, hi=1000, doc="samples whose standardized squares the tracking check sums (chi-square dof)")
     frozen_samples: int = option(5, lo=0, hi=10000, doc="this many exactly equal readings in a row on one axis: a stuck sensor (0 = off)")
 
 
@@ -293,7 +298,7 @@ class AlarmConfig(Checked):
     """STATUSTEXT alarms."""
 
     min_interval_s: float = option(1.0, lo=0.0, hi=3600.0, doc="at most one STATUSTEXT of each kind per this many seconds")
-    per_kind_interval_s: dict[str, float] = option(factory=lambda: {"fault": 0.5}, doc="overrides of min_interval_s by kind (fault, replaced, fallback, unchecked, envelope, ...)")
+    per_kind_interval_s: dict[str, float] = option(factory=lambda: {"fault": 0.5}, doc="overrides of min_interval_s by kind (fault, sensor, tracking, frozen, replaced, fallback, unchecked, envelope, ...)")
     to_vehicle: bool = option(True, doc="also send alarms towards the flight controller (its log keeps them)")
     envelope_margin: float = option(0.0, lo=-1.0, hi=1.0, doc="warn when the pilot's demand has an SVM decision below this")
 

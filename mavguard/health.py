@@ -32,6 +32,7 @@ from .errors import SingularAttitudeError
 from .estimator import AttitudeEstimator
 from .kinematics import body_to_euler_rates
 from .residual import CriticErrorModel, expected_size, qois_of_inputs
+from .tracking import TrackingCheck
 
 QOI_NAMES = ("p", "phi_dot", "theta_dot")
 SETTLE_AFTER_SINGULAR_S = 0.25
@@ -72,6 +73,8 @@ class PendingSample:
     commanded: bool
     demand_rad_s: np.ndarray
     raw_demand_rad_s: np.ndarray = None
+    flown_command: bool = False
+    """The demand is an offboard body-rate command the vehicle flies (not a fallback, not the sticks)."""
 
 
 class Health:
@@ -101,6 +104,8 @@ class Health:
         self.sensor_check = SensorCheck(settings) if checks and settings.sensor_statistic == "gap" else None
         self.gyro_check = GyroAttitudeCheck(settings, estimator.angle_noise_rad) if checks and settings.sensor_statistic == "nis" else None
         self.frozen = FrozenCheck(settings) if checks else None
+        self.tracking = TrackingCheck(settings) if checks and settings.tracking_check else None
+        self._previous: PendingSample | None = None
         self._singular = False
         self._judged_from_t_s = -math.inf
         self._prev_q_a: np.ndarray | None = None
@@ -109,17 +114,18 @@ class Health:
         self._outside_n = 0
         self._outside = False
 
-    def _demand(self, t_s, command, pilot_rates_rad_s, custom_mode=None) -> tuple[np.ndarray, bool]:
+    def _demand(self, t_s, command, pilot_rates_rad_s, custom_mode=None) -> tuple[np.ndarray, bool, bool]:
         """Body rates the vehicle should be following: the checked command while the vehicle is in
         an offboard mode (``detector.offboard_modes``; a stream before the mode switch is not
-        flown), else the pilot's in a rate mode, else zero; and whether anything demands them."""
+        flown), else the pilot's in a rate mode, else zero; whether anything demands them; whether
+        they are offboard body rates the vehicle flies."""
         modes = self.settings.offboard_modes
         offboard = not modes or custom_mode is None or custom_mode in modes
         if offboard and t_s - command.t_s < self.settings.stream_timeout_s:
-            return command.body_rates_rad_s, True
+            return command.body_rates_rad_s, True, not command.fallback
         if pilot_rates_rad_s is not None:
-            return pilot_rates_rad_s, True
-        return np.zeros(3), False
+            return pilot_rates_rad_s, True, False
+        return np.zeros(3), False, False
 
     def sample(self, att: Attitude, armed: bool, command, pilot_rates_rad_s, custom_mode: int | None = None
                ) -> tuple[VehicleState, PendingSample]:
@@ -129,14 +135,14 @@ class Health:
         body = np.array(att.body_rates_rad_s, float)
         box = self.model.box
         in_box = bool(np.all((angles >= box.lo[:3]) & (angles <= box.hi[:3])))
-        demand, commanded = self._demand(att.t_s, command, pilot_rates_rad_s, custom_mode)
+        demand, commanded, flown = self._demand(att.t_s, command, pilot_rates_rad_s, custom_mode)
         if att.dt_s is not None and att.dt_s > 0:
             tau = self.settings.tracking_time_constant_s
             gain = 1.0 if tau <= 0 else 1.0 - math.exp(-att.dt_s / tau)
             self.demand_rad_s = self.demand_rad_s + gain * (demand - self.demand_rad_s)
         nan3 = np.full(3, math.nan)
         state = VehicleState(att.t_s, att.vehicle_t_s, angles, body, nan3, nan3, nan3, math.nan, math.nan, in_box, armed)
-        return state, PendingSample(state, att.dt_s, commanded, self.demand_rad_s, np.asarray(demand, float))
+        return state, PendingSample(state, att.dt_s, commanded, self.demand_rad_s, np.asarray(demand, float), flown)
 
     def finish(self, pending: PendingSample, armed: bool) -> tuple[VehicleState, list[Event]]:
         """The rest of a sample (module docstring); ``armed`` is the vehicle's state now (the
@@ -173,6 +179,8 @@ class Health:
                 out.append(Event("fault_cleared", "MG fault cleared", t_s, {"cutoff": round(cutoff, 5)}))
         if state.armed:
             out += self._sensors(state, dt, euler_gyro, euler_kf)
+            out += self._track(pending)
+        self._previous = pending
         done = replace(state, euler_rates_gyro_rad_s=euler_gyro, euler_rates_kf_rad_s=euler_kf, qois=qois, margin=margin,
                        reward=-abs(margin), fault_err=err, fault_cutoff=cutoff)
         return done, out + self._check_outside(margin, qois, t_s, armed)
@@ -207,6 +215,24 @@ class Health:
             elif event == "cleared":
                 out.append(Event("sensor_cleared", "MG gyro/attitude agree again", t_s))
         return out
+
+    def _track(self, pending):
+        """The tracking check (`mavguard.tracking`) over the interval since the previous sample."""
+        prev = self._previous
+        if self.tracking is None:
+            return []
+        if not (pending.flown_command and prev is not None and prev.flown_command and pending.dt_s):
+            self.tracking.reset()
+            return []
+        stat, axis, event = self.tracking.update(pending.dt_s, prev.raw_demand_rad_s, pending.raw_demand_rad_s,
+                                                 prev.state.body_rates_rad_s, pending.state.body_rates_rad_s)
+        check, t_s = self.tracking.detector, pending.state.t_s
+        if event == "raised":
+            return [Event("tracking", f"MG FAULT not following {axis} chi2 {stat:.0f}>{check.cutoff:.0f}", t_s,
+                          {"check": "tracking", "stat": round(stat, 2), "cutoff": round(check.cutoff, 2), "axis": axis})]
+        if event == "cleared":
+            return [Event("tracking_cleared", "MG vehicle follows commands again", t_s)]
+        return []
 
     def _detect(self, angles, euler_kf, qois, margin, pending):
         """eq. 16: |r_observed - rbar(a)|, ``a`` as DESIGN.md's fault detection says; as printed

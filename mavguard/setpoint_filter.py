@@ -49,6 +49,8 @@ class Command:
 
     body_rates_rad_s: np.ndarray
     t_s: float
+    fallback: bool = False
+    """A fallback's attitude setpoint: the vehicle's own controller chooses the rates."""
 
 
 NO_COMMAND = Command(np.zeros(3), -math.inf)
@@ -226,7 +228,7 @@ class SetpointFilter:
             return [Decision("drop", reason, t_s, None, info), Event(alarm, f"MG setpoint {reason}: dropped", t_s, info)]
         out = self.fallback_setpoint(sp.fields, policy, state)
         self.counters["fallback"] += 1
-        self.command = Command(np.zeros(3), t_s)
+        self.command = Command(np.zeros(3), t_s, fallback=True)
         return [Decision("fallback", reason, t_s, out, info), Event(alarm, f"MG setpoint {reason}: fallback", t_s, info)]
 
     def fallback_setpoint(self, fields: dict, policy: str, state=None) -> dict:

@@ -21,6 +21,8 @@ SEVERITY = {
     "fault_cleared": NOTICE,
     "sensor": CRITICAL,           # the gyro and the attitude sequence disagree (no critic needed)
     "sensor_cleared": NOTICE,
+    "tracking": CRITICAL,         # the vehicle does not follow its offboard body rates
+    "tracking_cleared": NOTICE,
     "frozen": CRITICAL,           # a sensor repeats one reading exactly: stuck
     "frozen_cleared": NOTICE,
     "singular": NOTICE,           # pitch near ±90°: Euler rates not judged

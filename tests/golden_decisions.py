@@ -44,14 +44,15 @@ def _r(x, digits=9):
 def _monitor(model, **filter_overrides):
     """A Monitor with the daemon's default settings, the filter's changed by ``filter_overrides``;
     the detector and the attitude filter as the reference was recorded with: eq. 16-17 as printed,
-    the gap sensor check, no frozen-sensor check, a setpoint stream taken as flown in any mode, only yaw unwrapped (the reference flight rolls
+    the gap sensor check, no frozen-sensor or tracking check, a setpoint stream taken as flown in any mode, only yaw unwrapped (the reference flight rolls
     through ±pi, which that filter took for a jump) and no band near ±90° of pitch not judged."""
     from dataclasses import replace
 
     from mavguard.config import DetectorConfig, EstimatorConfig, FilterConfig
     from mavguard.monitor import Monitor, MonitorSettings
 
-    detector = DetectorConfig(statistic="paper", sensor_statistic="gap", frozen_samples=0, offboard_modes=[])
+    detector = DetectorConfig(statistic="paper", sensor_statistic="gap", frozen_samples=0, tracking_check=False,
+                              offboard_modes=[])
     return Monitor(model, MonitorSettings(filter=replace(FilterConfig(), **filter_overrides), detector=detector,
                                           estimator=EstimatorConfig(unwrap=False, singular_pitch_rad=1.57)))
 
