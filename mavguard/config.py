@@ -256,6 +256,8 @@ class DetectorConfig(Checked):
                                                 doc="the vehicle's rate-loop time constant per axis (roll, pitch, yaw), for the tracking check")
     rate_tau_uncertainty: float = option(0.3, lo=0.0, hi=10.0, doc="how well those time constants are known (a share of the lag's step)")
     tracking_window: int = option(10, lo=1, hi=1000, doc="samples whose standardized squares the tracking check sums (chi-square dof)")
+    tracking_alpha: float = option(1e-10, lo=1e-15, hi=0.1,
+                                   doc="chi-square tail probability of the tracking check's cutoff (the rate-loop model is rougher than the sensors')")
     frozen_samples: int = option(5, lo=0, hi=10000, doc="this many exactly equal readings in a row on one axis: a stuck sensor (0 = off)")
 
 
@@ -300,6 +302,10 @@ class AlarmConfig(Checked):
     min_interval_s: float = option(1.0, lo=0.0, hi=3600.0, doc="at most one STATUSTEXT of each kind per this many seconds")
     per_kind_interval_s: dict[str, float] = option(factory=lambda: {"fault": 0.5}, doc="overrides of min_interval_s by kind (fault, sensor, tracking, frozen, replaced, fallback, unchecked, envelope, ...)")
     to_vehicle: bool = option(True, doc="also send alarms towards the flight controller (its log keeps them)")
+    source: str = option("own", choices=("own", "autopilot", "both"),
+                         doc="who alarms come from on the --out links: own = mavguard's component (identity.component_id); "
+                             "autopilot = the vehicle's own (sysid, compid), which MAVProxy shows (the vehicle's messages "
+                             "are then renumbered on those links; README); both = each alarm twice")
     envelope_margin: float = option(0.0, lo=-1.0, hi=1.0, doc="warn when the pilot's demand has an SVM decision below this")
 
 

@@ -87,6 +87,12 @@ class _LinkState:
             self.resign.signing = self.codec.signing
         self.retry_at = 0.0
         self.delay = 0.0
+        self.voice = _codec(*ids)
+        """Packs the vehicle's messages under its own ids with this link's sequence (``alarms.source: autopilot``)."""
+        self.voice_from: int | None = None
+        """The vehicle's last sequence number forwarded as it came: the renumbered sequence carries on from it."""
+        if key is not None:
+            self.voice.signing = self.codec.signing
 
 
 class Daemon:
@@ -339,9 +345,33 @@ class Daemon:
             buf = self._pack_own(st, mavlink.MAVLink_set_attitude_target_message(**values))
         self._write(st, buf)
 
+    def _as_vehicle(self, st: _LinkState) -> bool:
+        """Whether alarms go to this out link as the autopilot's own STATUSTEXT (README: alarms)."""
+        return (self.config.alarms.source != "own" and st is not self.master and self.monitor is not None
+                and self.monitor.vehicle is not None)
+
+    def _pack_as_vehicle(self, st: _LinkState, msg) -> bytes:
+        """``msg`` under the vehicle's (sysid, compid), numbered in this link's own sequence of the
+        vehicle's messages, so an alarm slipped in leaves no gap or repeat a ground station counts as loss."""
+        codec = st.voice
+        if st.voice_from is not None:
+            codec.seq, st.voice_from = (st.voice_from + 1) % 256, None
+        codec.srcSystem, codec.srcComponent = self.monitor.vehicle
+        buf = msg.pack(codec)
+        codec.seq = (codec.seq + 1) % 256
+        return bytes(buf)
+
     def _forward(self, st: _LinkState, msg) -> None:
         if not st.link.is_open:
             return
+        if self._as_vehicle(st) and (msg.get_srcSystem(), msg.get_srcComponent()) == self.monitor.vehicle:
+            try:
+                self._write(st, self._pack_as_vehicle(st, msg))
+                return
+            except Exception:  # noqa: BLE001 - a message pymavlink cannot re-pack goes as it came
+                pass
+        elif self.config.alarms.source != "own" and st is not self.master and self.monitor is not None:
+            st.voice_from = msg.get_seq()  # before the vehicle is known, every message may be its
         buf = msg.get_msgbuf()
         if st.key is not None and msg.get_type() != "UNKNOWN" and bytes(buf[:1]) == b"\xfd":
             codec = st.resign
@@ -396,8 +426,14 @@ class Daemon:
         text_id = self.text_ids.next() if len(alarm.text.encode()) > 50 else 0
         for chunk in chunks(alarm.text, alarm.severity, text_id or 1):
             for st in targets:
-                if st.link.is_open:
-                    self._send_own(st, st.codec.statustext_encode(chunk.severity, chunk.text, chunk.id, chunk.chunk_seq))
+                if not st.link.is_open:
+                    continue
+                message = st.codec.statustext_encode(chunk.severity, chunk.text, chunk.id, chunk.chunk_seq)
+                if self._as_vehicle(st):
+                    self._write(st, self._pack_as_vehicle(st, message))
+                    if self.config.alarms.source == "autopilot":
+                        continue
+                self._send_own(st, message)
 
     def _count(self, name: str) -> None:
         if self.monitor is not None:

@@ -8,7 +8,7 @@ model's own error, which is largest where the vehicle is far from its demand (``
 ``rate_tau_uncertainty``) or the demand changed within the interval. Each axis' standardized
 squares are summed over ``tracking_window`` samples, chi-square with that many degrees of
 freedom; the largest axis goes to a `mavguard.detector.FaultDetector` floored at the quantile
-``1 - nis_alpha``. A weaker rate loop shows in transients, a lost motor's torque as a steady
+``1 - tracking_alpha``. A weaker rate loop shows in transients, a lost motor's torque as a steady
 offset, extra gyro noise everywhere.
 
 It judges only offboard body-rate commands that were flown (not a fallback's attitude setpoint,
@@ -38,7 +38,7 @@ class TrackingCheck:
         self.settings = settings
         self.tau_s = np.asarray(settings.rate_time_constants_s, float)
         n = settings.tracking_window
-        self.threshold = chi2_quantile(1.0 - settings.nis_alpha, n)
+        self.threshold = chi2_quantile(1.0 - settings.tracking_alpha, n)
         self.detector = FaultDetector(self.threshold, settings, floor=self.threshold, k_sigma=settings.sensor_k_sigma,
                                       alarm_while_calibrating=False)
         self._z2: deque[np.ndarray] = deque(maxlen=n)

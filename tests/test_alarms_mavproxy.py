@@ -1,0 +1,96 @@
+"""Alarms where operators look: the real MAVProxy (PyPI) on an ``--out`` link of ``mavguard run``
+prints a CRITICAL fault alarm of a sitl_mock vehicle with an injected gyro fault, when alarms go
+out as the autopilot's own component (``alarms.source: autopilot``).
+
+Real time on loopback UDP, so slow. The delay is judged by the simulator's clock: MAVProxy's own
+telemetry log holds every message it received in order, and the last ATTITUDE before the alarm's
+STATUSTEXT carries the vehicle's ``time_boot_ms`` at that moment."""
+
+from __future__ import annotations
+
+import shutil
+import time
+from pathlib import Path
+
+import pytest
+from daemon_peers import start, stop
+
+from conftest import free_udp_port
+
+DATA = Path(__file__).parent / "data" / "daemon"
+FAULT_S = 45.0
+pytestmark = [pytest.mark.integration, pytest.mark.slow]
+
+
+def _mavproxy() -> str:
+    import sys
+
+    exe = Path(sys.executable).with_name("mavproxy.py")
+    if not exe.exists() and shutil.which("mavproxy.py") is None:
+        pytest.skip("MAVProxy is not installed (pip install MAVProxy)")
+    return str(exe if exe.exists() else shutil.which("mavproxy.py"))
+
+
+def test_mavproxy_shows_the_critical_alarm_as_the_autopilots_text(quadrotor_model_file, tmp_path):
+    import subprocess
+    import sys
+
+    from pymavlink import mavutil
+
+    mavproxy = _mavproxy()
+    cfg = tmp_path / "daemon.yaml"
+    cfg.write_text("alarms:\n  source: autopilot\n")
+    p_sim, p_gcs = free_udp_port(), free_udp_port()
+    tlog = tmp_path / "mavproxy.tlog"
+    sim = start(["-m", "sitl_mock", "--connect", f"udpin:127.0.0.1:{p_sim}", "--scenario", str(DATA / "mavproxy_fault.yaml")])
+    gcs = subprocess.Popen([sys.executable, mavproxy, f"--master=udpin:127.0.0.1:{p_gcs}", "--non-interactive",
+                            f"--logfile={tlog}", f"--state-basedir={tmp_path}"],
+                           stdout=subprocess.PIPE, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, text=True, cwd=tmp_path)
+    guard = start(["-m", "mavguard.cli", "run", "--master", f"udpout:127.0.0.1:{p_sim}", "--out", f"udpout:127.0.0.1:{p_gcs}",
+                   "--model", str(quadrotor_model_file), "--config", str(cfg), "--log", str(tmp_path / "decisions.jsonl")])
+    console = []
+    try:
+        import os
+        import selectors
+
+        os.set_blocking(gcs.stdout.fileno(), False)
+        sel = selectors.DefaultSelector()
+        sel.register(gcs.stdout, selectors.EVENT_READ)
+        deadline = time.monotonic() + 150.0
+        while time.monotonic() < deadline and not any("MG FAULT" in line for line in console):
+            for _ in sel.select(0.5):
+                chunk = gcs.stdout.read()
+                if chunk:
+                    console += chunk.splitlines()
+            assert sim.poll() is None and guard.poll() is None, "the simulator or the daemon stopped:\n" + "\n".join(console[-30:])
+    finally:
+        for proc in (guard, sim):
+            stop(proc)
+        gcs.terminate()
+        try:
+            gcs.wait(10)
+        except subprocess.TimeoutExpired:
+            gcs.kill()
+    shown = [line for line in console if "MG FAULT" in line]
+    assert shown, "MAVProxy's console shows no mavguard alarm:\n" + "\n".join(console[-30:])
+    print(f"MAVProxy printed: {shown[0]!r}")
+    assert shown[0].startswith("AP: MG FAULT") and "roll" in shown[0]
+
+    # the simulator's time when MAVProxy got it: the vehicle's clock in the ATTITUDE just before
+    log = mavutil.mavlink_connection(str(tlog))
+    vehicle_t_s, alarm_t_s, last_seq, gaps = None, None, None, 0
+    while (msg := log.recv_match()) is not None:
+        if (msg.get_srcSystem(), msg.get_srcComponent()) != (1, 1) or msg.get_type() == "BAD_DATA":
+            continue
+        if last_seq is not None and msg.get_seq() != (last_seq + 1) % 256:
+            gaps += 1
+        last_seq = msg.get_seq()
+        if msg.get_type() == "ATTITUDE":
+            vehicle_t_s = msg.time_boot_ms / 1000.0
+        elif msg.get_type() == "STATUSTEXT" and "MG FAULT" in msg.text and alarm_t_s is None:
+            alarm_t_s = vehicle_t_s  # from (1, 1): as the autopilot
+    assert alarm_t_s is not None
+    print(f"alarm on MAVProxy's link at vehicle time {alarm_t_s:.3f} s, {alarm_t_s - FAULT_S:.3f} s after the fault; "
+          f"gaps or repeats in the vehicle's sequence: {gaps}")
+    assert FAULT_S <= alarm_t_s <= FAULT_S + 0.5
+    assert gaps == 0  # the alarm took a place in the vehicle's sequence: no gap, no repeat a GCS counts as loss

@@ -1,0 +1,62 @@
+"""Fault detection in closed-loop lockstep flights (`training.flights`): the daemon's Monitor on the
+simulator's clock, so every number here is exact and independent of the machine's load.
+
+- Hard flying without a fault raises no CRITICAL alarm: 90 s of an aggressive offboard companion
+  over the whole trained box (replaced and fallback requests included, steps, sweeps, holds at the
+  box's edge) and 40 s of ACRO sticks (steps, a roll flip, a pitch loop, a sweep).
+- Every fault kind sitl_mock injects is detected within 0.5 s by the check that should see it
+  (`training.detection_bench` measures the same over seeds).
+"""
+
+from __future__ import annotations
+
+import pytest
+
+from training.detection_bench import trial
+from training.flights import acro_scenario, fly, hard_requests, offboard_scenario
+
+pytestmark = [pytest.mark.slow]
+
+
+def test_hard_offboard_flying_without_a_fault_raises_no_critical_alarm(quadrotor_model):
+    flight = fly(offboard_scenario(90.0, seed=3), quadrotor_model, requests=hard_requests(90.0, seed=3))
+    health = flight.monitor.health
+    assert not health.detector.calibrating and not health.gyro_check.detector.calibrating
+    assert flight.decisions["replace"] > 300 and flight.decisions["fallback"] > 0 and flight.decisions["forward"] > 1000
+    assert [a.text for a in flight.critical()] == []
+
+
+def test_acro_flips_and_loops_without_a_fault_raise_no_fault_and_say_where_they_cannot_judge(quadrotor_model):
+    flight = fly(acro_scenario(40.0, seed=3), quadrotor_model)
+    assert [a.text for a in flight.critical()] == []
+    singular = [a for a in flight.alarms if a.kind == "singular"]
+    assert singular and all("not judged" in a.text for a in singular)  # the pitch loops pass ±90°
+    rolls = [r["true"]["roll_rad"] for r in flight.truth if r["kind"] == "state"]
+    assert max(rolls) > 3.0 and min(rolls) < -3.0  # the flips went through ±pi
+
+
+CASES = [  # (kind, size, flying, the first alarm's text has all the words of one of)
+    # a bias's onset is a step in the gyro the vehicle was not commanded to make: the tracking check
+    # may see that first; the NIS check names the gyro/attitude disagreement
+    ("gyro bias (roll)", 0.2, "gentle", ("NIS roll", "not following roll")),
+    ("gyro bias (roll)", 0.2, "hard", ("NIS roll", "not following roll")),
+    ("stuck gyro (all)", 0.0, "hard", ("gyro p frozen",)),
+    ("frozen attitude (all)", 0.0, "gentle", ("attitude roll frozen",)),
+    ("gyro drift (roll)", 1.0, "gentle", ("NIS roll", "not following roll")),
+    ("attitude drift (pitch)", 0.2, "gentle", ("NIS pitch",)),
+    ("gyro noise (all)", 10.0, "gentle", ("not following",)),
+    ("attitude noise (all)", 10.0, "gentle", ("NIS",)),
+    ("dropout", 0.0, "gentle", ("stale",)),
+    ("spoof", 0.0, "gentle", ("ATTITUDE from 42:1 ignored",)),  # no CRITICAL: the spoofed stream is ignored
+    ("motor lost", 20.0, "hard", ("not following",)),
+    ("rate-loop gain drop (roll, pitch)", 0.2, "hard", ("not following",)),
+]
+
+
+@pytest.mark.parametrize("kind,size,flying,text", CASES, ids=[f"{c[0]}-{c[2]}" for c in CASES])
+def test_each_fault_kind_is_detected_within_half_a_second(quadrotor_model_file, kind, size, flying, text):
+    result = trial(str(quadrotor_model_file), kind, size, flying, seed=0)
+    print(result)
+    assert result["false_alarms"] == 0
+    assert result["delay_s"] is not None and 0.0 <= result["delay_s"] <= 0.5
+    assert any(all(word in result["alarm"].split() for word in t.split()) for t in text)
