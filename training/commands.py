@@ -176,6 +176,13 @@ def cmd_bench(args) -> int:
     (out / "cells.jsonl").unlink(missing_ok=True)
     results = bench.run_bench(cells, jobs, progress=(not args.json) and sys.stderr.isatty(), journal=out / "cells.jsonl")
     doc = bench.write_outputs(out, results, DEFAULT_SAMPLER)
+    if args.fig15_model:  # Fig. 15 beside a chi-square detector (training/fig15.py)
+        from . import fig15
+
+        doc["fault_detection"], table = fig15.bench_section(args.fig15_model, args.fig15_seeds)
+        (out / "cells.json").write_text(json.dumps(doc, indent=1))
+        with open(out / "summary.md", "a", encoding="utf-8") as fh:
+            fh.write("\n" + table)
     if args.json:
         _json_out(doc)
     else:
@@ -226,5 +233,7 @@ def add_subcommands(sub) -> None:
     p.add_argument("--noise", type=float, default=0.05, metavar="SIGMA", help="eps_ref (default 0.05)")
     p.add_argument("--jobs", type=int, default=None, help="fits at once in worker processes (default: one per core)")
     p.add_argument("--out", required=True, metavar="DIR", help="folder for cells.jsonl (as they finish), cells.csv, cells.json, summary.md")
+    p.add_argument("--fig15-model", default=None, metavar="MODEL", help="also run Fig. 15 (fault detection) on this quadrotor model")
+    p.add_argument("--fig15-seeds", type=int, default=50, help="streams of Fig. 15 (default 50)")
     p.add_argument("--json", action="store_true", help="print one JSON document, no progress bar")
     p.set_defaults(func=cmd_bench)
