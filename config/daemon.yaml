@@ -38,12 +38,31 @@ detector:                         # Fault detection (Section V.B, eq. 16–17).
   sensor_min_cutoff_rad_s: 0.3    # floor of the sensor check cutoff (rad/s): filter lag in a quick manoeuvre stays below it (0.0 .. 100.0; was sensor_min_rad_s)
   tracking_time_constant_s: 0.05  # expected rate-loop lag: the command is low-passed with it before the critic sees it (0 = raw) (0.0 .. 5.0)
   stream_timeout_s: 0.5           # a setpoint stream is active while the last checked setpoint is younger than this (0.01 .. 10.0)
+  offboard_modes: [393216, 4]     # HEARTBEAT custom_mode values in which the vehicle flies the offboard setpoints (PX4 OFFBOARD = 393216, ArduCopter GUIDED = 4); [] = any mode
+  statistic: standardized         # standardized: eq. 16's residual over its expected size at the input and manoeuvre, against z_limit; paper: eq. 16-17 as printed (|r - rbar| against mean + k sigma of the calibration), for Fig. 15 (standardized | paper)
+  z_limit: 5.0                    # standardized statistic: the cutoff's floor (in expected sizes) (0.5 .. 1000.0)
+  tracking_uncertainty: 1.0       # in a transient the vehicle may be off the lag model by this share of the demand's distance from it (0.0 .. 10.0)
+  kf_lag_s: 0.05                  # the Kalman filter's Euler rates trail changing ones by about this: the expected error is this times their rate of change (0.0 .. 1.0)
+  critic_error_quantile: 0.995    # the critic's error scale per bin of rbar: this quantile of the held-out errors (0.5 .. 0.99999)
+  sensor_statistic: nis           # nis: the gyro carries the measured attitude forward, innovation against its covariance (chi-square); gap: the largest gap between the gyro's and the Kalman filter's Euler rates against a calibrated cutoff (nis | gap)
+  gyro_noise_rad_s: 0.005         # standard deviation of the gyro's body rates (rad/s) (1e-06 .. 10.0)
+  nis_windows_s: [0.1, 0.4]       # spans over which the gyro carries the attitude forward (s): short reacts fast, long sees small biases (0.005 .. 10.0)
+  nis_alpha: 1.0e-07              # chi-square tail probability of the NIS cutoff (per sample and window, no fault) (1e-15 .. 0.1)
+  nis_time_resolution_s: 0.0005   # timestamp resolution (half of time_boot_ms' 1 ms) (0.0 .. 0.1)
+  tracking_check: true            # also check that the vehicle follows the offboard body rates (gyro one sample ahead of a rate-loop model)
+  rate_time_constants_s: [0.05, 0.05, 0.1]  # the vehicle's rate-loop time constant per axis (roll, pitch, yaw), for the tracking check (0.001 .. 5.0)
+  rate_tau_uncertainty: 0.3       # how well those time constants are known (a share of the lag's step) (0.0 .. 10.0)
+  tracking_window: 10             # samples whose standardized squares the tracking check sums (chi-square dof) (1 .. 1000)
+  tracking_alpha: 1.0e-10         # chi-square tail probability of the tracking check's cutoff (the rate-loop model is rougher than the sensors') (1e-15 .. 0.1)
+  frozen_samples: 5               # this many exactly equal readings in a row on one axis: a stuck sensor (0 = off) (0 .. 10000)
 
 estimator:                        # Attitude Kalman filter (Euler rates from the angle sequence).
   angle_noise_rad: 0.003          # standard deviation of the measured angles (rad) (1e-06 .. 1.0)
   accel_psd_rad2_s3: 30.0         # spectral density of the white angular acceleration that drives the rates ((rad/s^2)^2 s = rad^2/s^3) (1e-06 .. 1000000.0; was accel_noise_rad_s2)
   initial_rate_std_rad_s: 2.0     # prior spread of the Euler rates when the filter (re)starts (rad/s) (1e-06 .. 100.0)
   max_gap_s: 0.5                  # a longer gap between ATTITUDE samples restarts the filter (0.001 .. 60.0)
+  singular_pitch_rad: 1.4         # beyond this |pitch| the Euler rates are near-singular: nothing is judged from them (0.5 .. 1.57)
+  unwrap: true                    # unwrap roll as well as yaw and follow pitch over ±90°; false = yaw only, to replay logs recorded so
 
 rc:                               # The pilot's sticks (RC_CHANNELS) as demanded body rates, like an ACRO rate map.
   enabled: true                   # read RC_CHANNELS and warn before a demanded manoeuvre leaves the envelope
@@ -64,6 +83,7 @@ alarms:                           # STATUSTEXT alarms.
   per_kind_interval_s: {fault: 0.5}  # overrides of min_interval_s by kind (fault, replaced, fallback, unchecked, envelope, ...)
   to_vehicle: true                # also send alarms towards the flight controller (its log keeps them)
   envelope_margin: 0.0            # warn when the pilot's demand has an SVM decision below this (-1.0 .. 1.0)
+  source: own                     # who alarms come from on the --out links: own = mavguard's component (identity.component_id); autopilot = the vehicle's own (sysid, compid), which MAVProxy shows (the vehicle's messages are then renumbered on those links; README); both = each alarm twice (own | autopilot | both)
 
 identity:                         # Who mavguard is on the link.
   system_id: null                 # system id of mavguard's own messages; null = the vehicle's, learned from its HEARTBEAT (1 .. 255)
