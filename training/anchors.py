@@ -17,12 +17,13 @@ under one classifier.
 
 The interface hands ``observe`` the reward ``-|f_hat|`` only; the sign (the label, and the margin
 the GP regresses) comes from ``ctx.last_f_hat``, the signed margins of the batch just run, which
-the trainer sets before calling ``observe``. A run is labelled as the trainer labels it: valid iff
-``f_hat >= 0``, a NaN margin invalid.
+the loop (`training.algorithm1.run`) sets before calling ``observe``. A run is labelled as the
+trainer labels it: valid iff ``f_hat >= 0``, a NaN margin invalid.
 """
 
 from __future__ import annotations
 
+import importlib.util
 import warnings
 from dataclasses import dataclass
 
@@ -37,8 +38,12 @@ from sklearn.svm import SVC
 
 from mavguard.errors import MavguardError
 
-from .samplers import Sampler
+from .sampler import Sampler
 from .svm import SVMConfig
+
+#: Whether the optional scikit-activeml package (the ``skactiveml_us`` anchor) is installed; decided
+#: once, here. `training.samplers` registers a factory that says what to install when it is not.
+SKACTIVEML_AVAILABLE = importlib.util.find_spec("skactiveml") is not None
 
 
 class AnchorError(MavguardError, RuntimeError):
@@ -70,11 +75,12 @@ class _AnchorSampler(Sampler):
         f = getattr(ctx, "last_f_hat", None)
         if f is None or len(f) != len(x_unit):
             raise AnchorError(self.name, "needs the signed margins of the runs in ctx.last_f_hat "
-                                         "(set by training.trainer.fit before observe)")
+                                         "(set by training.algorithm1.run before observe)")
         self.X_ = np.vstack([self.X_, np.asarray(x_unit, float)])
         self.f_ = np.concatenate([self.f_, np.asarray(f, float)])
 
-    def _in_initial_design(self) -> bool:
+    def in_initial_design(self) -> bool:
+        """True while the sampler still draws its initial design: too few runs, or one class only."""
         return len(self.f_) < self.initial_design or len(np.unique(self.y_)) < 2
 
     def _subset(self, ctx, m: int) -> np.ndarray:
@@ -220,7 +226,7 @@ class BasudharMissoumSampler(_AnchorSampler):
         self._check_labels = labels
 
     def propose(self, n: int, ctx) -> np.ndarray:
-        if self.svm_ is None or self._in_initial_design():
+        if self.svm_ is None or self.in_initial_design():
             self.kinds_ += ["init"] * n
             return super().propose(n, ctx)
         out, pending = [], []
@@ -299,7 +305,7 @@ class GPStraddleSampler(_AnchorSampler):
         self._seed = int(ctx.rng.integers(2**31))
         self._n_at_hyperfit = 0
 
-    def _in_initial_design(self) -> bool:  # a regression needs no second class
+    def in_initial_design(self) -> bool:  # a regression needs no second class
         return len(self.f_) < self.initial_design
 
     def _fit_gp(self) -> GaussianProcessRegressor:
@@ -325,7 +331,7 @@ class GPStraddleSampler(_AnchorSampler):
 
     def propose(self, n: int, ctx) -> np.ndarray:
         ctx.pool.ensure(n)
-        if self._in_initial_design():
+        if self.in_initial_design():
             return super().propose(n, ctx)
         self.gp_ = self._fit_gp()
         sub = self._subset(ctx, self.config.n_candidates)
@@ -373,7 +379,7 @@ class SkactivemlUncertaintySampler(_AnchorSampler):
         super().start(ctx)
         self.initial_design = self.config.initial_design
 
-    def _in_initial_design(self) -> bool:
+    def in_initial_design(self) -> bool:
         counts = np.array([np.sum(self.y_ == -1), np.sum(self.y_ == 1)])
         return len(self.f_) < self.initial_design or counts.min() < 2
 
@@ -392,7 +398,7 @@ class SkactivemlUncertaintySampler(_AnchorSampler):
         from skactiveml.pool import UncertaintySampling
 
         ctx.pool.ensure(n)
-        if self._in_initial_design():
+        if self.in_initial_design():
             return super().propose(n, ctx)
         seed = int(ctx.rng.integers(2**31))
         clf = self._classifier(seed).fit(self.X_, self.y_.astype(float))
@@ -404,9 +410,3 @@ class SkactivemlUncertaintySampler(_AnchorSampler):
                           batch_size=min(n, len(sub)))
         return ctx.pool.take(sub[np.asarray(chosen, int)])
 
-
-SAMPLERS = {
-    "basudhar_missoum": BasudharMissoumSampler,
-    "gp_straddle": GPStraddleSampler,
-    "skactiveml_us": SkactivemlUncertaintySampler,
-}
