@@ -9,7 +9,7 @@ the kind's detecting families comes at or after the start; its delay is the firs
 time minus the start. An alarm of those families before the start is a false alarm. Gentle flying:
 slow body-rate segments (±0.2 rad/s); hard: `training.flights.hard_requests`.
 
-Printed and written (``--out``): per kind and flying, the detection rate, median and worst delay,
+Printed and written (``--out``; ``trials.jsonl`` as trials finish): per kind and flying, the detection rate, median and worst delay,
 false alarms; and a detectability table: per kind, the smallest size of a sweep detected within
 0.5 s in at least 95 % of the seeds (gentle flying).
 """
@@ -144,13 +144,19 @@ def _family(text: str) -> str:
     return " ".join(words)
 
 
-def run(model_path: str, seeds: int, jobs: int = 2, detectability: bool = True, only: str = "") -> dict:
+def run(model_path: str, seeds: int, jobs: int = 2, detectability: bool = True, only: str = "",
+        sweep_seeds: int | None = None, journal: Path | None = None) -> dict:
     kinds = [k for k in KINDS if only in k.name]
     tasks = [(model_path, k.name, k.size, flying, s) for k in kinds for flying in ("gentle", "hard") for s in range(seeds)]
-    sweep = [(model_path, k.name, size, "gentle", s) for k in kinds for size in k.sizes for s in range(seeds)
+    sweep = [(model_path, k.name, size, "gentle", s) for k in kinds for size in k.sizes for s in range(sweep_seeds or seeds)
              if detectability and size != k.size]
+    rows = []
     with ProcessPoolExecutor(max_workers=jobs) as pool:
-        rows = list(pool.map(_star, tasks + sweep, chunksize=4))
+        for row in pool.map(_star, tasks + sweep, chunksize=2):
+            rows.append(row)
+            if journal is not None:
+                with open(journal, "a", encoding="utf-8") as fh:
+                    fh.write(json.dumps(row) + "\n")
     table = []
     for k in kinds:
         for flying in ("gentle", "hard"):
@@ -160,12 +166,14 @@ def run(model_path: str, seeds: int, jobs: int = 2, detectability: bool = True, 
     for k in kinds:
         smallest = None
         for size in sorted(k.sizes, key=lambda v: v if k.fault.get("kind") != "gain" else -v):
-            mine = [r for r in rows if r["kind"] == k.name and r["flying"] == "gentle" and r["size"] == size]
+            mine = [r for r in rows if r["kind"] == k.name and r["flying"] == "gentle" and r["size"] == size
+                    and r["seed"] < (sweep_seeds or seeds)]
             if mine and summarize(mine)["within_0_5_s"] >= 0.95:
                 smallest = size
                 break
         detect.append({"kind": k.name, "unit": k.unit, "sizes": list(k.sizes), "smallest_within_0_5_s_95pct": smallest})
-    return {"seeds": seeds, "horizon_s": HORIZON_S, "table": table, "detectability": detect, "trials": rows}
+    return {"seeds": seeds, "sweep_seeds": sweep_seeds or seeds, "horizon_s": HORIZON_S, "table": table,
+            "detectability": detect, "trials": rows}
 
 
 def markdown(doc: dict) -> str:
@@ -178,7 +186,8 @@ def markdown(doc: dict) -> str:
         size = f"{r['size']:g} {r['unit']}" if r["unit"] else "-"
         lines.append(f"| {r['kind']} | {size} | {r['flying']} | {r['rate']:.0%} | {r['within_0_5_s']:.0%} | {med} | {worst} | "
                      f"{r['false_alarm_trials']} | {'; '.join(r['alarms'])} |")
-    lines += ["", "Detectability (gentle flying): the smallest size detected within 0.5 s in at least 95 % of seeds", "",
+    lines += ["", f"Detectability (gentle flying, {doc['sweep_seeds']} seeds): the smallest size detected within 0.5 s in at "
+              "least 95 % of seeds", "",
               "| kind | sizes tried | smallest |", "|---|---|---|"]
     for d in doc["detectability"]:
         if d["sizes"]:
@@ -193,11 +202,16 @@ def main(argv=None) -> int:
     ap.add_argument("--seeds", type=int, default=20)
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--no-detectability", action="store_true")
+    ap.add_argument("--sweep-seeds", type=int, default=None, help="seeds of the detectability sweep (default --seeds)")
     ap.add_argument("--kinds", default="", help="only the kinds whose name contains this")
     ap.add_argument("--out", type=Path)
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
-    doc = run(args.model, args.seeds, args.jobs, not args.no_detectability, args.kinds)
+    if args.out:
+        args.out.mkdir(parents=True, exist_ok=True)
+        (args.out / "trials.jsonl").unlink(missing_ok=True)
+    doc = run(args.model, args.seeds, args.jobs, not args.no_detectability, args.kinds, args.sweep_seeds,
+              args.out / "trials.jsonl" if args.out else None)
     if args.out:
         args.out.mkdir(parents=True, exist_ok=True)
         (args.out / "detection.json").write_text(json.dumps(doc, indent=1))
