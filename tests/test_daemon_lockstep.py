@@ -42,33 +42,36 @@ def _replay(model, scenario: Path, tmp_path: Path, seed: int = 5):
     return monitor, alarms, faults
 
 
-def test_gyro_fault_is_flagged_critical_within_half_a_second(quadrotor_model, tmp_path):
+def test_gyro_fault_is_flagged_critical_within_half_a_second_and_cleared(quadrotor_model, tmp_path):
+    """The bias's onset is a gyro step the vehicle was not commanded to make (the tracking check);
+    the NIS check names the gyro/attitude disagreement on the roll axis. Both clear after it."""
     monitor, alarms, faults = _replay(quadrotor_model, DATA / "gyro_bias_60s.yaml", tmp_path)
     (fault,) = faults
-    raised = [a for a in alarms if a.kind == "fault"]
-    assert raised, "the fault was not detected"
-    delay = raised[0].t_s - fault["t_s"]
-    print(f"detection delay {delay:.3f} s (fault at {fault['t_s']} s, cutoff {monitor.health.detector.cutoff:.4f})")
-    assert raised[0].severity == CRITICAL and raised[0].send
-    assert 0.0 <= delay <= 0.5
-    assert [a.kind for a in alarms if a.kind.startswith("fault")] == ["fault", "fault_cleared"]
-    assert all(a.t_s >= fault["t_s"] for a in raised)
+    critical = [a for a in alarms if a.severity <= CRITICAL]
+    assert critical, "the fault was not detected"
+    delay = critical[0].t_s - fault["t_s"]
+    print(f"detection delay {delay:.3f} s: " + "; ".join(f"{a.t_s:.2f} {a.text}" for a in critical))
+    assert 0.0 <= delay <= 0.5 and critical[0].send
+    assert all(fault["t_s"] <= a.t_s <= fault["t_s"] + 0.5 for a in critical)
+    for family in {a.kind for a in critical}:
+        assert [a.kind for a in alarms if a.kind.startswith(family)] == [family, f"{family}_cleared"]
 
 
 def test_nominal_minute_with_the_same_seed_raises_no_fault(quadrotor_model, tmp_path):
     monitor, alarms, _ = _replay(quadrotor_model, DATA / "nominal_60s.yaml", tmp_path)
-    assert not monitor.health.detector.calibrating and not monitor.health.sensor_check.calibrating  # both were live
+    health = monitor.health
+    assert not health.detector.calibrating and not health.gyro_check.detector.calibrating  # both were live
     assert monitor.counters["forwarded"] > 2000
-    assert [a for a in alarms if a.kind in ("fault", "sensor")] == []
+    assert [a.text for a in alarms if a.severity <= CRITICAL] == []
 
 
-def test_the_sensor_check_flags_the_failing_gyro_within_half_a_second_and_clears(quadrotor_model, tmp_path):
+def test_the_nis_check_flags_the_failing_gyro_within_half_a_second_on_its_axis_and_clears(quadrotor_model, tmp_path):
     """The gyro against the attitude sequence: no critic involved, so it holds for any model."""
     monitor, alarms, faults = _replay(quadrotor_model, DATA / "gyro_bias_60s.yaml", tmp_path)
     (fault,) = faults
     events = [a for a in alarms if a.kind.startswith("sensor")]
     assert [a.kind for a in events] == ["sensor", "sensor_cleared"]
     delay = events[0].t_s - fault["t_s"]
-    print(f"sensor check: {events[0].text!r} {delay:.3f} s after the fault (cutoff {monitor.health.sensor_check.cutoff:.3f} rad/s)")
+    print(f"NIS check: {events[0].text!r} {delay:.3f} s after the fault (cutoff {monitor.health.gyro_check.detector.cutoff:.1f})")
     assert 0.0 <= delay <= 0.5 and events[0].severity == CRITICAL and events[0].send
-    assert "disagree r" in events[0].text  # the roll axis
+    assert events[0].text.endswith(" roll")
