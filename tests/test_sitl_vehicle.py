@@ -235,3 +235,22 @@ def test_px4_and_ardupilot_mode_encodings_agree_with_pymavlink():
     assert mode_from_command("ardupilot", 0, 1, 0) is None  # no CUSTOM_MODE_ENABLED flag
     assert mode_from_set_mode("px4", 1, 7 << 16) == "STABILIZED"
     assert mode_from_set_mode("ardupilot", 1, 4) == "GUIDED"
+
+
+def test_vehicle_faults_a_weaker_rate_loop_and_a_lost_motors_torque():
+    """``loop_gain`` slows the loop (time constant tau / gain); ``disturbance_rad_s2`` leaves the
+    rate ``tau d`` off its command in steady state."""
+    from sitl_mock.scenario import VehicleConfig
+    from sitl_mock.vehicle import Vehicle
+
+    def settle(gain=(1.0, 1.0, 1.0), dist=(0.0, 0.0, 0.0), steps=2000):
+        v = Vehicle(VehicleConfig(rate_time_constant_s=(0.05, 0.05, 0.1)))
+        v.loop_gain, v.disturbance_rad_s2 = gain, dist
+        v.cmd = (1.0, 1.0, 1.0)
+        for _ in range(steps):
+            v.integrate(0.001)
+        return v.rates
+
+    assert settle(dist=(20.0, -20.0, 5.0)) == pytest.approx((1.0 + 0.05 * 20.0, 1.0 - 0.05 * 20.0, 1.0 + 0.1 * 5.0), abs=1e-6)
+    slow = settle(gain=(0.2, 1.0, 1.0), steps=50)  # 50 ms: one tau of the nominal loop, a fifth of the weak one's
+    assert slow[0] == pytest.approx(1.0 - math.exp(-0.2), rel=1e-6) and slow[1] == pytest.approx(1.0 - math.exp(-1.0), rel=1e-6)
