@@ -235,6 +235,35 @@ class DetectorConfig(Checked):
     tracking_time_constant_s: float = option(0.05, lo=0.0, hi=5.0,
                                              doc="expected rate-loop lag: the command is low-passed with it before the critic sees it (0 = raw)")
     stream_timeout_s: float = option(0.5, lo=0.01, hi=10.0, doc="a setpoint stream is active while the last checked setpoint is younger than this")
+    offboard_modes: list[int] = option(factory=lambda: [6 << 16, 4],
+                                       doc="HEARTBEAT custom_mode values in which the vehicle flies the offboard setpoints "
+                                           "(PX4 OFFBOARD = 393216, ArduCopter GUIDED = 4); [] = any mode")
+    statistic: str = option("standardized", choices=("standardized", "paper"),
+                            doc="standardized: eq. 16's residual over its expected size at the input and manoeuvre, against z_limit; "
+                                "paper: eq. 16-17 as printed (|r - rbar| against mean + k sigma of the calibration), for Fig. 15")
+    z_limit: float = option(5.0, lo=0.5, hi=1000.0, doc="standardized statistic: the cutoff's floor (in expected sizes)")
+    tracking_uncertainty: float = option(1.0, lo=0.0, hi=10.0,
+                                         doc="in a transient the vehicle may be off the lag model by this share of the demand's distance from it")
+    kf_lag_s: float = option(0.05, lo=0.0, hi=1.0,
+                             doc="the Kalman filter's Euler rates trail changing ones by about this: the expected error is this times their rate of change")
+    critic_error_quantile: float = option(0.995, lo=0.5, hi=0.99999,
+                                          doc="the critic's error scale per bin of rbar: this quantile of the held-out errors")
+    sensor_statistic: str = option("nis", choices=("nis", "gap"),
+                                   doc="nis: the gyro carries the measured attitude forward, innovation against its covariance (chi-square); "
+                                       "gap: the largest gap between the gyro's and the Kalman filter's Euler rates against a calibrated cutoff")
+    gyro_noise_rad_s: float = option(0.005, lo=1e-6, hi=10.0, doc="standard deviation of the gyro's body rates (rad/s)")
+    nis_windows_s: list[float] = option(factory=lambda: [0.1, 0.4], lo=0.005, hi=10.0,
+                                        doc="spans over which the gyro carries the attitude forward (s): short reacts fast, long sees small biases")
+    nis_alpha: float = option(1e-7, lo=1e-15, hi=0.1, doc="chi-square tail probability of the NIS cutoff (per sample and window, no fault)")
+    nis_time_resolution_s: float = option(0.0005, lo=0.0, hi=0.1, doc="timestamp resolution (half of time_boot_ms' 1 ms)")
+    tracking_check: bool = option(True, doc="also check that the vehicle follows the offboard body rates (gyro one sample ahead of a rate-loop model)")
+    rate_time_constants_s: list[float] = option(factory=lambda: [0.05, 0.05, 0.1], lo=0.001, hi=5.0,
+                                                doc="the vehicle's rate-loop time constant per axis (roll, pitch, yaw), for the tracking check")
+    rate_tau_uncertainty: float = option(0.3, lo=0.0, hi=10.0, doc="how well those time constants are known (a share of the lag's step)")
+    tracking_window: int = option(10, lo=1, hi=1000, doc="samples whose standardized squares the tracking check sums (chi-square dof)")
+    tracking_alpha: float = option(1e-10, lo=1e-15, hi=0.1,
+                                   doc="chi-square tail probability of the tracking check's cutoff (the rate-loop model is rougher than the sensors')")
+    frozen_samples: int = option(5, lo=0, hi=10000, doc="this many exactly equal readings in a row on one axis: a stuck sensor (0 = off)")
 
 
 @dataclass(frozen=True)
@@ -246,6 +275,9 @@ class EstimatorConfig(Checked):
                                       doc="spectral density of the white angular acceleration that drives the rates ((rad/s^2)^2 s = rad^2/s^3)")
     initial_rate_std_rad_s: float = option(2.0, lo=1e-6, hi=100.0, doc="prior spread of the Euler rates when the filter (re)starts (rad/s)")
     max_gap_s: float = option(0.5, lo=0.001, hi=60.0, doc="a longer gap between ATTITUDE samples restarts the filter")
+    singular_pitch_rad: float = option(1.4, lo=0.5, hi=1.57,
+                                       doc="beyond this |pitch| the Euler rates are near-singular: nothing is judged from them")
+    unwrap: bool = option(True, doc="unwrap roll as well as yaw and follow pitch over ±90°; false = yaw only, to replay logs recorded so")
 
 
 @dataclass(frozen=True)
@@ -273,8 +305,12 @@ class AlarmConfig(Checked):
     """STATUSTEXT alarms."""
 
     min_interval_s: float = option(1.0, lo=0.0, hi=3600.0, doc="at most one STATUSTEXT of each kind per this many seconds")
-    per_kind_interval_s: dict[str, float] = option(factory=lambda: {"fault": 0.5}, doc="overrides of min_interval_s by kind (fault, replaced, fallback, unchecked, envelope, ...)")
+    per_kind_interval_s: dict[str, float] = option(factory=lambda: {"fault": 0.5}, doc="overrides of min_interval_s by kind (fault, sensor, tracking, frozen, replaced, fallback, unchecked, envelope, ...)")
     to_vehicle: bool = option(True, doc="also send alarms towards the flight controller (its log keeps them)")
+    source: str = option("own", choices=("own", "autopilot", "both"),
+                         doc="who alarms come from on the --out links: own = mavguard's component (identity.component_id); "
+                             "autopilot = the vehicle's own (sysid, compid), which MAVProxy shows (the vehicle's messages "
+                             "are then renumbered on those links; README); both = each alarm twice")
     envelope_margin: float = option(0.0, lo=-1.0, hi=1.0, doc="warn when the pilot's demand has an SVM decision below this")
 
 

@@ -366,9 +366,23 @@ class Daemon:
             self._learn_ids()
             self._write(st, st.pack_own(msg))
 
+    def _as_vehicle(self, st: Channel) -> bool:
+        """Whether alarms go to this out link as the autopilot's own STATUSTEXT (README: alarms)."""
+        return (self.config.alarms.source != "own" and st is not self.master and not self.passthrough
+                and self.policy.vehicle is not None)
+
     def _forward(self, st: Channel, msg) -> None:
-        if st.link.is_open:
-            self._write(st, st.forwarded(msg))
+        if not st.link.is_open:
+            return
+        if self._as_vehicle(st) and (msg.get_srcSystem(), msg.get_srcComponent()) == self.policy.vehicle:
+            try:
+                self._write(st, st.pack_as_vehicle(msg, self.policy.vehicle))
+                return
+            except Exception:  # noqa: BLE001 - a message pymavlink cannot re-pack goes as it came
+                pass
+        elif self.config.alarms.source != "own" and st is not self.master:
+            st.voice_from = msg.get_seq()  # before the vehicle is known, every message may be its
+        self._write(st, st.forwarded(msg))
 
     def _write(self, st: Channel, buf: bytes) -> None:
         try:
@@ -403,8 +417,14 @@ class Daemon:
         text_id = self.text_ids.next() if len(alarm.text.encode()) > 50 else 0
         for chunk in chunks(alarm.text, alarm.severity, text_id or 1):
             for st in targets:
-                if st.link.is_open:
-                    self._send_own(st, st.codec.statustext_encode(chunk.severity, chunk.text, chunk.id, chunk.chunk_seq))
+                if not st.link.is_open:
+                    continue
+                message = st.codec.statustext_encode(chunk.severity, chunk.text, chunk.id, chunk.chunk_seq)
+                if self._as_vehicle(st):
+                    self._write(st, st.pack_as_vehicle(message, self.policy.vehicle))
+                    if self.config.alarms.source == "autopilot":
+                        continue
+                self._send_own(st, message)
 
     def _logged_counters(self) -> dict:
         return {k: self.policy.counters.get(k, 0) for k in LOGGED_COUNTERS}
