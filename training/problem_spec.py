@@ -11,6 +11,15 @@ or a dict with ``qois`` and optional ``cost``). The cost of a run is what it rep
 time in seconds. A crash, a hang past ``timeout_s`` or output that is not that JSON raises
 ``SimulatorError`` naming the input.
 
+Where a command runs: in its folder (``cwd``, by default the YAML file's folder), resolved to an
+absolute path when the YAML is loaded, so a worker whose own working directory is elsewhere still
+finds ``python3 my_bar_sim.py``. When that folder does not exist on the worker (another machine,
+no shared disk), the run uses a copy of it that travelled with the run: the folder is zipped once on
+the driver (up to ``SHIP_LIMIT_BYTES``, without ``__pycache__`` and hidden entries) and unpacked
+once per worker machine into its temporary directory. A run may assume its folder's files; it may
+not assume the driver's working directory, a shared disk, or that a file it writes is seen by the
+driver or by another run.
+
 Example (``config/problems/example_bar.yaml``)::
 
     name: my_bar
@@ -28,12 +37,18 @@ Example (``config/problems/example_bar.yaml``)::
 
 from __future__ import annotations
 
+import hashlib
 import importlib
+import io
 import json
 import math
+import os
 import shlex
+import shutil
 import subprocess
+import tempfile
 import time
+import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -67,7 +82,7 @@ class SimulatorSpec:
     python: str | None = option(None, doc="module:function called as f(a, eps)")
     command: list[str] | None = option(None, doc="argv of an external command speaking JSON on stdin/stdout")
     timeout_s: float = option(600.0, lo=0.001, doc="a run longer than this is an error")
-    cwd: str | None = option(None, doc="working directory of the command (default: the YAML file's folder)")
+    cwd: str | None = option(None, doc="working directory of the command, relative to the YAML file's folder (default: that folder)")
 
 
 @dataclass(frozen=True)
@@ -122,8 +137,48 @@ def _parse_output(out, n_qoi: int, qoi_names, a, eps) -> tuple[np.ndarray, float
     return y, cost
 
 
+#: A command's folder up to this size (zipped) travels with each run to workers that lack it.
+SHIP_LIMIT_BYTES = 16 * 2**20
+
+
+def _zip_folder(folder: Path) -> bytes | None:
+    """The folder's files as a zip (no ``__pycache__``, no hidden entries), ``None`` past the limit."""
+    buf = io.BytesIO()
+    with zipfile.ZipFile(buf, "w", zipfile.ZIP_DEFLATED) as zf:
+        for path in sorted(folder.rglob("*")):
+            rel = path.relative_to(folder)
+            if path.is_dir() or any(p.startswith(".") or p == "__pycache__" for p in rel.parts):
+                continue
+            zf.write(path, rel.as_posix())
+            if buf.tell() > SHIP_LIMIT_BYTES:
+                return None
+    return buf.getvalue()
+
+
+def _unpacked(bundle: bytes) -> str:
+    """Where ``bundle`` is unpacked on this machine (once; concurrent unpackers race harmlessly)."""
+    digest = hashlib.sha256(bundle).hexdigest()[:16]
+    final = Path(tempfile.gettempdir()) / f"mavguard-sim-{digest}"
+    if not final.is_dir():
+        staging = Path(tempfile.mkdtemp(prefix=f"mavguard-sim-{digest}-"))
+        with zipfile.ZipFile(io.BytesIO(bundle)) as zf:
+            for info in zf.infolist():
+                zf.extract(info, staging)
+                if info.external_attr >> 16:  # zip keeps the mode bits; extract does not restore them
+                    os.chmod(staging / info.filename, (info.external_attr >> 16) & 0o777)
+        try:
+            staging.rename(final)
+        except OSError:  # another process got there first
+            shutil.rmtree(staging, ignore_errors=True)
+    return str(final)
+
+
 class ExternalSimulator:
-    """Runs a user's simulator once per input, as a Python callable or an external command."""
+    """Runs a user's simulator once per input, as a Python callable or an external command.
+
+    ``workdir`` is the command's folder as an absolute path; pickled (to go to a worker), the
+    simulator carries a zip of that folder too (see the module docstring).
+    """
 
     def __init__(self, spec: SimulatorSpec, names, qoi_names, cost_model="reported", eps_ref=0.05, base_dir="."):
         if (spec.python is None) == (spec.command is None):
@@ -133,7 +188,9 @@ class ExternalSimulator:
         self.qoi_names = list(qoi_names)
         self.cost_model = cost_model
         self.eps_ref = eps_ref
-        self.base_dir = str(base_dir)
+        self.base_dir = str(Path(base_dir).resolve())
+        self.workdir = str((Path(self.base_dir) / (spec.cwd or ".")).resolve())
+        self._bundle = None
         self._fn = _import(spec.python, "simulator.python") if spec.python else None
 
     def run_one(self, a: np.ndarray, eps: float) -> tuple[np.ndarray, float]:
@@ -152,12 +209,27 @@ class ExternalSimulator:
             cost = time.perf_counter() - t0
         return y, cost
 
+    def __getstate__(self):
+        state = self.__dict__.copy()
+        if self.spec.command is not None and state["_bundle"] is None and Path(self.workdir).is_dir():
+            self._bundle = state["_bundle"] = _zip_folder(Path(self.workdir)) or b""  # b"": too large to ship
+        return state
+
+    def _folder(self, a, eps) -> str:
+        """The command's folder on this machine: its own path, else the copy that came with the run."""
+        if Path(self.workdir).is_dir():
+            return self.workdir
+        if self._bundle:
+            return _unpacked(self._bundle)
+        raise SimulatorError(f"the simulator's folder {self.workdir} does not exist here and was not shipped "
+                             f"(larger than {SHIP_LIMIT_BYTES} bytes zipped): put it at that path on every worker", a, eps)
+
     def _run_command(self, a, eps):
         request = json.dumps({"input": [float(v) for v in a], "names": self.names, "tolerance": float(eps)})
         argv = self.spec.command
         try:
             proc = subprocess.run(argv, input=request, capture_output=True, text=True, timeout=self.spec.timeout_s,
-                                  cwd=self.spec.cwd or self.base_dir)
+                                  cwd=self._folder(a, eps))
         except subprocess.TimeoutExpired:
             raise SimulatorError(f"simulator {shlex.join(argv)} hung past its timeout of {self.spec.timeout_s:g} s", a, eps) from None
         except OSError as exc:

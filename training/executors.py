@@ -1,0 +1,115 @@
+"""Where simulation runs (and bench cells) execute: in this process, local worker processes, or a
+Dask cluster.
+
+    inline            in this process, one at a time (no ``--executor``, or ``local:1``)
+    local:N           a ``concurrent.futures.ProcessPoolExecutor`` of N spawned processes
+    dask://HOST:PORT  an existing Dask ``distributed`` scheduler, through ``Client.get_executor()``
+
+`open_executor` yields a `RunPool`: the ``concurrent.futures.Executor`` (``None`` inline), how many
+runs it executes at once, and `RunPool.restart` for when a worker died under it (a process pool
+whose worker is killed is broken for good and must be replaced; a Dask cluster reschedules the
+run itself and needs nothing).
+
+What a worker needs: the same Python packages as the driver (``mavguard`` with its ``training``
+package, and for ``dask://`` the ``distributed`` package at the scheduler's version), and whatever
+a user's simulator imports. What it may not assume: the driver's working directory. A YAML
+problem's external command runs in the YAML's folder given as an absolute path, or in a copy of
+that folder shipped with the run when the folder does not exist on the worker
+(`training.problem_spec.ExternalSimulator`).
+"""
+
+from __future__ import annotations
+
+import concurrent.futures as cf
+import multiprocessing as mp
+from contextlib import contextmanager
+from typing import Callable
+
+from mavguard.errors import ConfigError
+
+EXECUTORS = "local:N, dask://HOST:PORT"
+
+
+class RunPool:
+    """An executor, its width, and the factory that replaces it when one of its workers died."""
+
+    def __init__(self, make: Callable[[], cf.Executor] | None, width: int, spec: str):
+        self._make = make
+        self.spec = spec
+        self.width = width
+        self.executor = make() if make is not None else None
+        self.restarts = 0
+
+    @property
+    def inline(self) -> bool:
+        return self.executor is None
+
+    def restart(self) -> None:
+        """Replace a broken process pool by a fresh one (its other runs are resubmitted by the caller)."""
+        if self._make is None:
+            return
+        self.executor.shutdown(wait=False, cancel_futures=True)
+        self.executor = self._make()
+        self.restarts += 1
+
+    def close(self) -> None:
+        if self.executor is not None:
+            self.executor.shutdown(wait=False, cancel_futures=True)
+
+
+def parse_executor(spec: str | None) -> tuple[str, int | str | None]:
+    """``(kind, argument)`` of an executor spec: ``("inline", None)``, ``("local", N)``, ``("dask", address)``."""
+    if spec is None or spec in ("inline", "local:1", "local:0"):
+        return "inline", None
+    if spec.startswith("local:"):
+        try:
+            n = int(spec.split(":", 1)[1])
+        except ValueError:
+            raise ConfigError("executor", f"{spec!r}: N is not an integer", EXECUTORS) from None
+        if n < 0:
+            raise ConfigError("executor", f"{spec!r}: N is negative", EXECUTORS)
+        return "local", n
+    if spec.startswith("dask://"):
+        address = spec[len("dask://"):]
+        if not address:
+            raise ConfigError("executor", f"{spec!r} names no scheduler", "dask://HOST:PORT")
+        return "dask", "tcp://" + address if "://" not in address else address
+    raise ConfigError("executor", f"{spec!r} is not an executor", EXECUTORS)
+
+
+def _process_pool(n: int) -> Callable[[], cf.Executor]:
+    # spawn, not fork: the driver holds torch and maybe threads; a forked copy of them can deadlock
+    return lambda: cf.ProcessPoolExecutor(max_workers=n, mp_context=mp.get_context("spawn"))
+
+
+@contextmanager
+def open_executor(spec: str | None):
+    """The `RunPool` named by ``spec`` (see the module docstring); closed on exit."""
+    kind, arg = parse_executor(spec)
+    if kind == "inline":
+        pool = RunPool(None, 1, "inline")
+        yield pool
+        return
+    if kind == "local":
+        pool = RunPool(_process_pool(int(arg)), int(arg), spec)
+        try:
+            yield pool
+        finally:
+            pool.close()
+        return
+    try:
+        from distributed import Client
+    except ImportError:
+        raise ConfigError("executor", "dask:// needs the 'distributed' package", "pip install 'mavguard[dask]'") from None
+    try:
+        client = Client(arg, timeout="20s")
+    except OSError as exc:
+        raise ConfigError("executor", f"cannot reach the Dask scheduler at {arg}: {exc}",
+                          "the address a running `dask scheduler` prints, e.g. dask://127.0.0.1:8786") from None
+    try:
+        width = max(1, sum(client.nthreads().values()))
+        # pure=False: two runs of the same input (a retry) are two runs, not one cached result
+        pool = RunPool(lambda: client.get_executor(pure=False), width, spec)
+        yield pool
+    finally:
+        client.close()
