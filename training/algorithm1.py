@@ -5,7 +5,7 @@
     5     while pi not converged                                 one inner loop: ``round_size`` runs
     6-7     a^s <- ClosestValue(A^sampled, Actor(pi_phi))  (13)  `SACSampler.propose`
     8-9     eps(a^s) <- Bound(d_t Critic(a^s), eps_max, eps_min) (12)  `SACSampler.tolerance`
-    10      y <- SimulationRun(a^s, eps(a^s))                    `run` (on an Executor, batched)
+    10      y <- SimulationRun(a^s, eps(a^s))                    `run`: up to q in flight (`training.dispatch`)
     11      r(a^s) <- Reward(y)                            (11)  `reward_of`
     12-17   A^b, A^train, theta (9), phi (10)                    `SACSampler.observe`
     19    SVM <- TrainClassifier(A^train, eps)                   `run` (`training.svm.fit_svm`)
@@ -16,20 +16,23 @@ lines 6-17 (``sac``; ``sac_paper`` as printed, `PAPER_ALGORITHM1`), and `GreedyA
 paper's greedy selection with the same critic-set tolerance (eq. 18). The learner behind the actor
 and critic (eq. 7, 9, 10) is `training.sac.StatelessSAC`; the pool (eq. 13, 14) is
 `training.pool.CandidatePool`. Every run's noise comes from its own seeded stream (seed, run
-index), so results do not depend on the executor or on how runs are batched.
+index), so a run's result does not depend on the executor; with q = 1 runs in flight, nor does
+the fit. With q > 1 the fit depends on the order in which runs finish.
 """
 
 from __future__ import annotations
 
-import concurrent.futures as cf
 from dataclasses import dataclass, field
 
 import numpy as np
 from scipy.spatial import cKDTree
 
 from .baselines import GreedySampler
+from .dispatch import Dispatcher, PendingRun
+from .executors import RunPool
+from .journal import Journal
 from .pool import CandidatePool
-from .problem import Problem, RunResult
+from .problem import Problem
 from .sac import SACConfig, StatelessSAC
 from .sampler import Sampler
 from .svm import ConstantClassifier, SVMConfig, fit_svm, label_flip_prob
@@ -100,7 +103,13 @@ class TrainConfig:
     converge_patience: int = 3
     """... for this many consecutive refits."""
     batch: int = 1
-    """Runs proposed at once (set to the executor's width to keep it busy)."""
+    """q: runs kept in flight at once (set to the executor's width to keep it busy); each finished
+    run is taken in as it completes and a new one proposed with the others still pending."""
+    retries: int = 2
+    """A run that raises, outlives ``run_timeout_s`` or loses its worker is run again this many
+    times, then recorded as failed (`History.failed`)."""
+    run_timeout_s: float | None = None
+    """On an executor, a run with no result after this long counts as failed (None: no limit)."""
     svm: SVMConfig = field(default_factory=SVMConfig)
     """The classifier of line 19."""
     sampler_convergence: bool = True
@@ -182,6 +191,12 @@ class SACSampler(_CriticTolerance, Sampler):
         self.boundary = []  # A^b
 
     def propose(self, n, ctx):  # lines 6-7
+        return self.propose_batch(n, ctx, np.empty((0, ctx.dim)))
+
+    def propose_batch(self, n, ctx, pending):
+        """``n`` inputs with the runs at ``pending`` in flight: as many actor samples (``K = 1``), or
+        the K-candidate choice below with the pending inputs counted as runs in its novelty term
+        and its valid/invalid alternation; each snapped to a distinct pool point."""
         k = self.config.proposals
         if k <= 1 or self.sac.n_samples_ == 0:
             a_new = self.sac.sample(n)  # line 6
@@ -198,7 +213,7 @@ class SACSampler(_CriticTolerance, Sampler):
             idx = np.concatenate([idx, ctx.rng.choice(alive, size=m, replace=False)])
         idx = np.unique(idx)
         pts = ctx.pool.points[idx]
-        d_min = cKDTree(self.sac.x_unit_).query(pts)[0]
+        d_min = cKDTree(np.vstack([self.sac.x_unit_, pending])).query(pts)[0]
         s = ctx.classifier.decision_function(pts) if ctx.classifier is not None and ctx.n_classes_seen == 2 else None
         closeness = -np.abs(s) if self.config.score == "svm" and s is not None else self.sac.predict_reward(pts)
         score = closeness + self.config.novelty * d_min
@@ -206,7 +221,7 @@ class SACSampler(_CriticTolerance, Sampler):
             side = s >= 0
             chosen = []
             for j in range(n):
-                want = (ctx.runs + j) % 2 == 0  # valid side on even runs, invalid on odd
+                want = (ctx.runs + len(pending) + j) % 2 == 0  # valid side on even runs, invalid on odd
                 ok = (side == want) & ~np.isin(idx, chosen)
                 if not ok.any():
                     ok = ~np.isin(idx, chosen)
@@ -275,7 +290,8 @@ class Context:
 @dataclass
 class History:
     """Every run in order (inputs, QoIs, margins, tolerances, costs, the critic's estimate before
-    it) and every refit as ``(runs, cost, changed_share)``."""
+    it) in the order they were taken in, every refit as ``(runs, cost, changed_share)``, and the runs
+    that were not taken in: failed and cancelled ones."""
 
     x_unit: list = field(default_factory=list)
     qois: list = field(default_factory=list)
@@ -284,6 +300,12 @@ class History:
     cost: list = field(default_factory=list)
     rbar_before: list = field(default_factory=list)
     refits: list = field(default_factory=list)
+    failed: list = field(default_factory=list)
+    """Runs that failed every attempt, as `training.dispatch.Outcome.record` gives them."""
+    cancelled: list = field(default_factory=list)
+    """Runs still in flight when the loop stopped on convergence (never taken in)."""
+    replayed: int = 0
+    """Runs taken from the journal instead of being run."""
 
     def arrays(self):
         return (np.asarray(self.x_unit), np.asarray(self.f_hat), np.asarray(self.eps), np.asarray(self.cost))
@@ -299,25 +321,23 @@ class LoopResult:
     cost: float
 
 
-def _run_batch(problem: Problem, a: np.ndarray, eps: np.ndarray, seeds, executor) -> RunResult:
-    if executor is None:
-        results = [problem.run(a[i:i + 1], eps[i:i + 1], np.random.default_rng(s)) for i, s in enumerate(seeds)]
-    else:
-        futs = [executor.submit(problem.run, a[i:i + 1], eps[i:i + 1], np.random.default_rng(s)) for i, s in enumerate(seeds)]
-        results = [f.result() for f in futs]
-    return RunResult(np.concatenate([r.qois for r in results]), np.concatenate([r.cost for r in results]))
-
-
 def run(problem: Problem, sampler: Sampler, config: TrainConfig = TrainConfig(), seed: int = 0,
-        executor: cf.Executor | None = None, progress=None) -> LoopResult:
+        executor: RunPool | None = None, progress=None, journal: Journal | None = None) -> LoopResult:
     """Algorithm 1's loop with ``sampler`` choosing the inputs (lines 6-17 for ``sac``).
 
-    Stops on the run/cost budget, when the share of a fixed check set whose predicted class changed
-    since the last refit stays at most ``converge_tol`` for ``converge_patience`` refits, or on the
-    sampler's own rule (``sampler_convergence``).
+    Up to ``config.batch`` runs are in flight on ``executor`` (inline without one); each is taken
+    in as it finishes (`training.dispatch.Dispatcher`), and the sampler proposes as many new
+    inputs as runs finished, with the pending ones taken into account (`Sampler.propose_batch`).
+    The classifier is refit after every ``sampler.round_size`` finished runs. With ``journal``,
+    the runs it holds are taken from it instead of being run again.
+
+    Stops on the run/cost budget (a failed run counts towards the run budget), when the share of a
+    fixed check set whose predicted class changed since the last refit stays at most
+    ``converge_tol`` for ``converge_patience`` refits, or on the sampler's own rule
+    (``sampler_convergence``); runs still in flight then are cancelled (`History.cancelled`).
     """
     # Seeding at the top: one root for the pool, the sampler's draws and the check set; each run's
-    # noise has its own stream [seed, 7, run index].
+    # noise has its own stream [seed, 7, run index in submission order].
     root = np.random.SeedSequence(seed)
     pool_ss, sampler_ss, check_ss = root.spawn(3)
     ctx = Context(problem.dim, CandidatePool(problem.dim, config.pool_size, np.random.default_rng(pool_ss)),
@@ -325,34 +345,49 @@ def run(problem: Problem, sampler: Sampler, config: TrainConfig = TrainConfig(),
     check = np.random.default_rng(check_ss).uniform(-1, 1, size=(config.check_size, problem.dim))
     hist = History()  # line 1: A^train
     sampler.start(ctx)  # line 2
-    total_cost, last_labels, calm = 0.0, None, 0
+    runs = Dispatcher(problem, executor, config.retries, config.run_timeout_s, journal, config.budget_runs)
+    q = max(1, config.batch)
+    total_cost, last_labels, calm, submitted = 0.0, None, 0, 0
 
     def budget_left() -> int:
-        left = config.budget_runs - ctx.runs
+        left = config.budget_runs - submitted
         if config.budget_cost is not None and total_cost >= config.budget_cost:
             return 0
         return left
 
-    while budget_left() > 0:  # line 4
-        for _ in range(max(1, sampler.round_size // config.batch)):  # lines 5-18
-            n = min(config.batch, budget_left())
-            if n <= 0:
+    while True:  # line 4
+        finished = 0
+        while finished < max(1, sampler.round_size):  # lines 5-18
+            k = min(q - runs.in_flight, budget_left())
+            if k > 0:
+                x = sampler.propose_batch(k, ctx, runs.pending_x_unit(problem.dim))  # lines 6-7
+                eps = sampler.tolerance(x, ctx)  # lines 8-9
+                rbar = sampler.critic_estimate(x)
+                a = problem.box.from_unit(x)
+                for j in range(k):  # line 10, on the executor
+                    i = submitted + j
+                    runs.submit(PendingRun(i, x[j], a[j:j + 1], float(eps[j]), np.nan if rbar is None else rbar[j], [seed, 7, i]))
+                submitted += k
+            if runs.in_flight == 0:
                 break
-            x = sampler.propose(n, ctx)  # lines 6-7
-            eps = sampler.tolerance(x, ctx)  # lines 8-9
-            rbar = sampler.critic_estimate(x)
-            seeds = [[seed, 7, ctx.runs + i] for i in range(n)]
-            res = _run_batch(problem, problem.box.from_unit(x), eps, seeds, executor)  # line 10
-            f_hat = problem.envelope.f_hat(res.qois)
+            out = runs.next_done()
+            finished += 1
+            if out.failed:
+                hist.failed.append(out.record())
+                continue
+            r = out.run
+            f_hat = problem.envelope.f_hat(out.qois[None, :])
             reward = reward_of(f_hat)  # line 11, eq. 11
-            for i in range(n):  # line 15
-                hist.x_unit.append(x[i]); hist.qois.append(res.qois[i]); hist.f_hat.append(f_hat[i])
-                hist.eps.append(eps[i]); hist.cost.append(res.cost[i])
-                hist.rbar_before.append(np.nan if rbar is None else rbar[i])
-            ctx.runs += n
-            total_cost += float(res.cost.sum())
-            ctx.last_f_hat = f_hat  # signed margins of this batch, for samplers that regress them
-            sampler.observe(x, reward, eps, ctx)  # lines 12-17
+            hist.x_unit.append(r.x_unit); hist.qois.append(out.qois); hist.f_hat.append(f_hat[0])  # line 15
+            hist.eps.append(np.float64(r.eps)); hist.cost.append(np.float64(out.cost)); hist.rbar_before.append(r.rbar_before)
+            ctx.runs += 1
+            total_cost += out.cost
+            ctx.last_f_hat = f_hat  # signed margin of the run just taken in, for samplers that regress them
+            sampler.observe(r.x_unit[None, :], reward, np.array([r.eps]), ctx)  # lines 12-17
+        if finished == 0:
+            break
+        if not hist.x_unit:  # every run so far failed: nothing to classify yet
+            continue
         X, F, E, _ = hist.arrays()
         valid = np.nan_to_num(F, nan=-1.0) >= 0
         ctx.n_classes_seen = len(np.unique(valid))
@@ -367,8 +402,8 @@ def run(problem: Problem, sampler: Sampler, config: TrainConfig = TrainConfig(),
         if progress is not None:
             progress(ctx.runs, total_cost, changed, ctx.classifier)
         calm = calm + 1 if changed <= config.converge_tol else 0
-        if config.converge_tol > 0 and calm >= config.converge_patience:
+        if (config.converge_tol > 0 and calm >= config.converge_patience) or (config.sampler_convergence and sampler.converged):
+            hist.cancelled = [{"index": r.index, "x_unit": r.x_unit, "eps": r.eps} for r in runs.cancel_all()]
             break
-        if config.sampler_convergence and sampler.converged:
-            break
+    hist.replayed = runs.replayed
     return LoopResult(hist, ctx.classifier, ctx.runs, total_cost)  # line 23

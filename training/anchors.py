@@ -38,7 +38,7 @@ from sklearn.svm import SVC
 
 from mavguard.errors import MavguardError
 
-from .sampler import Sampler
+from .sampler import Sampler, far_from, pending_radius
 from .svm import SVMConfig
 
 #: Whether the optional scikit-activeml package (the ``skactiveml_us`` anchor) is installed; decided
@@ -225,11 +225,16 @@ class BasudharMissoumSampler(_AnchorSampler):
         self._check_labels = labels
 
     def propose(self, n: int, ctx) -> np.ndarray:
+        return self.propose_batch(n, ctx, np.empty((0, ctx.dim)))
+
+    def propose_batch(self, n: int, ctx, pending: np.ndarray) -> np.ndarray:
+        """The schedule's next ``n`` samples; the runs in flight at ``pending`` and the batch's earlier
+        picks count as samples in the max-min distance (they have no labels yet)."""
         if self.svm_ is None or self._in_initial_design():
             self.kinds_ += ["init"] * n
             return super().propose(n, ctx)
-        out, pending = [], []
-        for _ in range(n):  # a batch > 1 has no labels in between: pending points count as samples
+        out, pending = [], [to_codes_space(p) for p in np.asarray(pending, float).reshape(-1, ctx.dim)]
+        for _ in range(n):
             ctx.pool.ensure(1)
             kind = self.config.schedule[self._step % len(self.config.schedule)]
             idx = self._pick(kind, ctx, np.array(pending).reshape(-1, ctx.dim))
@@ -289,7 +294,8 @@ class GPStraddleSampler(_AnchorSampler):
 
     A ``GaussianProcessRegressor`` (constant * ARD RBF + white noise, ``normalize_y``) regresses the
     observed signed margins; each proposal is the alive pool point (of a random subset) of greatest
-    straddle score; a batch takes the top scores. ``gp_`` is the last fitted GP.
+    straddle score; a batch (or a proposal with runs in flight) is chosen by the kriging believer
+    (`propose_batch`). ``gp_`` is the last fitted GP.
     """
 
     name = "gp_straddle"
@@ -337,6 +343,36 @@ class GPStraddleSampler(_AnchorSampler):
         mu, sd = self.gp_.predict(ctx.pool.points[sub], return_std=True)
         order = np.argsort(-straddle_scores(mu, sd, self.config.beta), kind="stable")
         return ctx.pool.take(sub[order[:n]])
+
+    def propose_batch(self, n: int, ctx, pending: np.ndarray) -> np.ndarray:
+        """Kriging believer: each pending input, then each pick, joins the GP's data with the GP's
+        own mean as its value (same hyper-parameters), so its ``sigma`` shrinks there and the next
+        pick goes elsewhere. With nothing pending and one pick, `propose`."""
+        pending = np.asarray(pending, float).reshape(-1, ctx.dim)
+        if (n == 1 and len(pending) == 0) or self._in_initial_design():
+            return self.propose(n, ctx)
+        ctx.pool.ensure(n)
+        self.gp_ = self._fit_gp()
+        sub = self._subset(ctx, self.config.n_candidates)
+        c = self.config.margin_clip
+        X = self.X_
+        y = np.clip(np.nan_to_num(self.f_, nan=-c), -c, c)
+        gp, chosen = self.gp_, []
+        if len(pending):
+            X, y = np.vstack([X, pending]), np.concatenate([y, gp.predict(pending)])
+            gp = self._believer(X, y)
+        for _ in range(min(n, len(sub))):
+            mu, sd = gp.predict(ctx.pool.points[sub], return_std=True)
+            score = straddle_scores(mu, sd, self.config.beta)
+            score[np.isin(sub, chosen)] = -np.inf
+            best = int(np.argmax(score))
+            chosen.append(sub[best])
+            X, y = np.vstack([X, ctx.pool.points[sub[best]]]), np.append(y, mu[best])
+            gp = self._believer(X, y)
+        return ctx.pool.take(np.asarray(chosen, int))
+
+    def _believer(self, X: np.ndarray, y: np.ndarray) -> GaussianProcessRegressor:
+        return GaussianProcessRegressor(self.gp_.kernel_, normalize_y=True, optimizer=None).fit(X, y)
 
 
 # ---------------------------------------------------------- scikit-activeml uncertainty sampling
@@ -394,6 +430,11 @@ class SkactivemlUncertaintySampler(_AnchorSampler):
         return SklearnClassifier(cal, classes=[-1, 1], random_state=seed)
 
     def propose(self, n: int, ctx) -> np.ndarray:
+        return self.propose_batch(n, ctx, None)
+
+    def propose_batch(self, n: int, ctx, pending) -> np.ndarray:
+        """scikit-activeml's batch of the ``n`` most uncertain candidates, none of them within
+        `pending_radius` of a run in flight at ``pending``."""
         from skactiveml.pool import UncertaintySampling
 
         ctx.pool.ensure(n)
@@ -404,6 +445,9 @@ class SkactivemlUncertaintySampler(_AnchorSampler):
         if not clf.is_fitted_:  # skactiveml then predicts class frequencies: uncertainty sampling would be random
             raise AnchorError(self.name, "scikit-activeml could not fit the calibrated SVC (see its warning)")
         sub = self._subset(ctx, self.config.n_candidates)
+        if pending is not None and len(pending):  # runs in flight: no candidate next to one of them
+            keep = far_from(ctx.pool.points[sub], pending, pending_radius(len(self.f_) + len(pending) + n, ctx.dim))
+            sub = sub[keep] if keep.sum() >= n else sub
         qs = UncertaintySampling(method=self.config.method, random_state=seed)
         chosen = qs.query(self.X_, self.y_.astype(float), clf, fit_clf=False, candidates=ctx.pool.points[sub],
                           batch_size=min(n, len(sub)))

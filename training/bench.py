@@ -2,8 +2,9 @@
 
 A cell is one ``fit`` (problem, sampler, seed, run budget) and its misclassification on the
 problem's fixed 10,000-input test set against the noise-free truth, with its runs and cost under
-both cost models. Cells are independent, so they run in worker processes (``--jobs``); each is
-seeded, so the table does not depend on how many run at once.
+both cost models. Cells are independent, so they fan out over the fit's executors (``--executor
+local:N`` or ``dask://HOST:PORT``; ``--jobs N`` is ``local:N``); each is seeded, so the table does
+not depend on where or how many run at once.
 
 Written to ``--out DIR``: ``cells.jsonl`` (each cell as it finishes), ``cells.csv``, ``cells.json`` (DESIGN.md's ``bench --json`` document)
 and ``summary.md`` (mean and spread over the seeds per problem and sampler). The paper's curves
@@ -92,13 +93,18 @@ def write_outputs(out: Path, cells: list[dict], default_sampler: str) -> dict:
     return doc
 
 
-def run_bench(cells: list[Cell], jobs: int, progress: bool = False, journal: Path | None = None) -> list[dict]:
-    """Run the cells, ``jobs`` at once in spawned worker processes (1: in this process).
+def run_bench(cells: list[Cell], executor: str | None = None, progress: bool = False, journal: Path | None = None) -> list[dict]:
+    """Run the cells on ``executor`` (a `training.executors` spec: ``local:N``, ``dask://HOST:PORT``;
+    ``None`` or ``local:1``: in this process), as many at once as it has workers.
 
     Each finished cell is appended to ``journal`` (JSON lines) at once, so an interrupted sweep
     keeps what it measured.
     """
+    import concurrent.futures as cf
+
     from tqdm import tqdm
+
+    from .executors import open_executor
 
     bar = tqdm(total=len(cells), unit="fit", disable=not progress)
     results: list[dict] = []
@@ -112,15 +118,12 @@ def run_bench(cells: list[Cell], jobs: int, progress: bool = False, journal: Pat
             sink.flush()
 
     try:
-        if jobs <= 1:
-            for c in cells:
-                done(run_cell(c))
-        else:
-            import concurrent.futures as cf
-            import multiprocessing as mp
-
-            with cf.ProcessPoolExecutor(max_workers=jobs, mp_context=mp.get_context("spawn")) as ex:
-                futs = [ex.submit(run_cell, c) for c in cells]
+        with open_executor(executor) as pool:
+            if pool.inline:
+                for c in cells:
+                    done(run_cell(c))
+            else:
+                futs = [pool.executor.submit(run_cell, c) for c in cells]
                 for f in cf.as_completed(futs):
                     done(f.result())
     finally:

@@ -5,7 +5,6 @@ from __future__ import annotations
 import json
 import math
 import sys
-from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
@@ -14,6 +13,8 @@ from mavguard.errors import ConfigError
 from mavguard.model import load_model, save_model
 
 from .evaluate import misclassification, table1
+from .executors import open_executor
+from .journal import Journal, journal_path
 from .problem import COST_MODELS
 from .problems import get_problem
 from .samplers import DEFAULT_SAMPLER, SAMPLERS, make_sampler
@@ -34,38 +35,6 @@ def _jsonable(x):
 
 def _finite(x):
     return None if x is None or (isinstance(x, float) and not math.isfinite(x)) else x
-
-
-@contextmanager
-def _executor(spec: str | None):
-    """``local:N`` → N worker processes; ``dask://HOST:PORT`` → a Dask cluster; none → inline."""
-    if spec is None or spec in ("inline", "local:1", "local:0"):
-        yield None, 1
-        return
-    if spec.startswith("local:"):
-        import concurrent.futures as cf
-        import multiprocessing as mp
-
-        try:
-            n = int(spec.split(":", 1)[1])
-        except ValueError:
-            raise ConfigError("executor", f"{spec!r}: N is not an integer", "local:N, dask://HOST:PORT") from None
-        with cf.ProcessPoolExecutor(max_workers=n, mp_context=mp.get_context("spawn")) as ex:
-            yield ex, n
-        return
-    if spec.startswith("dask://"):
-        try:
-            from distributed import Client
-        except ImportError:
-            raise ConfigError("executor", "dask:// needs the 'distributed' package", "pip install 'mavguard[dask]'") from None
-        client = Client(spec[len("dask://"):])
-        try:
-            n = max(1, sum(client.nthreads().values()))
-            yield client.get_executor(), n
-        finally:
-            client.close()
-        return
-    raise ConfigError("executor", f"{spec!r} is not an executor", "local:N, dask://HOST:PORT")
 
 
 def _progress_bar(total: int, enabled: bool, problem):
@@ -103,13 +72,21 @@ def cmd_fit(args) -> int:
     out = Path(args.out)
     if out.is_dir():
         raise ConfigError("--out", f"{out} is a directory", "a file path, e.g. models/quadrotor.mgm")
-    with _executor(args.executor) as (executor, width):
+    if args.batch is not None and args.batch < 1:
+        raise ConfigError("--batch", f"{args.batch} runs in flight", "a positive number, e.g. the executor's width")
+    if args.retries < 0:
+        raise ConfigError("--retries", f"{args.retries}", "0 or more")
+    if args.run_timeout is not None and not args.run_timeout > 0:
+        raise ConfigError("--run-timeout", f"{args.run_timeout} s", "a positive number of seconds")
+    with open_executor(args.executor) as pool:
         config = TrainConfig(budget_runs=args.budget, budget_cost=args.budget_cost, eps_ref=args.noise, converge_tol=args.converge,
-                             batch=width if executor is not None else 1, shipped_critic=args.critic)
+                             batch=args.batch if args.batch is not None else pool.width, shipped_critic=args.critic,
+                             retries=args.retries, run_timeout_s=args.run_timeout)
+        journal = Journal(journal_path(out), _journal_header(args, problem, sampler, config), fresh=args.fresh)
         show = (not args.json) and sys.stderr.isatty()
         progress, close = _progress_bar(args.budget, show, problem)
         try:
-            result = fit(problem, sampler, config, seed=args.seed, executor=executor, progress=progress)
+            result = fit(problem, sampler, config, seed=args.seed, executor=pool, progress=progress, journal=journal)
         finally:
             close()
     model = result.model
@@ -119,14 +96,32 @@ def cmd_fit(args) -> int:
     save_model(model, out)
     doc = {"model": str(out), "problem": problem.name, "sampler": sampler.name, "seed": args.seed,
            "runs": result.runs, "cost": result.cost, "cost_model": args.cost_model,
-           "misclassification": mis, "support_vectors": int(len(model.svm.support_vectors))}
+           "misclassification": mis, "support_vectors": int(len(model.svm.support_vectors)),
+           "batch": config.batch, "executor": pool.spec, "journal": str(journal.path),
+           "replayed_runs": model.meta["replayed_runs"], "failed_runs": model.meta["failed_runs"],
+           "cancelled_runs": len(model.meta["cancelled_runs"])}
     if args.json:
         _json_out(doc)
     else:
         mis_txt = "n/a (no truth)" if mis is None else f"{100 * mis:.2f} %"
         print(f"{problem.name}: {sampler.name} seed {args.seed}: {result.runs} runs, cost {result.cost:.1f} "
               f"({args.cost_model}); misclassification {mis_txt}\nmodel written to {out}")
+        if doc["failed_runs"]:
+            print(f"{len(doc['failed_runs'])} runs failed every attempt (listed in the model's metadata):", file=sys.stderr)
+            for r in doc["failed_runs"]:
+                print(f"  run {r['index']} a={r['a']}: {r['error']}", file=sys.stderr)
+        if doc["replayed_runs"]:
+            print(f"{doc['replayed_runs']} runs taken from the journal {journal.path}, not run again")
     return 0
+
+
+def _journal_header(args, problem, sampler, config) -> dict:
+    """What a journal is for: a resumed fit must be the same fit (the budgets may grow)."""
+    from dataclasses import asdict
+
+    settings = {k: v for k, v in asdict(config).items() if k not in ("budget_runs", "budget_cost")}
+    return {"problem": problem.name, "problem_arg": str(args.problem), "sampler": sampler.name, "seed": args.seed,
+            "cost_model": args.cost_model, "train_config": settings}
 
 
 def cmd_evaluate(args) -> int:
@@ -171,11 +166,13 @@ def cmd_bench(args) -> int:
         raise ConfigError("--budget", f"{args.budget} runs is no budget", "a positive number of runs")
     cells = [bench.Cell(prob, smp, seed, bench.budget_for(prob, get_problem(prob).dim, args.budget), args.noise)
              for prob in problems for smp in samplers for seed in range(args.seeds)]
-    jobs = args.jobs if args.jobs is not None else bench.default_jobs()
+    if args.jobs is not None and args.executor is not None:
+        raise ConfigError("--jobs", "given with --executor", "one of them: --jobs N is --executor local:N")
+    executor = args.executor or f"local:{args.jobs if args.jobs is not None else bench.default_jobs()}"
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     (out / "cells.jsonl").unlink(missing_ok=True)
-    results = bench.run_bench(cells, jobs, progress=(not args.json) and sys.stderr.isatty(), journal=out / "cells.jsonl")
+    results = bench.run_bench(cells, executor, progress=(not args.json) and sys.stderr.isatty(), journal=out / "cells.jsonl")
     doc = bench.write_outputs(out, results, DEFAULT_SAMPLER)
     if args.json:
         _json_out(doc)
@@ -203,9 +200,21 @@ def add_subcommands(sub) -> None:
     p.add_argument("--critic", default="qoi", choices=("qoi", "reward"),
                    help="the critic the model file carries for the daemon: qoi (default; an MLP regression of the QoIs with "
                    "the known limits applied, certifies far more with few runs) or reward (the paper's Q_theta)")
-    p.add_argument("--executor", default=None, metavar="local:N|dask://HOST:PORT", help="where simulation runs execute (default: in process); with N workers, runs are "
-                   "proposed in batches of N, so the sequence differs from an in-process fit of the same seed")
-    p.add_argument("--out", required=True, metavar="MODEL", help="model file to write")
+    p.add_argument("--executor", default=None, metavar="local:N|dask://HOST:PORT",
+                   help="where simulation runs execute: in process (default), N local worker processes, or an existing Dask "
+                   "cluster's scheduler")
+    p.add_argument("--batch", type=int, default=None, metavar="Q",
+                   help="runs kept in flight at once (default: the executor's width; 1 in process). Q = 1 is the sequential "
+                   "fit; with Q > 1 a new run is proposed as each one finishes, so the fit depends on the order they finish in")
+    p.add_argument("--retries", type=int, default=2, help="times a failed, hung or orphaned run is run again before it is "
+                   "recorded as failed (default 2)")
+    p.add_argument("--run-timeout", type=float, default=None, metavar="S",
+                   help="on an executor, a run with no result after S seconds counts as failed (default: none)")
+    p.add_argument("--fresh", action="store_true", help="ignore (delete) the journal MODEL.journal.jsonl of an earlier, "
+                   "interrupted fit instead of resuming from it")
+    p.add_argument("--out", required=True, metavar="MODEL",
+                   help="model file to write; every finished run is journaled beside it (MODEL.journal.jsonl), and the same "
+                   "command after a crash re-runs none of them")
     p.add_argument("--json", action="store_true", help="print one JSON document, no progress bar")
     p.set_defaults(func=cmd_fit)
 
@@ -224,7 +233,10 @@ def add_subcommands(sub) -> None:
     p.add_argument("--budget", type=int, default=None, metavar="RUNS",
                    help="runs per fit (default: bar2 100, quadrotor 300, else 100 per input dimension)")
     p.add_argument("--noise", type=float, default=0.05, metavar="SIGMA", help="eps_ref (default 0.05)")
-    p.add_argument("--jobs", type=int, default=None, help="fits at once in worker processes (default: one per core)")
+    p.add_argument("--jobs", type=int, default=None, help="fits at once in local worker processes (default: one per core); "
+                   "the same as --executor local:N")
+    p.add_argument("--executor", default=None, metavar="local:N|dask://HOST:PORT",
+                   help="where the cells run: N local worker processes, or an existing Dask cluster's scheduler")
     p.add_argument("--out", required=True, metavar="DIR", help="folder for cells.jsonl (as they finish), cells.csv, cells.json, summary.md")
     p.add_argument("--json", action="store_true", help="print one JSON document, no progress bar")
     p.set_defaults(func=cmd_bench)

@@ -8,7 +8,6 @@ its held-out error by K-fold cross-validation, and the metadata of the model fil
 
 from __future__ import annotations
 
-import concurrent.futures as cf
 import warnings
 from dataclasses import asdict, dataclass
 
@@ -17,6 +16,8 @@ import numpy as np
 from mavguard.model import CriticParams, EnvelopeModel
 
 from .algorithm1 import History, TrainConfig, reward_of, run
+from .executors import RunPool
+from .journal import Journal
 from .problem import Problem, cost_of
 from .sac import SACConfig, StatelessSAC
 from .sampler import Sampler
@@ -35,9 +36,10 @@ class FitResult:
 
 
 def fit(problem: Problem, sampler: Sampler, config: TrainConfig = TrainConfig(), seed: int = 0,
-        executor: cf.Executor | None = None, progress=None) -> FitResult:
-    """Train an envelope model on ``problem`` with ``sampler`` (Algorithm 1 for ``sac``)."""
-    loop = run(problem, sampler, config, seed, executor, progress)
+        executor: RunPool | None = None, progress=None, journal: Journal | None = None) -> FitResult:
+    """Train an envelope model on ``problem`` with ``sampler`` (Algorithm 1 for ``sac``), running
+    up to ``config.batch`` runs at once on ``executor``, journaled to ``journal`` (see `run`)."""
+    loop = run(problem, sampler, config, seed, executor, progress, journal)
     hist = loop.history
     X, F, _, _ = hist.arrays()
     sac = getattr(sampler, "sac", None)
@@ -192,5 +194,14 @@ def _build_model(problem, sampler, config, seed, hist, classifier, critic, total
         "eps_ref": config.eps_ref,
         "train_config": cfg,
         "refits": [list(map(float, t)) for t in hist.refits],
+        "failed_runs": [_plain_run(r) for r in hist.failed],
+        "cancelled_runs": [_plain_run(r) for r in hist.cancelled],
+        "replayed_runs": int(hist.replayed),
     }
     return EnvelopeModel(problem.box, problem.envelope, svm_params(classifier, X, F >= 0), critic, stats, meta)
+
+
+def _plain_run(record: dict) -> dict:
+    """A run's record with plain lists and floats, as the model file's JSON metadata holds it."""
+    return {k: (np.asarray(v, float).tolist() if isinstance(v, np.ndarray) else
+                float(v) if isinstance(v, np.floating) else v) for k, v in record.items()}
