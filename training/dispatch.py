@@ -104,12 +104,13 @@ class Dispatcher:
 
     @property
     def in_flight(self) -> int:
-        return len(self._flight)
+        """Runs submitted and not yet handed back (finished ones waiting their turn count)."""
+        return len(self._flight) + len(self._ready)
 
     def pending_x_unit(self, dim: int) -> np.ndarray:
-        """The inputs of the runs in flight, ``(m, dim)``, oldest first."""
-        runs = [self._flight[i].x_unit for i in sorted(self._flight)]
-        return np.asarray(runs, float).reshape(-1, dim)
+        """The inputs of the runs in flight, ``(m, dim)``, in submission order."""
+        runs = sorted([*self._flight.values(), *(o.run for o in self._ready)], key=lambda r: r.index)
+        return np.asarray([r.x_unit for r in runs], float).reshape(-1, dim)
 
     @property
     def _live(self) -> bool:
@@ -162,7 +163,7 @@ class Dispatcher:
     def _next_live(self) -> Outcome:
         while not self._ready:
             live = {r.future: r for r in self._flight.values() if r.future is not None}
-            if not live:
+            if not live:  # cannot happen while the loop asks only with runs in flight
                 raise RuntimeError("no run is in flight to wait for")
             wait_s = None
             if self.timeout_s is not None:
