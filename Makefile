@@ -13,7 +13,7 @@ $(BIN)/python:
 # torch first, pinned to the CPU build: a bare torch requirement pulls a CUDA build of several GB.
 $(STAMP): pyproject.toml | $(BIN)/python
 	$(BIN)/pip install --quiet "torch==2.13.0"
-	$(BIN)/pip install --quiet -e ".[test,gcs,anchors]"
+	$(BIN)/pip install --quiet -e ".[test,gcs,anchors,dask]"
 	touch $(STAMP)
 
 venv: $(STAMP)
