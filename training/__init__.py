@@ -2,10 +2,8 @@
 
 The networks here are tiny (two hidden layers of 64) and trained on a few hundred samples: torch's
 intra-op thread pool costs more than it gives (measured: 1.3 ms per gradient step on one thread,
-15 ms on two with the other core busy). One thread per process; parallelism comes from running
-fits and simulations in separate processes (see ``trainer`` and ``bench``).
+15 ms on two with the other core busy). `training.sac`, the one module that uses torch, sets one
+thread per process when it is imported; parallelism comes from running fits and simulations in
+separate processes (see ``dispatch`` and ``bench``). The package itself imports nothing heavy, so
+a worker process that only runs simulations starts without torch.
 """
-
-import torch as _torch
-
-_torch.set_num_threads(1)

@@ -103,11 +103,9 @@ class TrainConfig:
     converge_patience: int = 3
     """... for this many consecutive refits."""
     batch: int = 1
-    """q: runs kept in flight at once (set to the executor's width to keep it busy); each finished
-    run is taken in as it completes and a new one proposed with the others still pending."""
+    """q: runs kept in flight at once (the executor's width keeps it busy), each taken in as it finishes."""
     retries: int = 2
-    """A run that raises, outlives ``run_timeout_s`` or loses its worker is run again this many
-    times, then recorded as failed (`History.failed`)."""
+    """Times a run that raised, timed out or lost its worker is run again, then failed (`History.failed`)."""
     run_timeout_s: float | None = None
     """On an executor, a run with no result after this long counts as failed (None: no limit)."""
     svm: SVMConfig = field(default_factory=SVMConfig)
@@ -300,12 +298,9 @@ class History:
     cost: list = field(default_factory=list)
     rbar_before: list = field(default_factory=list)
     refits: list = field(default_factory=list)
-    failed: list = field(default_factory=list)
-    """Runs that failed every attempt, as `training.dispatch.Outcome.record` gives them."""
-    cancelled: list = field(default_factory=list)
-    """Runs still in flight when the loop stopped on convergence (never taken in)."""
-    replayed: int = 0
-    """Runs taken from the journal instead of being run."""
+    failed: list = field(default_factory=list)  # runs that failed every attempt (`Outcome.record`)
+    cancelled: list = field(default_factory=list)  # runs in flight when the loop stopped on convergence
+    replayed: int = 0  # runs taken from the journal instead of being run
 
     def arrays(self):
         return (np.asarray(self.x_unit), np.asarray(self.f_hat), np.asarray(self.eps), np.asarray(self.cost))
@@ -325,16 +320,13 @@ def run(problem: Problem, sampler: Sampler, config: TrainConfig = TrainConfig(),
         executor: RunPool | None = None, progress=None, journal: Journal | None = None) -> LoopResult:
     """Algorithm 1's loop with ``sampler`` choosing the inputs (lines 6-17 for ``sac``).
 
-    Up to ``config.batch`` runs are in flight on ``executor`` (inline without one); each is taken
-    in as it finishes (`training.dispatch.Dispatcher`), and the sampler proposes as many new
-    inputs as runs finished, with the pending ones taken into account (`Sampler.propose_batch`).
-    The classifier is refit after every ``sampler.round_size`` finished runs. With ``journal``,
-    the runs it holds are taken from it instead of being run again.
-
-    Stops on the run/cost budget (a failed run counts towards the run budget), when the share of a
-    fixed check set whose predicted class changed since the last refit stays at most
-    ``converge_tol`` for ``converge_patience`` refits, or on the sampler's own rule
-    (``sampler_convergence``); runs still in flight then are cancelled (`History.cancelled`).
+    Up to ``config.batch`` runs are in flight on ``executor`` (inline without one), each taken in
+    as it finishes (`training.dispatch.Dispatcher`; from ``journal`` first if it holds it); the
+    sampler proposes as many new inputs as runs finished, with the pending ones taken into account
+    (`Sampler.propose_batch`); the classifier is refit every ``sampler.round_size`` finished runs.
+    Stops on the run/cost budget (a failed run counts towards it), when at most ``converge_tol`` of
+    a fixed check set changes class for ``converge_patience`` refits, or on the sampler's own rule
+    (``sampler_convergence``); runs then still in flight are cancelled (`History.cancelled`).
     """
     # Seeding at the top: one root for the pool, the sampler's draws and the check set; each run's
     # noise has its own stream [seed, 7, run index in submission order].
@@ -370,18 +362,16 @@ def run(problem: Problem, sampler: Sampler, config: TrainConfig = TrainConfig(),
                 submitted += k
             if runs.in_flight == 0:
                 break
-            out = runs.next_done()
+            out = runs.next_done()  # the next run to finish
             finished += 1
-            if out.failed:
-                hist.failed.append(out.record())
-                continue
+            if out.failed:  # recorded, not training data
+                hist.failed.append(out.record()); continue
             r = out.run
             f_hat = problem.envelope.f_hat(out.qois[None, :])
             reward = reward_of(f_hat)  # line 11, eq. 11
             hist.x_unit.append(r.x_unit); hist.qois.append(out.qois); hist.f_hat.append(f_hat[0])  # line 15
             hist.eps.append(np.float64(r.eps)); hist.cost.append(np.float64(out.cost)); hist.rbar_before.append(r.rbar_before)
-            ctx.runs += 1
-            total_cost += out.cost
+            ctx.runs, total_cost = ctx.runs + 1, total_cost + out.cost
             ctx.last_f_hat = f_hat  # signed margin of the run just taken in, for samplers that regress them
             sampler.observe(r.x_unit[None, :], reward, np.array([r.eps]), ctx)  # lines 12-17
         if finished == 0:

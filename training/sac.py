@@ -27,6 +27,8 @@ import numpy as np
 import torch
 from torch import nn
 
+torch.set_num_threads(1)  # see the package docstring: one intra-op thread per process
+
 _DTYPE = torch.float64  # float64 so that torch and the numpy export agree to ~1e-15
 _BOX_MARGIN = 1e-9  # samples whose tanh rounds to +-1 are kept this far inside (-1, 1)
 _LOG_SQRT_2PI = 0.5 * math.log(2.0 * math.pi)
