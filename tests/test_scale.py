@@ -46,8 +46,6 @@ while True:
     except FileExistsError:
         k += 1
 act = cfg.get(str(k), "ok")
-if e1 >= cfg.get("always_fail_at_E1", 99.0):
-    sys.exit("E1 too stiff: this simulator always fails here")
 if act == "raise":
     sys.exit("a transient failure")
 if act == "hang":
@@ -55,6 +53,8 @@ if act == "hang":
 if act == "kill_worker":
     os.kill(os.getppid(), signal.SIGKILL)
     time.sleep(5)
+if e1 >= cfg.get("always_fail_at_E1", 99.0):
+    sys.exit("E1 too stiff: this simulator always fails here")
 time.sleep(cfg.get("sleep_s", 0.0))
 json.dump({"qois": [0.5 / e1 + 0.5 / e2], "cost": 1.0}, sys.stdout)
 '''

@@ -68,7 +68,7 @@ class Outcome:
         """The run as the journal and the model's training record hold it."""
         r = self.run
         doc = {"index": r.index, "status": "failed" if self.failed else "ok", "x_unit": r.x_unit,
-               "a": r.a.reshape(-1), "eps": r.eps, "attempts": r.attempts}
+               "a": r.a.reshape(-1), "eps": r.eps, "attempts": r.attempts, "errors": list(r.errors)}
         if self.failed:
             doc["error"] = r.errors[-1] if r.errors else "unknown"
         else:
@@ -142,9 +142,9 @@ class Dispatcher:
         if run is None or not np.array_equal(np.asarray(e["x_unit"], float), run.x_unit):
             raise JournalError(self.journal.path, f"run {e['index']} is not the one this fit proposes at that point")
         run.attempts = int(e["attempts"])
+        run.errors = list(e.get("errors", []))
         self.replayed += 1
         if e["status"] == "failed":
-            run.errors.append(e["error"])
             return Outcome(run, None, float("nan"), replayed=True)
         return Outcome(run, np.asarray(e["qois"], float), float(e["cost"]), replayed=True)
 

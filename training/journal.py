@@ -5,8 +5,12 @@ The first line is a header naming what was trained (problem, sampler, seed, runs
 training settings other than the budgets); a journal written by another command is refused
 (`JournalError`), so a changed problem never reuses stale results. Every other line is one run:
 
-    {"index": i, "status": "ok", "x_unit": [...], "eps": e, "qois": [...], "cost": c, "attempts": k}
-    {"index": i, "status": "failed", "x_unit": [...], "eps": e, "attempts": k, "error": "..."}
+    {"index": i, "status": "ok", "x_unit": [...], "a": [...], "eps": e, "attempts": k, "errors": [...],
+     "qois": [...], "cost": c}
+    {"index": i, "status": "failed", ..., "attempts": k, "errors": [...], "error": "the last one"}
+
+``errors`` are those of the attempts that failed, in order (a run that succeeded at its second
+attempt has one).
 
 ``index`` is the run's place in submission order (its noise stream is ``[seed, 7, index]``).
 Each line is flushed and synced to disk before the loop goes on. A last line cut short by a
