@@ -30,6 +30,12 @@ class Channel:
         """Each read is one datagram of whole frames (UDP), not a piece of a byte stream."""
         self.retry_at = 0.0
         self.delay = 0.0
+        self.voice = _codec(*ids)
+        """Packs the vehicle's messages under its ids in this link's own sequence (``alarms.source: autopilot``)."""
+        if key is not None:
+            self.voice.signing = self.codec.signing
+        self.voice_from: int | None = None
+        """The vehicle's last sequence number forwarded as it came: the renumbered sequence carries on from it."""
 
     def parse(self, data: bytes) -> tuple[list, int]:
         """``(messages, bad)``: the messages in ``data``, and 1 if pymavlink failed on it or, on UDP,
@@ -69,4 +75,15 @@ class Channel:
                 buf = msg.pack(codec)
             except Exception:  # noqa: BLE001
                 pass
+        return bytes(buf)
+
+    def pack_as_vehicle(self, msg, vehicle: tuple[int, int]) -> bytes:
+        """``msg`` under the vehicle's (sysid, compid), numbered in this link's own sequence of the
+        vehicle's messages, so an alarm slipped in leaves no gap or repeat a ground station counts as loss."""
+        codec = self.voice
+        if self.voice_from is not None:
+            codec.seq, self.voice_from = (self.voice_from + 1) % 256, None
+        codec.srcSystem, codec.srcComponent = vehicle
+        buf = msg.pack(codec)
+        codec.seq = (codec.seq + 1) % 256
         return bytes(buf)

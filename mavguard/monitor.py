@@ -112,6 +112,13 @@ class Monitor:
         self._last_heartbeat_t_s: float | None = None
         self._link_lost = False
         self._stale = False
+        self.prepare_selector = True
+        """Compute the selector's state half with each ATTITUDE sample (`Selector.prepare`), ahead
+        of the setpoints; replay turns it off for a log that cannot hold a setpoint."""
+        self.stale_after_s: float | None = None
+        """Age at which `tick` calls the attitude stale; ``None``: ``filter.max_attitude_age_s``, as the
+        daemon does. Replay raises it for a log recorded slower than that age (its own policy); the
+        setpoint filter's own age check is unchanged."""
 
     def on_message(self, msg, t_s: float, origin: str = "vehicle") -> list:
         kind = message_type(msg)
@@ -135,7 +142,7 @@ class Monitor:
             if t_s - self._last_heartbeat_t_s > self.settings.vehicle_timeout_s:
                 self._link_lost = True
                 events.append(Event("link", "MG vehicle link lost", t_s))
-        max_age_s = self.settings.filter.max_attitude_age_s
+        max_age_s = self.stale_after_s or self.settings.filter.max_attitude_age_s
         if self.armed and self.state is not None and not self._stale and t_s - self.state.t_s > max_age_s:
             self._stale = True
             events.append(Event("stale", f"MG attitude stale >{max_age_s:g}s", t_s))
@@ -178,7 +185,7 @@ class Monitor:
         done, events = self.health.finish(pending, self.armed)
         if self.state is pending.state:
             self.state = done
-            if done.in_box:
+            if done.in_box and self.prepare_selector:
                 self.selector.prepare(done.angles_rad)
         return self._emit(events)
 
@@ -225,7 +232,7 @@ class Monitor:
             return out
         self._stale = False
         self.state, self._pending = self.health.sample(att, self.armed, self.filter.command,
-                                                       self.sticks.flown_rates_rad_s(self.custom_mode))
+                                                       self.sticks.flown_rates_rad_s(self.custom_mode), self.custom_mode)
         if not self.defer:
             out += self.flush()
         return out

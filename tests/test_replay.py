@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from sitl_logs import merged_tlog
 from test_flightlog import BIN, COPTER30, SUB, raw_tlog, write_tlog
 
 from mavguard.cli import main
@@ -98,6 +99,13 @@ def test_the_flip_is_flagged_within_half_a_second_of_the_full_pitch_stick(flip):
     assert "flagged by 'envelope' at 227.22 s" in summary(document(flip))
 
 
+def test_skipping_the_selectors_per_sample_work_in_a_dataflash_log_changes_no_event(flip, quadrotor_model):
+    from mavguard.replay import ReplaySettings
+
+    full = replay_log(BIN, quadrotor_model, settings=ReplaySettings(prepare_selector="always"))
+    assert [e.record() for e in flip.events] == [e.record() for e in full.events] and flip.events
+
+
 def test_copter30_raises_no_alarm_while_disarmed_though_carried_past_90_degrees_roll(copter30):
     (armed,) = copter30.armed
     assert armed[0] == pytest.approx(137.9, abs=0.1) and armed[1] == pytest.approx(472.3, abs=0.1)
@@ -110,11 +118,27 @@ def test_copter30_raises_no_alarm_while_disarmed_though_carried_past_90_degrees_
     assert not [a for a in copter30.alarms if a.send and armed[1] < a.t_s < 500.0]  # disarm to well past the carry
 
 
+def test_a_log_slower_than_the_daemons_attitude_age_says_so_once_instead_of_alarming_stale(copter30):
+    """copter30's ATTITUDE comes at ~5.8 Hz, most intervals beyond the daemon's 0.2 s: one statement
+    that setpoints cannot be judged, and "stale" only for a gap of 2.5 median intervals."""
+    st = copter30.staleness
+    assert st["setpoints_judgeable"] is False and st["armed_gap_share"] > 0.5 and st["daemon_stale_alarms"] > 100
+    assert st["replay_stale_after_s"] > st["daemon_max_age_s"] == 0.2
+    stale = [a for a in copter30.alarms if a.kind == "stale"]
+    assert len(stale) <= 3, stale
+    dt = np.diff(copter30.samples["t_s"])
+    for a in stale:  # each one a real gap in the log, longer than replay's policy
+        i = np.searchsorted(copter30.samples["t_s"], a.t_s) - 1
+        assert dt[i] > st["replay_stale_after_s"]
+    assert sum("too low to judge the setpoints" in n for n in copter30.notes) == 1
+
+
 def test_the_rov_replays_to_the_end_and_its_report_counts_the_corrupt_packets(quadrotor_model):
     r = replay_log(SUB, quadrotor_model)
     assert r.stats.bad_messages == 4 and r.stats.duration_s == pytest.approx(263.4, abs=0.1)
     assert r.samples["t_s"][-1] == pytest.approx(263.4, abs=0.2)
     assert [a.kind for a in r.alarms if a.send] == ["mismatch"]  # MAV_TYPE 12, a submarine: not the model's
+    assert r.staleness["setpoints_judgeable"] is True and r.staleness["replay_stale_after_s"] == 0.2  # 20 Hz: the daemon's own rule
 
 
 def test_an_attitude_stream_at_one_hertz_is_too_low_to_judge(quadrotor_model, tmp_path):
@@ -132,6 +156,8 @@ def test_an_attitude_stream_at_one_hertz_is_too_low_to_judge(quadrotor_model, tm
     r = replay_log(path, quadrotor_model)
     assert r.attitude_rate_hz == pytest.approx(1.0, abs=0.2)
     assert any("too low to judge" in n for n in r.notes) and r.slow_spans
+    assert r.staleness["replay_stale_after_s"] == pytest.approx(2.5, abs=0.3) and not [a for a in r.alarms if a.kind == "stale"]
+    assert any("too low to judge the setpoints" in n for n in r.notes)
 
 
 def test_cli_writes_the_report_and_json_with_the_design_keys(quadrotor_model_file, tmp_path, capsys):
@@ -173,37 +199,6 @@ def test_cli_names_the_known_formats_for_an_unknown_one(quadrotor_model_file, tm
     assert ".tlog" in err and ".bin/.log" in err and "Traceback" not in err
 
 
-def _merged_tlog(scenario: Path, tmp_path: Path, seed: int = 5) -> Path:
-    """A lockstep sitl_mock flight as one .tlog: what the vehicle sent (its --record) and, in
-    order, the setpoints its scripted companion flew (from the ground truth), packed as MAVLink 2
-    SET_ATTITUDE_TARGET from the companion's ids, as a recorder on the companion's link sees both."""
-    import subprocess
-    import sys
-
-    from pymavlink.dialects.v20 import common as mavlink
-
-    truth, tlog = tmp_path / "truth.jsonl", tmp_path / "run.tlog"
-    subprocess.run([sys.executable, "-m", "sitl_mock", "--lockstep", "--scenario", str(scenario), "--seed", str(seed),
-                    "--truth", str(truth), "--record", str(tlog)], check=True, capture_output=True, timeout=120)
-    setpoints = [r for r in map(json.loads, truth.read_text().splitlines()) if r["kind"] == "setpoint"]
-    codec = mavlink.MAVLink(None)
-    merged, i = [], 0
-    for ts, buf in raw_tlog(tlog):
-        while i < len(setpoints) and setpoints[i]["t_s"] <= ts:
-            r = setpoints[i]
-            i += 1
-            codec.srcSystem, codec.srcComponent = r["sysid"], r["compid"]
-            f = r["fields"]
-            msg = codec.set_attitude_target_encode(f["time_boot_ms"], f["target_system"], f["target_component"],
-                                                   f["type_mask"], f["q"], f["body_roll_rate"], f["body_pitch_rate"],
-                                                   f["body_yaw_rate"], f["thrust"])
-            merged.append((r["t_s"], msg.pack(codec)))
-        merged.append((ts, buf))
-    path = tmp_path / "merged.tlog"
-    write_tlog(path, merged)
-    return path
-
-
 @pytest.mark.integration
 @pytest.mark.slow
 def test_a_recorded_sitl_flight_replays_to_the_decisions_the_monitor_gave_on_its_messages(quadrotor_model, tmp_path):
@@ -215,7 +210,7 @@ def test_a_recorded_sitl_flight_replays_to_the_decisions_the_monitor_gave_on_its
 
     from mavguard.replay import make_monitor
 
-    path = _merged_tlog(Path(__file__).parent / "data" / "daemon" / "gyro_bias_60s.yaml", tmp_path)
+    path = merged_tlog(Path(__file__).parent / "data" / "daemon" / "gyro_bias_60s.yaml", tmp_path)
     monitor, ref, last_tick, t0 = make_monitor(quadrotor_model), [], -math.inf, None
     conn = mavutil.mavlink_connection(str(path))
     while (msg := conn.recv_match(type=["ATTITUDE", "HEARTBEAT", "RC_CHANNELS", "SET_ATTITUDE_TARGET"])) is not None:
