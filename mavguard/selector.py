@@ -34,7 +34,7 @@ one of largest ``|rbar|`` if it beats the request's (eq. 15), returned only if t
 valid.
 
 Speed: the RBF kernel factorizes over the split into state and control dimensions,
-``k(x, sv) = k_s(x_s, sv_s) k_c(x_c, sv_c)``, so the ``n_candidates x n_states`` decisions cost
+``k(x, sv) = k_s(x_s, sv_s) k_c(x_c, sv_c)`` (also with the model's per-dimension scale), so the ``n_candidates x n_states`` decisions cost
 ``(n_candidates + n_states) x n_sv`` exponentials, in float64 (float32 for the search's many
 candidates, whose pick is confirmed in float64). The state half at the measured state is
 computed once per ATTITUDE and shared by the check and the selection. The large array operations
@@ -166,6 +166,10 @@ class Selector:
         self.anchor = np.zeros(self.controls.size) if anchor is None else np.asarray(anchor, float)
         svm = model.svm
         sv = np.asarray(svm.support_vectors, float)
+        ks = np.asarray(svm.scale, float)
+        if np.any(ks != 1.0):  # an ARD kernel: the kernel's coordinates are the unit ones times the scale
+            sv = sv * ks
+        self._ks_c, self._ks_s = ks[self.controls], ks[self.states]
         self._gamma = float(svm.gamma)
         self._coef = np.asarray(svm.dual_coef, float)
         self._b = float(svm.intercept)
@@ -179,6 +183,9 @@ class Selector:
         self._span = self._hi - self._lo
         self._lo_c, self._scale_c = self._lo[self.controls], 2.0 / self._span[self.controls]
         self._hi_c = self._hi[self.controls]
+        # the controls' kernel coordinates as ``(a - klo) * kscale - 1`` (= unit * scale; the unit ones for scale 1)
+        self._kscale_c = self._scale_c * self._ks_c
+        self._klo_c = self._lo_c + (self._ks_c - 1.0) / self._kscale_c
         self._lo_s, self._scale_s = self._lo[self.states], 2.0 / self._span[self.states]
         self._hi_s = self._hi[self.states]
         self._critic = model.critic
@@ -244,7 +251,7 @@ class Selector:
             if s.state_perturbations and s.sigma_state > 0:
                 rows.append(state + self._state_rng.normal(0.0, s.sigma_state, size=(s.state_perturbations, state.size)))
             self._state_rows = np.vstack(rows)
-            w = self._state_weights(self._unit_s(self._state_rows))
+            w = self._state_weights(self._unit_s(self._state_rows) * self._ks_s)
             self._state_w32 = w.astype(np.float32)  # the search's BLAS call (its layout fixes its rounding)
             self._state_w = np.ascontiguousarray(w)  # one support vector per row, for `loops.dec_row64`
             self._state_key = key
@@ -254,7 +261,7 @@ class Selector:
         """The SVM decisions in float64 (the model's own, up to rounding) of input ``a``'s controls
         at each state it is judged at (`_measured`; column 0: the measured state)."""
         w = self._measured(a[self._s])
-        return loops.dec_row64(a, self._cidx, self._lo_c, self._scale_c, self._kt, w, self._b)
+        return loops.dec_row64(a, self._cidx, self._klo_c, self._kscale_c, self._kt, w, self._b)
 
     def prepare(self, state) -> None:
         """Compute the state half for a new measured state ahead of the setpoints that will use it."""
@@ -266,8 +273,8 @@ class Selector:
     def decisions(self, controls_unit, states_unit) -> np.ndarray:
         """SVM decisions of every control row combined with every state row, ``(n_c, n_s)``, by the
         factorized kernel (equal to the model's decision up to float64 rounding)."""
-        kc = self._kernel(np.asarray(controls_unit, float), self._kc_b)
-        return kc @ self._state_weights(np.asarray(states_unit, float)) + self._b
+        kc = self._kernel(np.asarray(controls_unit, float) * self._ks_c, self._kc_b)
+        return kc @ self._state_weights(np.asarray(states_unit, float) * self._ks_s) + self._b
 
     def _in_box(self, a):
         return np.all((a >= self._lo) & (a <= self._hi), axis=-1)
@@ -352,7 +359,7 @@ class Selector:
         if not loops.in_box(a[self._s], self._lo_s, self._hi_s):  # the measured state is outside the box
             return Selection(None, "none", float("nan"), float("nan"), float("nan"), len(cand))
         self._measured(a[self._s])  # every candidate is judged at the states its request is checked at
-        e = loops.search_rows32(cand, self._cidx, self._lo_c, self._scale_c) @ self._kc_b32
+        e = loops.search_rows32(cand, self._cidx, self._klo_c, self._kscale_c) @ self._kc_b32
         dec32 = np.exp(e, out=e) @ self._state_w32  # (candidate, state) decisions less the intercept
         worst, dist, order, rest, first = loops.rank(dec32, self._b, cand, self._cidx, self._lo_c, self._hi_c)
         paths = _PathMinima(self, cand, s.line_candidates, first)

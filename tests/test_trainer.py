@@ -241,8 +241,9 @@ def test_the_qoi_critic_learns_the_quadrotor_reward_from_300_noisy_runs():
 
 def test_a_30_run_bar2_sac_fit_reproduces_its_recorded_result(bar2):
     """Recorded on the code before the training package was restructured (loop, samplers, problem
-    modules): any later restructuring must give the same runs, cost and classifier to 12 digits."""
-    res = fit(bar2, make_sampler("sac"), TrainConfig(budget_runs=30), seed=0)
+    modules): any later restructuring must give the same runs, cost and classifier to 12 digits.
+    The recorded classifier is the loop's label SVM (``classifier="paper"``)."""
+    res = fit(bar2, make_sampler("sac"), TrainConfig(budget_runs=30, classifier="paper"), seed=0)
     m = res.model
     assert res.runs == 30 and len(m.svm.support_vectors) == 14
     assert res.cost == pytest.approx(72.14168228283674, rel=1e-12)

@@ -28,6 +28,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from .baselines import GreedySampler
+from .classifier import RegressionSVMConfig
 from .pool import CandidatePool
 from .problem import Problem, RunResult
 from .sac import SACConfig, StatelessSAC
@@ -117,7 +118,16 @@ class TrainConfig:
     ``reward`` (the paper's ``Q_theta``: the SAC sampler's own critic, or a post-hoc one for
     samplers without)."""
 
+    regression_svm: RegressionSVMConfig = field(default_factory=RegressionSVMConfig)
+    """How the ``regression`` classifier is fitted (`training.classifier`)."""
+    classifier: str = "regression"
+    """The SVM the model file ships (`training.classifier`): ``regression`` (ours: fitted to the
+    QoI critic's labels where that beats the label SVM on held-out runs) or ``paper`` (the loop's
+    own label SVM, line 19). The loop itself always refits the label SVM (the samplers read it)."""
+
     def __post_init__(self):
+        if self.classifier not in ("regression", "paper"):
+            raise ValueError(f"classifier {self.classifier!r} is not 'regression' or 'paper'")
         if self.shipped_critic not in ("qoi", "reward"):
             raise ValueError(f"shipped_critic {self.shipped_critic!r} is not 'qoi' or 'reward'")
 
@@ -270,6 +280,9 @@ class Context:
     runs: int = 0
     n_classes_seen: int = 0
     last_f_hat: np.ndarray | None = None
+    last_qois: np.ndarray | None = None
+    envelope: object = None
+    """The problem's limits (for samplers that regress the QoIs)."""
 
 
 @dataclass
@@ -321,7 +334,7 @@ def run(problem: Problem, sampler: Sampler, config: TrainConfig = TrainConfig(),
     root = np.random.SeedSequence(seed)
     pool_ss, sampler_ss, check_ss = root.spawn(3)
     ctx = Context(problem.dim, CandidatePool(problem.dim, config.pool_size, np.random.default_rng(pool_ss)),
-                  np.random.default_rng(sampler_ss), config.eps_ref)  # line 3
+                  np.random.default_rng(sampler_ss), config.eps_ref, envelope=problem.envelope)  # line 3
     check = np.random.default_rng(check_ss).uniform(-1, 1, size=(config.check_size, problem.dim))
     hist = History()  # line 1: A^train
     sampler.start(ctx)  # line 2
@@ -352,6 +365,7 @@ def run(problem: Problem, sampler: Sampler, config: TrainConfig = TrainConfig(),
             ctx.runs += n
             total_cost += float(res.cost.sum())
             ctx.last_f_hat = f_hat  # signed margins of this batch, for samplers that regress them
+            ctx.last_qois = res.qois
             sampler.observe(x, reward, eps, ctx)  # lines 12-17
         X, F, E, _ = hist.arrays()
         valid = np.nan_to_num(F, nan=-1.0) >= 0

@@ -9,6 +9,7 @@ its held-out error by K-fold cross-validation, and the metadata of the model fil
 from __future__ import annotations
 
 import concurrent.futures as cf
+import json
 import warnings
 from dataclasses import asdict, dataclass
 
@@ -20,7 +21,8 @@ from .algorithm1 import History, TrainConfig, reward_of, run
 from .problem import Problem, cost_of
 from .sac import SACConfig, StatelessSAC
 from .sampler import Sampler
-from .svm import svm_params
+from .classifier import ScaledSVC, fit_to_regression, heldout_agreement
+from .svm import ConstantClassifier, fit_svm, label_flip_prob, svm_params
 
 
 @dataclass
@@ -45,8 +47,41 @@ def fit(problem: Problem, sampler: Sampler, config: TrainConfig = TrainConfig(),
         critic = CriticParams.from_export(sac.export_critic())
     else:  # samplers without a critic still ship one: the daemon needs rbar(a)
         critic = _fit_critic(X, np.asarray(hist.qois, float), reward_of(F), problem, seed, config)
-    model = _build_model(problem, sampler, config, seed, hist, loop.classifier, critic, loop.cost)
-    return FitResult(model, hist, loop.classifier, loop.runs, loop.cost)
+    cv = _cross_validate(hist, problem, seed, config)
+    classifier, report = loop.classifier, {"kind": "paper"}
+    if config.classifier == "regression":
+        classifier, report = _regression_classifier(problem, config, seed, hist, loop.classifier, critic, cv)
+    model = _build_model(problem, sampler, config, seed, hist, classifier, critic, loop.cost, cv)
+    model.meta["classifier"] = report
+    return FitResult(model, hist, classifier, loop.runs, loop.cost)
+
+
+def _regression_classifier(problem, config, seed, hist, label_svm, critic, cv):
+    """`training.classifier`'s SVM fitted to the QoI critic where the critic's held-out sign agrees
+    with the runs' labels at least as well as the label SVM's held-out prediction does; else the
+    label SVM. Returns the classifier and what decided (for the model's metadata)."""
+    report = {"kind": "paper", "requested": "regression"}
+    if critic.output != "qoi" or cv is None or cv.get("f_hat") is None or isinstance(label_svm, ConstantClassifier):
+        report["why"] = ("the shipped critic regresses the reward, not the QoIs" if critic.output != "qoi" else
+                         "one class seen" if isinstance(label_svm, ConstantClassifier) else "too few runs to judge held out")
+        return label_svm, report
+    X, F, E, _ = hist.arrays()
+    observed = np.nan_to_num(F, nan=-1.0) >= 0
+    weight = np.maximum(1.0 - 2.0 * label_flip_prob(problem.envelope, np.asarray(hist.qois, float), E), 0.0)
+    reg_agree = heldout_agreement(np.nan_to_num(cv["f_hat"], nan=-1.0) >= 0, observed, weight)
+    svm_agree = heldout_agreement(cv["svm_valid"], observed, weight)
+    report.update(heldout_regression=reg_agree, heldout_svm=svm_agree)
+    if reg_agree < svm_agree:
+        report["why"] = "the label SVM agrees better with the held-out runs"
+        return label_svm, report
+    f = (lambda x: problem.envelope.f_hat(critic.qois(x)))
+    fitted = fit_to_regression(f, problem.dim, np.random.default_rng([seed, 13]), config.regression_svm)
+    if fitted is None:
+        report["why"] = "the regression sees one class only"
+        return label_svm, report
+    report.update(kind="regression", gamma=float(fitted.svc.gamma), scale=[float(v) for v in fitted.scale],
+                  agreement_with_regression=fitted.agreement)
+    return fitted, report
 
 
 def _fit_critic(X: np.ndarray, Q: np.ndarray, r: np.ndarray, problem: Problem, seed: int, config: TrainConfig) -> CriticParams:
@@ -142,27 +177,44 @@ def cross_validated_rewards(hist: History, problem: Problem, seed: int, config: 
     recipe), or ``None`` with too few runs. A critic fitted to a few hundred runs in six dimensions
     all but interpolates them (the quadrotor's reward critic is ~0.005 off in sample against ~0.15
     held out), so only held-out errors say how far Theorem 2 and the fault cutoff may trust it."""
-    X, F, _, _ = hist.arrays()
+    cv = _cross_validate(hist, problem, seed, config)
+    return None if cv is None else cv["reward"]
+
+
+def _cross_validate(hist: History, problem: Problem, seed: int, config: TrainConfig) -> dict | None:
+    """K-fold predictions of each run by models fitted without it: the critic's ``reward``, a QoI
+    critic's signed ``f_hat`` (else ``None``), and the label SVM's ``svm_valid``; ``None`` with too
+    few runs."""
+    X, F, E, _ = hist.arrays()
     Q = np.asarray(hist.qois, float)
     n, folds = len(X), config.critic_folds
     if folds < 2 or n < 2 * folds:
         return None
     r = reward_of(F)
+    valid = np.nan_to_num(F, nan=-1.0) >= 0
+    p_wrong = label_flip_prob(problem.envelope, Q, E) if config.svm.weighting == "flip" else None
     perm = np.random.default_rng([seed, 11]).permutation(n)
     pred = np.empty(n)
+    f_pred = np.full(n, np.nan)
+    svm_valid = np.zeros(n, bool)
     for k in range(folds):
         test = perm[k::folds]
         train = np.setdiff1d(perm, test)
         critic = _fit_critic(X[train], Q[train], r[train], problem, seed + 1 + k, config)
         pred[test] = _critic_rewards(critic, X[test])
-    return pred
+        if critic.output == "qoi":
+            f_pred[test] = problem.envelope.f_hat(critic.qois(X[test]))
+        svc = fit_svm(X[train], valid[train], E[train], config.eps_ref, config.svm,
+                      p_wrong=None if p_wrong is None else p_wrong[train])
+        svm_valid[test] = (svc.decision_function(X[test]) >= 0) if svc is not None else bool(valid[train].all())
+    return {"reward": pred, "f_hat": f_pred if config.shipped_critic == "qoi" else None, "svm_valid": svm_valid}
 
 
-def _build_model(problem, sampler, config, seed, hist, classifier, critic, total_cost) -> EnvelopeModel:
+def _build_model(problem, sampler, config, seed, hist, classifier, critic, total_cost, cv) -> EnvelopeModel:
     X, F, E, C = hist.arrays()
     r = reward_of(F)
     rbar = _critic_rewards(critic, X)
-    cv = cross_validated_rewards(hist, problem, seed, config)
+    cv = None if cv is None else cv["reward"]
     # what the daemon reads (Theorem 2's bound, eq. 17's cutoff) is the held-out error when there is
     # one. It is measured against the observed, noisy rewards, so it errs on the safe side -- by
     # far, for runs whose own noise dwarfs the critic's error: the adaptive samplers run far from
@@ -180,9 +232,10 @@ def _build_model(problem, sampler, config, seed, hist, classifier, critic, total
     stats["in_sample"] = error_stats(r, rbar, E)
     before = np.asarray(hist.rbar_before, float)
     stats["before_run"] = error_stats(r, before, E)  # out-of-sample: the estimate that set eps
-    cfg = asdict(config)
+    cfg = json.loads(json.dumps(asdict(config)))  # as the model file will hold it (tuples are lists)
     meta = {
         "problem": problem.name,
+        "problem_source": problem.extra.get("source"),  # a user's YAML problem: its file, so evaluate finds it
         "sampler": sampler.name,
         "seed": int(seed),
         "runs": int(len(X)),
@@ -193,4 +246,5 @@ def _build_model(problem, sampler, config, seed, hist, classifier, critic, total
         "train_config": cfg,
         "refits": [list(map(float, t)) for t in hist.refits],
     }
-    return EnvelopeModel(problem.box, problem.envelope, svm_params(classifier, X, F >= 0), critic, stats, meta)
+    svm = classifier.params() if isinstance(classifier, ScaledSVC) else svm_params(classifier, X, F >= 0)
+    return EnvelopeModel(problem.box, problem.envelope, svm, critic, stats, meta)
