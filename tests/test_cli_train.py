@@ -4,6 +4,7 @@ subprocess, its JSON documents (DESIGN.md, "JSON documents"), its human output a
 from __future__ import annotations
 
 import json
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -198,3 +199,19 @@ def test_bench_json_cells_and_files(workdir, capsys, monkeypatch):
     journal = [json.loads(line) for line in (workdir / "bench" / "cells.jsonl").read_text().splitlines()]
     assert sorted(journal, key=lambda c: (c["sampler"] != "random", c["seed"])) == doc["cells"]
     assert "| bar2 | greedy | 2 | 20 |" in summary and (workdir / "bench" / "cells.csv").read_text().count("\n") == 5
+
+
+def test_a_model_trained_on_a_yaml_problem_evaluates_without_naming_it_again(workdir):
+    """The model records the YAML file it was trained on, so `evaluate MODEL` finds the problem."""
+    spec = Path(__file__).resolve().parent.parent / "config" / "problems" / "example_bar.yaml"
+    if shutil.which("python3") is None:
+        pytest.skip("the example's command is `python3`, which is not on PATH")
+    fit = subprocess.run(CLI + ["fit", "--problem", str(spec), "--sampler", "random", "--budget", "12", "--seed", "1",
+                                "--out", "yaml.mgm", "--json"], cwd=workdir, capture_output=True, text=True, timeout=240)
+    assert fit.returncode == 0, fit.stderr
+    assert load_model(workdir / "yaml.mgm").meta["problem_source"] == str(spec.resolve())
+    ev = subprocess.run(CLI + ["evaluate", "yaml.mgm", "--json"], cwd=workdir, capture_output=True, text=True, timeout=240)
+    assert ev.returncode == 0, ev.stderr
+    doc = json.loads(ev.stdout)
+    assert doc["problem"] == "example_bar"
+    assert doc["misclassification"] == json.loads(fit.stdout)["misclassification"]

@@ -132,7 +132,7 @@ def cmd_fit(args) -> int:
 def cmd_evaluate(args) -> int:
     model = load_model(args.model)
     meta = model.meta
-    problem = get_problem(args.problem or meta["problem"], eps_ref=float(meta.get("eps_ref", 0.05)))
+    problem = get_problem(args.problem or meta.get("problem_source") or meta["problem"], eps_ref=float(meta.get("eps_ref", 0.05)))
     if problem.truth is None:
         raise ConfigError("problem", f"{problem.name} has no noise-free truth to evaluate against", "a problem with truth:")
     mis = misclassification(model, problem)

@@ -202,4 +202,5 @@ def load_problem(path, cost_model: str = "monte_carlo", eps_ref: float = 0.05) -
         raise ConfigError(exc.key, exc.problem, exc.allowed, str(path)) from None
     sim = ExternalSimulator(spec.simulator, box.names, spec.qois, spec.cost_model, eps_ref, base_dir=path.parent)
     truth = _vectorized_truth(_import(spec.truth, "truth")) if spec.truth else None
-    return Problem(spec.name, box, env, sim, truth=truth, description=f"user problem from {path}")
+    return Problem(spec.name, box, env, sim, truth=truth, description=f"user problem from {path}",
+                   extra={"source": str(path.resolve())})
