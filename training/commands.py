@@ -13,6 +13,7 @@ import numpy as np
 from mavguard.errors import ConfigError
 from mavguard.model import load_model, save_model
 
+from .classifier import CLASSIFIERS, DEFAULT_CLASSIFIER
 from .evaluate import misclassification, table1
 from .problem import COST_MODELS
 from .problems import get_problem
@@ -105,7 +106,8 @@ def cmd_fit(args) -> int:
         raise ConfigError("--out", f"{out} is a directory", "a file path, e.g. models/quadrotor.mgm")
     with _executor(args.executor) as (executor, width):
         config = TrainConfig(budget_runs=args.budget, budget_cost=args.budget_cost, eps_ref=args.noise, converge_tol=args.converge,
-                             batch=width if executor is not None else 1, shipped_critic=args.critic)
+                             batch=width if executor is not None else 1, shipped_critic=args.critic,
+                             classifier=args.classifier)
         show = (not args.json) and sys.stderr.isatty()
         progress, close = _progress_bar(args.budget, show, problem)
         try:
@@ -169,19 +171,27 @@ def cmd_bench(args) -> int:
         raise ConfigError("--seeds", f"{args.seeds}", "a positive number of seeds, e.g. 10")
     if args.budget is not None and args.budget < 1:
         raise ConfigError("--budget", f"{args.budget} runs is no budget", "a positive number of runs")
-    cells = [bench.Cell(prob, smp, seed, bench.budget_for(prob, get_problem(prob).dim, args.budget), args.noise)
-             for prob in problems for smp in samplers for seed in range(args.seeds)]
+    try:
+        noises = [float(v) for v in str(args.noise).split(",")]
+    except ValueError:
+        raise ConfigError("--noise", f"{args.noise!r} is not a number or a comma list of numbers", "e.g. 0.05 or 0.01,0.05,0.1") from None
+    if not all(v > 0 for v in noises):
+        raise ConfigError("--noise", f"{args.noise}", "positive numbers")
+    cells = [bench.Cell(prob, smp, seed, bench.budget_for(prob, get_problem(prob).dim, args.budget), noise)
+             for prob in problems for smp in samplers + ([bench.REFERENCE] if args.reference else [])
+             for seed in range(args.seeds) for noise in (noises if smp == "greedy" else noises[:1])]
     jobs = args.jobs if args.jobs is not None else bench.default_jobs()
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    (out / "cells.jsonl").unlink(missing_ok=True)
-    results = bench.run_bench(cells, jobs, progress=(not args.json) and sys.stderr.isatty(), journal=out / "cells.jsonl")
+    (out / "models").mkdir(exist_ok=True)
+    results = bench.run_bench(cells, jobs, progress=(not args.json) and sys.stderr.isatty(), journal=out / "cells.jsonl",
+                              models_dir=out / "models")
     doc = bench.write_outputs(out, results, DEFAULT_SAMPLER)
     if args.json:
         _json_out(doc)
     else:
         print((out / "summary.md").read_text(), end="")
-        print(f"cells, summary: {out}/cells.csv, cells.json, summary.md")
+        print(f"cells, curves, summary, figures: {out}/cells.csv, curves.csv, cells.json, summary.md, *.png")
     return 0
 
 
@@ -203,6 +213,9 @@ def add_subcommands(sub) -> None:
     p.add_argument("--critic", default="qoi", choices=("qoi", "reward"),
                    help="the critic the model file carries for the daemon: qoi (default; an MLP regression of the QoIs with "
                    "the known limits applied, certifies far more with few runs) or reward (the paper's Q_theta)")
+    p.add_argument("--classifier", default=DEFAULT_CLASSIFIER, choices=CLASSIFIERS,
+                   help=f"the SVM the model ships (default {DEFAULT_CLASSIFIER}: fitted to a regression of the QoIs where "
+                   "that beats the label SVM on held-out runs; paper: the label-only SVM of Algorithm 1)")
     p.add_argument("--executor", default=None, metavar="local:N|dask://HOST:PORT", help="where simulation runs execute (default: in process); with N workers, runs are "
                    "proposed in batches of N, so the sequence differs from an in-process fit of the same seed")
     p.add_argument("--out", required=True, metavar="MODEL", help="model file to write")
@@ -223,8 +236,12 @@ def add_subcommands(sub) -> None:
     p.add_argument("--seeds", type=int, default=10, help="seeds 0..N-1 of each cell (default 10)")
     p.add_argument("--budget", type=int, default=None, metavar="RUNS",
                    help="runs per fit (default: bar2 100, quadrotor 300, else 100 per input dimension)")
-    p.add_argument("--noise", type=float, default=0.05, metavar="SIGMA", help="eps_ref (default 0.05)")
+    p.add_argument("--noise", default="0.05", metavar="SIGMA[,SIGMA...]",
+                   help="eps_ref (default 0.05); with a list, greedy runs at each (Fig. 6) and the others at the first")
+    p.add_argument("--no-reference", dest="reference", action="store_false",
+                   help="leave out gp_reference (anchors.md's GP regression of each QoI on a random design)")
     p.add_argument("--jobs", type=int, default=None, help="fits at once in worker processes (default: one per core)")
-    p.add_argument("--out", required=True, metavar="DIR", help="folder for cells.jsonl (as they finish), cells.csv, cells.json, summary.md")
+    p.add_argument("--out", required=True, metavar="DIR", help="folder for cells.jsonl (as they finish; cells already there "
+                   "are not recomputed), cells.csv, curves.csv, cells.json, summary.md and the PNGs")
     p.add_argument("--json", action="store_true", help="print one JSON document, no progress bar")
     p.set_defaults(func=cmd_bench)

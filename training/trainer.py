@@ -50,17 +50,26 @@ def fit(problem: Problem, sampler: Sampler, config: TrainConfig = TrainConfig(),
     cv = _cross_validate(hist, problem, seed, config)
     classifier, report = loop.classifier, {"kind": "paper"}
     if config.classifier == "regression":
-        classifier, report = _regression_classifier(problem, config, seed, hist, loop.classifier, critic, cv)
+        classifier, report = _regression_classifier(problem, config, seed, hist, loop.classifier, critic, cv,
+                                                    getattr(sampler, "regression_of_f_hat", lambda: None)())
     model = _build_model(problem, sampler, config, seed, hist, classifier, critic, loop.cost, cv)
     model.meta["classifier"] = report
     return FitResult(model, hist, classifier, loop.runs, loop.cost)
 
 
-def _regression_classifier(problem, config, seed, hist, label_svm, critic, cv):
-    """`training.classifier`'s SVM fitted to the QoI critic where the critic's held-out sign agrees
+def _regression_classifier(problem, config, seed, hist, label_svm, critic, cv, sampler_regression=None):
+    """`training.classifier`'s SVM fitted to a regression of the QoIs: the sampler's own
+    (``sampler_regression``, unit inputs -> ``f_hat``, e.g. ``qoi_akmcs``'s Gaussian processes,
+    which know each run's tolerance), else the QoI critic where the critic's held-out sign agrees
     with the runs' labels at least as well as the label SVM's held-out prediction does; else the
     label SVM. Returns the classifier and what decided (for the model's metadata)."""
     report = {"kind": "paper", "requested": "regression"}
+    if sampler_regression is not None and not isinstance(label_svm, ConstantClassifier):
+        fitted = fit_to_regression(sampler_regression, problem.dim, np.random.default_rng([seed, 13]), config.regression_svm)
+        if fitted is not None:
+            report.update(kind="regression", source="sampler", gamma=float(fitted.svc.gamma),
+                          scale=[float(v) for v in fitted.scale], agreement_with_regression=fitted.agreement)
+            return fitted, report
     if critic.output != "qoi" or cv is None or cv.get("f_hat") is None or isinstance(label_svm, ConstantClassifier):
         report["why"] = ("the shipped critic regresses the reward, not the QoIs" if critic.output != "qoi" else
                          "one class seen" if isinstance(label_svm, ConstantClassifier) else "too few runs to judge held out")
@@ -79,7 +88,7 @@ def _regression_classifier(problem, config, seed, hist, label_svm, critic, cv):
     if fitted is None:
         report["why"] = "the regression sees one class only"
         return label_svm, report
-    report.update(kind="regression", gamma=float(fitted.svc.gamma), scale=[float(v) for v in fitted.scale],
+    report.update(kind="regression", source="critic", gamma=float(fitted.svc.gamma), scale=[float(v) for v in fitted.scale],
                   agreement_with_regression=fitted.agreement)
     return fitted, report
 

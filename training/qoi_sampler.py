@@ -1,0 +1,161 @@
+"""``qoi_akmcs``: inputs where a regression of every QoI is least sure of the sign of ``f_hat``.
+
+AK-MCS (Echard et al. 2011) asks a Kriging model of the limit-state function where
+``U = |mu| / sigma`` is least. Ours regresses each QoI, not the margin: a Gaussian process per QoI
+(constant * ARD RBF on the unit box, QoIs standardized), each run's noise given to it as the known
+variance of a run at its tolerance, ``(eps * |y|)^2`` (the simulator's noise model, Section VII.A).
+The binding limit's margin is affine in its QoI, so its mean and spread follow from that QoI's
+posterior: ``mu_m = sign (mu_q - value) / s``, ``sigma_m = sigma_q / s``; the proposal is the alive
+pool point (of a random subset) of least ``U = |mu_m| / sigma_m`` among the limits' least margins,
+a batch the ``n`` least.
+
+The tolerance is as loose as the regression allows: eq. 12's ``d_t |rbar|`` with ``rbar = -|mu_m|``
+(far from the boundary a loose run cannot flip a label), and never tighter than ``sigma_m``, the
+regression's own uncertainty there (a run much more precise than what is known at its input costs
+``(eps_ref / eps)^2`` and teaches little more), bounded to ``[eps_min, eps_max]``.
+
+The hyper-parameters are refit by maximum likelihood every ``refit_every`` runs (warm-started);
+between, only the Cholesky factor is updated. ``regression(x_unit)`` is the posterior mean of
+``f_hat``, which the trainer may fit the shipped SVM to (`training.classifier`).
+"""
+
+from __future__ import annotations
+
+import warnings
+from dataclasses import dataclass
+
+import numpy as np
+from sklearn.exceptions import ConvergenceWarning
+from sklearn.gaussian_process import GaussianProcessRegressor
+from sklearn.gaussian_process.kernels import RBF, ConstantKernel, WhiteKernel
+
+from .sampler import Sampler
+
+
+@dataclass(frozen=True)
+class QoIAKMCSConfig:
+    initial_design: int = 10
+    """Uniform runs at ``eps_max`` before the first regression."""
+    n_candidates: int = 4000
+    """Alive pool points scored per proposal (a random subset)."""
+    refit_every: int = 30
+    """Runs between maximum-likelihood refits of the kernel hyper-parameters."""
+    d_t: float = 1.0 / 3.0
+    """eq. 12's tolerance per unit of estimated distance to the boundary (as Algorithm 1's)."""
+    sigma_factor: float = 1.0
+    """The tolerance is at least this times the regression's ``sigma_m`` at the input."""
+    eps_min_factor: float = 1.0
+    """Tightest tolerance, times ``eps_ref``: no run costs more than one at ``eps_ref``. The GP
+    weighs each run by its known noise and averages neighbours, so a looser run is worth its price;
+    with Algorithm 1's 0.2 the quadrotor@300 reached 0.18 % (GP) at a cost of 5,762 (19 a run)."""
+    eps_max_factor: float = 5.0
+    round_size: int = 10
+
+
+class QoIAKMCSSampler(Sampler):
+    """AK-MCS's ``U = |mu| / sigma`` on per-QoI Gaussian processes, with a regression-set tolerance."""
+
+    name = "qoi_akmcs"
+    adaptive = True
+
+    def __init__(self, config: QoIAKMCSConfig = QoIAKMCSConfig()):
+        self.config = config
+        self.round_size = config.round_size
+
+    def start(self, ctx) -> None:
+        super().start(ctx)
+        self.X_ = np.empty((0, ctx.dim))
+        self.Q_ = None
+        self.eps_ = np.empty(0)
+        self.gps_ = None
+        self._at_hyperfit = 0
+        self._seed = int(ctx.rng.integers(2**31))
+        self._envelope = None
+
+    # ------------------------------------------------------------------ the regression
+    def _fit(self) -> None:
+        Q = self.Q_
+        ok = np.all(np.isfinite(Q), axis=1)
+        X, Q, eps = self.X_[ok], Q[ok], self.eps_[ok]
+        self._mean, self._sd = Q.mean(axis=0), np.where(Q.std(axis=0) > 1e-12, Q.std(axis=0), 1.0)
+        hyper = self.gps_ is None or len(self.X_) - self._at_hyperfit >= self.config.refit_every
+        gps = []
+        for j in range(Q.shape[1]):
+            noise = (eps * np.abs(Q[:, j]) / self._sd[j]) ** 2 + 1e-8
+            if hyper:
+                kernel = (self.gps_[j].kernel_ if self.gps_ is not None else
+                          ConstantKernel(1.0, (1e-3, 1e3)) * RBF(np.ones(X.shape[1]), (1e-2, 1e2))
+                          + WhiteKernel(1e-4, (1e-8, 1e-1)))
+                gp = GaussianProcessRegressor(kernel, alpha=noise, n_restarts_optimizer=0, random_state=self._seed + j)
+            else:
+                gp = GaussianProcessRegressor(self.gps_[j].kernel_, alpha=noise, optimizer=None)
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", ConvergenceWarning)  # an irrelevant input's scale at its bound
+                gps.append(gp.fit(X, (Q[:, j] - self._mean[j]) / self._sd[j]))
+        if hyper:
+            self._at_hyperfit = len(self.X_)
+        self.gps_ = gps
+
+    def margin_posterior(self, x_unit) -> tuple[np.ndarray, np.ndarray]:
+        """Mean and standard deviation of the binding (least-mean) limit's margin at each input."""
+        env = self._envelope
+        mus, sds = [], []
+        for j, gp in enumerate(self.gps_):
+            m, s = gp.predict(x_unit, return_std=True)
+            mus.append(m * self._sd[j] + self._mean[j])
+            sds.append(s * self._sd[j])
+        mq, sq = np.stack(mus, axis=1), np.stack(sds, axis=1)
+        margins = env.margins(mq)  # (n, n_limits)
+        idx = np.asarray(env._index)
+        scale = np.array([lim.s for lim in env.limits])
+        sig = sq[:, idx] / scale
+        j = np.argmin(margins, axis=1)
+        rows = np.arange(len(mq))
+        return margins[rows, j], sig[rows, j]
+
+    def regression_of_f_hat(self):
+        """`regression` once the processes are fitted, else ``None`` (for the trainer's classifier)."""
+        return None if self.gps_ is None else self.regression
+
+    def regression(self, x_unit) -> np.ndarray:
+        """The posterior mean of ``f_hat`` (the least margin of the mean QoIs) at unit inputs."""
+        env = self._envelope
+        mq = np.stack([gp.predict(x_unit) * self._sd[j] + self._mean[j] for j, gp in enumerate(self.gps_)], axis=1)
+        return env.f_hat(mq)
+
+    # ------------------------------------------------------------------ the sampler interface
+    def propose(self, n: int, ctx) -> np.ndarray:
+        ctx.pool.ensure(n)
+        if self.gps_ is None:
+            return super().propose(n, ctx)
+        alive = ctx.pool.alive_indices()
+        sub = ctx.rng.choice(alive, size=min(self.config.n_candidates, len(alive)), replace=False)
+        mu, sig = self.margin_posterior(ctx.pool.points[sub])
+        u = np.abs(mu) / np.maximum(sig, 1e-12)
+        return ctx.pool.take(sub[np.argsort(u, kind="stable")[:n]])
+
+    def tolerance(self, x_unit, ctx) -> np.ndarray:
+        c = self.config
+        lo, hi = c.eps_min_factor * ctx.eps_ref, c.eps_max_factor * ctx.eps_ref
+        if self.gps_ is None:
+            return np.full(len(x_unit), hi)
+        mu, sig = self.margin_posterior(x_unit)
+        return np.clip(np.maximum(c.d_t * np.abs(mu), c.sigma_factor * sig), lo, hi)
+
+    def critic_estimate(self, x_unit):
+        if self.gps_ is None:
+            return None
+        return -np.abs(self.margin_posterior(x_unit)[0])
+
+    def observe(self, x_unit, reward, eps, ctx) -> None:
+        q = getattr(ctx, "last_qois", None)
+        if q is None:
+            raise RuntimeError("qoi_akmcs needs the QoIs of the runs in ctx.last_qois (set by training.algorithm1.run)")
+        self._envelope = ctx.envelope
+        self.X_ = np.vstack([self.X_, np.asarray(x_unit, float)])
+        self.Q_ = np.asarray(q, float) if self.Q_ is None else np.vstack([self.Q_, q])
+        self.eps_ = np.concatenate([self.eps_, np.asarray(eps, float)])
+
+    def end_round(self, ctx) -> None:
+        if len(self.X_) >= self.config.initial_design:
+            self._fit()
