@@ -10,6 +10,9 @@ fixed tolerance ``eps_ref`` (the base ``tolerance``):
     skactiveml_us     scikit-activeml's ``UncertaintySampling`` (margin sampling) around a
                       sigmoid-calibrated RBF ``SVC``: what a user would pick off the shelf
 
+and `gp_random_reference`, anchors.md's outside reference (a GP of each QoI on a random design,
+classified by the limits), which is a number to beat rather than a sampler.
+
 One classifier is measured: the trainer fits the shared SVM (``TrainConfig.svm``) on every run,
 whatever the sampler. The anchors' own models (Basudhar-Missoum's CODES-style SVM, the GP,
 scikit-activeml's calibrated SVC) only choose the samples, so the comparison is of sampling rules
@@ -409,3 +412,32 @@ class SkactivemlUncertaintySampler(_AnchorSampler):
                           batch_size=min(n, len(sub)))
         return ctx.pool.take(sub[np.asarray(chosen, int)])
 
+
+
+# ---------------------------------------------------------- reference: GP regression on a random design
+
+
+def gp_random_reference(problem, runs: int, seed: int, eps_ref: float = 0.05, n_restarts: int = 1) -> dict:
+    """anchors.md's outside reference: ``runs`` uniform random inputs at ``eps_ref``, a Gaussian
+    process per QoI (constant * ARD RBF + white noise, QoIs standardized), classified by the known
+    limits (``f_hat`` of the posterior mean >= 0). Not a sampler and not a model the daemon can load:
+    the bar every sampler's shipped SVM is measured against. Returns its misclassification on the
+    problem's test set, runs and cost (``runs``: every run at ``eps_ref`` costs 1)."""
+    rng = np.random.default_rng([seed, 17])
+    x = rng.uniform(-1.0, 1.0, size=(runs, problem.dim))
+    q = np.asarray(problem.run(problem.box.from_unit(x), np.full(runs, eps_ref), rng).qois, float)
+    ok = np.all(np.isfinite(q), axis=1)
+    x, q = x[ok], q[ok]
+    mean, sd = q.mean(axis=0), np.where(q.std(axis=0) > 1e-12, q.std(axis=0), 1.0)
+    xt = problem.box.to_unit(problem.test_set)
+    pred = np.empty((len(xt), q.shape[1]))
+    for j in range(q.shape[1]):
+        kernel = (ConstantKernel(1.0, (1e-3, 1e3)) * RBF(np.ones(problem.dim), (1e-2, 1e2))
+                  + WhiteKernel(1e-2, (1e-8, 1.0)))
+        gp = GaussianProcessRegressor(kernel, n_restarts_optimizer=n_restarts, random_state=seed + j)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", ConvergenceWarning)
+            gp.fit(x, (q[:, j] - mean[j]) / sd[j])
+        pred[:, j] = gp.predict(xt) * sd[j] + mean[j]
+    valid = np.nan_to_num(problem.envelope.f_hat(pred), nan=-1.0) >= 0
+    return {"misclassification": float(np.mean(valid != problem.test_labels)), "runs": int(runs), "cost": float(runs)}

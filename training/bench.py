@@ -1,14 +1,20 @@
 """``mavguard-train bench``: every sampler on every problem over seeds, as one table of cells.
 
-A cell is one ``fit`` (problem, sampler, seed, run budget) and its misclassification on the
-problem's fixed 10,000-input test set against the noise-free truth, with its runs and cost under
-both cost models. Cells are independent, so they run in worker processes (``--jobs``); each is
-seeded, so the table does not depend on how many run at once.
+A cell is one ``fit`` (problem, sampler, seed, run budget, sigma0) and what it measured: the shipped
+model's misclassification on the problem's fixed 10,000-input test set against the noise-free
+truth, its runs and cost under both cost models, Table 1 (`training.evaluate.table1`, the daemon's
+own selector), and the curves of the paper's figures: the loop's classifier's misclassification at
+every refit against runs and against the total cost under both cost models (Figs. 8-13 and the cost
+axis they lack), each run's tolerance against its index (Fig. 7) and the critic's error before each
+run (Fig. 14). The sampler ``gp_reference`` is anchors.md's outside reference
+(`training.anchors.gp_random_reference`), measured at the same budgets. Cells are independent, so
+they run in worker processes (``--jobs``); each is seeded, so the table does not depend on how many
+run at once.
 
-Written to ``--out DIR``: ``cells.jsonl`` (each cell as it finishes), ``cells.csv``, ``cells.json`` (DESIGN.md's ``bench --json`` document)
-and ``summary.md`` (mean and spread over the seeds per problem and sampler). The paper's curves
-against the number of runs and the cost, Table 1 and fault detection belong to the benchmarks
-that build on this; their keys are present and empty here.
+Written to ``--out DIR``: ``cells.jsonl`` (each cell as it finishes; a cell already there is not
+recomputed, so an interrupted bench resumes), ``cells.csv``, ``cells.json`` (DESIGN.md's
+``bench --json`` document), ``summary.md`` and the PNGs of `training.bench_plots`; the models of
+the 2-D problems are kept in ``models/`` for the region plots.
 """
 
 from __future__ import annotations
@@ -38,97 +44,231 @@ def budget_for(problem: str, dim: int, budget: int | None) -> int:
     return budget if budget is not None else DEFAULT_BUDGETS.get(problem, 100 * dim)
 
 
-def run_cell(cell: Cell) -> dict:
+REFERENCE = "gp_reference"
+"""The pseudo-sampler name of anchors.md's GP-regression-on-random-design reference."""
+
+
+def cell_key(c) -> tuple:
+    """What identifies a cell (a `Cell` or a finished cell's dict) in the journal."""
+    get = (lambda k: c[k]) if isinstance(c, dict) else (lambda k: getattr(c, k))
+    return (get("problem"), get("sampler"), int(get("seed")), int(get("budget")), float(get("noise")))
+
+
+def run_cell(cell: Cell, models_dir: str | None = None) -> dict:
     """Fit and evaluate one cell (top level: it runs in worker processes)."""
     import time
 
-    from .evaluate import misclassification
+    from mavguard.model import save_model
+
+    from .evaluate import misclassification, table1
+    from .problem import cost_of
     from .problems import get_problem
     from .samplers import make_sampler
     from .trainer import TrainConfig, fit
 
     problem = get_problem(cell.problem, eps_ref=cell.noise)
+    base = {"problem": cell.problem, "sampler": cell.sampler, "seed": cell.seed, "budget": cell.budget, "noise": cell.noise}
     t0 = time.perf_counter()
-    res = fit(problem, make_sampler(cell.sampler), TrainConfig(budget_runs=cell.budget, eps_ref=cell.noise), seed=cell.seed)
+    if cell.sampler == REFERENCE:
+        from .anchors import gp_random_reference
+
+        ref = gp_random_reference(problem, cell.budget, cell.seed, cell.noise)
+        return {**base, "runs": ref["runs"], "cost": ref["cost"], "cost_monte_carlo": ref["cost"], "cost_iterative": ref["cost"],
+                "misclassification": ref["misclassification"], "classifier": "gp", "support_vectors": None,
+                "table1": None, "curve": [], "eps": [], "critic_err": [], "seconds": time.perf_counter() - t0}
+    x_test = problem.box.to_unit(problem.test_set)
+    curve = []
+
+    sampler = make_sampler(cell.sampler)
+
+    def progress(runs, cost, changed, classifier):
+        mis = float(np.mean((classifier.decision_function(x_test) >= 0) != problem.test_labels))
+        reg = getattr(sampler, "regression_of_f_hat", lambda: None)()
+        mis_reg = None if reg is None else float(np.mean((np.nan_to_num(reg(x_test), nan=-1.0) >= 0) != problem.test_labels))
+        curve.append([int(runs), mis, mis_reg])
+
+    res = fit(problem, sampler, TrainConfig(budget_runs=cell.budget, eps_ref=cell.noise), seed=cell.seed, progress=progress)
+    eps = np.asarray(res.history.eps, float)
+    mc = np.cumsum(cost_of(eps, cell.noise, "monte_carlo"))
+    it = np.cumsum(cost_of(eps, cell.noise, "iterative"))
+    curve = [[r, float(mc[r - 1]), float(it[r - 1]), m, m_reg] for r, m, m_reg in curve]
+    _, f_hat, _, _ = res.history.arrays()
+    r_obs = -np.minimum(np.abs(np.nan_to_num(f_hat, nan=5.0)), 5.0)
+    critic_err = np.abs(np.asarray(res.history.rbar_before, float) - r_obs)
+    t1 = table1(res.model, problem)
+    if models_dir is not None and problem.dim == 2:
+        save_model(res.model, Path(models_dir) / f"{cell.problem}-{cell.sampler}-{cell.seed}-{cell.budget}.mgm")
     x = problem.box.from_unit(np.asarray(res.history.x_unit))
-    last = np.abs(problem.true_margin(x[-50:]))
-    return {"problem": cell.problem, "sampler": cell.sampler, "seed": cell.seed, "budget": cell.budget,
-            "runs": res.runs, "cost": res.cost, "cost_monte_carlo": res.model.meta["cost_monte_carlo"],
+    return {**base, "runs": res.runs, "cost": res.cost, "cost_monte_carlo": res.model.meta["cost_monte_carlo"],
             "cost_iterative": res.model.meta["cost_iterative"],
             "misclassification": misclassification(res.model, problem),
-            "median_abs_margin_last50": float(np.median(last)), "seconds": time.perf_counter() - t0}
+            "classifier": res.model.meta.get("classifier", {}).get("kind"),
+            "support_vectors": int(len(res.model.svm.support_vectors)),
+            "median_abs_margin_last50": float(np.median(np.abs(problem.true_margin(x[-50:])))),
+            "table1": {k: (None if isinstance(v, float) and not np.isfinite(v) else v) for k, v in t1.items()},
+            "curve": curve, "eps": eps.tolist(), "x": x.tolist() if problem.dim == 2 else None,
+            "critic_err": [None if not np.isfinite(e) else float(e) for e in critic_err],
+            "seconds": time.perf_counter() - t0}
+
+
+def _mean_sd(v) -> tuple[float | None, float | None]:
+    v = np.asarray([x for x in v if x is not None], float)
+    if v.size == 0:
+        return None, None
+    return float(v.mean()), (float(v.std(ddof=1)) if v.size > 1 else 0.0)
+
+
+def cost_to_reach(cell: dict, target: float, model: str = "monte_carlo") -> float | None:
+    """Total cost (``model``) at the first refit whose classifier is at or below ``target``
+    misclassification (the better of the loop's label SVM and the sampler's regression), else the
+    final cost if the shipped model is, else ``None``."""
+    col = 1 if model == "monte_carlo" else 2
+    for row in cell["curve"]:
+        if min(m for m in row[3:] if m is not None) <= target:
+            return row[col]
+    if cell["misclassification"] <= target:
+        return cell["cost_" + model]
+    return None
 
 
 def summarize(cells: list[dict]) -> list[dict]:
-    """Mean and standard deviation over the seeds of each (problem, sampler)."""
+    """Mean and standard deviation over the seeds of each (problem, sampler, sigma0)."""
     rows = []
-    keys = sorted({(c["problem"], c["sampler"]) for c in cells})
-    for prob, smp in keys:
-        cs = [c for c in cells if c["problem"] == prob and c["sampler"] == smp]
-        mis = np.array([c["misclassification"] for c in cs])
-        rows.append({"problem": prob, "sampler": smp, "seeds": len(cs), "runs": float(np.mean([c["runs"] for c in cs])),
-                     "misclassification_mean": float(mis.mean()), "misclassification_sd": float(mis.std(ddof=1)) if len(cs) > 1 else 0.0,
-                     "cost_mean": float(np.mean([c["cost"] for c in cs])),
-                     "median_abs_margin_last50": float(np.median([c["median_abs_margin_last50"] for c in cs]))})
+    keys = sorted({(c["problem"], c["sampler"], c["noise"]) for c in cells})
+    greedy = {(k[0], k[2]): _mean_sd([c["misclassification"] for c in cells if (c["problem"], c["sampler"], c["noise"]) == (k[0], "greedy", k[2])])[0]
+              for k in keys}
+    for prob, smp, noise in keys:
+        cs = [c for c in cells if (c["problem"], c["sampler"], c["noise"]) == (prob, smp, noise)]
+        mis_m, mis_sd = _mean_sd([c["misclassification"] for c in cs])
+        row = {"problem": prob, "sampler": smp, "noise": noise, "seeds": len(cs), "budget": cs[0]["budget"],
+               "runs": float(np.mean([c["runs"] for c in cs])),
+               "misclassification_mean": mis_m, "misclassification_sd": mis_sd,
+               "cost_monte_carlo_mean": _mean_sd([c["cost_monte_carlo"] for c in cs])[0],
+               "cost_iterative_mean": _mean_sd([c["cost_iterative"] for c in cs])[0],
+               "support_vectors_mean": _mean_sd([c.get("support_vectors") for c in cs])[0]}
+        t1 = [c["table1"] for c in cs if c.get("table1")]
+        row["table1_candidates"] = _mean_sd([t["candidates"] for t in t1])[0]
+        row["table1_targets"] = _mean_sd([t["targets"] for t in t1])[0]
+        row["table1_no_target"] = _mean_sd([t["no_target"] / t["n"] for t in t1])[0]
+        g = greedy.get((prob, noise))
+        reach = [cost_to_reach(c, g) for c in cs] if g is not None and smp != REFERENCE else []
+        row["cost_to_greedy_final"] = (_mean_sd(reach)[0] if reach and all(r is not None for r in reach) else None)
+        rows.append(row)
     return rows
 
 
+def _pct(x) -> str:
+    return "–" if x is None else f"{100 * x:.2f}"
+
+
+def summary_markdown(summary: list[dict], default_sampler: str) -> str:
+    """The tables of summary.md: the final budget, the cost to reach greedy, Table 1."""
+    out = [f"# mavguard-train bench\n\nDefault sampler: `{default_sampler}`. Misclassification: share of the problem's "
+           "fixed 10,000 uniform test inputs the shipped model labels differently from the noise-free truth "
+           "(`gp_reference`: anchors.md's GP regression of each QoI on a random design, classified by the limits; "
+           "not a loadable model). Cost: in runs at sigma0 (monte_carlo: (sigma0/eps)^2 a run; iterative: "
+           "1 + log2(sigma0/eps)). Mean ± sd over the seeds.\n",
+           "## Misclassification at the final budget\n",
+           "| problem | sigma0 | sampler | seeds | runs | misclassification % | cost (monte_carlo) | cost (iterative) | SVs | "
+           "cost (monte_carlo) to reach greedy's final |",
+           "|---|---|---|---|---|---|---|---|---|---|"]
+    for r in summary:
+        sd = "" if r["misclassification_sd"] is None else f" ± {100 * r['misclassification_sd']:.2f}"
+        svs = "–" if r["support_vectors_mean"] is None else f"{r['support_vectors_mean']:.0f}"
+        reach = "–" if r["cost_to_greedy_final"] is None else f"{r['cost_to_greedy_final']:.1f}"
+        out.append(f"| {r['problem']} | {r['noise']:g} | {r['sampler']} | {r['seeds']} | {r['runs']:.0f} | "
+                   f"{_pct(r['misclassification_mean'])}{sd} | {r['cost_monte_carlo_mean']:.1f} | {r['cost_iterative_mean']:.1f} | "
+                   f"{svs} | {reach} |")
+    out += ["\n## Table 1 (1,000 random candidates, Algorithm 2 with the daemon's selector, D = 64)\n",
+            "| problem | sigma0 | sampler | candidates % | targets % | without a target % |", "|---|---|---|---|---|---|"]
+    for r in summary:
+        if r["table1_candidates"] is not None:
+            out.append(f"| {r['problem']} | {r['noise']:g} | {r['sampler']} | {_pct(r['table1_candidates'])} | "
+                       f"{_pct(r['table1_targets'])} | {_pct(r['table1_no_target'])} |")
+    return "\n".join(out) + "\n"
+
+
+SCALARS = ("problem", "sampler", "seed", "budget", "noise", "runs", "cost", "cost_monte_carlo", "cost_iterative",
+           "misclassification", "classifier", "support_vectors", "seconds")
+
+
 def write_outputs(out: Path, cells: list[dict], default_sampler: str) -> dict:
+    from . import bench_plots
+
     out.mkdir(parents=True, exist_ok=True)
     with open(out / "cells.csv", "w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=list(cells[0]))
+        w = csv.DictWriter(f, fieldnames=list(SCALARS) + ["table1_candidates", "table1_targets", "table1_no_target"])
         w.writeheader()
-        w.writerows(cells)
+        for c in cells:
+            t1 = c.get("table1") or {}
+            w.writerow({**{k: c.get(k) for k in SCALARS}, "table1_candidates": t1.get("candidates"),
+                        "table1_targets": t1.get("targets"), "table1_no_target": t1.get("no_target")})
+    with open(out / "curves.csv", "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["problem", "sampler", "seed", "noise", "runs", "cost_monte_carlo", "cost_iterative",
+                    "misclassification_loop_svm", "misclassification_regression"])
+        for c in cells:
+            for row in c["curve"]:
+                w.writerow([c["problem"], c["sampler"], c["seed"], c["noise"], *row[:4], row[4] if len(row) > 4 else ""])
     summary = summarize(cells)
-    doc = {"default_sampler": default_sampler, "cells": cells, "summary": summary, "table1": [], "fault_detection": []}
-    (out / "cells.json").write_text(json.dumps(doc, indent=2))
-    lines = ["| problem | sampler | seeds | runs | misclassification % (mean ± sd) | cost | median abs(f_hat), last 50 |",
-             "|---|---|---|---|---|---|---|"]
-    for r in summary:
-        lines.append(f"| {r['problem']} | {r['sampler']} | {r['seeds']} | {r['runs']:.0f} | "
-                     f"{100 * r['misclassification_mean']:.2f} ± {100 * r['misclassification_sd']:.2f} | "
-                     f"{r['cost_mean']:.1f} | {r['median_abs_margin_last50']:.3f} |")
-    (out / "summary.md").write_text("\n".join(lines) + "\n")
+    table1 = [{"problem": c["problem"], "sampler": c["sampler"], "seed": c["seed"], "noise": c["noise"], **c["table1"]}
+              for c in cells if c.get("table1")]
+    doc = {"default_sampler": default_sampler, "cells": cells, "summary": summary, "table1": table1, "fault_detection": []}
+    (out / "cells.json").write_text(json.dumps(doc, indent=2, allow_nan=False))
+    (out / "summary.md").write_text(summary_markdown(summary, default_sampler) + bench_plots.write_all(out, cells))
     return doc
 
 
-def run_bench(cells: list[Cell], jobs: int, progress: bool = False, journal: Path | None = None) -> list[dict]:
+def run_bench(cells: list[Cell], jobs: int, progress: bool = False, journal: Path | None = None,
+              models_dir: Path | None = None) -> list[dict]:
     """Run the cells, ``jobs`` at once in spawned worker processes (1: in this process).
 
-    Each finished cell is appended to ``journal`` (JSON lines) at once, so an interrupted sweep
-    keeps what it measured.
+    Each finished cell is appended to ``journal`` (JSON lines) at once; cells already in it are
+    read back, not recomputed, so an interrupted bench resumes where it stopped.
     """
     from tqdm import tqdm
 
-    bar = tqdm(total=len(cells), unit="fit", disable=not progress)
-    results: list[dict] = []
+    wanted = {cell_key(c) for c in cells}
+    have = {}
+    if journal is not None and journal.exists():
+        for line in journal.read_text().splitlines():
+            try:
+                r = json.loads(line)
+            except ValueError:  # a line cut off by an interrupt
+                continue
+            if cell_key(r) in wanted:
+                have[cell_key(r)] = r
+    todo = [c for c in cells if cell_key(c) not in have]
+    bar = tqdm(total=len(cells), initial=len(cells) - len(todo), unit="fit", disable=not progress)
+    results: list[dict] = list(have.values())
     sink = open(journal, "a") if journal is not None else None
+    mdir = None if models_dir is None else str(models_dir)
 
     def done(r: dict) -> None:
         results.append(r)
         bar.update(1)
         if sink is not None:
-            sink.write(json.dumps(r) + "\n")
+            sink.write(json.dumps(r, allow_nan=False) + "\n")
             sink.flush()
 
     try:
         if jobs <= 1:
-            for c in cells:
-                done(run_cell(c))
+            for c in todo:
+                done(run_cell(c, mdir))
         else:
             import concurrent.futures as cf
             import multiprocessing as mp
 
             with cf.ProcessPoolExecutor(max_workers=jobs, mp_context=mp.get_context("spawn")) as ex:
-                futs = [ex.submit(run_cell, c) for c in cells]
+                futs = [ex.submit(run_cell, c, mdir) for c in todo]
                 for f in cf.as_completed(futs):
                     done(f.result())
     finally:
         bar.close()
         if sink is not None:
             sink.close()
-    order = {c: i for i, c in enumerate((c.problem, c.sampler, c.seed) for c in cells)}
-    return sorted(results, key=lambda r: order[(r["problem"], r["sampler"], r["seed"])])
+    order = {cell_key(c): i for i, c in enumerate(cells)}
+    return sorted(results, key=lambda r: order[cell_key(r)])
 
 
 def default_jobs() -> int:
