@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 
 from mavguard.model import load_model
+from training.samplers import DEFAULT_SAMPLER
 
 pytestmark = pytest.mark.integration
 
@@ -185,11 +186,12 @@ def test_errors_exit_non_zero_with_one_line_on_stderr_and_no_traceback(workdir, 
 
 def test_bench_json_cells_and_files(workdir, capsys, monkeypatch):
     argv = ["bench", "--problems", "bar2", "--samplers", "random,greedy", "--seeds", "2", "--budget", "20",
-            "--jobs", "1", "--out", "bench", "--json"]
+            "--jobs", "1", "--out", "bench", "--json", "--no-reference"]
     result = _run_in_process(argv, workdir, capsys, monkeypatch)
     assert result.returncode == 0, result.stderr
     doc = json.loads(result.stdout)
-    assert doc["default_sampler"] == "sac" and doc["table1"] == [] and doc["fault_detection"] == []
+    assert doc["default_sampler"] == DEFAULT_SAMPLER and doc["fault_detection"] == []
+    assert [(t["sampler"], t["seed"]) for t in doc["table1"]] == [(c["sampler"], c["seed"]) for c in doc["cells"]]
     assert [(c["sampler"], c["seed"]) for c in doc["cells"]] == [("random", 0), ("random", 1), ("greedy", 0), ("greedy", 1)]
     for c in doc["cells"]:
         assert {"problem", "sampler", "seed", "runs", "cost", "misclassification"} <= set(c)
@@ -198,7 +200,7 @@ def test_bench_json_cells_and_files(workdir, capsys, monkeypatch):
     summary = (workdir / "bench" / "summary.md").read_text()
     journal = [json.loads(line) for line in (workdir / "bench" / "cells.jsonl").read_text().splitlines()]
     assert sorted(journal, key=lambda c: (c["sampler"] != "random", c["seed"])) == doc["cells"]
-    assert "| bar2 | greedy | 2 | 20 |" in summary and (workdir / "bench" / "cells.csv").read_text().count("\n") == 5
+    assert "| bar2 | 0.05 | greedy | 2 | 20 |" in summary and (workdir / "bench" / "cells.csv").read_text().count("\n") == 5
 
 
 def test_a_model_trained_on_a_yaml_problem_evaluates_without_naming_it_again(workdir):

@@ -28,7 +28,7 @@ from pathlib import Path
 import numpy as np
 
 #: Budgets of the issue's comparison (runs); other problems default to 100 runs per dimension.
-DEFAULT_BUDGETS = {"bar2": 100, "quadrotor": 300}
+DEFAULT_BUDGETS = {"bar2": 100, "quadrotor": 300, "nonconvex": 150, "multimodal": 150, "bar10": 300, "disjoint4": 300}
 
 
 @dataclass(frozen=True)
@@ -38,6 +38,15 @@ class Cell:
     seed: int
     budget: int
     noise: float = 0.05
+    small: bool = False
+    """A quick cell (`SMALL`: smaller pool, regression and Table 1) for checking the bench itself."""
+
+
+def _small_config():
+    from .classifier import RegressionSVMConfig
+
+    return dict(pool_size=2000, check_size=200, critic_steps=200,
+                regression_svm=RegressionSVMConfig(pool=10_000, near=600, uniform=300, gammas=(8.0,), validation=1000))
 
 
 def budget_for(problem: str, dim: int, budget: int | None) -> int:
@@ -50,8 +59,8 @@ REFERENCE = "gp_reference"
 
 def cell_key(c) -> tuple:
     """What identifies a cell (a `Cell` or a finished cell's dict) in the journal."""
-    get = (lambda k: c[k]) if isinstance(c, dict) else (lambda k: getattr(c, k))
-    return (get("problem"), get("sampler"), int(get("seed")), int(get("budget")), float(get("noise")))
+    get = (lambda k: c.get(k, False)) if isinstance(c, dict) else (lambda k: getattr(c, k))
+    return (get("problem"), get("sampler"), int(get("seed")), int(get("budget")), float(get("noise")), bool(get("small")))
 
 
 def run_cell(cell: Cell, models_dir: str | None = None) -> dict:
@@ -67,7 +76,8 @@ def run_cell(cell: Cell, models_dir: str | None = None) -> dict:
     from .trainer import TrainConfig, fit
 
     problem = get_problem(cell.problem, eps_ref=cell.noise)
-    base = {"problem": cell.problem, "sampler": cell.sampler, "seed": cell.seed, "budget": cell.budget, "noise": cell.noise}
+    base = {"problem": cell.problem, "sampler": cell.sampler, "seed": cell.seed, "budget": cell.budget, "noise": cell.noise,
+            "small": cell.small}
     t0 = time.perf_counter()
     if cell.sampler == REFERENCE:
         from .anchors import gp_random_reference
@@ -87,7 +97,8 @@ def run_cell(cell: Cell, models_dir: str | None = None) -> dict:
         mis_reg = None if reg is None else float(np.mean((np.nan_to_num(reg(x_test), nan=-1.0) >= 0) != problem.test_labels))
         curve.append([int(runs), mis, mis_reg])
 
-    res = fit(problem, sampler, TrainConfig(budget_runs=cell.budget, eps_ref=cell.noise), seed=cell.seed, progress=progress)
+    extra = _small_config() if cell.small else {}
+    res = fit(problem, sampler, TrainConfig(budget_runs=cell.budget, eps_ref=cell.noise, **extra), seed=cell.seed, progress=progress)
     eps = np.asarray(res.history.eps, float)
     mc = np.cumsum(cost_of(eps, cell.noise, "monte_carlo"))
     it = np.cumsum(cost_of(eps, cell.noise, "iterative"))
@@ -95,7 +106,7 @@ def run_cell(cell: Cell, models_dir: str | None = None) -> dict:
     _, f_hat, _, _ = res.history.arrays()
     r_obs = -np.minimum(np.abs(np.nan_to_num(f_hat, nan=5.0)), 5.0)
     critic_err = np.abs(np.asarray(res.history.rbar_before, float) - r_obs)
-    t1 = table1(res.model, problem)
+    t1 = table1(res.model, problem, n=200) if cell.small else table1(res.model, problem)
     if models_dir is not None and problem.dim == 2:
         save_model(res.model, Path(models_dir) / f"{cell.problem}-{cell.sampler}-{cell.seed}-{cell.budget}.mgm")
     x = problem.box.from_unit(np.asarray(res.history.x_unit))

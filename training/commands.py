@@ -177,7 +177,7 @@ def cmd_bench(args) -> int:
         raise ConfigError("--noise", f"{args.noise!r} is not a number or a comma list of numbers", "e.g. 0.05 or 0.01,0.05,0.1") from None
     if not all(v > 0 for v in noises):
         raise ConfigError("--noise", f"{args.noise}", "positive numbers")
-    cells = [bench.Cell(prob, smp, seed, bench.budget_for(prob, get_problem(prob).dim, args.budget), noise)
+    cells = [bench.Cell(prob, smp, seed, bench.budget_for(prob, get_problem(prob).dim, args.budget), noise, args.small)
              for prob in problems for smp in samplers + ([bench.REFERENCE] if args.reference else [])
              for seed in range(args.seeds) for noise in (noises if smp == "greedy" else noises[:1])]
     jobs = args.jobs if args.jobs is not None else bench.default_jobs()
@@ -235,9 +235,11 @@ def add_subcommands(sub) -> None:
     p.add_argument("--samplers", default="all", help="comma list or all (default all)")
     p.add_argument("--seeds", type=int, default=10, help="seeds 0..N-1 of each cell (default 10)")
     p.add_argument("--budget", type=int, default=None, metavar="RUNS",
-                   help="runs per fit (default: bar2 100, quadrotor 300, else 100 per input dimension)")
+                   help="runs per fit (default: bar2 100, nonconvex and multimodal 150, bar10, disjoint4 and quadrotor 300, else 100 per input dimension)")
     p.add_argument("--noise", default="0.05", metavar="SIGMA[,SIGMA...]",
                    help="eps_ref (default 0.05); with a list, greedy runs at each (Fig. 6) and the others at the first")
+    p.add_argument("--small", action="store_true",
+                   help="quick cells (smaller pool, regression and Table 1) to check the bench itself, not to measure")
     p.add_argument("--no-reference", dest="reference", action="store_false",
                    help="leave out gp_reference (anchors.md's GP regression of each QoI on a random design)")
     p.add_argument("--jobs", type=int, default=None, help="fits at once in worker processes (default: one per core)")

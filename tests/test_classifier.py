@@ -1,0 +1,73 @@
+"""The shipped classifier fitted to a regression (training.classifier) and the per-dimension kernel
+scale it needs in the model file and the selector."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from sklearn.svm import SVC
+
+from mavguard.model import EnvelopeModel, SVMParams, load_model, save_model
+from mavguard.selector import Selector
+from training.classifier import RegressionSVMConfig, fit_to_regression, sensitivity_scale
+from training.problems import get_problem
+
+SCALE = np.array([0.05, 0.2, 0.05, 1.0, 0.97, 0.2])
+
+
+def _scaled_model(rng):
+    p = get_problem("quadrotor")
+    x = rng.uniform(-1, 1, (300, 6))
+    y = np.where(np.abs(x[:, 3]) + 0.3 * np.abs(x[:, 1]) < 0.6, 1, -1)
+    svc = SVC(C=100.0, gamma=4.0).fit(x * SCALE, y)
+    return p, svc, EnvelopeModel(p.box, p.envelope, SVMParams.from_sklearn(svc, SCALE), None)
+
+
+def test_a_scaled_svm_decides_as_the_svc_fitted_on_scaled_inputs_and_survives_the_file(tmp_path):
+    rng = np.random.default_rng(0)
+    p, svc, model = _scaled_model(rng)
+    xu = rng.uniform(-1, 1, (500, 6))
+    np.testing.assert_allclose(model.svm.decision(xu), svc.decision_function(xu * SCALE), rtol=0, atol=1e-9)
+    loaded = load_model(save_model(model, tmp_path / "scaled.mgm"))
+    np.testing.assert_array_equal(loaded.svm.scale, model.svm.scale)
+    np.testing.assert_array_equal(loaded.svm.decision(xu), model.svm.decision(xu))
+
+
+def test_an_isotropic_svm_writes_no_scale_and_decides_as_before(tmp_path):
+    rng = np.random.default_rng(1)
+    x = rng.uniform(-1, 1, (200, 2))
+    svc = SVC(C=10.0, gamma=2.0).fit(x, np.where(x[:, 0] > 0.1, 1, -1))
+    svm = SVMParams.from_sklearn(svc)
+    assert svm.isotropic and "scale" not in EnvelopeModel(get_problem("bar2").box, get_problem("bar2").envelope, svm, None)._header()["svm"]
+    np.testing.assert_allclose(svm.decision(x), svc.decision_function(x), rtol=0, atol=1e-9)
+    with pytest.raises(ValueError, match="scale"):
+        SVMParams(svm.support_vectors, svm.dual_coef, svm.intercept, svm.gamma, np.array([1.0, 0.0]))
+
+
+def test_the_selector_factorizes_a_scaled_kernel():
+    rng = np.random.default_rng(2)
+    p, _, model = _scaled_model(rng)
+    sel = Selector(model)
+    a = p.box.uniform(50, rng)
+    u = p.box.to_unit(a)
+    want = model.svm.decision(u)
+    np.testing.assert_allclose(np.diag(sel.decisions(u[:, 3:], u[:, :3])), want, rtol=0, atol=1e-9)
+    np.testing.assert_allclose([sel._decisions64(row)[0] for row in a], want, rtol=0, atol=1e-9)
+
+
+def test_fit_to_regression_learns_which_inputs_matter_and_agrees_with_the_regression():
+    # a known "regression": valid iff |x1| < 0.5 and x0 + x1 < 0.8; x2 does not matter
+    def f(x):
+        return np.minimum(0.5 - np.abs(x[:, 1]), 0.8 - x[:, 0] - x[:, 1])
+
+    rng = np.random.default_rng(3)
+    near = rng.uniform(-1, 1, (4000, 3))
+    s = sensitivity_scale(f, near[np.abs(f(near)) < 0.1], 0.05)
+    assert s[2] == 0.05 and s.max() == 1.0 and s[0] > 0.3
+    cfg = RegressionSVMConfig(pool=20_000, near=1500, uniform=500, gammas=(2.0, 8.0), validation=2000)
+    fitted = fit_to_regression(f, 3, np.random.default_rng(4), cfg)
+    assert fitted.scale[2] == 0.05 and fitted.agreement > 0.97
+    test = np.random.default_rng(5).uniform(-1, 1, (5000, 3))
+    assert np.mean((fitted.decision_function(test) >= 0) == (f(test) >= 0)) > 0.97
+    np.testing.assert_allclose(fitted.params().decision(test), fitted.decision_function(test), rtol=0, atol=1e-9)
+    assert fit_to_regression(lambda x: np.ones(len(x)), 3, np.random.default_rng(6), cfg) is None  # one class: nothing to fit
