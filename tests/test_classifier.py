@@ -38,7 +38,8 @@ def test_an_isotropic_svm_writes_no_scale_and_decides_as_before(tmp_path):
     x = rng.uniform(-1, 1, (200, 2))
     svc = SVC(C=10.0, gamma=2.0).fit(x, np.where(x[:, 0] > 0.1, 1, -1))
     svm = SVMParams.from_sklearn(svc)
-    assert svm.isotropic and "scale" not in EnvelopeModel(get_problem("bar2").box, get_problem("bar2").envelope, svm, None)._header()["svm"]
+    header, _ = EnvelopeModel(get_problem("bar2").box, get_problem("bar2").envelope, svm, None).to_parts()
+    assert svm.isotropic and "scale" not in header["svm"]
     np.testing.assert_allclose(svm.decision(x), svc.decision_function(x), rtol=0, atol=1e-9)
     with pytest.raises(ValueError, match="scale"):
         SVMParams(svm.support_vectors, svm.dual_coef, svm.intercept, svm.gamma, np.array([1.0, 0.0]))
@@ -52,7 +53,10 @@ def test_the_selector_factorizes_a_scaled_kernel():
     u = p.box.to_unit(a)
     want = model.svm.decision(u)
     np.testing.assert_allclose(np.diag(sel.decisions(u[:, 3:], u[:, :3])), want, rtol=0, atol=1e-9)
-    np.testing.assert_allclose([sel._decisions64(row)[0] for row in a], want, rtol=0, atol=1e-9)
+    np.testing.assert_allclose([sel.check(row).decision for row in a], want, rtol=0, atol=1e-9)
+    dec32 = sel.kernel.search32(a, sel.kernel.state_weights(u[:1, :3]).astype(np.float32))[:, 0] + sel.kernel.intercept
+    same_state = np.hstack([np.repeat(u[:1, :3], len(u), axis=0), u[:, 3:]])
+    np.testing.assert_allclose(dec32, model.svm.decision(same_state), rtol=0, atol=1e-4)
 
 
 def test_fit_to_regression_learns_which_inputs_matter_and_agrees_with_the_regression():
