@@ -40,6 +40,10 @@ class FactoredKernel:
         self.state_index = _as_slice(self.states)
         """Indexes an input's measured state: a slice (a view) where the states are contiguous."""
         sv = np.asarray(svm.support_vectors, float)
+        ks = np.asarray(svm.scale, float)
+        if np.any(ks != 1.0):  # an ARD kernel: its coordinates are the unit ones times the scale
+            sv = sv * ks
+        self.ks_c, self.ks_s = ks[self.controls], ks[self.states]
         self.gamma = float(svm.gamma)
         self.dual_coef = np.asarray(svm.dual_coef, float)
         self.intercept = float(svm.intercept)
@@ -53,6 +57,9 @@ class FactoredKernel:
         span = hi - lo
         self.lo_c, self.hi_c, self.scale_c = lo[self.controls], hi[self.controls], 2.0 / span[self.controls]
         self.lo_s, self.hi_s, self.scale_s = lo[self.states], hi[self.states], 2.0 / span[self.states]
+        # the controls' kernel coordinates, ``(a - klo) kscale - 1`` = unit * scale (the unit ones for scale 1)
+        self.kscale_c = self.scale_c * self.ks_c
+        self.klo_c = self.lo_c + (self.ks_c - 1.0) / self.kscale_c
 
     @staticmethod
     def factor(sv, gamma) -> np.ndarray:
@@ -80,24 +87,27 @@ class FactoredKernel:
         return (x - self.lo_s) * self.scale_s - 1.0
 
     def state_weights(self, states_unit) -> np.ndarray:
-        """``dual_coef * k_s(state rows)``, ``(n_sv, n_rows)``: the state half of the decisions."""
+        """``dual_coef * k_s(state rows)``, ``(n_sv, n_rows)``: the state half of the decisions
+        (the rows in the unit box; the model's per-dimension scale is applied here)."""
+        if np.any(self.ks_s != 1.0):
+            states_unit = states_unit * self.ks_s
         return self.dual_coef[:, None] * self.kernel(states_unit, self.state_factor).T
 
     def decisions(self, controls_unit, states_unit) -> np.ndarray:
         """Decisions of every control row combined with every state row, ``(n_c, n_s)``, unit box
         (equal to the model's decision up to float64 rounding)."""
-        kc = self.kernel(np.asarray(controls_unit, float), self.control_factor)
+        kc = self.kernel(np.asarray(controls_unit, float) * self.ks_c, self.control_factor)
         return kc @ self.state_weights(np.asarray(states_unit, float)) + self.intercept
 
     def decisions64(self, a, w) -> np.ndarray:
         """Float64 decisions of input ``a``'s controls (physical units) at each state row whose state
         half is ``w`` (`JudgedStates.weights`), ``(n_rows,)``."""
-        return loops.dec_row64(a, self.controls, self.lo_c, self.scale_c, self.control_rows, w, self.intercept)
+        return loops.dec_row64(a, self.controls, self.klo_c, self.kscale_c, self.control_rows, w, self.intercept)
 
     def search32(self, cand, w32) -> np.ndarray:
         """Float32 decisions, less the intercept, of every candidate row's controls (physical units)
         at each state row whose state half is ``w32``, ``(n_cand, n_rows)``."""
-        e = loops.search_rows32(cand, self.controls, self.lo_c, self.scale_c) @ self.control_factor32
+        e = loops.search_rows32(cand, self.controls, self.klo_c, self.kscale_c) @ self.control_factor32
         return np.exp(e, out=e) @ w32
 
 

@@ -12,6 +12,7 @@ import numpy as np
 from mavguard.errors import ConfigError
 from mavguard.model import load_model, save_model
 
+from .classifier import CLASSIFIERS, DEFAULT_CLASSIFIER
 from .evaluate import misclassification, table1
 from .executors import open_executor
 from .journal import Journal, journal_path
@@ -81,7 +82,7 @@ def cmd_fit(args) -> int:
     with open_executor(args.executor) as pool:
         config = TrainConfig(budget_runs=args.budget, budget_cost=args.budget_cost, eps_ref=args.noise, converge_tol=args.converge,
                              batch=args.batch if args.batch is not None else pool.width, shipped_critic=args.critic,
-                             retries=args.retries, run_timeout_s=args.run_timeout)
+                             retries=args.retries, run_timeout_s=args.run_timeout, classifier=args.classifier)
         journal = Journal(journal_path(out), _journal_header(args, problem, sampler, config), fresh=args.fresh)
         show = (not args.json) and sys.stderr.isatty()
         progress, close = _progress_bar(args.budget, show, problem)
@@ -127,7 +128,7 @@ def _journal_header(args, problem, sampler, config) -> dict:
 def cmd_evaluate(args) -> int:
     model = load_model(args.model)
     meta = model.meta
-    problem = get_problem(args.problem or meta["problem"], eps_ref=float(meta.get("eps_ref", 0.05)))
+    problem = get_problem(args.problem or meta.get("problem_source") or meta["problem"], eps_ref=float(meta.get("eps_ref", 0.05)))
     if problem.truth is None:
         raise ConfigError("problem", f"{problem.name} has no noise-free truth to evaluate against", "a problem with truth:")
     mis = misclassification(model, problem)
@@ -164,15 +165,23 @@ def cmd_bench(args) -> int:
         raise ConfigError("--seeds", f"{args.seeds}", "a positive number of seeds, e.g. 10")
     if args.budget is not None and args.budget < 1:
         raise ConfigError("--budget", f"{args.budget} runs is no budget", "a positive number of runs")
-    cells = [bench.Cell(prob, smp, seed, bench.budget_for(prob, get_problem(prob).dim, args.budget), args.noise)
-             for prob in problems for smp in samplers for seed in range(args.seeds)]
+    try:
+        noises = [float(v) for v in str(args.noise).split(",")]
+    except ValueError:
+        raise ConfigError("--noise", f"{args.noise!r} is not a number or a comma list of numbers", "e.g. 0.05 or 0.01,0.05,0.1") from None
+    if not all(v > 0 for v in noises):
+        raise ConfigError("--noise", f"{args.noise}", "positive numbers")
+    cells = [bench.Cell(prob, smp, seed, bench.budget_for(prob, get_problem(prob).dim, args.budget), noise, args.small)
+             for prob in problems for smp in samplers + ([bench.REFERENCE] if args.reference else [])
+             for seed in range(args.seeds) for noise in (noises if smp == "greedy" else noises[:1])]
     if args.jobs is not None and args.executor is not None:
         raise ConfigError("--jobs", "given with --executor", "one of them: --jobs N is --executor local:N")
     executor = args.executor or f"local:{args.jobs if args.jobs is not None else bench.default_jobs()}"
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    (out / "cells.jsonl").unlink(missing_ok=True)
-    results = bench.run_bench(cells, executor, progress=(not args.json) and sys.stderr.isatty(), journal=out / "cells.jsonl")
+    (out / "models").mkdir(exist_ok=True)
+    results = bench.run_bench(cells, executor, progress=(not args.json) and sys.stderr.isatty(), journal=out / "cells.jsonl",
+                              models_dir=out / "models")
     doc = bench.write_outputs(out, results, DEFAULT_SAMPLER)
     if args.fig15_model:  # Fig. 15 beside a chi-square detector (training/fig15.py)
         from . import fig15
@@ -185,7 +194,7 @@ def cmd_bench(args) -> int:
         _json_out(doc)
     else:
         print((out / "summary.md").read_text(), end="")
-        print(f"cells, summary: {out}/cells.csv, cells.json, summary.md")
+        print(f"cells, curves, summary, figures: {out}/cells.csv, curves.csv, cells.json, summary.md, *.png")
     return 0
 
 
@@ -250,6 +259,9 @@ def add_subcommands(sub) -> None:
     p.add_argument("--critic", default="qoi", choices=("qoi", "reward"),
                    help="the critic the model file carries for the daemon: qoi (default; an MLP regression of the QoIs with "
                    "the known limits applied, certifies far more with few runs) or reward (the paper's Q_theta)")
+    p.add_argument("--classifier", default=DEFAULT_CLASSIFIER, choices=CLASSIFIERS,
+                   help=f"the SVM the model ships (default {DEFAULT_CLASSIFIER}: fitted to a regression of the QoIs where "
+                   "that beats the label SVM on held-out runs; paper: the label-only SVM of Algorithm 1)")
     p.add_argument("--executor", default=None, metavar="local:N|dask://HOST:PORT",
                    help="where simulation runs execute: in process (default), N local worker processes, or an existing Dask "
                    "cluster's scheduler")
@@ -281,13 +293,19 @@ def add_subcommands(sub) -> None:
     p.add_argument("--samplers", default="all", help="comma list or all (default all)")
     p.add_argument("--seeds", type=int, default=10, help="seeds 0..N-1 of each cell (default 10)")
     p.add_argument("--budget", type=int, default=None, metavar="RUNS",
-                   help="runs per fit (default: bar2 100, quadrotor 300, else 100 per input dimension)")
-    p.add_argument("--noise", type=float, default=0.05, metavar="SIGMA", help="eps_ref (default 0.05)")
+                   help="runs per fit (default: bar2 100, nonconvex and multimodal 150, bar10, disjoint4 and quadrotor 300, else 100 per input dimension)")
+    p.add_argument("--noise", default="0.05", metavar="SIGMA[,SIGMA...]",
+                   help="eps_ref (default 0.05); with a list, greedy runs at each (Fig. 6) and the others at the first")
+    p.add_argument("--small", action="store_true",
+                   help="quick cells (smaller pool, regression and Table 1) to check the bench itself, not to measure")
+    p.add_argument("--no-reference", dest="reference", action="store_false",
+                   help="leave out gp_reference (anchors.md's GP regression of each QoI on a random design)")
     p.add_argument("--jobs", type=int, default=None, help="fits at once in local worker processes (default: one per core); "
                    "the same as --executor local:N")
     p.add_argument("--executor", default=None, metavar="local:N|dask://HOST:PORT",
                    help="where the cells run: N local worker processes, or an existing Dask cluster's scheduler")
-    p.add_argument("--out", required=True, metavar="DIR", help="folder for cells.jsonl (as they finish), cells.csv, cells.json, summary.md")
+    p.add_argument("--out", required=True, metavar="DIR", help="folder for cells.jsonl (as they finish; cells already there "
+                   "are not recomputed), cells.csv, curves.csv, cells.json, summary.md and the PNGs")
     p.add_argument("--fig15-model", default=None, metavar="MODEL", help="also run Fig. 15 (fault detection) on this quadrotor model")
     p.add_argument("--fig15-seeds", type=int, default=50, help="streams of Fig. 15 (default 50)")
     p.add_argument("--json", action="store_true", help="print one JSON document, no progress bar")
