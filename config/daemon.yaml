@@ -40,7 +40,7 @@ detector:                         # Fault detection (Section V.B, eq. 16–17).
   stream_timeout_s: 0.5           # a setpoint stream is active while the last checked setpoint is younger than this (0.01 .. 10.0)
   offboard_modes: [393216, 4]     # HEARTBEAT custom_mode values in which the vehicle flies the offboard setpoints (PX4 OFFBOARD = 393216, ArduCopter GUIDED = 4); [] = any mode
   statistic: standardized         # standardized: eq. 16's residual over its expected size at the input and manoeuvre, against z_limit; paper: eq. 16-17 as printed (|r - rbar| against mean + k sigma of the calibration), for Fig. 15 (standardized | paper)
-  z_limit: 5.0                    # standardized statistic: the cutoff's floor (in expected sizes) (0.5 .. 1000.0)
+  z_limit: 6.0                    # standardized statistic: the cutoff's floor (in expected sizes) (0.5 .. 1000.0)
   tracking_uncertainty: 1.0       # in a transient the vehicle may be off the lag model by this share of the demand's distance from it (0.0 .. 10.0)
   kf_lag_s: 0.05                  # the Kalman filter's Euler rates trail changing ones by about this: the expected error is this times their rate of change (0.0 .. 1.0)
   critic_error_quantile: 0.995    # the critic's error scale per bin of rbar: this quantile of the held-out errors (0.5 .. 0.99999)

@@ -236,7 +236,7 @@ class DetectorConfig(Checked):
     statistic: str = option("standardized", choices=("standardized", "paper"),
                             doc="standardized: eq. 16's residual over its expected size at the input and manoeuvre, against z_limit; "
                                 "paper: eq. 16-17 as printed (|r - rbar| against mean + k sigma of the calibration), for Fig. 15")
-    z_limit: float = option(5.0, lo=0.5, hi=1000.0, doc="standardized statistic: the cutoff's floor (in expected sizes)")
+    z_limit: float = option(6.0, lo=0.5, hi=1000.0, doc="standardized statistic: the cutoff's floor (in expected sizes)")
     tracking_uncertainty: float = option(1.0, lo=0.0, hi=10.0,
                                          doc="in a transient the vehicle may be off the lag model by this share of the demand's distance from it")
     kf_lag_s: float = option(0.05, lo=0.0, hi=1.0,

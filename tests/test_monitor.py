@@ -175,7 +175,10 @@ def test_a_sensor_fault_raises_a_critical_alarm_and_clears(quadrotor_model):
         bias = 1.5 if 200 <= k < 300 else 0.0  # gyro roll bias from t = 2 s to 3 s
         out = mon.on_message(attitude(int(t * 1000), roll=0.2 * t, p=0.2 + bias + rng.normal(0, 0.005)), t)
         events += [(k, a.kind, a.severity) for a in _alarms(out)]
-    for family in ("fault", "sensor"):  # eq. 16-17 on the critic, and the gyro against the angles
+    # the gyro against the angles (NIS), and the bias's onset as a rate step nobody commanded (tracking);
+    # the critic's standardized residual (about 5 expected sizes here) stays under its cutoff
+    assert not any(e[1] == "fault" for e in events)
+    for family in ("sensor", "tracking"):
         mine = [e for e in events if e[1].startswith(family)]
         assert [e[1] for e in mine] == [family, f"{family}_cleared"]
         assert mine[0][2] == CRITICAL and 200 <= mine[0][0] <= 205
