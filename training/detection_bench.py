@@ -191,7 +191,7 @@ def markdown(doc: dict) -> str:
               "| kind | sizes tried | smallest |", "|---|---|---|"]
     for d in doc["detectability"]:
         if d["sizes"]:
-            best = "none tried" if d["smallest_within_0_5_s_95pct"] is None else f"{d['smallest_within_0_5_s_95pct']:g} {d['unit']}"
+            best = "none of them" if d["smallest_within_0_5_s_95pct"] is None else f"{d['smallest_within_0_5_s_95pct']:g} {d['unit']}"
             lines.append(f"| {d['kind']} | {', '.join(f'{v:g}' for v in d['sizes'])} | {best} |")
     return "\n".join(lines) + "\n"
 
