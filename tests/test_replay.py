@@ -13,6 +13,7 @@ from sitl_logs import merged_tlog
 from test_flightlog import BIN, COPTER30, SUB, raw_tlog, write_tlog
 
 from mavguard.cli import main
+from mavguard.health import SETTLE_AFTER_SINGULAR_S
 from mavguard.replay import replay_log
 
 FLIP_STICK_S = 227.2
@@ -90,7 +91,11 @@ def test_the_flip_is_flagged_within_half_a_second_of_the_full_pitch_stick(flip):
     assert abs(flip_iv["start_s"] - FLIP_STICK_S) <= 0.5 and flip_iv["flagged"]
     assert abs(flip_iv["alarm"]["t_s"] - FLIP_STICK_S) <= 0.5 and flip_iv["alarm"]["sent"]
     outside = [a for a in flip.alarms if a.kind == "outside" and a.send]
-    assert outside and abs(outside[0].t_s - FLIP_STICK_S) <= 0.6  # the measured excursion, after 5 samples
+    # the measured excursion, after 5 judged samples at 9.9 Hz; the pitch passes ±90° on the way, where
+    # the Euler rates are not judged (a NOTICE says so) until SETTLE_AFTER_SINGULAR_S after the band
+    singular = [a for a in flip.alarms if a.kind == "singular"]
+    assert singular and FLIP_STICK_S < singular[0].t_s < outside[0].t_s
+    assert outside and abs(outside[0].t_s - FLIP_STICK_S) <= 0.6 + SETTLE_AFTER_SINGULAR_S
     assert flip.armed == [[pytest.approx(61.147, abs=0.01), pytest.approx(242.602, abs=0.01)]]
     assert any("no disarm" in n for n in flip.notes)
     from mavguard.report import document, summary
