@@ -16,6 +16,8 @@
 
 from __future__ import annotations
 
+import warnings
+
 from pathlib import Path
 
 import numpy as np
@@ -40,7 +42,9 @@ def _by(cells, problem):
 
 def _mean_band(xs_list, ys_list, grid):
     ys = np.array([np.interp(grid, xs, ys, left=np.nan, right=ys[-1]) for xs, ys in zip(xs_list, ys_list)])
-    return np.nanmean(ys, axis=0), np.nanstd(ys, axis=0)
+    with warnings.catch_warnings():  # a grid point before every seed's first run is NaN: a gap in the band
+        warnings.simplefilter("ignore", RuntimeWarning)
+        return np.nanmean(ys, axis=0), np.nanstd(ys, axis=0)
 
 
 def curves(out: Path, cells, problem) -> str | None:
@@ -93,7 +97,9 @@ def per_run(out: Path, cells, problem, key: str, ylabel: str, title: str, stem: 
         if not rows or np.all(np.isnan(np.concatenate(rows))):
             continue
         n = min(len(r) for r in rows)
-        y = np.nanmean(np.stack([r[:n] for r in rows]), axis=0)
+        stack = np.stack([r[:n] for r in rows])
+        seen = np.isfinite(stack).sum(axis=0)  # a run index no seed has a value for stays NaN (a gap in the line)
+        y = np.where(seen > 0, np.nansum(stack, axis=0) / np.maximum(seen, 1), np.nan)
         if key == "eps":
             y = y / noise
         ax.plot(np.arange(1, n + 1), y, lw=1, label=f"{smp} (sigma0 {noise:g}, {len(rows)} seeds)")

@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import math
 import warnings
-from dataclasses import dataclass, field, fields, replace
+from dataclasses import dataclass, field, fields, is_dataclass, replace
 
 import numpy as np
 from scipy.spatial import cKDTree
@@ -34,7 +34,7 @@ from .algorithm1 import History, TrainConfig, reward_of
 from .flightdata import FlightDataSettings, FlightSamples, check_quadrotor
 from .problem import Problem
 from .samplers import SAMPLERS, make_sampler
-from .svm import ConstantClassifier, SVMConfig, fit_svm, label_flip_prob, svm_params
+from .svm import ConstantClassifier, fit_svm, label_flip_prob, svm_params
 from .trainer import MIN_STAT_RUNS, _critic_rewards, _fit_critic, cross_validated_rewards, error_stats, fit
 
 #: error statistics compared before and after in the summary
@@ -84,13 +84,24 @@ class RefineResult:
 
 def train_config_of(meta: dict) -> TrainConfig:
     """The `TrainConfig` recorded in a model's metadata (unknown keys ignored)."""
-    raw = dict(meta.get("train_config") or {})
-    known = {f.name for f in fields(TrainConfig)}
-    kw = {k: v for k, v in raw.items() if k in known}
-    if isinstance(kw.get("svm"), dict):
-        svm_known = {f.name for f in fields(SVMConfig)}
-        kw["svm"] = SVMConfig(**{k: v for k, v in kw["svm"].items() if k in svm_known})
-    return TrainConfig(**kw)
+    return _dataclass_of(TrainConfig, dict(meta.get("train_config") or {}))
+
+
+def _dataclass_of(cls, raw: dict):
+    """``cls`` from its JSON form: nested config dataclasses (svm, sac, regression_svm) rebuilt
+    from their dicts, lists back to tuples where the default is one, unknown keys ignored."""
+    default = cls()
+    kw = {}
+    for f in fields(cls):
+        if f.name not in raw:
+            continue
+        value, current = raw[f.name], getattr(default, f.name)
+        if isinstance(value, dict) and is_dataclass(current):
+            value = _dataclass_of(type(current), value)
+        elif isinstance(value, list) and isinstance(current, tuple):
+            value = tuple(value)
+        kw[f.name] = value
+    return cls(**kw)
 
 
 def simulation_runs(model: EnvelopeModel, problem: Problem, settings: RefineSettings = RefineSettings()) -> SimulationRuns:

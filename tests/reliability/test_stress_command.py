@@ -24,7 +24,7 @@ def test_mavguard_stress_reports_the_figures(quadrotor_model_file):
     assert bb["bad_packets_counted"] >= bb["offboard"]["malformed"] + bb["vehicle"]["malformed"]
     assert all(a["rate"] == 1.0 for a in r["security"]["attacks"].values())
     f = r["faults"]
-    assert f["telemetry_stops"]["forwarded_when_stale"] == 0 and f["telemetry_stops"]["first_stale_at_age_s"] > 0.2
+    assert f["telemetry_stops"]["forwarded_when_stale"] == 0 and f["telemetry_stops"]["first_stale_at_age_s"] >= 0.2  # stale is age > 0.2 s; the log rounds ages to 0.1 ms
     assert f["flood"]["decisions"] == f["flood"]["received"] and f["kill_restart"]["broken_frames_at_vehicle"] == 0
     held = r["held_request"]
     assert held["switches_replace_fallback"] == 0 and held["max_roll_rad"] < held["box_roll_rad"]
