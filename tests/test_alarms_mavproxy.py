@@ -71,6 +71,8 @@ def test_mavproxy_shows_the_critical_alarm_as_the_autopilots_text(quadrotor_mode
             gcs.wait(10)
         except subprocess.TimeoutExpired:
             gcs.kill()
+            gcs.wait(10)
+        gcs.stdout.close()
     shown = [line for line in console if "MG FAULT" in line]
     assert shown, "MAVProxy's console shows no mavguard alarm:\n" + "\n".join(console[-30:])
     print(f"MAVProxy printed: {shown[0]!r}")
@@ -89,6 +91,7 @@ def test_mavproxy_shows_the_critical_alarm_as_the_autopilots_text(quadrotor_mode
             vehicle_t_s = msg.time_boot_ms / 1000.0
         elif msg.get_type() == "STATUSTEXT" and "MG FAULT" in msg.text and alarm_t_s is None:
             alarm_t_s = vehicle_t_s  # from (1, 1): as the autopilot
+    log.close()
     assert alarm_t_s is not None
     print(f"alarm on MAVProxy's link at vehicle time {alarm_t_s:.3f} s, {alarm_t_s - FAULT_S:.3f} s after the fault; "
           f"gaps or repeats in the vehicle's sequence: {gaps}")

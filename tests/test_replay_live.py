@@ -166,4 +166,5 @@ def test_replay_of_a_live_flight_gives_the_daemons_decisions_and_alarms(quadroto
     worst = max(float(np.abs(a[:, None] - b[None, :]).min(axis=1).max()) for k in live_k for a, b in
                 ((live_k[k], rep_k[k]), (rep_k[k], live_k[k])))
     print(f"alarms by kind {({k: len(v) for k, v in live_k.items()})}, worst time difference {worst:.4f} s")
-    assert worst <= ALARM_TOL_S and "fault" in live_k and "stale" in live_k and "replaced" in live_k
+    faults = {"fault", "sensor", "tracking", "frozen"} & set(live_k)  # the gyro bias, by whichever check names it
+    assert worst <= ALARM_TOL_S and faults and "stale" in live_k and "replaced" in live_k
