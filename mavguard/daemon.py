@@ -28,13 +28,12 @@ import time
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from .channel import Channel
+from .channel import Channel, channels, superseded
 from .config import DaemonConfig
 from .decision_log import DecisionLog
-from .link import Link, parse_connection
 from .monitor import Alarm, Decision
 from .passthrough import PassThrough
-from .signing import message_ids, parse_key, refused_frame
+from .signing import refused_frame
 from .statustext import INFO, TextIds, chunks
 
 MAV_STATE_ACTIVE = 4
@@ -59,16 +58,8 @@ class Daemon:
         policy.defer = True  # see step(): the rest of an ATTITUDE waits until nothing else does
         self.config = config
         self.clock = clock
-        lc = config.links
-        allow = message_ids(lc.allow_unsigned, mavlink)
-        keys = [lc.master_key] + [lc.out_keys[i] if i < len(lc.out_keys) else None for i in range(len(outs))]
-        names = ["master"] + [f"out{i + 1}" for i in range(len(outs))]
         self.ids = [config.identity.system_id or 1, config.identity.component_id]
-        self.links: list[Channel] = []
-        for i, (name, conn, key) in enumerate(zip(names, [master] + list(outs), keys)):
-            secret = None if key is None else parse_key(key, "links.master_key" if i == 0 else f"links.out_keys[{i - 1}]")
-            self.links.append(Channel(name, Link(name, parse_connection(conn, lc.baud)), "vehicle" if i == 0 else "offboard",
-                                      secret, i + 1, allow, self.ids))
+        self.links: list[Channel] = channels(config.links, master, outs, self.ids)
         self.master = self.links[0]
         self.outs = self.links[1:]
         self._log_path = decision_log if decision_log is not None else config.log.decision_log
@@ -235,31 +226,23 @@ class Daemon:
 
     def _timers(self, now: float) -> None:
         for st in self.links:
-            if not st.link.is_open and now >= st.retry_at:
-                try:
-                    st.link.open()
-                    st.delay = 0.0
-                    self._alarms([self.policy.alarm("link", f"MG {st.name} link re-opened", now)])
-                except Exception:
-                    st.delay = min(max(st.delay * 2, self.config.links.reopen_delay_s), self.config.links.reopen_max_s)
-                    st.retry_at = now + st.delay
+            if st.reopen(now, self.config.links.reopen_delay_s, self.config.links.reopen_max_s):
+                self._alarms([self.policy.alarm("link", f"MG {st.name} link re-opened", now)])
         hz = self.config.identity.heartbeat_hz
         if hz > 0 and now >= self._next_heartbeat:
             self._next_heartbeat = now + 1.0 / hz
             self._learn_ids()
             for st in self.links:
                 if st.link.is_open:
-                    self._send_own(st, st.codec.heartbeat_encode(self.config.identity.mav_type, mavlink.MAV_AUTOPILOT_INVALID,
-                                                                 0, 0, MAV_STATE_ACTIVE))
+                    self._write(st, st.pack_own(st.codec.heartbeat_encode(self.config.identity.mav_type,
+                                                                          mavlink.MAV_AUTOPILOT_INVALID, 0, 0, MAV_STATE_ACTIVE)))
         self._alarms(self.policy.tick(now))
         if now >= self._next_counters:
             self._next_counters = now + self.config.log.counters_interval_s
             self._write_counters(now, "periodic")
 
     def _failed(self, st: Channel, now: float) -> None:
-        st.link.fail()
-        st.delay = self.config.links.reopen_delay_s
-        st.retry_at = now + st.delay
+        st.failed(now, self.config.links.reopen_delay_s)
         self._alarms([self.policy.alarm("link", f"MG {st.name} link dropped", now)])
 
     # ------------------------------------------------------------------ bytes in
@@ -272,24 +255,17 @@ class Daemon:
         return msgs
 
     def _newest_setpoints(self, msgs: list) -> list:
-        """A batch read at once from an offboard link with only each sender's newest
-        ``links.setpoint_queue`` setpoints: the older ones are superseded (a drop decision each,
-        counted), so a flood cannot queue up and what is decided is the latest."""
-        keep_n, seen, order = self.config.links.setpoint_queue, {}, []
-        for i, msg in enumerate(msgs):
-            if msg.get_type() == "SET_ATTITUDE_TARGET":
-                seen.setdefault((msg.get_srcSystem(), msg.get_srcComponent()), []).append(i)
-        old = {i for idx in seen.values() for i in idx[:-keep_n]}
+        """A batch read at once from an offboard link less the setpoints `superseded` there (a drop
+        decision each, counted), so a flood cannot queue up and what is decided is the latest."""
+        old = superseded(msgs, self.config.links.setpoint_queue)
         if not old:
             return msgs
         now = self.clock()
-        for i, msg in enumerate(msgs):
-            if i not in old:
-                order.append(msg)
-                continue
+        for i in sorted(old):
+            msg = msgs[i]
             for item in self.policy.superseded(now, (msg.get_srcSystem(), msg.get_srcComponent())):
                 self._act(item, None)
-        return order
+        return [msg for i, msg in enumerate(msgs) if i not in old]
 
     def _receive(self, st: Channel, msg) -> None:
         kind = msg.get_type()
@@ -352,7 +328,7 @@ class Daemon:
             elif item.action in ("replace", "fallback") and item.setpoint is not None:
                 self._send_setpoint(item.setpoint, msg)
             rec = item.record()
-            rec["counters"] = self._logged_counters()
+            rec["counters"] = {k: self.policy.counters.get(k, 0) for k in LOGGED_COUNTERS}
             self.log.write(rec)
 
     def _send_setpoint(self, fields: dict, request) -> None:
@@ -390,16 +366,12 @@ class Daemon:
         except OSError:
             self._failed(st, self.clock())
 
-    def _send_own(self, st: Channel, msg) -> None:
-        self._write(st, st.pack_own(msg))
-
     def _learn_ids(self) -> None:
-        if self.config.identity.system_id is None and self.policy.vehicle is not None:
-            system = self.policy.vehicle[0]
-            if system != self.ids[0]:
-                self.ids[0] = system
-                for st in self.links:
-                    st.codec.srcSystem = system
+        """mavguard's own messages take the vehicle's system id once it is known (unless configured)."""
+        if self.config.identity.system_id is None and self.policy.vehicle is not None and self.policy.vehicle[0] != self.ids[0]:
+            self.ids[0] = self.policy.vehicle[0]
+            for st in self.links:
+                st.codec.srcSystem = self.ids[0]
 
     def _alarms(self, items) -> None:
         for alarm in items:
@@ -408,7 +380,7 @@ class Daemon:
 
     def _emit(self, alarm: Alarm) -> None:
         rec = alarm.record()
-        rec["counters"] = self._logged_counters()
+        rec["counters"] = {k: self.policy.counters.get(k, 0) for k in LOGGED_COUNTERS}
         self.log.write(rec)
         if not alarm.send:
             return
@@ -417,22 +389,10 @@ class Daemon:
         text_id = self.text_ids.next() if len(alarm.text.encode()) > 50 else 0
         for chunk in chunks(alarm.text, alarm.severity, text_id or 1):
             for st in targets:
-                if not st.link.is_open:
-                    continue
-                message = st.codec.statustext_encode(chunk.severity, chunk.text, chunk.id, chunk.chunk_seq)
-                if self._as_vehicle(st):
-                    self._write(st, st.pack_as_vehicle(message, self.policy.vehicle))
-                    if self.config.alarms.source == "autopilot":
-                        continue
-                self._send_own(st, message)
-
-    def _logged_counters(self) -> dict:
-        return {k: self.policy.counters.get(k, 0) for k in LOGGED_COUNTERS}
+                if st.link.is_open:
+                    vehicle = self.policy.vehicle if self._as_vehicle(st) else None
+                    for buf in st.statustext_frames(chunk, vehicle, vehicle_only=self.config.alarms.source == "autopilot"):
+                        self._write(st, buf)
 
     def _write_counters(self, now: float, why: str) -> None:
-        counters = dict(self.policy.counters)
-        counters["packets"] = self.packets
-        self.log.write({"event": "counters", "t_s": round(now, 6), "why": why, "counters": counters,
-                        "links": {s.name: {"open": s.link.is_open, "opens": s.link.opens, "failures": s.link.failures,
-                                           "kernel_drops": s.link.kernel_drops()} for s in self.links}})
-
+        self.log.counters(now, why, dict(self.policy.counters, packets=self.packets), self.links)

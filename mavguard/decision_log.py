@@ -25,6 +25,12 @@ class DecisionLog:
         if self._fh is not None:
             self._fh.write(json.dumps(record, allow_nan=False, default=_jsonable) + "\n")
 
+    def counters(self, now: float, why: str, counters: dict, channels) -> None:
+        """The counters record: the policy's counters and each channel's link state."""
+        self.write({"event": "counters", "t_s": round(now, 6), "why": why, "counters": counters,
+                    "links": {s.name: {"open": s.link.is_open, "opens": s.link.opens, "failures": s.link.failures,
+                                       "kernel_drops": s.link.kernel_drops()} for s in channels}})
+
     def close(self) -> None:
         if self._fh is not None:
             self._fh.close()
