@@ -63,6 +63,10 @@ def test_mavproxy_shows_the_critical_alarm_as_the_autopilots_text(quadrotor_mode
                 if chunk:
                     console += chunk.splitlines()
             assert sim.poll() is None and guard.poll() is None, "the simulator or the daemon stopped:\n" + "\n".join(console[-30:])
+        # MAVProxy writes its tlog from a queue: wait (bounded) until the alarm is in it before stopping it
+        logged = time.monotonic() + 30.0
+        while time.monotonic() < logged and not (tlog.exists() and b"MG FAULT" in tlog.read_bytes()):
+            time.sleep(0.2)
     finally:
         for proc in (guard, sim):
             stop(proc)
