@@ -80,7 +80,10 @@ def test_through_dask_a_killed_worker_is_rerun_and_a_hopeless_run_recorded(clust
 
 def test_on_a_process_pool_a_raise_a_hang_and_a_killed_worker_are_retried(tmp_path, capsys):
     folder = tmp_path / "sim"
-    yaml = write_sim(folder, {"1": "raise", "3": "hang", "hang_s": 6, "5": "kill_worker", "always_fail_at_E1": 9.0})
+    # the kill comes well after the hang's timeout (2 s): every call takes 0.3 s and the other worker
+    # reaches call 14 only after about 3 s, so the hung run's timeout is seen before the pool breaks
+    yaml = write_sim(folder, {"1": "raise", "3": "hang", "hang_s": 6, "14": "kill_worker", "sleep_s": 0.3,
+                              "always_fail_at_E1": 9.0})
     doc = _fit(capsys, ["fit", "--problem", str(yaml), "--executor", "local:2", "--sampler", "random", "--budget", "20",
                         "--seed", "4", "--retries", "2", "--run-timeout", "2", "--out", str(tmp_path / "m.mgm")])
     failed = doc["failed_runs"]
