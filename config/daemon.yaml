@@ -63,6 +63,7 @@ detector:                         # Fault detection (Section V.B, eq. 16–17).
   tracking_check: true            # also check that the vehicle follows the offboard body rates (gyro one sample ahead of a rate-loop model)
   rate_time_constants_s: [0.05, 0.05, 0.1]  # the vehicle's rate-loop time constant per axis (roll, pitch, yaw), for the tracking check (0.001 .. 5.0)
   rate_tau_uncertainty: 0.3       # how well those time constants are known (a share of the lag's step) (0.0 .. 10.0)
+  command_latency_s: 0.02         # how late a command may take effect at the vehicle, and a sample reach us, beyond the link's quickest: the tracking check counts every command let through from this long before an interval as possibly in force, and does not judge a sample that came later than this (0.0 .. 1.0)
   tracking_window: 10             # samples whose standardized squares the tracking check sums (chi-square dof) (1 .. 1000)
   tracking_alpha: 1.0e-10         # chi-square tail probability of the tracking check's cutoff (the rate-loop model is rougher than the sensors') (1e-15 .. 0.1)
   frozen_samples: 5               # this many exactly equal readings in a row on one axis: a stuck sensor (0 = off) (0 .. 10000)

@@ -260,6 +260,10 @@ class DetectorConfig(Checked):
     rate_time_constants_s: list[float] = option(factory=lambda: [0.05, 0.05, 0.1], lo=0.001, hi=5.0,
                                                 doc="the vehicle's rate-loop time constant per axis (roll, pitch, yaw), for the tracking check")
     rate_tau_uncertainty: float = option(0.3, lo=0.0, hi=10.0, doc="how well those time constants are known (a share of the lag's step)")
+    command_latency_s: float = option(0.02, lo=0.0, hi=1.0,
+                                      doc="how late a command may take effect at the vehicle, and a sample reach us, beyond the link's quickest: the tracking "
+                                          "check counts every command let through from this long before an interval as possibly in force, "
+                                          "and does not judge a sample that came later than this")
     tracking_window: int = option(10, lo=1, hi=1000, doc="samples whose standardized squares the tracking check sums (chi-square dof)")
     tracking_alpha: float = option(1e-10, lo=1e-15, hi=0.1,
                                    doc="chi-square tail probability of the tracking check's cutoff (the rate-loop model is rougher than the sensors')")

@@ -32,7 +32,7 @@ from .errors import SingularAttitudeError
 from .estimator import AttitudeEstimator
 from .kinematics import body_to_euler_rates
 from .residual import CriticErrorModel, expected_size, qois_of_inputs
-from .tracking import TrackingCheck
+from .tracking import TrackingCheck, TransitDelay
 
 QOI_NAMES = ("p", "phi_dot", "theta_dot")
 SETTLE_AFTER_SINGULAR_S = 0.25
@@ -75,6 +75,11 @@ class PendingSample:
     raw_demand_rad_s: np.ndarray = None
     flown_command: bool = False
     """The demand is an offboard body-rate command the vehicle flies (not a fallback, not the sticks)."""
+    demand_span_rad_s: np.ndarray | None = None
+    """Per axis, how far apart the commands that may have been in force since the previous sample lie."""
+    in_step: bool = True
+    """The sample came on time, and so did those of the last ``settle_after_late_s``: what the
+    vehicle flew is what we let through."""
 
 
 class Health:
@@ -106,6 +111,16 @@ class Health:
         self.frozen = FrozenCheck(settings) if checks else None
         self.tracking = TrackingCheck(settings) if checks and settings.tracking_check else None
         self._previous: PendingSample | None = None
+        self.transit = TransitDelay()
+        self._measured_t_s = -math.inf
+        self._in_step_from_t_s = -math.inf
+        self.settle_after_late_s = 3.0 * max(settings.rate_time_constants_s)
+        """After a late sample the vehicle may have flown other commands than we think: the rate
+        loop forgets them in a few of its time constants."""
+        self.late_samples = 0
+        """Samples that came later than ``command_latency_s``: from each, for ``settle_after_late_s``,
+        neither the critic's detector nor the tracking check judges (the sensor checks do: they
+        need only the sample itself)."""
         self._singular = False
         self._judged_from_t_s = -math.inf
         self._prev_q_a: np.ndarray | None = None
@@ -127,22 +142,51 @@ class Health:
             return pilot_rates_rad_s, True, False
         return np.zeros(3), False, False
 
-    def sample(self, att: Attitude, armed: bool, command, pilot_rates_rad_s, custom_mode: int | None = None
-               ) -> tuple[VehicleState, PendingSample]:
-        """``command`` is the filter's latest `Command`; ``pilot_rates_rad_s`` the sticks' demand
-        when they fly rates, else None; ``custom_mode`` the vehicle's HEARTBEAT mode."""
+    def sample(self, att: Attitude, armed: bool, command, pilot_rates_rad_s, custom_mode: int | None = None,
+               recent_commands=()) -> tuple[VehicleState, PendingSample]:
+        """``command`` is the filter's latest `Command` and ``recent_commands`` those before it,
+        oldest first; ``pilot_rates_rad_s`` the sticks' demand when they fly rates, else None;
+        ``custom_mode`` the vehicle's HEARTBEAT mode."""
         angles = np.array(att.angles_rad, float)
         body = np.array(att.body_rates_rad_s, float)
         box = self.model.box
         in_box = bool(np.all((angles >= box.lo[:3]) & (angles <= box.hi[:3])))
         demand, commanded, flown = self._demand(att.t_s, command, pilot_rates_rad_s, custom_mode)
+        latency, delay = self.settings.command_latency_s, self.transit.update(att.t_s, att.vehicle_t_s)
+        if delay > latency:  # held back on the link: which commands were in force is not known
+            self.late_samples += 1
+            self._in_step_from_t_s = att.t_s + self.settle_after_late_s
+        in_step = att.t_s >= self._in_step_from_t_s
+        span = None
+        if flown and in_step:
+            span, flown = self._command_span(recent_commands, self._measured_t_s - latency, att.t_s)
+        flown = flown and in_step
+        self._measured_t_s = att.t_s - delay  # when it was measured, on our clock
         if att.dt_s is not None and att.dt_s > 0:
             tau = self.settings.tracking_time_constant_s
             gain = 1.0 if tau <= 0 else 1.0 - math.exp(-att.dt_s / tau)
             self.demand_rad_s = self.demand_rad_s + gain * (demand - self.demand_rad_s)
         nan3 = np.full(3, math.nan)
         state = VehicleState(att.t_s, att.vehicle_t_s, angles, body, nan3, nan3, nan3, math.nan, math.nan, in_box, armed)
-        return state, PendingSample(state, att.dt_s, commanded, self.demand_rad_s, np.asarray(demand, float), flown)
+        return state, PendingSample(state, att.dt_s, commanded, self.demand_rad_s, np.asarray(demand, float), flown, span,
+                                    in_step)
+
+    @staticmethod
+    def _command_span(commands, from_t_s, to_t_s) -> tuple[np.ndarray | None, bool]:
+        """The per-axis spread of the commands in force at some time in ``[from_t_s, to_t_s]`` (the
+        latest before ``from_t_s`` and every one after it), and whether the vehicle flew body rates
+        all along (no fallback among them)."""
+        lo = hi = None
+        for cmd in reversed(commands):
+            if cmd.t_s > to_t_s:
+                continue
+            if cmd.fallback:
+                return None, False
+            lo = cmd.body_rates_rad_s if lo is None else np.minimum(lo, cmd.body_rates_rad_s)
+            hi = cmd.body_rates_rad_s if hi is None else np.maximum(hi, cmd.body_rates_rad_s)
+            if cmd.t_s <= from_t_s:
+                break
+        return (None, True) if lo is None else (hi - lo, True)
 
     def finish(self, pending: PendingSample, armed: bool) -> tuple[VehicleState, list[Event]]:
         """The rest of a sample (module docstring); ``armed`` is the vehicle's state now (the
@@ -166,7 +210,7 @@ class Health:
         qois = np.array([body[0], euler_kf[0], euler_kf[1]])
         margin = float(self.model.envelope.f_hat(qois[None])[0])
         err, cutoff = math.nan, math.nan
-        if self.detector is not None and state.armed and state.in_box and not singular:
+        if self.detector is not None and state.armed and state.in_box and not singular and pending.in_step:
             err, cutoff, event, axis = self._detect(angles, euler_kf, qois, margin, pending)
             if event == "raised":
                 if self.standardized:
@@ -225,7 +269,8 @@ class Health:
             self.tracking.reset()
             return []
         stat, axis, event = self.tracking.update(pending.dt_s, prev.raw_demand_rad_s, pending.raw_demand_rad_s,
-                                                 prev.state.body_rates_rad_s, pending.state.body_rates_rad_s)
+                                                 prev.state.body_rates_rad_s, pending.state.body_rates_rad_s,
+                                                 pending.demand_span_rad_s)
         check, t_s = self.tracking.detector, pending.state.t_s
         if event == "raised":
             return [Event("tracking", f"MG FAULT not following {axis} chi2 {stat:.0f}>{check.cutoff:.0f}", t_s,

@@ -46,7 +46,7 @@ INPUTS = ("phi", "theta", "psi", "phi_dot", "theta_dot", "psi_dot")
 QOIS = ("p", "phi_dot", "theta_dot")
 COUNTERS = ("setpoints", "forwarded", "replaced", "fallback", "dropped", "unchecked", "attitude_setpoints",
             "alarms", "alarms_held", "telemetry", "foreign_attitude", "bad_attitude", "bad_packets",
-            "signing_rejected", "superseded")
+            "signing_rejected", "superseded", "late_attitude")
 
 
 @dataclass(frozen=True)
@@ -232,7 +232,9 @@ class Monitor:
             return out
         self._stale = False
         self.state, self._pending = self.health.sample(att, self.armed, self.filter.command,
-                                                       self.sticks.flown_rates_rad_s(self.custom_mode), self.custom_mode)
+                                                       self.sticks.flown_rates_rad_s(self.custom_mode), self.custom_mode,
+                                                       self.filter.recent_commands)
+        self.counters["late_attitude"] = self.health.late_samples
         if not self.defer:
             out += self.flush()
         return out

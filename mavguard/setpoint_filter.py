@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections import deque
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -58,6 +59,8 @@ class Command:
 
 
 NO_COMMAND = Command(np.zeros(3), -math.inf)
+RECENT_COMMANDS = 256
+"""Commands kept for the tracking check: 0.2 s of a 10x flood at 125 Hz."""
 
 
 def error_bound_of(stats: dict, rule: str = "k_sigma", k: float = 4.0) -> float | None:
@@ -173,6 +176,9 @@ class SetpointFilter:
                               f"or get the fallback; a model trained on more runs has a tighter bound")
         self.rng = np.random.default_rng(settings.seed)
         self.command = NO_COMMAND
+        self.recent_commands: deque[Command] = deque([NO_COMMAND], maxlen=RECENT_COMMANDS)
+        """What was let through lately, oldest first: several setpoints can arrive between two
+        ATTITUDE samples, and the tracking check must know every one the vehicle may have flown."""
         self._last_setpoint_t_s: dict = {}
         """Each sender's previous setpoint time: the setpoint period of the edge look-ahead."""
         self.last_thrust: float | None = None
@@ -270,7 +276,7 @@ class SetpointFilter:
         return [Decision("forward", "certified", sp.t_s, None, info)]
 
     def _remember(self, rates, sp: Setpoint):
-        self.command = Command(np.asarray(rates, float), sp.t_s)
+        self._let_through(Command(np.asarray(rates, float), sp.t_s))
         if sp.thrust is not None:
             self.last_thrust = sp.thrust
 
@@ -282,6 +288,10 @@ class SetpointFilter:
         policy = "level" if self.settings.fallback == "drop" else self.settings.fallback
         return self._fallback(reason, sp, state, info, alarm="unchecked", policy=policy)
 
+    def _let_through(self, command: Command) -> None:
+        self.command = command
+        self.recent_commands.append(command)
+
     def _fallback(self, reason, sp: Setpoint, state, info, alarm, policy=None):
         policy = policy or self.settings.fallback
         t_s = sp.t_s
@@ -290,7 +300,7 @@ class SetpointFilter:
             return [Decision("drop", reason, t_s, None, info), Event(alarm, f"MG setpoint {reason}: dropped", t_s, info)]
         out = self.fallback_setpoint(sp.fields, policy, state)
         self.counters["fallback"] += 1
-        self.command = Command(np.zeros(3), t_s, fallback=True)
+        self._let_through(Command(np.zeros(3), t_s, fallback=True))
         return [Decision("fallback", reason, t_s, out, info), Event(alarm, f"MG setpoint {reason}: fallback", t_s, info)]
 
     def fallback_setpoint(self, fields: dict, policy: str, state=None) -> dict:

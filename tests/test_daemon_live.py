@@ -244,7 +244,7 @@ def test_sensor_fault_raises_critical_statustext_at_the_ground_station_within_ha
     delay = critical[0][0] - fault["t_s"]
     print(f"fault at vehicle time {fault['t_s']} s; CRITICAL STATUSTEXT at the ground station {delay * 1000:.0f} ms "
           "of flight later")
-    assert 0.0 <= delay <= 0.5
+    assert 0.0 <= delay <= 0.5, f"first CRITICAL: {critical[0]}; all texts: {flight['texts']}"
     assert all(sysid == 1 and comp == 191 for *_, sysid, comp in flight["texts"])
 
 

@@ -10,6 +10,7 @@ import pytest
 
 from mavguard.config import DaemonConfig, DetectorConfig, FilterConfig
 from mavguard.errors import ModelFileError
+from mavguard.kinematics import body_to_euler_rates
 from mavguard.monitor import Alarm, Decision, Monitor, MonitorSettings
 from mavguard.statustext import CRITICAL, WARNING
 
@@ -293,3 +294,52 @@ def test_a_configured_error_bound_is_the_bound_for_requests_and_replacements(qua
     assert (mon.filter.error_bound, mon.filter.candidate_bound) == (0.05, 0.05)
     default = Monitor(quadrotor_model)
     assert default.filter.candidate_bound >= default.filter.error_bound > 0.0
+
+
+
+def _fly_a_rate_loop(model, period_s, latency_s, stall_every_s=None, seconds=6.0, seed=5, amplitude=0.6):
+    """A first-order rate loop (1 kHz, the tracking check's time constants) flying whatever the
+    Monitor lets through, ``latency_s`` after it is let through; setpoints every ``period_s`` in
+    there-and-back pairs, ATTITUDE at 100 Hz. With ``stall_every_s``, the vehicle's link stalls for
+    50 ms that often, as a starved simulator does: the vehicle flies on with the command it has,
+    the setpoints sent meanwhile arrive together at the end (the last one is flown), and so do the
+    ATTITUDE samples. Returns the alarms' kinds."""
+    mon = Monitor(model, MonitorSettings(detector=DetectorConfig(calibration_inputs=100)))
+    mon.on_message(heartbeat(), 0.0)
+    rng = np.random.default_rng(seed)
+    tau = np.array(DetectorConfig().rate_time_constants_s)
+    angles, w, flown, queue, held = np.zeros(3), np.zeros(3), np.zeros(3), [], []
+    kinds, pair = [], np.zeros(3)
+    stall_ms = None if stall_every_s is None else round(stall_every_s * 1000)
+    for ms in range(int(seconds * 1000)):
+        t = ms / 1000.0
+        stalled = stall_ms is not None and ms > 1000 and ms % stall_ms < 50
+        if ms % round(period_s * 1000) == 0:
+            k = ms // round(period_s * 1000)
+            pair = rng.uniform(-amplitude, amplitude, 3) if k % 2 == 0 else -pair
+            d = _decision(mon.on_message(setpoint(*pair), t, "offboard"))
+            if d.action in ("forward", "replace"):
+                rates = pair if d.setpoint is None else [d.setpoint[f] for f in ("body_roll_rate", "body_pitch_rate", "body_yaw_rate")]
+                queue.append((t + latency_s, np.array(rates, float)))
+        while queue and queue[0][0] <= t and not stalled:
+            flown = queue.pop(0)[1]
+        w = w + (flown - w) * -np.expm1(-0.001 / tau)
+        angles = angles + np.array(body_to_euler_rates(angles[0], angles[1], *w)) * 0.001
+        if ms % 10 == 0:
+            p, q, r = w + rng.normal(0.0, 0.005, 3)
+            held.append(attitude(ms, *angles, p=p, q=q, r=r))
+        if not stalled:
+            for msg in held:
+                kinds += [a.kind for a in _alarms(mon.on_message(msg, t))]
+            held = []
+    return kinds
+
+
+@pytest.mark.parametrize("period_s, latency_s, stall_every_s", [(0.008, 0.0, None), (0.02, 0.015, None), (0.008, 0.0, 0.4)],
+                         ids=["two setpoints a sample", "late delivery", "a stalling link"])
+def test_the_tracking_check_counts_every_command_that_may_have_been_flown(quadrotor_model, period_s, latency_s, stall_every_s):
+    """Setpoints faster than ATTITUDE (a sender at 125 Hz), delivered late, or a link that stalls
+    (a loaded machine): the vehicle flew commands that the one in force when a sample comes does
+    not show. Nothing is wrong: no FAULT."""
+    kinds = _fly_a_rate_loop(quadrotor_model, period_s, latency_s, stall_every_s, amplitude=3.0)
+    assert not [k for k in kinds if k in ("tracking", "fault", "sensor", "frozen")], kinds
