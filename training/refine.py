@@ -35,7 +35,7 @@ from .flightdata import FlightDataSettings, FlightSamples, check_quadrotor
 from .problem import Problem
 from .samplers import SAMPLERS, make_sampler
 from .svm import ConstantClassifier, fit_svm, label_flip_prob, svm_params
-from .trainer import MIN_STAT_RUNS, _critic_rewards, _fit_critic, cross_validated_rewards, error_stats, fit
+from .trainer import _critic_rewards, _fit_critic, critic_error_stats, cross_validated_rewards, error_stats, fit
 
 #: error statistics compared before and after in the summary
 STAT_KEYS = ("n", "mean_err", "sigma_err", "q95_err", "r_err_max", "mean_weighted_err")
@@ -197,14 +197,8 @@ def _error_stats(hist: History, critic, real: np.ndarray, problem: Problem, seed
     r = reward_of(F)
     rbar = _critic_rewards(critic, X)
     cv = cross_validated_rewards(hist, problem, seed, config)
+    stats = critic_error_stats(r, rbar, cv, E, config)
     held = rbar if cv is None else cv
-    low = E <= config.eps_ref * (1.0 + 1e-9)
-    use = low if low.sum() >= max(MIN_STAT_RUNS, 2 * config.critic_folds) else np.ones(len(E), bool)
-    stats = error_stats(r[use], held[use], E[use])
-    stats["source"] = "in_sample" if cv is None else f"{config.critic_folds}-fold"
-    stats["runs_used"] = "all" if use.all() else "eps <= eps_ref"
-    stats["all_runs"] = error_stats(r, held, E)
-    stats["in_sample"] = error_stats(r, rbar, E)
     stats["flight"] = error_stats(r[real], held[real], E[real])
     return stats
 

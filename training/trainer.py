@@ -221,18 +221,18 @@ def _cross_validate(hist: History, problem: Problem, seed: int, config: TrainCon
     return {"reward": pred, "f_hat": f_pred if config.shipped_critic == "qoi" else None, "svm_valid": svm_valid}
 
 
-def _build_model(problem, sampler, config, seed, hist, classifier, critic, total_cost, cv) -> EnvelopeModel:
-    X, F, E, C = hist.arrays()
-    r = reward_of(F)
-    rbar = _critic_rewards(critic, X)
-    cv = None if cv is None else cv["reward"]
-    # what the daemon reads (Theorem 2's bound, eq. 17's cutoff) is the held-out error when there is
-    # one. It is measured against the observed, noisy rewards, so it errs on the safe side -- by
-    # far, for runs whose own noise dwarfs the critic's error: the adaptive samplers run far from
-    # the boundary at up to 5 eps_ref (quadrotor sac@300: |observed - true| 0.10 on those runs,
-    # against the QoI critic's held-out 0.026). So the statistics come from the runs at or below
-    # the reference tolerance when there are enough of them (near the boundary, where the
-    # certificate is decided), else from all runs.
+def critic_error_stats(r, rbar, cv, E, config) -> dict:
+    """The critic's error statistics a model file carries: ``r`` the observed rewards, ``rbar``
+    the critic's in-sample estimates, ``cv`` its held-out ones (None: in-sample only), ``E`` the
+    runs' tolerances.
+
+    What the daemon reads (Theorem 2's bound, eq. 17's cutoff) is the held-out error when there is
+    one. It is measured against the observed, noisy rewards, so it errs on the safe side -- by
+    far, for runs whose own noise dwarfs the critic's error: the adaptive samplers run far from
+    the boundary at up to 5 eps_ref (quadrotor sac@300: |observed - true| 0.10 on those runs,
+    against the QoI critic's held-out 0.026). So the statistics come from the runs at or below
+    the reference tolerance when there are enough of them (near the boundary, where the
+    certificate is decided), else from all runs."""
     held = rbar if cv is None else cv
     low = E <= config.eps_ref * (1.0 + 1e-9)
     use = low if low.sum() >= max(MIN_STAT_RUNS, 2 * config.critic_folds) else np.ones(len(E), bool)
@@ -241,6 +241,13 @@ def _build_model(problem, sampler, config, seed, hist, classifier, critic, total
     stats["runs_used"] = "all" if use.all() else "eps <= eps_ref"
     stats["all_runs"] = error_stats(r, held, E)
     stats["in_sample"] = error_stats(r, rbar, E)
+    return stats
+
+
+def _build_model(problem, sampler, config, seed, hist, classifier, critic, total_cost, cv) -> EnvelopeModel:
+    X, F, E, C = hist.arrays()
+    r = reward_of(F)
+    stats = critic_error_stats(r, _critic_rewards(critic, X), None if cv is None else cv["reward"], E, config)
     before = np.asarray(hist.rbar_before, float)
     stats["before_run"] = error_stats(r, before, E)  # out-of-sample: the estimate that set eps
     cfg = json.loads(json.dumps(asdict(config)))  # as the model file will hold it (tuples are lists)
