@@ -112,3 +112,22 @@ def wait_for(peer: Peer, predicate, timeout_s: float, keepalive=None) -> list:
             if predicate(msg):
                 return seen
     raise AssertionError(f"timed out after {timeout_s} s; saw {sorted({m.get_type() for m in seen})}")
+
+
+def fly_live(daemon_args: list[str], scenario, sim_args: list[str]) -> tuple[subprocess.Popen, subprocess.Popen, Peer]:
+    """``mavguard run`` between a real-time sitl_mock flying ``scenario`` and an offboard client
+    (sysid 255, compid 190) on loopback UDP; returns (daemon, simulator, client). The simulator
+    starts once mavguard serves: the scenario's times are on the simulator's clock, however long
+    mavguard took to load."""
+    from conftest import free_udp_port
+
+    p_sim, p_out = free_udp_port(), free_udp_port()
+    guard = start(["-m", "mavguard.cli", "run", "--master", f"udpout:127.0.0.1:{p_sim}", "--out", f"udpin:127.0.0.1:{p_out}",
+                   *daemon_args])
+    try:
+        wait_started(guard)
+    except AssertionError:
+        stop(guard)
+        raise
+    sim = start(["-m", "sitl_mock", "--connect", f"udpin:127.0.0.1:{p_sim}", "--scenario", str(scenario), *sim_args])
+    return guard, sim, Peer(255, 190, ("127.0.0.1", p_out))

@@ -17,9 +17,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from daemon_peers import Peer, mavlink, start, stop, wait_for, wait_started
+from daemon_peers import fly_live, mavlink, stop, wait_for
 
-from conftest import free_udp_port
 from mavguard.kinematics import body_to_euler_rates
 
 DATA = Path(__file__).parent / "data" / "daemon"
@@ -47,19 +46,8 @@ def flight(quadrotor_model_file, tmp_path_factory):
     tmp = tmp_path_factory.mktemp("live")
     truth, log, cfg = tmp / "truth.jsonl", tmp / "decisions.jsonl", tmp / "daemon.yaml"
     cfg.write_text(CONFIG)
-    p_sim, p_out = free_udp_port(), free_udp_port()
-    guard = start(["-m", "mavguard.cli", "run", "--master", f"udpout:127.0.0.1:{p_sim}", "--out", f"udpin:127.0.0.1:{p_out}",
-                   "--model", str(quadrotor_model_file), "--config", str(cfg), "--log", str(log)])
-    # the scenario's times are on the simulator's clock: start it once mavguard serves, however
-    # long mavguard took to load
-    try:
-        wait_started(guard)
-    except AssertionError:
-        stop(guard)
-        raise
-    sim = start(["-m", "sitl_mock", "--connect", f"udpin:127.0.0.1:{p_sim}", "--scenario", str(DATA / "live_flight.yaml"),
-                 "--truth", str(truth)])
-    client = Peer(255, 190, ("127.0.0.1", p_out))
+    guard, sim, client = fly_live(["--model", str(quadrotor_model_file), "--config", str(cfg), "--log", str(log)],
+                                  DATA / "live_flight.yaml", ["--truth", str(truth)])
     hb = lambda: client.send(client.codec.heartbeat_encode(18, 8, 0, 0, 4))  # noqa: E731
     texts, sent, sim_t, vehicle = [], {}, [0.0, time.monotonic()], {"armed": False, "mode": 0}
     rng = np.random.default_rng(2024)

@@ -28,10 +28,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from daemon_peers import Peer, start, stop, wait_for, wait_started
+from daemon_peers import fly_live, stop, wait_for
 from test_flightlog import raw_tlog, write_tlog
-
-from conftest import free_udp_port
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
 DATA = Path(__file__).parent / "data" / "daemon"
@@ -53,17 +51,8 @@ log:
 def _fly(model_file, tmp: Path, until_s: float = 17.0):
     log, cfg, rec = tmp / "decisions.jsonl", tmp / "daemon.yaml", tmp / "vehicle.tlog"
     cfg.write_text(CONFIG.format(log=log))
-    p_sim, p_out = free_udp_port(), free_udp_port()
-    guard = start(["-m", "mavguard.cli", "run", "--master", f"udpout:127.0.0.1:{p_sim}", "--out", f"udpin:127.0.0.1:{p_out}",
-                   "--model", str(model_file), "--config", str(cfg)])
-    try:
-        wait_started(guard)
-    except AssertionError:
-        stop(guard)
-        raise
-    sim = start(["-m", "sitl_mock", "--connect", f"udpin:127.0.0.1:{p_sim}", "--scenario", str(DATA / "live_flight.yaml"),
-                 "--record", str(rec)])
-    client = Peer(255, 190, ("127.0.0.1", p_out))
+    guard, sim, client = fly_live(["--model", str(model_file), "--config", str(cfg)], DATA / "live_flight.yaml",
+                                  ["--record", str(rec)])
     sent, sim_t, vehicle = [], [0.0, time.monotonic()], {"armed": False, "mode": 0}
 
     def pump(timeout=0.0):
