@@ -1,4 +1,5 @@
-"""Euler angles and Euler rates from the angle sequence alone: a Kalman filter (filterpy).
+"""Euler angles and Euler rates from the angle sequence alone: a Kalman filter (`mavguard.kalman`,
+filterpy's arithmetic in numpy).
 
 One filter over six states ``[phi, phi_dot, theta, theta_dot, psi, psi_dot]``, block-diagonal
 per axis: a constant-rate model driven by white angular acceleration, measuring the three
@@ -26,10 +27,8 @@ recorded with that filter (``tests/golden_decisions.py``), not for flying.
 from __future__ import annotations
 
 import numpy as np
-from filterpy.common import Q_discrete_white_noise
-from filterpy.kalman import KalmanFilter
-
 from .config import EstimatorConfig
+from .kalman import KalmanFilter, q_discrete_white_noise_2
 from .kinematics import wrap_pi
 
 _ANGLE, _RATE = (0, 2, 4), (1, 3, 5)
@@ -108,7 +107,7 @@ class AttitudeEstimator:
         fq = self._fq.get(dt)
         if fq is None:  # telemetry comes at a few distinct intervals (whole ms): build F and Q once for each
             f2 = np.array([[1.0, dt], [0.0, 1.0]])
-            q2 = Q_discrete_white_noise(2, dt=dt, var=self.settings.accel_psd_rad2_s3)
+            q2 = q_discrete_white_noise_2(dt, self.settings.accel_psd_rad2_s3)
             fq = np.kron(np.eye(3), f2), np.kron(np.eye(3), q2)
             if len(self._fq) >= 64:
                 self._fq.clear()
