@@ -37,16 +37,10 @@ import numpy as np
 
 from .config import DetectorConfig
 from .detector import FaultDetector
+from .quantiles import chi2_quantile  # noqa: F401  (tracking and training/fig15.py import it from here)
 
 AXES = ("roll", "pitch", "yaw")
 FROZEN_CHANNELS = ("roll", "pitch", "yaw", "p", "q", "r")
-
-
-def chi2_quantile(p: float, dof: int = 3) -> float:
-    """The chi-square quantile ``p`` with ``dof`` degrees of freedom."""
-    from scipy.stats import chi2
-
-    return float(chi2.ppf(p, dof))
 
 
 def quat_from_euler(roll: float, pitch: float, yaw: float) -> tuple[float, float, float, float]:

@@ -26,6 +26,7 @@ import math
 import numpy as np
 
 from .kinematics import euler_rates_to_body
+from .quantiles import normal_quantile
 
 HELD_OUT_SEED = 20261216
 """Seed of the held-out inputs: the same error model for the same model file."""
@@ -54,15 +55,13 @@ class CriticErrorModel:
 
     @classmethod
     def fit(cls, model, n: int = 20000, bins: int = 12, quantile: float = 0.995) -> CriticErrorModel:
-        from scipy.stats import norm
-
         rng = np.random.default_rng(HELD_OUT_SEED)
         a = rng.uniform(model.box.lo, model.box.hi, size=(n, len(model.box.lo)))
         rbar = model.critic_reward(a)
         err = np.abs(reward_of_qois(model.envelope, qois_of_inputs(a)) - rbar)
         edges = np.quantile(rbar, np.linspace(0.0, 1.0, bins + 1))
         which = np.clip(np.searchsorted(edges, rbar, side="right") - 1, 0, bins - 1)
-        z = float(norm.ppf(0.5 + 0.5 * quantile))
+        z = normal_quantile(0.5 + 0.5 * quantile)
         scales = np.array([np.quantile(err[which == b], quantile) / z if np.any(which == b) else np.quantile(err, quantile) / z
                            for b in range(bins)])
         return cls(edges, scales, n, quantile)
