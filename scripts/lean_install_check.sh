@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # The companion computer's install, measured: a venv with only `pip install <repo>` (no extras),
-# then: torch and scikit-learn must not import there, what is on disk, and `mavguard run` against
+# then: torch, scikit-learn, scipy, filterpy and matplotlib must not import there, what is on disk, and `mavguard run` against
 # `mavguard-sim` (resident memory and time to the first forwarded setpoint, warm numba cache;
 # scripts/lean_first_setpoint.py). Not part of `make test`: it installs from PyPI (a few minutes
 # the first time). Re-running reuses the venv and reinstalls only mavguard itself.
@@ -20,18 +20,14 @@ else
 fi
 
 cd "$(mktemp -d)"   # not the repository: its sources must not shadow the installed package
-for mod in torch sklearn; do
+# filterpy, which brought scipy and matplotlib, is in the `train` extra: none of these may be
+# there. A venv made before that change still holds them; make a fresh one (VENV=/tmp/...).
+for mod in torch sklearn scipy filterpy matplotlib; do
     if "$VENV/bin/python" -c "import $mod" 2>/dev/null; then
-        echo "FAIL: $mod is importable in $VENV"; exit 1
+        echo "FAIL: $mod is importable in $VENV (a venv from an older install? use a fresh VENV)"; exit 1
     fi
     echo "ok: $mod is not importable in $VENV"
 done
-"$VENV/bin/python" - <<'PY'
-import importlib.util, sys
-for mod in ("matplotlib", "scipy"):
-    print(f"note: {mod} is {'installed' if importlib.util.find_spec(mod) else 'not installed'}"
-          f"{' (filterpy requires it)' if importlib.util.find_spec(mod) else ''}")
-PY
 echo "site-packages: $(du -sm "$VENV"/lib/python*/site-packages | cut -f1) MB"
 "$VENV/bin/mavguard" run --help > /dev/null && echo "ok: mavguard run --help"
 "$VENV/bin/python" "$REPO/scripts/lean_first_setpoint.py" --runs "$RUNS" \

@@ -366,8 +366,9 @@ def test_a_pickle_that_would_run_code_is_refused_and_runs_nothing(model_bytes, t
     assert not marker.exists(), "loading the model file executed code from it"
 
 
-def test_the_lean_install_imports_no_pickle_torch_or_sklearn():
-    # mavguard (daemon, replay, bench) and sitl_mock (mavguard-sim): what `pip install mavguard` runs.
+def test_the_lean_install_imports_no_pickle_torch_sklearn_or_scipy():
+    # mavguard (daemon, replay, bench) and sitl_mock (mavguard-sim): what `pip install mavguard` runs;
+    # scipy and filterpy are in the `train` extra (the Kalman filter and the quantiles are numpy's).
     # The one exception: replay's timeline PNG imports matplotlib inside the function that draws it.
     files = sorted((REPO / "mavguard").rglob("*.py")) + sorted((REPO / "sitl_mock").rglob("*.py"))
     assert len(files) > 20
@@ -375,7 +376,8 @@ def test_the_lean_install_imports_no_pickle_torch_or_sklearn():
     for path in files:
         text = path.read_text()
         mods = imported_modules(text, ".".join(path.relative_to(REPO).with_suffix("").parts))
-        hits = sorted(m for m in mods if m.split(".")[0] in ("pickle", "torch", "sklearn", "dill", "joblib", "matplotlib"))
+        hits = sorted(m for m in mods if m.split(".")[0] in ("pickle", "torch", "sklearn", "dill", "joblib", "matplotlib",
+                                                                  "scipy", "filterpy"))
         if path.name == "report.py":
             top = {a.name for node in ast.parse(text).body if isinstance(node, ast.Import) for a in node.names}
             top |= {node.module for node in ast.parse(text).body if isinstance(node, ast.ImportFrom) and node.module}
@@ -390,7 +392,7 @@ _BLOCKED = """
 import sys
 class Blocker:
     def find_spec(self, name, path=None, target=None):
-        if name.split(".")[0] in ("torch", "sklearn", "matplotlib"):
+        if name.split(".")[0] in ("torch", "sklearn", "matplotlib", "scipy", "filterpy"):
             raise ImportError(f"{name} is blocked")
 sys.meta_path.insert(0, Blocker())
 """
@@ -423,21 +425,27 @@ def decide(p):
                               "thrust_body": [0.0, 0.0, 0.0], **offboard}, 0.01, "offboard")
     (d,) = [o for o in out if isinstance(o, Decision)]
     return d.action
-loaded = sorted({m.split(".")[0] for m in sys.modules} & {"torch", "sklearn", "matplotlib", "pickle"})
+from mavguard.replay import replay_log
+replayed = replay_log(sys.argv[2], model)
+assert replayed.samples["t_s"].size > 1000 and replayed.armed, "the replay read the log"
+loaded = sorted({m.split(".")[0] for m in sys.modules} & {"torch", "sklearn", "matplotlib", "pickle", "scipy", "filterpy"})
 print(decide(0.3), decide(3.8), loaded)
 """
 
 
 @pytest.mark.integration
-def test_the_daemon_path_works_with_torch_and_sklearn_unimportable(quadrotor_model_file):
-    blocked = subprocess.run([sys.executable, "-c", _BLOCKED + "import torch"], capture_output=True, text=True, timeout=60)
-    assert blocked.returncode != 0 and "torch is blocked" in blocked.stderr  # the blocker works
-    run = subprocess.run([sys.executable, "-c", _DAEMON_PATH, str(quadrotor_model_file)], capture_output=True, text=True,
-                         timeout=240, cwd=REPO)
+def test_the_daemon_and_replay_paths_work_with_torch_sklearn_and_scipy_unimportable(quadrotor_model_file):
+    for mod in ("torch", "scipy"):
+        blocked = subprocess.run([sys.executable, "-c", _BLOCKED + f"import {mod}"], capture_output=True, text=True, timeout=60)
+        assert blocked.returncode != 0 and f"{mod} is blocked" in blocked.stderr  # the blocker works
+    log = REPO / "tests" / "data" / "logs" / "copter30_2013_auto_flight.tlog"
+    run = subprocess.run([sys.executable, "-c", _DAEMON_PATH, str(quadrotor_model_file), str(log)], capture_output=True,
+                         text=True, timeout=240, cwd=REPO)
     assert run.returncode == 0, run.stderr
     forwarded, replaced, loaded = run.stdout.split(maxsplit=2)
     assert (forwarded, replaced) == ("forward", "replace")
-    assert "torch" not in loaded and "sklearn" not in loaded and "matplotlib" not in loaded
+    for mod in ("torch", "sklearn", "matplotlib", "scipy", "filterpy"):  # (pickle: the standard library may load it)
+        assert mod not in loaded, loaded
 
 
 # --- conversion from version 1 ------------------------------------------------------------------
