@@ -22,11 +22,18 @@ Through the wraps and the singularity:
 ``unwrap: false`` wraps the yaw residual only, as the filter did before it handled the other
 two; a roll through ±pi then looks like a jump of 2 pi. It is there to replay decision logs
 recorded with that filter (``tests/golden_decisions.py``), not for flying.
+
+The per-sample bookkeeping around the filter (branches, wraps, the reported angles) is done on
+Python floats: the same IEEE operations in the same order as numpy's on 3-vectors (``%``, ``+``,
+a left-to-right sum of three squares), at a fraction of the cost of 0-d arrays.
 """
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
+
 from .config import EstimatorConfig
 from .kalman import KalmanFilter, q_discrete_white_noise_2
 from .kinematics import wrap_pi
@@ -55,7 +62,7 @@ class AttitudeEstimator:
     @property
     def folded(self) -> bool:
         """The state's pitch is beyond ±pi/2 (the vehicle is over the top of a loop)."""
-        return abs(self._kf.x[2, 0]) > 0.5 * np.pi
+        return abs(float(self._kf.x[2, 0])) > 0.5 * math.pi
 
     @property
     def singular(self) -> bool:
@@ -65,24 +72,26 @@ class AttitudeEstimator:
     @property
     def angles(self) -> np.ndarray:
         """Estimated ``[phi, theta, psi]`` (rad), pitch in [-pi/2, pi/2]."""
-        x = self._kf.x[list(_ANGLE), 0].copy()
-        if self.folded:
-            x = np.array([x[0] + np.pi, np.copysign(np.pi, x[1]) - x[1], x[2] + np.pi])
-            x[[0, 2]] = wrap_pi(x[[0, 2]])
-        return x
+        x = self._kf.x
+        a0, a1, a2 = float(x[0, 0]), float(x[2, 0]), float(x[4, 0])
+        if abs(a1) > 0.5 * math.pi:  # folded: the same rotation on the standard branch
+            a0, a1, a2 = _wrap(a0 + math.pi), math.copysign(math.pi, a1) - a1, _wrap(a2 + math.pi)
+        return np.array([a0, a1, a2])
 
     @property
     def rates(self) -> np.ndarray:
         """Estimated Euler rates ``[phi_dot, theta_dot, psi_dot]`` (rad/s) of the standard branch."""
-        x = self._kf.x[list(_RATE), 0].copy()
-        if self.folded:
-            x[1] = -x[1]
-        return x
+        x = self._kf.x
+        r = np.array([x[1, 0], x[3, 0], x[5, 0]])
+        if abs(float(x[2, 0])) > 0.5 * math.pi:
+            r[1] = -r[1]
+        return r
 
     @property
     def rate_variances(self) -> np.ndarray:
         """Variances of the estimated Euler rates (rad^2/s^2)."""
-        return np.diag(self._kf.P)[list(_RATE)].copy()
+        p = self._kf.P
+        return np.array([p[1, 1], p[3, 3], p[5, 5]])
 
     @property
     def covariance(self) -> np.ndarray:
@@ -116,29 +125,30 @@ class AttitudeEstimator:
         self._tidy()
 
     def update(self, angles_rad) -> None:
-        z = np.asarray(angles_rad, float).reshape(3).copy()
-        pred = self._kf.x[list(_ANGLE), 0]
+        z0, z1, z2 = (float(v) for v in np.asarray(angles_rad, float).reshape(3))
+        x = self._kf.x
+        pred = float(x[0, 0]), float(x[2, 0]), float(x[4, 0])
         if self.settings.unwrap:
-            z_other = np.array([z[0] + np.pi, np.copysign(np.pi, z[1]) - z[1], z[2] + np.pi])  # the same rotation
-            z, far = self._near(z, pred), self._near(z_other, pred)
-            if np.sum((far - pred) ** 2) < np.sum((z - pred) ** 2):
-                z = far  # over the top: measure the unfolded branch
+            near = self._near(z0, z1, z2, pred)
+            far = self._near(z0 + math.pi, math.copysign(math.pi, z1) - z1, z2 + math.pi, pred)  # the same rotation
+            if _dist2(far, pred) < _dist2(near, pred):
+                near = far  # over the top: measure the unfolded branch
+            z0, z1, z2 = near
         else:
-            z[2] = pred[2] + float(wrap_pi(z[2] - pred[2]))
+            z2 = pred[2] + _wrap(z2 - pred[2])
         self._singular = abs(angles_rad[1]) > self.settings.singular_pitch_rad
-        self._kf.update(z.reshape(3, 1))
+        self._kf.update(np.array([[z0], [z1], [z2]]))
         self._tidy()
 
     @staticmethod
-    def _near(z, pred):
+    def _near(z0: float, z1: float, z2: float, pred) -> tuple[float, float, float]:
         """``z`` moved by whole turns to within pi of the prediction (wrapped residuals); roll and
         pitch already within pi are left exactly as they are."""
-        z = z.copy()
-        for i in (0, 1):
-            if abs(z[i] - pred[i]) > np.pi:
-                z[i] = pred[i] + float(wrap_pi(z[i] - pred[i]))
-        z[2] = pred[2] + float(wrap_pi(z[2] - pred[2]))
-        return z
+        if abs(z0 - pred[0]) > math.pi:
+            z0 = pred[0] + _wrap(z0 - pred[0])
+        if abs(z1 - pred[1]) > math.pi:
+            z1 = pred[1] + _wrap(z1 - pred[1])
+        return z0, z1, pred[2] + _wrap(z2 - pred[2])
 
     def step(self, angles_rad, dt_s: float | None):
         """One sample: restart on the first one or after a gap, else predict then update.
@@ -146,7 +156,7 @@ class AttitudeEstimator:
         Returns ``(angles, euler_rates)``.
         """
         angles_rad = np.asarray(angles_rad, float)
-        if not np.all(np.isfinite(angles_rad)):
+        if not all(math.isfinite(v) for v in angles_rad.flat):
             raise ValueError("angles must be finite")
         if not self._started or dt_s is None or not (0.0 < dt_s <= self.settings.max_gap_s):
             self.reset(angles_rad)
@@ -156,9 +166,22 @@ class AttitudeEstimator:
         return self.angles, self.rates
 
     def _tidy(self) -> None:
+        x = self._kf.x
         for i in (0, 2) if self.settings.unwrap else ():  # roll and the unfolded pitch: a whole turn is the same attitude
-            if not -np.pi <= self._kf.x[i, 0] < np.pi:
-                self._kf.x[i, 0] = float(wrap_pi(self._kf.x[i, 0]))
-        self._kf.x[4, 0] = float(wrap_pi(self._kf.x[4, 0]))
+            if not -math.pi <= float(x[i, 0]) < math.pi:
+                x[i, 0] = _wrap(float(x[i, 0]))
+        x[4, 0] = _wrap(float(x[4, 0]))
         p = self._kf.P
         self._kf.P = 0.5 * (p + p.T)
+
+
+def _wrap(a: float) -> float:
+    """`wrap_pi` of one float, the same operations: to [-pi, pi)."""
+    w = (a + math.pi) % (2.0 * math.pi) - math.pi
+    return w - 2.0 * math.pi if w >= math.pi else w
+
+
+def _dist2(a, b) -> float:
+    """``np.sum((a - b) ** 2)`` of two 3-vectors: squares summed left to right, as numpy does for three."""
+    d0, d1, d2 = a[0] - b[0], a[1] - b[1], a[2] - b[2]
+    return d0 * d0 + d1 * d1 + d2 * d2
