@@ -171,13 +171,18 @@ def _fd2_into(sink: io.StringIO):
 
 def _next(conn, types, stats, noise: io.StringIO):
     """The next message of ``types``; pymavlink's DataFlash reader prints a line per bad byte,
-    which goes to ``noise`` (and is counted) instead of stderr."""
+    which goes to ``noise`` (and is counted) instead of stderr (``contextlib.redirect_stderr``'s
+    swap, written out: this runs once a message)."""
+    import sys
+
+    saved, sys.stderr = sys.stderr, noise
     try:
-        with contextlib.redirect_stderr(noise):
-            return conn.recv_match(type=types)
+        return conn.recv_match(type=types)
     except Exception as exc:  # a truncated or damaged file: stop here and say so
         stats.unreadable = f"reading stopped after {stats.messages} messages: {type(exc).__name__}: {exc}"
         return None
+    finally:
+        sys.stderr = saved
 
 
 def _skipped(noise: io.StringIO, stats: LogStats) -> None:
@@ -238,6 +243,54 @@ def _wrap(deg: float) -> float:
     return (rad + math.pi) % (2.0 * math.pi) - math.pi
 
 
+_MISSING = object()
+_PLAIN: dict = {}
+
+
+def _plain_field(fmt, name: str, apply_multiplier: bool):
+    """How ``DFMessage.__getattr__`` turns element ``i`` of a plain numeric field into its value:
+    ``(i, type, divisor, multiplier)``; ``_MISSING`` for no such field, ``None`` for a field it
+    treats otherwise (strings, arrays, ``M``), which is read through ``getattr``."""
+    i = fmt.colhash.get(name)
+    if i is None:
+        return _MISSING
+    typ, mul = fmt.msg_types[i], fmt.msg_mults[i]
+    if fmt.format[i] in "aMZnN" or typ not in (int, float):
+        return None
+    if mul is None or not apply_multiplier:
+        return i, typ, None, None
+    return (i, typ, 1 / mul, None) if 0.0 < mul < 1.0 else (i, typ, None, mul)  # its division, its product
+
+
+def _values(m, names: tuple, default=_MISSING) -> list:
+    """``[getattr(m, n, default) for n in names]`` of a DataFlash message, the same values by the
+    same operations as ``DFMessage.__getattr__`` (which costs a few microseconds a field), from
+    the message's elements."""
+    key = (m.fmt, names, m._apply_multiplier)
+    spec = _PLAIN.get(key)
+    if spec is None:
+        spec = _PLAIN[key] = tuple(_plain_field(m.fmt, n, m._apply_multiplier) for n in names)
+    elements, out = m._elements, []
+    for name, how in zip(names, spec):
+        if how is None or how is _MISSING:
+            out.append(getattr(m, name) if default is _MISSING else getattr(m, name, default))
+            continue
+        i, typ, divisor, mul = how
+        v = typ(elements[i])
+        if divisor is not None:
+            v /= divisor
+        elif mul is not None:
+            v *= mul
+        out.append(v)
+    return out
+
+
+_GYRO = ("GyrX", "GyrY", "GyrZ")
+_ANGLES = ("Roll", "Pitch", "Yaw")
+_RC = tuple(f"C{i}" for i in range(1, 15))
+_RC_KEYS = tuple(f"chan{i}_raw" for i in range(1, 15))
+
+
 def _time_field(m) -> tuple[str, float]:
     """The boot-time field of a DataFlash message type and its scale to seconds."""
     names = getattr(m, "_fieldnames", ())
@@ -270,24 +323,26 @@ def _dataflash(conn, stats):
         stats.by_type[kind] += 1
         t_s = clock(m._timestamp)
         name, scale = time_fields.get(kind) or time_fields.setdefault(kind, _time_field(m))
-        boot_s = getattr(m, name) * scale if name else math.nan
+        boot_s = _values(m, (name,))[0] * scale if name else math.nan
         if stats.first_boot_s is None and kind != "MSG" and name:
             stats.first_boot_s = boot_s - t_s
         changed = False
         if kind == "IMU":
-            gyro = (float(m.GyrX), float(m.GyrY), float(m.GyrZ))
+            gx, gy, gz = _values(m, _GYRO)
+            gyro = (float(gx), float(gy), float(gz))
             yield t_s, {"mavpackettype": "BODY_RATES", "src_system": sysid, "src_component": compid,
                         "boot_s": boot_s, "p_rad_s": gyro[0], "q_rad_s": gyro[1], "r_rad_s": gyro[2]}
             continue
         if kind == "ATT":
+            roll, pitch, yaw = _values(m, _ANGLES)
             yield t_s, {"mavpackettype": "ATTITUDE", "src_system": sysid, "src_component": compid,
-                        "time_boot_ms": int(round(boot_s * 1000.0)), "roll": _wrap(m.Roll), "pitch": _wrap(m.Pitch),
-                        "yaw": _wrap(m.Yaw), "rollspeed": gyro[0], "pitchspeed": gyro[1], "yawspeed": gyro[2]}
+                        "time_boot_ms": int(round(boot_s * 1000.0)), "roll": _wrap(roll), "pitch": _wrap(pitch),
+                        "yaw": _wrap(yaw), "rollspeed": gyro[0], "pitchspeed": gyro[1], "yawspeed": gyro[2]}
         elif kind == "RCIN":
             msg = {"mavpackettype": "RC_CHANNELS", "src_system": sysid, "src_component": compid,
                    "time_boot_ms": int(round(boot_s * 1000.0)), "chancount": 14, "rssi": 255}
-            for i in range(1, 15):
-                msg[f"chan{i}_raw"] = int(getattr(m, f"C{i}", 0) or 0)
+            for key, v in zip(_RC_KEYS, _values(m, _RC, 0)):
+                msg[key] = int(v or 0)
             yield t_s, msg
         elif kind == "MSG":
             text = str(getattr(m, "Message", ""))
