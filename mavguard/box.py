@@ -33,6 +33,12 @@ class InputBox:
         for name, lo, hi in zip(self.names, self.lower, self.upper):
             if not (np.isfinite(lo) and np.isfinite(hi) and lo < hi):
                 raise ConfigError(f"bounds.{name}", f"[{lo}, {hi}] is not an interval", "finite lower < upper")
+        # the bounds as arrays, made once (the daemon asks for them with every sample); read-only,
+        # as the tuples they come from
+        for attr, values in (("_lo", self.lower), ("_hi", self.upper)):
+            arr = np.asarray(values, float)
+            arr.flags.writeable = False
+            object.__setattr__(self, attr, arr)
 
     @property
     def dim(self) -> int:
@@ -40,11 +46,11 @@ class InputBox:
 
     @property
     def lo(self) -> np.ndarray:
-        return np.asarray(self.lower, float)
+        return self._lo
 
     @property
     def hi(self) -> np.ndarray:
-        return np.asarray(self.upper, float)
+        return self._hi
 
     def to_unit(self, a) -> np.ndarray:
         """Physical inputs → ``[-1, 1]^n`` (affine; points outside the box map outside)."""

@@ -19,7 +19,7 @@ one NOTICE that says so; the NIS check goes on (quaternions have no singularity)
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -181,8 +181,8 @@ class Health:
             out += self._sensors(state, dt, euler_gyro, euler_kf)
             out += self._track(pending)
         self._previous = pending
-        done = replace(state, euler_rates_gyro_rad_s=euler_gyro, euler_rates_kf_rad_s=euler_kf, qois=qois, margin=margin,
-                       reward=-abs(margin), fault_err=err, fault_cutoff=cutoff)
+        done = VehicleState(state.t_s, state.vehicle_t_s, angles, body, euler_gyro, euler_kf, qois, margin, -abs(margin),
+                            state.in_box, state.armed, err, cutoff)  # dataclasses.replace's result, built directly
         return done, out + self._check_outside(margin, qois, t_s, armed)
 
     def _sensors(self, state, dt, euler_gyro, euler_kf):

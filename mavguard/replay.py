@@ -98,6 +98,8 @@ def replay_log(path, model, config: DaemonConfig | None = None, settings: Replay
     att = {k: [] for k in ("t_s", "boot_s", "roll", "pitch", "yaw", "p", "q", "r", "margin", "fault_err",
                            "fault_cutoff", "armed", "in_box")}
     gyro = {k: [] for k in ("t_s", "boot_s", "p", "q", "r")}
+    g_t, g_boot, g_p, g_q, g_r = gyro.values()
+    a_cols = tuple(att.values())
     armed_since, last_tick, t_s = None, -math.inf, 0.0
     events = out.events
     max_age_s = monitor.settings.filter.max_attitude_age_s
@@ -105,9 +107,11 @@ def replay_log(path, model, config: DaemonConfig | None = None, settings: Replay
     for t_s, msg in read_log(path, stats):
         kind = msg["mavpackettype"]
         if kind == "BODY_RATES":
-            for k, v in (("t_s", t_s), ("boot_s", msg["boot_s"]), ("p", msg["p_rad_s"]), ("q", msg["q_rad_s"]),
-                         ("r", msg["r_rad_s"])):
-                gyro[k].append(v)
+            g_t.append(t_s)
+            g_boot.append(msg["boot_s"])
+            g_p.append(msg["p_rad_s"])
+            g_q.append(msg["q_rad_s"])
+            g_r.append(msg["r_rad_s"])
             continue
         events += monitor.on_message(msg, t_s, "offboard" if kind == "SET_ATTITUDE_TARGET" else "vehicle")
         if t_s - last_tick >= settings.tick_s:
@@ -119,11 +123,10 @@ def replay_log(path, model, config: DaemonConfig | None = None, settings: Replay
         if kind == "ATTITUDE":
             s = monitor.state
             if s is not None and s.t_s == t_s:
-                for k, v in (("t_s", t_s), ("boot_s", s.vehicle_t_s), ("roll", s.angles_rad[0]), ("pitch", s.angles_rad[1]),
-                             ("yaw", s.angles_rad[2]), ("p", s.body_rates_rad_s[0]), ("q", s.body_rates_rad_s[1]), ("r", s.body_rates_rad_s[2]),
-                             ("margin", s.margin), ("fault_err", s.fault_err), ("fault_cutoff", s.fault_cutoff),
-                             ("armed", s.armed), ("in_box", s.in_box)):
-                    att[k].append(v)
+                angles, body = s.angles_rad, s.body_rates_rad_s
+                for col, v in zip(a_cols, (t_s, s.vehicle_t_s, angles[0], angles[1], angles[2], body[0], body[1], body[2],
+                                           s.margin, s.fault_err, s.fault_cutoff, s.armed, s.in_box)):
+                    col.append(v)
                 shadow_stale = False
                 n = len(att["t_s"])
                 if n >= 4 and (n <= settings.stale_window or n % 10 == 0):

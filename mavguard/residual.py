@@ -22,6 +22,7 @@ The residual ``r_observed - rbar(a)`` has two parts when nothing is wrong:
 from __future__ import annotations
 
 import math
+from bisect import bisect_right
 
 import numpy as np
 
@@ -52,6 +53,8 @@ class CriticErrorModel:
         self.scales = np.asarray(scales, float)
         self.n = int(n)
         self.quantile = float(quantile)
+        self._edges = tuple(float(e) for e in self.edges)  # for `scale`, once a sample
+        self._scales = tuple(float(s) for s in self.scales)
 
     @classmethod
     def fit(cls, model, n: int = 20000, bins: int = 12, quantile: float = 0.995) -> CriticErrorModel:
@@ -67,8 +70,10 @@ class CriticErrorModel:
         return cls(edges, scales, n, quantile)
 
     def scale(self, rbar: float) -> float:
-        b = int(np.clip(np.searchsorted(self.edges, rbar, side="right") - 1, 0, len(self.scales) - 1))
-        return float(self.scales[b])
+        # np.searchsorted(edges, rbar, side="right") - 1, clipped to the bins; bisect_right puts a
+        # NaN after every edge, as searchsorted does
+        b = min(max(bisect_right(self._edges, float(rbar)) - 1, 0), len(self._scales) - 1)
+        return self._scales[b]
 
 
 def expected_size(envelope, critic_scale: float, q_expected: np.ndarray, dq: np.ndarray) -> tuple[float, np.ndarray]:
