@@ -26,7 +26,6 @@ from bisect import bisect_right
 
 import numpy as np
 
-from .kinematics import euler_rates_to_body
 from .quantiles import normal_quantile
 
 HELD_OUT_SEED = 20261216
@@ -41,8 +40,13 @@ def reward_of_qois(envelope, qois: np.ndarray) -> np.ndarray:
 def qois_of_inputs(a: np.ndarray) -> np.ndarray:
     """``[p, phi_dot, theta_dot]`` of inputs ``[phi, theta, psi, phi_dot, theta_dot, psi_dot]`` (rows)."""
     a = np.atleast_2d(np.asarray(a, float))
-    p, _, _ = euler_rates_to_body(a[:, 0], a[:, 1], a[:, 3], a[:, 4], a[:, 5])
-    return np.stack([np.asarray(p, float) * np.ones(len(a)), a[:, 3], a[:, 4]], axis=1)
+    out = np.empty((len(a), 3))
+    # p of `euler_rates_to_body` (phi_dot - psi_dot sin theta), the same numpy operations, without
+    # the q and r it also computes (the daemon calls this twice a sample)
+    out[:, 0] = a[:, 3] - a[:, 5] * np.sin(a[:, 1])
+    out[:, 1] = a[:, 3]
+    out[:, 2] = a[:, 4]
+    return out
 
 
 class CriticErrorModel:
@@ -85,5 +89,6 @@ def expected_size(envelope, critic_scale: float, q_expected: np.ndarray, dq: np.
         rows[1 + 2 * j, j] += dq[j]
         rows[2 + 2 * j, j] -= dq[j]
     r = reward_of_qois(envelope, rows)
-    dr = np.array([max(abs(r[1 + 2 * j] - r[0]), abs(r[2 + 2 * j] - r[0])) for j in range(3)])
+    up, down = np.abs(r[1::2] - r[0]), np.abs(r[2::2] - r[0])
+    dr = np.where(down > up, down, up)  # max(up, down) as Python's max takes it (the first unless the second is larger)
     return math.sqrt(critic_scale ** 2 + float(np.sum(dr ** 2))), dr
