@@ -41,6 +41,8 @@ from .quantiles import chi2_quantile  # noqa: F401  (tracking and training/fig15
 
 AXES = ("roll", "pitch", "yaw")
 FROZEN_CHANNELS = ("roll", "pitch", "yaw", "p", "q", "r")
+_EYE3 = np.eye(3)
+_EYE3.flags.writeable = False
 
 
 def quat_from_euler(roll: float, pitch: float, yaw: float) -> tuple[float, float, float, float]:
@@ -175,7 +177,7 @@ class GyroAttitudeCheck:
         cov = self.var_angle * (cur.ee + r @ old.ee @ r.T)
         extra = (cur.var_gyro - old.var_gyro) + (cur.bend - old.bend) ** 2
         extra += (res * (math.hypot(*cur.w) + math.hypot(*old.w))) ** 2
-        cov = cov + extra * np.eye(3)
+        cov = cov + extra * _EYE3
         try:
             sol = np.linalg.solve(cov, nu)
         except np.linalg.LinAlgError:

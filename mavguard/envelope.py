@@ -83,7 +83,8 @@ class Envelope:
 
     def margins(self, y) -> np.ndarray:
         """Per-limit margins, shape ``(n, n_limits)``, from QoIs of shape ``(n, n_qoi)``."""
-        y = np.atleast_2d(np.asarray(y, float))
+        if not (isinstance(y, np.ndarray) and y.ndim == 2 and y.dtype == np.float64):  # (the daemon's own rows pass as they are)
+            y = np.atleast_2d(np.asarray(y, float))
         if y.shape[-1] != len(self.qois):
             raise ValueError(f"expected {len(self.qois)} QoIs per row ({', '.join(self.qois)}), got {y.shape[-1]}")
         return self._sign * (y[..., self._idx] - self._value) / self._scale

@@ -134,7 +134,7 @@ class Health:
         angles = np.array(att.angles_rad, float)
         body = np.array(att.body_rates_rad_s, float)
         box = self.model.box
-        in_box = bool(np.all((angles >= box.lo[:3]) & (angles <= box.hi[:3])))
+        in_box = all(lo <= a <= hi for a, lo, hi in zip(att.angles_rad, box.lower, box.upper))  # the first three bounds
         demand, commanded, flown = self._demand(att.t_s, command, pilot_rates_rad_s, custom_mode)
         if att.dt_s is not None and att.dt_s > 0:
             tau = self.settings.tracking_time_constant_s
