@@ -108,7 +108,7 @@ class Health:
         self._previous: PendingSample | None = None
         self._singular = False
         self._judged_from_t_s = -math.inf
-        self._prev_q_a: np.ndarray | None = None
+        self._prev_q_a: list | None = None
         self.demand_rad_s = np.zeros(3)
         """The demanded body rates low-passed with ``tracking_time_constant_s`` (what the vehicle should fly)."""
         self._outside_n = 0
@@ -253,20 +253,26 @@ class Health:
         err = abs(-abs(margin) - rbar)
         if not self.standardized:
             return err, self.detector.cutoff, self.detector.update(err), None
-        q_a = qois_of_inputs(a)[0]
-        q_raw = qois_of_inputs(np.concatenate([angles, raw]))[0]
-        var = self.estimator.rate_variances
-        noise = np.array([self.settings.gyro_noise_rad_s ** 2 + (var[0] + var[2] * math.sin(angles[1]) ** 2
-                                                                  if not pending.commanded else 0.0),
-                          var[0], var[1]])
-        lag = np.zeros(3)  # the Kalman filter's Euler rates trail fast-changing ones by about kf_lag_s
+        # per QoI on floats: numpy's elementwise operations on 3-vectors, in its order
+        q_a = qois_of_inputs(a)[0].tolist()
+        q_raw = qois_of_inputs(np.concatenate([angles, raw]))[0].tolist()
+        var = self.estimator.rate_variances.tolist()
+        noise = (self.settings.gyro_noise_rad_s ** 2 + (var[0] + var[2] * math.sin(angles[1]) ** 2
+                                                        if not pending.commanded else 0.0), var[0], var[1])
+        lag = [0.0, 0.0, 0.0]  # the Kalman filter's Euler rates trail fast-changing ones by about kf_lag_s
         if self._prev_q_a is not None and pending.dt_s:
-            lag[1:] = self.settings.kf_lag_s * np.abs(q_a[1:] - self._prev_q_a[1:]) / pending.dt_s
+            for j in (1, 2):
+                lag[j] = self.settings.kf_lag_s * abs(q_a[j] - self._prev_q_a[j]) / pending.dt_s
         self._prev_q_a = q_a
-        dq = np.sqrt(noise + (self.settings.tracking_uncertainty * np.abs(q_raw - q_a)) ** 2 + lag ** 2)
+        tu = self.settings.tracking_uncertainty
+        dq = []
+        for j in range(3):
+            spread = tu * abs(q_raw[j] - q_a[j])
+            v = noise[j] + spread * spread + lag[j] * lag[j]
+            dq.append(math.sqrt(v) if v >= 0.0 else math.nan)
         expected, _ = expected_size(self.model.envelope, self.critic_error.scale(rbar), q_a, dq)
         z = err / expected
-        axis = QOI_NAMES[int(np.argmax(np.abs(qois - q_a) / dq))]
+        axis = QOI_NAMES[_argmax([_ratio(abs(float(qois[j]) - q_a[j]), dq[j]) for j in range(3)])]
         return z, self.detector.cutoff, self.detector.update(z), axis
 
     def _check_outside(self, margin, qois, t_s, armed):
@@ -292,3 +298,21 @@ def _critic_error_of(model, quantile: float) -> CriticErrorModel:
     if quantile not in cache:
         cache[quantile] = CriticErrorModel.fit(model, quantile=quantile)
     return cache[quantile]
+
+
+def _ratio(num: float, den: float) -> float:
+    """``num / den`` as numpy divides (a zero divisor gives inf, or NaN for 0 / 0), for ``num >= 0``."""
+    if den:
+        return num / den
+    return math.inf if num > 0 else math.nan
+
+
+def _argmax(values) -> int:
+    """``np.argmax`` of a few floats: the first largest, or the first NaN."""
+    best = 0
+    for i, v in enumerate(values):
+        if v != v:
+            return i
+        if v > values[best]:
+            best = i
+    return best
