@@ -33,10 +33,11 @@ class InputBox:
         for name, lo, hi in zip(self.names, self.lower, self.upper):
             if not (np.isfinite(lo) and np.isfinite(hi) and lo < hi):
                 raise ConfigError(f"bounds.{name}", f"[{lo}, {hi}] is not an interval", "finite lower < upper")
-        # the bounds as arrays, made once (the daemon asks for them with every sample); read-only,
-        # as the tuples they come from
-        for attr, values in (("_lo", self.lower), ("_hi", self.upper)):
-            arr = np.asarray(values, float)
+        # `to_unit`'s bounds as arrays, made once (the daemon maps points with every sample);
+        # read-only. `lo` and `hi` stay fresh arrays: the compiled loops take them, and numba would
+        # compile another specialization for a read-only array in the setpoint's path
+        lo, span = np.asarray(self.lower, float), np.asarray(self.upper, float) - np.asarray(self.lower, float)
+        for attr, arr in (("_lo", lo), ("_span", span)):
             arr.flags.writeable = False
             object.__setattr__(self, attr, arr)
 
@@ -46,15 +47,15 @@ class InputBox:
 
     @property
     def lo(self) -> np.ndarray:
-        return self._lo
+        return np.asarray(self.lower, float)
 
     @property
     def hi(self) -> np.ndarray:
-        return self._hi
+        return np.asarray(self.upper, float)
 
     def to_unit(self, a) -> np.ndarray:
         """Physical inputs → ``[-1, 1]^n`` (affine; points outside the box map outside)."""
-        return unit_coordinates(np.asarray(a, float), self.lo, self.hi - self.lo)
+        return unit_coordinates(np.asarray(a, float), self._lo, self._span)
 
     def from_unit(self, x) -> np.ndarray:
         """``[-1, 1]^n`` → physical inputs."""

@@ -11,8 +11,14 @@ error scale.
   ``Q`` is accurate to a few ulp however small it is. Newton's method on ``log Q`` from the
   Wilson-Hilferty start, kept inside a bracket, finds the root to an ulp or two; scipy's
   ``chi2.ppf`` (``2 gammaincinv(dof / 2, p)``) agrees to about 1e-14 relative
-  (``tests/test_quantiles.py``). The cutoffs these make are not bit for bit scipy's; the decisions
-  are the same (``tests/test_same_decisions.py``, whose decision logs record them rounded).
+  (``tests/test_quantiles.py``).
+
+Neither is bit for bit scipy's: the chi-square cutoffs of the defaults come out equal to scipy's
+(1e-7 with 3 dof) and within two ulp of it (1e-10 with 10), and the normal quantile of the
+critic's error scale (0.9975) one ulp above scipy's, so the standardized detector statistic differs from the scipy
+build's by at most 4e-16 relative (replays of the four shared logs: the same events, intervals and
+counters; only that statistic's last bit). The decisions are the same
+(``tests/test_same_decisions.py``).
 """
 
 from __future__ import annotations
