@@ -124,8 +124,8 @@ class GyroAttitudeCheck:
         self._samples.clear()
 
     def update(self, t_s: float, angles_rad, body_rates_rad_s, max_gap_s: float = 0.5):
-        roll, pitch, yaw = (float(v) for v in angles_rad)
-        w = tuple(float(v) for v in body_rates_rad_s)
+        roll, pitch, yaw = np.asarray(angles_rad, float).tolist()
+        w = tuple(np.asarray(body_rates_rad_s, float).tolist())
         if self._samples and not (0.0 < t_s - self._samples[-1].t_s <= max_gap_s):
             self.reset()
         q = quat_from_euler(roll, pitch, yaw)
@@ -136,14 +136,16 @@ class GyroAttitudeCheck:
             return math.nan, None, None
         prev = self._samples[-1]
         dt = t_s - prev.t_s
-        mean_w = tuple(0.5 * (a + b) for a, b in zip(prev.w, w))
-        gyro_q = quat_mul(prev.gyro_q, quat_exp(mean_w, dt))
-        n = math.sqrt(sum(c * c for c in gyro_q))
-        gyro_q = tuple(c / n for c in gyro_q)
+        pw = prev.w
+        mean_w = (0.5 * (pw[0] + w[0]), 0.5 * (pw[1] + w[1]), 0.5 * (pw[2] + w[2]))
+        g0, g1, g2, g3 = quat_mul(prev.gyro_q, quat_exp(mean_w, dt))
+        n = math.sqrt(sum((g0 * g0, g1 * g1, g2 * g2, g3 * g3)))  # sum(), as before: from 3.12 it compensates
+        gyro_q = (g0 / n, g1 / n, g2 / n, g3 / n)
         bend = 0.0
         if len(self._samples) >= 2:  # second difference of the rates: where the trapezoid is off
-            before = self._samples[-2]
-            bend = dt / 6.0 * math.sqrt(sum((c - 2 * b + a) ** 2 for a, b, c in zip(before.w, prev.w, w)))
+            bw = self._samples[-2].w
+            bend = dt / 6.0 * math.sqrt(sum(((w[0] - 2 * pw[0] + bw[0]) ** 2, (w[1] - 2 * pw[1] + bw[1]) ** 2,
+                                             (w[2] - 2 * pw[2] + bw[2]) ** 2)))
         cur = _Sample(t_s, q, w, gyro_q, ee, prev.var_gyro + self.var_gyro * dt * dt, prev.bend + bend)
         self._samples.append(cur)
         while len(self._samples) > 2 and t_s - self._samples[1].t_s >= self.windows_s[-1]:
