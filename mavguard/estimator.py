@@ -125,7 +125,7 @@ class AttitudeEstimator:
         self._tidy()
 
     def update(self, angles_rad) -> None:
-        z0, z1, z2 = (float(v) for v in np.asarray(angles_rad, float).reshape(3))
+        z0, z1, z2 = np.asarray(angles_rad, float).reshape(3).tolist()
         x = self._kf.x
         pred = float(x[0, 0]), float(x[2, 0]), float(x[4, 0])
         if self.settings.unwrap:
@@ -156,7 +156,7 @@ class AttitudeEstimator:
         Returns ``(angles, euler_rates)``.
         """
         angles_rad = np.asarray(angles_rad, float)
-        if not all(math.isfinite(v) for v in angles_rad.flat):
+        if not all(map(math.isfinite, angles_rad.ravel().tolist())):
             raise ValueError("angles must be finite")
         if not self._started or dt_s is None or not (0.0 < dt_s <= self.settings.max_gap_s):
             self.reset(angles_rad)
@@ -167,9 +167,12 @@ class AttitudeEstimator:
 
     def _tidy(self) -> None:
         x = self._kf.x
-        for i in (0, 2) if self.settings.unwrap else ():  # roll and the unfolded pitch: a whole turn is the same attitude
-            if not -math.pi <= float(x[i, 0]) < math.pi:
-                x[i, 0] = _wrap(float(x[i, 0]))
+        if self.settings.unwrap:  # roll and the unfolded pitch: a whole turn is the same attitude
+            roll, pitch = float(x[0, 0]), float(x[2, 0])
+            if not -math.pi <= roll < math.pi:
+                x[0, 0] = _wrap(roll)
+            if not -math.pi <= pitch < math.pi:
+                x[2, 0] = _wrap(pitch)
         x[4, 0] = _wrap(float(x[4, 0]))
         p = self._kf.P
         self._kf.P = 0.5 * (p + p.T)
