@@ -119,3 +119,29 @@ def test_unknown_formats_and_missing_files_are_named_errors(tmp_path):
         list(read_log(tmp_path / "flight.csv"))
     with pytest.raises(LogError, match="no such file"):
         list(read_log(tmp_path / "absent.tlog"))
+
+
+def test_dataflash_fields_read_from_the_elements_are_pymavlinks():
+    """`flightlog._values` gives every field of every message type of the DataFlash log exactly as
+    pymavlink's DFMessage attribute does (value and type), multipliers included (ATT's angles are
+    centidegrees), and the default for a field the format lacks."""
+    from pymavlink import mavutil
+
+    from mavguard.flightlog import _values
+
+    conn = mavutil.mavlink_connection(str(BIN))
+    seen, fields = {}, 0
+    try:
+        while (m := conn.recv_match()) is not None:
+            kind = m.get_type()
+            if kind == "BAD_DATA" or seen.get(kind, 0) >= 20:
+                continue
+            seen[kind] = seen.get(kind, 0) + 1
+            names = tuple(m._fieldnames)
+            got, want = _values(m, names), [getattr(m, n) for n in names]
+            assert [(type(v), repr(v)) for v in got] == [(type(v), repr(v)) for v in want], kind
+            assert _values(m, ("NoSuchField",), 0) == [0]
+            fields += len(names)
+    finally:
+        conn.close()
+    assert {"ATT", "IMU", "RCIN", "MODE", "MSG"} <= set(seen) and fields > 1000
