@@ -19,7 +19,7 @@ one NOTICE that says so; the NIS check goes on (quaternions have no singularity)
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -123,7 +123,7 @@ class Health:
         need only the sample itself)."""
         self._singular = False
         self._judged_from_t_s = -math.inf
-        self._prev_q_a: np.ndarray | None = None
+        self._prev_q_a: list | None = None
         self.demand_rad_s = np.zeros(3)
         """The demanded body rates low-passed with ``tracking_time_constant_s`` (what the vehicle should fly)."""
         self._outside_n = 0
@@ -150,7 +150,7 @@ class Health:
         angles = np.array(att.angles_rad, float)
         body = np.array(att.body_rates_rad_s, float)
         box = self.model.box
-        in_box = bool(np.all((angles >= box.lo[:3]) & (angles <= box.hi[:3])))
+        in_box = all(lo <= a <= hi for a, lo, hi in zip(att.angles_rad, box.lower, box.upper))  # the first three bounds
         demand, commanded, flown = self._demand(att.t_s, command, pilot_rates_rad_s, custom_mode)
         latency, delay = self.settings.command_latency_s, self.transit.update(att.t_s, att.vehicle_t_s)
         if delay > latency:  # held back on the link: which commands were in force is not known
@@ -225,8 +225,8 @@ class Health:
             out += self._sensors(state, dt, euler_gyro, euler_kf)
             out += self._track(pending)
         self._previous = pending
-        done = replace(state, euler_rates_gyro_rad_s=euler_gyro, euler_rates_kf_rad_s=euler_kf, qois=qois, margin=margin,
-                       reward=-abs(margin), fault_err=err, fault_cutoff=cutoff)
+        done = VehicleState(state.t_s, state.vehicle_t_s, angles, body, euler_gyro, euler_kf, qois, margin, -abs(margin),
+                            state.in_box, state.armed, err, cutoff)  # dataclasses.replace's result, built directly
         return done, out + self._check_outside(margin, qois, t_s, armed)
 
     def _sensors(self, state, dt, euler_gyro, euler_kf):
@@ -298,20 +298,26 @@ class Health:
         err = abs(-abs(margin) - rbar)
         if not self.standardized:
             return err, self.detector.cutoff, self.detector.update(err), None
-        q_a = qois_of_inputs(a)[0]
-        q_raw = qois_of_inputs(np.concatenate([angles, raw]))[0]
-        var = self.estimator.rate_variances
-        noise = np.array([self.settings.gyro_noise_rad_s ** 2 + (var[0] + var[2] * math.sin(angles[1]) ** 2
-                                                                  if not pending.commanded else 0.0),
-                          var[0], var[1]])
-        lag = np.zeros(3)  # the Kalman filter's Euler rates trail fast-changing ones by about kf_lag_s
+        # per QoI on floats: numpy's elementwise operations on 3-vectors, in its order
+        q_a = qois_of_inputs(a)[0].tolist()
+        q_raw = qois_of_inputs(np.concatenate([angles, raw]))[0].tolist()
+        var = self.estimator.rate_variances.tolist()
+        noise = (self.settings.gyro_noise_rad_s ** 2 + (var[0] + var[2] * math.sin(angles[1]) ** 2
+                                                        if not pending.commanded else 0.0), var[0], var[1])
+        lag = [0.0, 0.0, 0.0]  # the Kalman filter's Euler rates trail fast-changing ones by about kf_lag_s
         if self._prev_q_a is not None and pending.dt_s:
-            lag[1:] = self.settings.kf_lag_s * np.abs(q_a[1:] - self._prev_q_a[1:]) / pending.dt_s
+            for j in (1, 2):
+                lag[j] = self.settings.kf_lag_s * abs(q_a[j] - self._prev_q_a[j]) / pending.dt_s
         self._prev_q_a = q_a
-        dq = np.sqrt(noise + (self.settings.tracking_uncertainty * np.abs(q_raw - q_a)) ** 2 + lag ** 2)
+        tu = self.settings.tracking_uncertainty
+        dq = []
+        for j in range(3):
+            spread = tu * abs(q_raw[j] - q_a[j])
+            v = noise[j] + spread * spread + lag[j] * lag[j]
+            dq.append(math.sqrt(v) if v >= 0.0 else math.nan)
         expected, _ = expected_size(self.model.envelope, self.critic_error.scale(rbar), q_a, dq)
         z = err / expected
-        axis = QOI_NAMES[int(np.argmax(np.abs(qois - q_a) / dq))]
+        axis = QOI_NAMES[_argmax([_ratio(abs(float(qois[j]) - q_a[j]), dq[j]) for j in range(3)])]
         return z, self.detector.cutoff, self.detector.update(z), axis
 
     def _check_outside(self, margin, qois, t_s, armed):
@@ -337,3 +343,21 @@ def _critic_error_of(model, quantile: float) -> CriticErrorModel:
     if quantile not in cache:
         cache[quantile] = CriticErrorModel.fit(model, quantile=quantile)
     return cache[quantile]
+
+
+def _ratio(num: float, den: float) -> float:
+    """``num / den`` as numpy divides (a zero divisor gives inf, or NaN for 0 / 0), for ``num >= 0``."""
+    if den:
+        return num / den
+    return math.inf if num > 0 else math.nan
+
+
+def _argmax(values) -> int:
+    """``np.argmax`` of a few floats: the first largest, or the first NaN."""
+    best = 0
+    for i, v in enumerate(values):
+        if v != v:
+            return i
+        if v > values[best]:
+            best = i
+    return best

@@ -22,10 +22,11 @@ The residual ``r_observed - rbar(a)`` has two parts when nothing is wrong:
 from __future__ import annotations
 
 import math
+from bisect import bisect_right
 
 import numpy as np
 
-from .kinematics import euler_rates_to_body
+from .quantiles import normal_quantile
 
 HELD_OUT_SEED = 20261216
 """Seed of the held-out inputs: the same error model for the same model file."""
@@ -39,8 +40,13 @@ def reward_of_qois(envelope, qois: np.ndarray) -> np.ndarray:
 def qois_of_inputs(a: np.ndarray) -> np.ndarray:
     """``[p, phi_dot, theta_dot]`` of inputs ``[phi, theta, psi, phi_dot, theta_dot, psi_dot]`` (rows)."""
     a = np.atleast_2d(np.asarray(a, float))
-    p, _, _ = euler_rates_to_body(a[:, 0], a[:, 1], a[:, 3], a[:, 4], a[:, 5])
-    return np.stack([np.asarray(p, float) * np.ones(len(a)), a[:, 3], a[:, 4]], axis=1)
+    out = np.empty((len(a), 3))
+    # p of `euler_rates_to_body` (phi_dot - psi_dot sin theta), the same numpy operations, without
+    # the q and r it also computes (the daemon calls this twice a sample)
+    out[:, 0] = a[:, 3] - a[:, 5] * np.sin(a[:, 1])
+    out[:, 1] = a[:, 3]
+    out[:, 2] = a[:, 4]
+    return out
 
 
 class CriticErrorModel:
@@ -51,25 +57,27 @@ class CriticErrorModel:
         self.scales = np.asarray(scales, float)
         self.n = int(n)
         self.quantile = float(quantile)
+        self._edges = tuple(float(e) for e in self.edges)  # for `scale`, once a sample
+        self._scales = tuple(float(s) for s in self.scales)
 
     @classmethod
     def fit(cls, model, n: int = 20000, bins: int = 12, quantile: float = 0.995) -> CriticErrorModel:
-        from scipy.stats import norm
-
         rng = np.random.default_rng(HELD_OUT_SEED)
         a = rng.uniform(model.box.lo, model.box.hi, size=(n, len(model.box.lo)))
         rbar = model.critic_reward(a)
         err = np.abs(reward_of_qois(model.envelope, qois_of_inputs(a)) - rbar)
         edges = np.quantile(rbar, np.linspace(0.0, 1.0, bins + 1))
         which = np.clip(np.searchsorted(edges, rbar, side="right") - 1, 0, bins - 1)
-        z = float(norm.ppf(0.5 + 0.5 * quantile))
+        z = normal_quantile(0.5 + 0.5 * quantile)
         scales = np.array([np.quantile(err[which == b], quantile) / z if np.any(which == b) else np.quantile(err, quantile) / z
                            for b in range(bins)])
         return cls(edges, scales, n, quantile)
 
     def scale(self, rbar: float) -> float:
-        b = int(np.clip(np.searchsorted(self.edges, rbar, side="right") - 1, 0, len(self.scales) - 1))
-        return float(self.scales[b])
+        # np.searchsorted(edges, rbar, side="right") - 1, clipped to the bins; bisect_right puts a
+        # NaN after every edge, as searchsorted does
+        b = min(max(bisect_right(self._edges, float(rbar)) - 1, 0), len(self._scales) - 1)
+        return self._scales[b]
 
 
 def expected_size(envelope, critic_scale: float, q_expected: np.ndarray, dq: np.ndarray) -> tuple[float, np.ndarray]:
@@ -81,5 +89,6 @@ def expected_size(envelope, critic_scale: float, q_expected: np.ndarray, dq: np.
         rows[1 + 2 * j, j] += dq[j]
         rows[2 + 2 * j, j] -= dq[j]
     r = reward_of_qois(envelope, rows)
-    dr = np.array([max(abs(r[1 + 2 * j] - r[0]), abs(r[2 + 2 * j] - r[0])) for j in range(3)])
+    up, down = np.abs(r[1::2] - r[0]), np.abs(r[2::2] - r[0])
+    dr = np.where(down > up, down, up)  # max(up, down) as Python's max takes it (the first unless the second is larger)
     return math.sqrt(critic_scale ** 2 + float(np.sum(dr ** 2))), dr
