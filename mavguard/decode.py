@@ -189,12 +189,15 @@ class Setpoint:
 
 
 def decode_setpoint(msg, t_s: float) -> Setpoint:
-    fields = {k: _get(msg, k) for k in SETPOINT_FIELDS}
+    if isinstance(msg, dict):  # `_get` inlined: one of these per offboard setpoint
+        fields = {k: msg.get(k) for k in SETPOINT_FIELDS}
+    else:
+        fields = {k: getattr(msg, k, None) for k in SETPOINT_FIELDS}
     if fields["thrust_body"] is None:
         fields["thrust_body"] = [0.0, 0.0, 0.0]
     mask = int(fields["type_mask"] or 0)
     rates = (fields["body_roll_rate"], fields["body_pitch_rate"], fields["body_yaw_rate"])
-    ignored = tuple(bool(mask & bit) for bit in (IGNORE_ROLL_RATE, IGNORE_PITCH_RATE, IGNORE_YAW_RATE))
+    ignored = (bool(mask & IGNORE_ROLL_RATE), bool(mask & IGNORE_PITCH_RATE), bool(mask & IGNORE_YAW_RATE))
     numbers = [fields["thrust"], *list(fields["q"] or []), *list(fields["thrust_body"]), *rates]
     return Setpoint(t_s, source(msg), rates, ignored, finite(numbers), fields)
 

@@ -23,7 +23,10 @@ GIMBAL_MARGIN_RAD = 1e-3
 def _scalars(*values) -> bool:
     """All plain numbers (``np.float64`` is a ``float``): the daemon's per-message case, done with
     ``math`` at a tenth of numpy's cost for 0-d arrays."""
-    return all(isinstance(v, (float, int)) for v in values)
+    for v in values:  # a loop, not all() over a generator: this runs several times per setpoint
+        if not isinstance(v, (float, int)):
+            return False
+    return True
 
 
 def euler_rates_to_body(phi, theta, phi_dot, theta_dot, psi_dot):

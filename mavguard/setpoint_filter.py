@@ -119,7 +119,7 @@ def certifiable_share(model, error_bound: float, n: int = 2000) -> float | None:
 
 
 def edge_bounds(angles_rad, euler_rates_rad_s, lo, hi, horizon_s: float, time_constant_s: float,
-                margin_rad: float, rate_lo, rate_hi) -> tuple[np.ndarray, np.ndarray]:
+                margin_rad: float, rate_lo, rate_hi) -> tuple[list[float], list[float]]:
     """The Euler-rate commands ``(lo, hi)`` (roll, pitch, yaw) that keep roll and pitch within
     ``[lo + margin, hi - margin]`` after ``horizon_s``, for a rate loop that follows its command
     to first order with ``time_constant_s`` from the present rates ``euler_rates_rad_s`` (the
@@ -128,20 +128,23 @@ def edge_bounds(angles_rad, euler_rates_rad_s, lo, hi, horizon_s: float, time_co
     limit that turns it back hardest.
 
     The angle moves ``c (H - g) + w g`` with ``g = tau (1 - exp(-H / tau))`` for command ``c``
-    and present rate ``w``."""
+    and present rate ``w``. Plain floats in and out (three numbers each: numpy's per-element
+    cost is most of the work at this size); any sequences of numbers are accepted."""
     h, tau = float(horizon_s), float(time_constant_s)
     g = tau * (1.0 - math.exp(-h / tau)) if tau > 0.0 else 0.0
     gain = max(h - g, 1e-9)
-    c_lo, c_hi = np.array(rate_lo, float), np.array(rate_hi, float)
+    c_lo, c_hi = [float(v) for v in rate_lo], [float(v) for v in rate_hi]
     for i in (0, 1):
-        low = (lo[i] + margin_rad - angles_rad[i] - euler_rates_rad_s[i] * g) / gain
-        high = (hi[i] - margin_rad - angles_rad[i] - euler_rates_rad_s[i] * g) / gain
-        c_lo[i], c_hi[i] = min(max(c_lo[i], low), rate_hi[i]), max(min(c_hi[i], high), rate_lo[i])
+        low = (float(lo[i]) + margin_rad - float(angles_rad[i]) - float(euler_rates_rad_s[i]) * g) / gain
+        high = (float(hi[i]) - margin_rad - float(angles_rad[i]) - float(euler_rates_rad_s[i]) * g) / gain
+        c_lo[i], c_hi[i] = min(max(c_lo[i], low), float(rate_hi[i])), max(min(c_hi[i], high), float(rate_lo[i]))
     return c_lo, c_hi
 
 
 def _rounded(value, digits):
     """``value`` rounded for the decision log, ``None`` if it is not a finite number."""
+    if type(value) is float:  # the usual case, without `finite_number`'s conversion
+        return round(value, digits) if math.isfinite(value) else None
     v = finite_number(value)
     return None if v is None else round(v, digits)
 
@@ -175,6 +178,9 @@ class SetpointFilter:
                               f"{self.certifiable_share:.1%} of the trained box certifiable: most setpoints will be replaced "
                               f"or get the fallback; a model trained on more runs has a tighter bound")
         self.rng = np.random.default_rng(settings.seed)
+        box, kernel = model.box, self.selector.kernel
+        self._box_lo, self._box_hi = box.lo.tolist(), box.hi.tolist()  # floats for the edge look-ahead
+        self._rate_lo, self._rate_hi = kernel.lo_c.tolist(), kernel.hi_c.tolist()
         self.command = NO_COMMAND
         self.recent_commands: deque[Command] = deque([NO_COMMAND], maxlen=RECENT_COMMANDS)
         """What was let through lately, oldest first: several setpoints can arrive between two
@@ -216,14 +222,14 @@ class SetpointFilter:
             euler = body_to_euler_rates(phi, theta, *rates)
         except SingularAttitudeError:
             return self._unchecked("outside_box", sp, state, info)
-        a = np.array([*angles, *euler])
         bounds = self._edge(sp, state, phi, theta)
-        held = None if bounds is None else np.clip(a[3:], *bounds)
-        if held is not None and np.array_equal(held, a[3:]):
-            held = None
-        if held is not None:  # the request would leave the box: the one nearest it that stays inside
-            a = np.array([*angles, *held])
-            info["edge"] = [round(float(v), 5) for v in held]
+        held = None
+        if bounds is not None:  # np.clip's minimum(maximum(x, lo), hi), on three floats
+            clipped = [min(max(v, lo), hi) for v, lo, hi in zip(euler, *bounds)]
+            if not all(c == v for c, v in zip(clipped, euler)):  # the request would leave the box:
+                held = clipped  # the one nearest it that stays inside
+                info["edge"] = [round(v, 5) for v in held]
+        a = np.array([*angles, *(euler if held is None else held)])
         check = self.selector.check(a)
         info.update(decision=round(check.decision, 5), rbar=None if math.isnan(check.rbar) else round(check.rbar, 5),
                     attitude=[round(v, 4) for v in angles], attitude_age_s=round(t_s - state.t_s, 4))
@@ -256,9 +262,8 @@ class SetpointFilter:
             return None
         if not all(math.isfinite(v) for v in now):
             return None
-        box = self.selector.model.box
-        return edge_bounds(state.angles_rad, now, box.lo, box.hi, horizon_s, s.edge_time_constant_s,
-                           s.edge_margin_rad, self.selector.kernel.lo_c, self.selector.kernel.hi_c)
+        return edge_bounds(state.angles_rad.tolist(), now, self._box_lo, self._box_hi, horizon_s, s.edge_time_constant_s,
+                           s.edge_margin_rad, self._rate_lo, self._rate_hi)
 
     def _replace(self, sel_a, kind, rates, phi, theta, sp: Setpoint, info):
         t_s = sp.t_s
