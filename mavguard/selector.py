@@ -30,6 +30,7 @@ as a Generator.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -181,7 +182,7 @@ class Selector:
         ``control_bounds`` ``(lo, hi)``, in the controls' order, narrows the controls a minimax
         candidate may take within the box (the filter's edge look-ahead); ``None``: the box."""
         a = np.ascontiguousarray(a, float).reshape(-1)  # one layout: the compiled loops are built for it
-        if not np.all(np.isfinite(a)):
+        if not all(map(math.isfinite, a.tolist())):  # a few floats: numpy's isfinite and all cost ten times more
             return Selection(None, "none", float("nan"), float("nan"), float("nan"), 0)
         if self.settings.mode == "paper":
             return self._select_paper(a, rng)
@@ -229,7 +230,7 @@ class Selector:
                 paths.walk(order, i)  # the next pending paths, in this order
                 continue
             # the float32 kernels of the search round differently from the model's decision: confirm
-            if self.kernel.decisions64(cand[j], self.judged.w)[0] >= DEC_GUARD:
+            if self.kernel.decisions64(cand[j], self.judged.w0)[0] >= DEC_GUARD:  # at the measured state
                 return j
             i += 1
         return None

@@ -260,7 +260,7 @@ class SetpointFilter:
             now = body_to_euler_rates(phi, theta, *state.body_rates_rad_s.tolist())
         except SingularAttitudeError:
             return None
-        if not all(math.isfinite(v) for v in now):
+        if not (math.isfinite(now[0]) and math.isfinite(now[1]) and math.isfinite(now[2])):
             return None
         return edge_bounds(state.angles_rad.tolist(), now, self._box_lo, self._box_hi, horizon_s, s.edge_time_constant_s,
                            s.edge_margin_rad, self._rate_lo, self._rate_hi)

@@ -132,6 +132,9 @@ class JudgedStates:
         """Their state half in float64, ``(n_sv, n_rows)``, one support vector per row."""
         self.w32: np.ndarray | None = None
         """The same in float32, for `FactoredKernel.search32`."""
+        self.w0: np.ndarray | None = None
+        """Column 0 of ``w`` (the measured state), ``(n_sv, 1)``: a decision there alone costs
+        the exponentials of ``w``'s and a thirteenth of its products (the same sums, in the same order)."""
 
     def weights(self, state) -> np.ndarray:
         """The float64 state half ``w`` at measured ``state``, computed if it is a new one."""
@@ -147,5 +150,6 @@ class JudgedStates:
             w = self.kernel.state_weights(self.kernel.state_unit(self.rows))
             self.w32 = w.astype(np.float32)  # the search's BLAS call (its layout fixes its rounding)
             self.w = np.ascontiguousarray(w)  # one support vector per row, for `loops.dec_row64`
+            self.w0 = np.ascontiguousarray(w[:, :1])  # the measured state's column alone
             self._key = key
         return self.w
