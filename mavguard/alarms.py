@@ -18,6 +18,30 @@ from .statustext import RateLimiter, severity_of
 ALWAYS = ("info", "link")
 
 
+class LogInfo(dict):
+    """Record fields some of which are kept as computed and formatted (rounded) only when the
+    record is made: ``formats`` maps those keys to the function that formats a value. The setpoint
+    filter's: its decision is sent before it is logged, and rounding a dozen numbers was a tenth
+    of its work. A copy keeps the formats; `record_fields` gives the fields as logged."""
+
+    __slots__ = ("formats",)
+
+    def __init__(self, formats: dict, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        self.formats = formats
+
+    def copy(self) -> LogInfo:
+        return LogInfo(self.formats, self)
+
+
+def record_fields(info: dict) -> dict:
+    """``info`` as a record holds it: a `LogInfo`'s values formatted, any other dict as it is."""
+    if isinstance(info, LogInfo):
+        formats = info.formats
+        return {k: formats[k](v) if k in formats else v for k, v in info.items()}
+    return info
+
+
 @dataclass(frozen=True)
 class Event:
     """Something a policy wants the operator to know; ``force`` sends it while disarmed too."""
@@ -45,7 +69,7 @@ class Alarm:
     def record(self) -> dict:
         out = {"event": "alarm", "t_s": round(self.t_s, 6), "kind": self.kind, "severity": self.severity,
                "text": self.text, "sent": self.send}
-        out.update(self.info)
+        out.update(record_fields(self.info))
         return out
 
 
@@ -69,4 +93,4 @@ class AlarmGate:
                 text = f"{text} (+{held})"
         else:
             self.counters["alarms_held"] += 1
-        return Alarm(event.kind, severity_of(event.kind), text, event.t_s, send, held, dict(event.info))
+        return Alarm(event.kind, severity_of(event.kind), text, event.t_s, send, held, event.info.copy())

@@ -21,7 +21,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .alarms import Event
+from .alarms import Event, LogInfo, record_fields
 from .config import FilterConfig
 from .decode import Setpoint, fallback_fields, finite_number, replaced_fields
 from .errors import SingularAttitudeError
@@ -42,7 +42,7 @@ class Decision:
 
     def record(self) -> dict:
         out = {"event": "decision", "t_s": round(self.t_s, 6), "action": self.action, "reason": self.reason}
-        out.update(self.info)
+        out.update(record_fields(self.info))
         if self.setpoint is not None:
             out["sent"] = {k: self.setpoint[k] for k in ("body_roll_rate", "body_pitch_rate", "body_yaw_rate", "type_mask")}
         return out
@@ -149,6 +149,22 @@ def _rounded(value, digits):
     return None if v is None else round(v, digits)
 
 
+def _rounded_all(digits):
+    return lambda values: [round(v, digits) for v in values]
+
+
+LOG_FORMATS = {
+    "request": lambda values: [_rounded(v, 5) for v in values],
+    "edge": _rounded_all(5),
+    "decision": lambda v: round(v, 5),
+    "rbar": lambda v: None if math.isnan(v) else round(v, 5),
+    "attitude": _rounded_all(4),
+    "attitude_age_s": lambda v: round(v, 4),
+    "change_rad_s": lambda v: round(v, 5),
+}
+"""How the decision log rounds the filter's numbers (`LogInfo`: when the record is made)."""
+
+
 def _allowed(patterns: list[str], sender: tuple[int, int]) -> bool:
     if not patterns:
         return True
@@ -193,7 +209,7 @@ class SetpointFilter:
     def decide(self, sp: Setpoint, state, mismatch: str | None) -> list:
         s, t_s = self.settings, sp.t_s
         self.counters["setpoints"] += 1
-        info = {"sender": f"{sp.sender[0]}:{sp.sender[1]}", "request": [_rounded(v, 5) for v in sp.requested_rad_s]}
+        info = LogInfo(LOG_FORMATS, sender=f"{sp.sender[0]}:{sp.sender[1]}", request=sp.requested_rad_s)
         if not _allowed(s.allow_senders, sp.sender):
             return self._unchecked("sender", sp, state, info)
         if mismatch is not None:
@@ -211,7 +227,7 @@ class SetpointFilter:
         if state is None:
             return self._unchecked("no_attitude", sp, state, info)
         if t_s - state.t_s > s.max_attitude_age_s:
-            info["attitude_age_s"] = round(t_s - state.t_s, 4)
+            info["attitude_age_s"] = t_s - state.t_s
             return self._unchecked("stale", sp, state, info)
         if not state.in_box:
             return self._unchecked("outside_box", sp, state, info)
@@ -228,11 +244,10 @@ class SetpointFilter:
             clipped = [min(max(v, lo), hi) for v, lo, hi in zip(euler, *bounds)]
             if not all(c == v for c, v in zip(clipped, euler)):  # the request would leave the box:
                 held = clipped  # the one nearest it that stays inside
-                info["edge"] = [round(v, 5) for v in held]
+                info["edge"] = held
         a = np.array([*angles, *(euler if held is None else held)])
         check = self.selector.check(a)
-        info.update(decision=round(check.decision, 5), rbar=None if math.isnan(check.rbar) else round(check.rbar, 5),
-                    attitude=[round(v, 4) for v in angles], attitude_age_s=round(t_s - state.t_s, 4))
+        info.update(decision=check.decision, rbar=check.rbar, attitude=angles, attitude_age_s=t_s - state.t_s)
         if check.certified and held is None:
             return self._accept(rates, sp, info)
         if check.certified:
@@ -268,7 +283,7 @@ class SetpointFilter:
     def _replace(self, sel_a, kind, rates, phi, theta, sp: Setpoint, info):
         t_s = sp.t_s
         new_rates = [float(v) for v in euler_rates_to_body(phi, theta, *sel_a[3:].tolist())]
-        info["change_rad_s"] = round(math.dist(new_rates, rates), 5)
+        info["change_rad_s"] = math.dist(new_rates, rates)
         self.counters["replaced"] += 1
         self._remember(new_rates, sp)
         text = f"MG setpoint replaced {rates[0]:.1f},{rates[1]:.1f},{rates[2]:.1f}"
