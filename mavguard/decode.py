@@ -45,7 +45,7 @@ def _get(msg, name, default=None):
 def finite(values) -> bool:
     """Every value is a finite number (``None`` or a string is not)."""
     try:
-        return all(math.isfinite(v) for v in values)
+        return all(map(math.isfinite, values))
     except TypeError:
         return False
 
