@@ -32,7 +32,8 @@ from .selector import Selector, SelectorSettings
 @dataclass(frozen=True)
 class Decision:
     """What to do with one offboard setpoint. ``setpoint`` holds the fields to send for
-    ``replace`` and ``fallback``; ``forward`` sends the original message unchanged."""
+    ``replace`` and ``fallback``; ``forward`` sends the original message unchanged. ``info``
+    holds the log's fields; the filter's is a `LogInfo` (numbers as computed, rounded by `record`)."""
 
     action: str
     reason: str
