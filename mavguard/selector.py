@@ -22,9 +22,8 @@ certified one with the best worst case; else nothing (the caller sends its fallb
 one of largest ``|rbar|`` if it beats the request's (eq. 15), returned only if the SVM calls it
 valid.
 
-Speed: the SVM's kernel is factored over states and controls (`mavguard.svm_kernel`), its state half
-computed once per ATTITUDE; the search scores its candidates in float32 and confirms its pick in
-float64 (at the measured state); small operations are compiled loops (`mavguard.loops`).
+Speed: the SVM's kernel is factored over states and controls (`mavguard.svm_kernel`), its state half once per
+ATTITUDE; the search scores in float32, confirms its pick in float64 at the measured state; small loops compiled.
 """
 
 from __future__ import annotations
