@@ -242,6 +242,17 @@ class DetectorConfig(Checked):
                             doc="standardized: eq. 16's residual over its expected size at the input and manoeuvre, against z_limit; "
                                 "paper: eq. 16-17 as printed (|r - rbar| against mean + k sigma of the calibration), for Fig. 15")
     z_limit: float = option(6.0, lo=0.5, hi=1000.0, doc="standardized statistic: the cutoff's floor (in expected sizes)")
+    window_check: bool = option(True, doc="standardized statistic only: also sum the squared standardized QoI residuals (measured QoIs "
+                                          "against q(a), over dq; their consecutive differences by default) of the last window_inputs "
+                                          "offboard inputs: sees a rise of the sensors' noise that single inputs do not (Fig. 15)")
+    window_inputs: int = option(6, lo=1, hi=1000, doc="W: judged inputs (differences) the window check sums")
+    window_of: str = option("differences", choices=("differences", "levels"),
+                            doc="differences: of consecutive judged inputs' residuals (over sqrt 2): white sensor noise keeps its "
+                                "spread, a slowly varying model error (tracking, filter lag at 100 Hz) cancels; levels: the residuals "
+                                "themselves, which also see a slow error (a weak rate loop) but not only faults in hard flying")
+    window_alpha: float = option(1e-6, lo=1e-15, hi=0.1,
+                                 doc="tail probability of the window check's cutoff with white residuals (per window, no fault; "
+                                     "overlapping differences: their exact law, not chi-square)")
     tracking_uncertainty: float = option(1.0, lo=0.0, hi=10.0,
                                          doc="in a transient the vehicle may be off the lag model by this share of the demand's distance from it")
     kf_lag_s: float = option(0.05, lo=0.0, hi=1.0,

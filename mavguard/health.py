@@ -33,6 +33,7 @@ from .estimator import AttitudeEstimator
 from .kinematics import body_to_euler_rates
 from .residual import CriticErrorModel, expected_size, qois_of_inputs
 from .tracking import TrackingCheck, TransitDelay
+from .window import WindowCheck
 
 QOI_NAMES = ("p", "phi_dot", "theta_dot")
 SETTLE_AFTER_SINGULAR_S = 0.25
@@ -93,11 +94,14 @@ class Health:
         self.estimator = AttitudeEstimator(estimator)
         self.standardized = settings.statistic == "standardized"
         self.detector: FaultDetector | None = None
+        self.window: WindowCheck | None = None
+        """The windowed QoI check beside the per-input one (standardized only; `mavguard.window`)."""
         self.critic_error: CriticErrorModel | None = None
         if settings.enabled and model.critic is not None:
             if self.standardized:
                 self.critic_error = _critic_error_of(model, settings.critic_error_quantile)
                 self.detector = FaultDetector(settings.z_limit, settings, floor=settings.z_limit)
+                self.window = WindowCheck(settings) if settings.window_check else None
             else:
                 try:
                     initial = model_cutoff(model.error_stats, settings.k_sigma)
@@ -128,6 +132,7 @@ class Health:
         """The demanded body rates low-passed with ``tracking_time_constant_s`` (what the vehicle should fly)."""
         self._outside_n = 0
         self._outside = False
+        self._window_result = None
 
     def _demand(self, t_s, command, pilot_rates_rad_s, custom_mode=None) -> tuple[np.ndarray, bool, bool]:
         """Body rates the vehicle should be following: the checked command while the vehicle is in
@@ -221,6 +226,9 @@ class Health:
                                  | ({"axis": axis} if self.standardized else {})))
             elif event == "cleared":
                 out.append(Event("fault_cleared", "MG fault cleared", t_s, {"cutoff": round(cutoff, 5)}))
+            out += self._window_events(t_s)
+        elif self.window is not None:
+            self.window.reset()
         if state.armed:
             out += self._sensors(state, dt, euler_gyro, euler_kf)
             out += self._track(pending)
@@ -288,10 +296,12 @@ class Health:
                 rates = np.array(body_to_euler_rates(angles[0], angles[1], *pending.demand_rad_s), float)
                 raw = np.array(body_to_euler_rates(angles[0], angles[1], *pending.raw_demand_rad_s), float)
             except SingularAttitudeError:
+                self._window_result = None
                 return math.nan, math.nan, None, None
         else:
             rates = raw = euler_kf
         a = np.concatenate([angles, rates])
+        self._window_result = None
         if not self.model.box.contains(a)[0]:
             return math.nan, self.detector.cutoff, None, None
         rbar = float(self.model.critic_reward(a[None])[0])
@@ -318,7 +328,28 @@ class Health:
         expected, _ = expected_size(self.model.envelope, self.critic_error.scale(rbar), q_a, dq)
         z = err / expected
         axis = QOI_NAMES[_argmax([_ratio(abs(float(qois[j]) - q_a[j]), dq[j]) for j in range(3)])]
+        if self.window is not None and (pending.flown_command or not pending.commanded):
+            # as the tracking check: not the sticks (RC_CHANNELS come at a few Hz, the vehicle moves
+            # before the demand is seen) nor a fallback's attitude setpoint
+            e = [(float(qois[j]) - q_a[j]) / dq[j] if dq[j] else math.nan for j in range(3)]  # mavguard.window
+            self._window_result = self.window.update(e)
         return z, self.detector.cutoff, self.detector.update(z), axis
+
+    def _window_events(self, t_s):
+        """The window check's alarm or clearing for the input `_detect` just judged (none judged: the window empties)."""
+        if self.window is None:
+            return []
+        if self._window_result is None:
+            self.window.reset()
+            return []
+        stat, axis, event = self._window_result
+        cutoff = self.window.detector.cutoff
+        if event == "raised":
+            return [Event("fault", f"MG FAULT critic window chi2 {stat:.0f}>{cutoff:.0f} {axis}", t_s,
+                          {"check": "window", "stat": round(stat, 2), "cutoff": round(cutoff, 2), "axis": axis})]
+        if event == "cleared":
+            return [Event("fault_cleared", "MG critic window fault cleared", t_s, {"check": "window", "cutoff": round(cutoff, 2)})]
+        return []
 
     def _check_outside(self, margin, qois, t_s, armed):
         """The measured state outside the envelope for 5 samples in a row: one WARNING per excursion."""

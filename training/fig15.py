@@ -28,6 +28,7 @@ from pathlib import Path
 import numpy as np
 
 N_INPUTS, CALIBRATE, INJECT_AT = 600, 300, 400
+DETECTORS = ("daemon", "standardized", "window", "paper", "chi2")
 SIGMA0 = 0.05
 """QoI measurement noise (rad/s) before the injection."""
 
@@ -50,6 +51,13 @@ def _first_raise(events):
     return before, after
 
 
+def _either(one, other):
+    """The first raise of two detectors run side by side, as the daemon runs them."""
+    def first(a, b):
+        return b if a is None else a if b is None else min(a, b)
+    return first(one[0], other[0]), first(one[1], other[1])
+
+
 def run_stream(model, seed: int, critic_error, sigma0: float = SIGMA0, chi2_alpha: float = 1e-3):
     from filterpy.kalman import KalmanFilter
 
@@ -57,6 +65,7 @@ def run_stream(model, seed: int, critic_error, sigma0: float = SIGMA0, chi2_alph
     from mavguard.consistency import chi2_quantile
     from mavguard.detector import FaultDetector, model_cutoff
     from mavguard.residual import expected_size, reward_of_qois
+    from mavguard.window import WindowCheck
 
     a, q_true, q_meas = streams(model, seed, sigma0)
     rbar = model.critic_reward(a)
@@ -70,6 +79,10 @@ def run_stream(model, seed: int, critic_error, sigma0: float = SIGMA0, chi2_alph
     dq = np.full(3, sigma0)
     z = np.array([err[i] / expected_size(model.envelope, critic_error.scale(rbar[i]), q_true[i], dq)[0] for i in range(N_INPUTS)])
     out["standardized"] = _first_raise([(i, std.update(v)) for i, v in enumerate(z)])
+    # the daemon's window check (mavguard.window) on the same QoI residuals, standardized by the same dq
+    window = WindowCheck(cfg)
+    out["window"] = _first_raise([(i, window.update((q_meas[i] - q_true[i]) / dq)[2]) for i in range(N_INPUTS)])
+    out["daemon"] = _either(out["standardized"], out["window"])
     paper = FaultDetector(model_cutoff(model.error_stats, cfg.k_sigma), DetectorConfig(calibration_inputs=CALIBRATE))
     out["paper"] = _first_raise([(i, paper.update(v)) for i, v in enumerate(err)])
     kf = KalmanFilter(dim_x=3, dim_z=3)
@@ -91,7 +104,7 @@ def run(model, seeds: int = 50, sigma0: float = SIGMA0) -> dict:
     from mavguard.residual import CriticErrorModel
 
     critic_error = CriticErrorModel.fit(model)
-    per = {name: {"before": [], "delay": []} for name in ("standardized", "paper", "chi2")}
+    per = {name: {"before": [], "delay": []} for name in DETECTORS}
     for seed in range(seeds):
         for name, (before, delay) in run_stream(model, seed, critic_error, sigma0).items():
             per[name]["before"].append(before)
