@@ -7,7 +7,8 @@ through the rate loop's lag. `Health.finish` later (the daemon defers it; replay
 at once): the Kalman filter's Euler rates, the QoIs ``[p, phi_dot, theta_dot]``, margin and
 reward; the fault detector on the critic's error while armed in the box (``detector.statistic``:
 ``standardized``, eq. 16's residual over its expected size, `mavguard.residual`; or ``paper``,
-eq. 16–17 as printed); the sensor checks, which need no critic (``detector.sensor_statistic``:
+eq. 16–17 as printed), and beside ``standardized`` a windowed test of the QoIs' part of that
+residual (`mavguard.window`: sees a noise rise no single input shows); the sensor checks, which need no critic (``detector.sensor_statistic``:
 ``nis``, the gyro carrying the attitude forward, `mavguard.consistency`; or ``gap``, the gyro's
 Euler rates against the Kalman filter's), and the frozen-sensor check; and a WARNING when the
 measured state stays outside the envelope. Where the pitch is near ±90° (the estimator's

@@ -7,17 +7,26 @@ the QoIs' error pushed through the reward, and the critic's error (about 0.035 i
 box for the test fixture) is larger than 3 sigma0 of noise pushed through the reward (about 0.02
 per sigma0), so single inputs stay below any cutoff that is silent in legitimate flying.
 
-This check (our addition, not in the paper) looks at the part of eq. 16's residual that the
-critic's error does not blur: the measured QoIs ``q`` against the QoIs ``q(a)`` of the input
-(`mavguard.residual.qois_of_inputs`), each standardized by its expected deviation ``dq`` at that
-input and manoeuvre (the same ``dq`` the standardized statistic pushes through the reward: sensor
-noise, the Kalman filter's spread and lag, the rate loop's tracking uncertainty). The squares of
-the last ``window_inputs`` judged inputs are summed over the three QoIs, chi-square with
-``3 W`` degrees of freedom when nothing is wrong, and go to a `mavguard.detector.FaultDetector`
-floored at the quantile ``1 - window_alpha`` (its calibration can only raise the cutoff: ``mean +
-sensor_k_sigma sd`` of the calibration's sums), with the daemon's debounce and clearing. The axis
-named is the QoI with the largest share of the sum. An input that is not judged empties the
-window (as `mavguard.tracking` does). Pure: standardized residuals in, events out.
+This check (our addition, not in the paper; eq. 16-17 are per input) looks at the part of eq. 16's
+residual that the critic's error does not blur: the measured QoIs ``q`` against the QoIs ``q(a)`` of
+the input (`mavguard.residual.qois_of_inputs`), each standardized by its expected deviation ``dq``
+at that input and manoeuvre (the same ``dq`` the standardized statistic pushes through the reward:
+sensor noise, the Kalman filter's spread and lag, the rate loop's tracking uncertainty), ``e = (q -
+q(a)) / dq``. With ``window_of: differences`` (the default) it takes consecutive differences ``(e_i
+- e_(i-1)) / sqrt 2``: white sensor noise keeps its spread, while the slowly varying errors of the
+``dq`` model in hard flying (at 100 Hz the tracking and filter-lag errors hardly change from one
+sample to the next) cancel; a sum of their levels (``levels``) would alarm there (a 90 s hard
+flight: levels over 4 inputs up to 114 against their chi-square cutoff 67 at 1e-9; the default
+differences over 6 up to 27 against 78). Their
+squares over the last ``window_inputs`` judged inputs and the three QoIs are the statistic. The
+differences overlap, so it is not chi-square: with white unit residuals it is ``sum_k w_k X_k``,
+``X_k`` chi-square with 3 dof, ``w_k = 1 - cos(k pi / (W + 1))``; the cutoff is its exact ``1 -
+window_alpha`` quantile (Ruben's series), floor of a `mavguard.detector.FaultDetector` (whose
+calibration can only raise it: ``mean + sensor_k_sigma sd`` of the calibration's sums) with the
+daemon's debounce and clearing. The axis named is the QoI with the largest share of the sum. An
+input that is not judged empties the window (as `mavguard.tracking` does); `mavguard.health` judges
+only flown offboard commands and uncommanded flight (not the sticks, not a fallback). Pure:
+standardized residuals in, events out.
 """
 
 from __future__ import annotations

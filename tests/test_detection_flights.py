@@ -38,26 +38,27 @@ def test_acro_flips_and_loops_without_a_fault_raise_no_fault_and_say_where_they_
 
 
 CASES = [  # (kind, size, flying, the first alarm's text has all the words of one of)
-    # a bias's onset is a step in the gyro the vehicle was not commanded to make: the tracking check
-    # may see that first; the NIS check names the gyro/attitude disagreement
-    ("gyro bias (roll)", 0.2, "gentle", ("NIS roll", "not following roll")),
-    ("gyro bias (roll)", 0.2, "hard", ("NIS roll", "not following roll")),
+    # a bias's onset is a step in the gyro the vehicle was not commanded to make: the window check
+    # (a jump in the roll rate p's residual) or the tracking check may see that first; the NIS check
+    # names the gyro/attitude disagreement
+    ("gyro bias (roll)", 0.2, "gentle", ("NIS roll", "not following roll", "critic window p")),
+    ("gyro bias (roll)", 0.2, "hard", ("NIS roll", "not following roll", "critic window p")),
     ("stuck gyro (all)", 0.0, "hard", ("gyro p frozen",)),
     ("frozen attitude (all)", 0.0, "gentle", ("attitude roll frozen",)),
-    ("gyro drift (roll)", 1.0, "gentle", ("NIS roll", "not following roll")),
+    ("gyro drift (roll)", 1.0, "gentle", ("NIS roll", "not following roll", "critic window p")),
     ("attitude drift (pitch)", 0.2, "gentle", ("NIS pitch",)),
-    ("gyro noise (all)", 10.0, "gentle", ("not following",)),
+    ("gyro noise (all)", 10.0, "gentle", ("not following", "critic window")),
     ("attitude noise (all)", 10.0, "gentle", ("NIS",)),
     ("dropout", 0.0, "gentle", ("stale",)),
     ("spoof", 0.0, "gentle", ("ATTITUDE from 42:1 ignored",)),  # no CRITICAL: the spoofed stream is ignored
-    ("motor lost", 20.0, "hard", ("not following",)),
-    pytest.param("rate-loop gain drop (roll, pitch)", 0.2, "hard", ("not following",),
-                 marks=pytest.mark.xfail(strict=True, reason="a known shortfall of issue 12: a rate loop at 0.2x gain is "
-                                         "caught in about 30 % of hard flights (detection_bench), not in this seed")),
+    ("motor lost", 20.0, "hard", ("not following", "critic window")),
+    # a sluggish rate loop leaves the vehicle off the lag model by more than dq, and the window's
+    # differences jump as the demand changes
+    ("rate-loop gain drop (roll, pitch)", 0.2, "hard", ("not following", "critic window")),
 ]
 
 
-@pytest.mark.parametrize("kind,size,flying,text", CASES, ids=[f"{v[0]}-{v[2]}" for v in (getattr(c, "values", c) for c in CASES)])
+@pytest.mark.parametrize("kind,size,flying,text", CASES, ids=[f"{v[0]}-{v[2]}" for v in CASES])
 def test_each_fault_kind_is_detected_within_half_a_second(quadrotor_model_file, kind, size, flying, text):
     result = trial(str(quadrotor_model_file), kind, size, flying, seed=0)
     print(result)

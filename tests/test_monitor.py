@@ -175,10 +175,15 @@ def test_a_sensor_fault_raises_a_critical_alarm_and_clears(quadrotor_model):
         mon.on_message(setpoint(0.2, 0.0, 0.0), t, "offboard")
         bias = 1.5 if 200 <= k < 300 else 0.0  # gyro roll bias from t = 2 s to 3 s
         out = mon.on_message(attitude(int(t * 1000), roll=0.2 * t, p=0.2 + bias + rng.normal(0, 0.005)), t)
-        events += [(k, a.kind, a.severity) for a in _alarms(out)]
+        events += [(k, a.kind, a.severity, a.text) for a in _alarms(out)]
     # the gyro against the angles (NIS), and the bias's onset as a rate step nobody commanded (tracking);
-    # the critic's standardized residual (about 5 expected sizes here) stays under its cutoff
-    assert not any(e[1] == "fault" for e in events)
+    # the critic's per-input standardized residual (about 5 expected sizes here) stays under its cutoff,
+    # while the window check (mavguard.window) sees the onset and the end as jumps of the roll rate's
+    # residual and clears when it is steady again (a steady offset is the NIS and tracking checks' to hold)
+    faults = [e for e in events if e[1] in ("fault", "fault_cleared")]
+    assert [e[1] for e in faults] == ["fault", "fault_cleared"] * 2
+    assert all(e[3].startswith("MG FAULT critic window") and e[3].endswith(" p") for e in faults[::2])
+    assert 200 <= faults[0][0] <= 205 and 300 <= faults[2][0] <= 305 and faults[0][2] == CRITICAL
     for family in ("sensor", "tracking"):
         mine = [e for e in events if e[1].startswith(family)]
         assert [e[1] for e in mine] == [family, f"{family}_cleared"]

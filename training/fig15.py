@@ -7,6 +7,10 @@ first ``CALIBRATE`` inputs and runs with the daemon's debounce (`mavguard.config
 
 - ``standardized``: the daemon's detector (`mavguard.health`'s statistic with the QoI noise
   ``sigma0`` as the sensors' spread): ``|r_observed - rbar(a)|`` over its expected size at ``a``;
+- ``window``: the daemon's window check (`mavguard.window`) on the same streams: the QoIs' offset
+  from ``q(a)`` over ``sigma0``, consecutive differences summed over ``window_inputs``; it does not
+  use the critic (the critic's own error is what hides the noise from ``standardized``);
+- ``daemon``: both, as the daemon runs them (the first raise of either);
 - ``paper``: eq. 16-17 as printed, ``|r_observed - rbar(a)|`` against ``mean + k sigma`` of the
   calibration (``detector.statistic: paper``);
 - ``chi2``: the normalized innovation squared of a filterpy Kalman filter on the QoIs' offset from
