@@ -33,6 +33,8 @@ import numpy as np
 
 N_INPUTS, CALIBRATE, INJECT_AT = 600, 300, 400
 DETECTORS = ("daemon", "standardized", "window", "paper", "chi2")
+CHI2_ALPHA = 1e-3
+"""The chi-square baseline's tail probability per input."""
 SIGMA0 = 0.05
 """QoI measurement noise (rad/s) before the injection."""
 
@@ -62,7 +64,7 @@ def _either(one, other):
     return first(one[0], other[0]), first(one[1], other[1])
 
 
-def run_stream(model, seed: int, critic_error, sigma0: float = SIGMA0, chi2_alpha: float = 1e-3):
+def run_stream(model, seed: int, critic_error, sigma0: float = SIGMA0, chi2_alpha: float | None = None):
     from filterpy.kalman import KalmanFilter
 
     from mavguard.config import DetectorConfig
@@ -92,7 +94,7 @@ def run_stream(model, seed: int, critic_error, sigma0: float = SIGMA0, chi2_alph
     kf = KalmanFilter(dim_x=3, dim_z=3)
     kf.x, kf.F, kf.H = np.zeros((3, 1)), np.eye(3), np.eye(3)
     kf.P, kf.R, kf.Q = np.eye(3) * sigma0 ** 2, np.eye(3) * sigma0 ** 2, np.eye(3) * 1e-8
-    threshold = chi2_quantile(1.0 - chi2_alpha, 3)
+    threshold = chi2_quantile(1.0 - (CHI2_ALPHA if chi2_alpha is None else chi2_alpha), 3)
     chi = FaultDetector(threshold, cfg, floor=threshold, k_sigma=cfg.sensor_k_sigma)
     events = []
     for i in range(N_INPUTS):
@@ -120,8 +122,14 @@ def run(model, seeds: int = 50, sigma0: float = SIGMA0) -> dict:
                      "median_delay_inputs": float(np.median(delays)) if delays else None,
                      "p90_delay_inputs": float(np.percentile(delays, 90)) if delays else None,
                      "false_alarm_streams": sum(v is not None for v in d["before"]) / seeds})
+    from mavguard.config import DetectorConfig
+
+    cfg = DetectorConfig()
     return {"protocol": {"inputs": N_INPUTS, "calibrate": CALIBRATE, "inject_at": INJECT_AT, "sigma0": sigma0,
-                         "injected": "QoI noise 3 sigma0", "seeds": seeds}, "rows": rows}
+                         "injected": "QoI noise 3 sigma0", "seeds": seeds,
+                         "settings": {"debounce": cfg.debounce, "z_limit": cfg.z_limit, "window_inputs": cfg.window_inputs,
+                                      "window_of": cfg.window_of, "window_alpha": cfg.window_alpha, "chi2_alpha": CHI2_ALPHA}},
+            "rows": rows}
 
 
 def markdown(doc: dict) -> str:
@@ -134,6 +142,12 @@ def markdown(doc: dict) -> str:
         med = "-" if r["median_delay_inputs"] is None else f"{r['median_delay_inputs']:.0f}"
         p90 = "-" if r["p90_delay_inputs"] is None else f"{r['p90_delay_inputs']:.0f}"
         lines.append(f"| {r['detector']} | {r['detection_rate']:.0%} | {med} | {p90} | {r['false_alarm_streams']:.0%} |")
+    st = p.get("settings")
+    if st:
+        lines += ["", f"All with the daemon's debounce ({st['debounce']} exceedances in a row). daemon = standardized (per input, "
+                  f"z_limit {st['z_limit']:g}) or window ({st['window_inputs']} inputs, {st['window_of']}, tail "
+                  f"{st['window_alpha']:g} per window); chi2: tail {st['chi2_alpha']:g} per input. The window does not use the "
+                  "critic: eq. 16's per-input residual is dominated by the critic's own error, under which a 3 sigma0 noise hides."]
     return "\n".join(lines) + "\n"
 
 
