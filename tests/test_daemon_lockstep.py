@@ -43,18 +43,24 @@ def _replay(model, scenario: Path, tmp_path: Path, seed: int = 5):
 
 
 def test_gyro_fault_is_flagged_critical_within_half_a_second_and_cleared(quadrotor_model, tmp_path):
-    """The bias's onset is a gyro step the vehicle was not commanded to make (the tracking check);
-    the NIS check names the gyro/attitude disagreement on the roll axis. Both clear after it."""
+    """The bias's onset is a gyro step the vehicle was not commanded to make (the tracking check, and
+    the window check: a jump of the roll rate's residual); the NIS check names the gyro/attitude
+    disagreement on the roll axis. All clear after it. The window check sees changes, not offsets:
+    it clears while the bias stays and sees its end (the step back) again."""
     monitor, alarms, faults = _replay(quadrotor_model, DATA / "gyro_bias_60s.yaml", tmp_path)
     (fault,) = faults
+    end_s = fault["end_s"]  # as scheduled: the first tick at or after it applies the end
     critical = [a for a in alarms if a.severity <= CRITICAL]
     assert critical, "the fault was not detected"
     delay = critical[0].t_s - fault["t_s"]
     print(f"detection delay {delay:.3f} s: " + "; ".join(f"{a.t_s:.2f} {a.text}" for a in critical))
     assert 0.0 <= delay <= 0.5 and critical[0].send
-    assert all(fault["t_s"] <= a.t_s <= fault["t_s"] + 0.5 for a in critical)
+    window = [a for a in critical if a.text.startswith("MG FAULT critic window")]
+    assert all(fault["t_s"] <= a.t_s <= fault["t_s"] + 0.5 for a in critical if a not in window)
+    assert all(fault["t_s"] <= a.t_s <= fault["t_s"] + 0.5 or end_s <= a.t_s <= end_s + 0.5 for a in window)
     for family in {a.kind for a in critical}:
-        assert [a.kind for a in alarms if a.kind.startswith(family)] == [family, f"{family}_cleared"]
+        raised = 1 + sum(a.t_s >= end_s for a in window) if family == "fault" else 1
+        assert [a.kind for a in alarms if a.kind.startswith(family)] == [family, f"{family}_cleared"] * raised
 
 
 def test_nominal_minute_with_the_same_seed_raises_no_fault(quadrotor_model, tmp_path):
