@@ -53,7 +53,7 @@ detector:                         # Fault detection (Section V.B, eq. 16–17).
   statistic: standardized         # standardized: eq. 16's residual over its expected size at the input and manoeuvre, against z_limit; paper: eq. 16-17 as printed (|r - rbar| against mean + k sigma of the calibration), for Fig. 15 (standardized | paper)
   z_limit: 6.0                    # standardized statistic: the cutoff's floor (in expected sizes) (0.5 .. 1000.0)
   window_check: true              # standardized statistic only: also sum the squared standardized QoI residuals (measured QoIs against q(a), over dq; their consecutive differences by default) of the last window_inputs offboard inputs: sees a rise of the sensors' noise that single inputs do not (Fig. 15)
-  window_inputs: 6                # W: judged inputs (differences) the window check sums (1 .. 1000)
+  window_inputs: 6                # W: judged inputs (differences) the window check sums (its exact cutoff takes 2 s to compute at 12) (1 .. 12)
   window_of: differences          # differences: of consecutive judged inputs' residuals (over sqrt 2): white sensor noise keeps its spread, a slowly varying model error (tracking, filter lag at 100 Hz) cancels; levels: the residuals themselves, which also see a slow error (a weak rate loop) but not only faults in hard flying (differences | levels)
   window_alpha: 1.0e-06           # tail probability of the window check's cutoff with white residuals (per window, no fault; overlapping differences: their exact law, not chi-square) (1e-15 .. 0.1)
   tracking_uncertainty: 1.0       # in a transient the vehicle may be off the lag model by this share of the demand's distance from it (0.0 .. 10.0)

@@ -245,7 +245,7 @@ class DetectorConfig(Checked):
     window_check: bool = option(True, doc="standardized statistic only: also sum the squared standardized QoI residuals (measured QoIs "
                                           "against q(a), over dq; their consecutive differences by default) of the last window_inputs "
                                           "offboard inputs: sees a rise of the sensors' noise that single inputs do not (Fig. 15)")
-    window_inputs: int = option(6, lo=1, hi=1000, doc="W: judged inputs (differences) the window check sums")
+    window_inputs: int = option(6, lo=1, hi=12, doc="W: judged inputs (differences) the window check sums (its exact cutoff takes 2 s to compute at 12)")
     window_of: str = option("differences", choices=("differences", "levels"),
                             doc="differences: of consecutive judged inputs' residuals (over sqrt 2): white sensor noise keeps its "
                                 "spread, a slowly varying model error (tracking, filter lag at 100 Hz) cancels; levels: the residuals "

@@ -34,7 +34,7 @@ from .estimator import AttitudeEstimator
 from .kinematics import body_to_euler_rates
 from .residual import CriticErrorModel, expected_size, qois_of_inputs
 from .tracking import TrackingCheck, TransitDelay
-from .window import WindowCheck
+from .window import WindowCheck, standardized_residuals
 
 QOI_NAMES = ("p", "phi_dot", "theta_dot")
 SETTLE_AFTER_SINGULAR_S = 0.25
@@ -331,19 +331,8 @@ class Health:
         axis = QOI_NAMES[_argmax([_ratio(abs(float(qois[j]) - q_a[j]), dq[j]) for j in range(3)])]
         if self.window is not None and (pending.flown_command or not pending.commanded):
             # as the tracking check: not the sticks (RC_CHANNELS come at a few Hz, the vehicle moves
-        axis = QOI_NAMES[_argmax([_ratio(abs(float(qois[j]) - q_a[j]), dq[j]) for j in range(3)])]
-        if self.window is not None and (pending.flown_command or not pending.commanded):
-            # as the tracking check: not the sticks (RC_CHANNELS come at a few Hz, the vehicle moves
-            # before the demand is seen) nor a fallback's attitude setpoint; and, as it, any command that
-            # may have been flown since the previous sample (a sender faster than ATTITUDE, a late link)
-            # widens the expected deviation: their span, in QoI units (bounded through the kinematics)
-            sp = [0.0, 0.0, 0.0] if pending.demand_span_rad_s is None else [abs(float(v)) for v in pending.demand_span_rad_s]
-            tan = abs(math.tan(angles[1]))
-            q_span = (sp[0], sp[0] + (sp[1] + sp[2]) * tan, sp[1] + sp[2])
-            e = []
-            for j in range(3):
-                d = math.sqrt(dq[j] * dq[j] + (tu * q_span[j]) ** 2)
-                e.append((float(qois[j]) - q_a[j]) / d if d else math.nan)  # mavguard.window
+            # before the demand is seen) nor a fallback's attitude setpoint
+            e = standardized_residuals(qois, q_a, dq, pending.demand_span_rad_s, angles[1], tu)
             self._window_result = self.window.update(e)
         return z, self.detector.cutoff, self.detector.update(z), axis
 

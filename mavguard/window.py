@@ -50,25 +50,68 @@ def difference_weights(n: int) -> np.ndarray:
     return 1.0 - np.cos(np.arange(1, n + 1) * math.pi / (n + 1))
 
 
-def weighted_chi2_sf(x: float, weights, dof: float, tol: float = 1e-15, max_terms: int = 20000) -> float:
-    """``P(sum_k w_k X_k > x)``, ``X_k`` independent chi-square with ``dof`` each, ``w_k > 0``: Ruben's
-    (1962) series in chi-square tails with ``beta = min w``; every term is positive, so a small tail is
-    as exact as a large one (truncated where the coefficients left sum to less than ``tol``)."""
-    from scipy.stats import chi2
+def _log_chi2_sf(x: float, dof: int) -> float:
+    """``log P(chi2_dof > x)`` for a whole ``dof`` >= 1, in logs (no underflow however far out)."""
+    if x <= 0.0:
+        return 0.0
+    y = 0.5 * x
+    m, odd = divmod(int(dof), 2)
+    if odd:
+        t = math.sqrt(y)
+        if y < 600.0:
+            logs = [math.log(math.erfc(t))]
+        else:  # log erfc(t), asymptotic: e^-t^2 / (t sqrt pi) (1 - 1/(2t^2) + 3/(4t^4) - 15/(8t^6))
+            u = 1.0 / (2.0 * y)
+            logs = [-y - math.log(t * math.sqrt(math.pi)) + math.log1p(-u + 3.0 * u * u - 15.0 * u ** 3)]
+        logs += [-y + (i + 0.5) * math.log(y) - math.lgamma(i + 1.5) for i in range(m)]
+    else:
+        logs = [-y + i * math.log(y) - math.lgamma(i + 1.0) for i in range(m)]
+    top = max(logs)
+    return top + math.log(sum(math.exp(v - top) for v in logs))
 
+
+@functools.lru_cache(maxsize=64)
+def _ruben_coefficients(weights: tuple, dof: float, tol: float, max_terms: int) -> tuple[float, ...]:
+    """Ruben's mixing coefficients ``c_j`` (positive, summing to 1) with ``beta = min w``, until what
+    is left of them is below ``tol``."""
     w = np.asarray(weights, float)
-    beta, n = float(w.min()), dof * len(w)
+    beta = float(w.min())
     ratio = 1.0 - beta / w
     c = [float(np.prod((beta / w) ** (dof / 2)))]
     g: list[float] = []
-    total, left, j = c[0] * chi2.sf(x / beta, n), 1.0 - c[0], 0
+    left, j = 1.0 - c[0], 0
     while left > tol and j < max_terms:
         j += 1
         g.append(float(np.sum(dof * ratio ** j) / 2))
         cj = float(np.dot(g[::-1], c)) / j
         c.append(cj)
         left -= cj
-        total += cj * chi2.sf(x / beta, n + 2 * j)
+        q = cj / c[-2] if c[-2] > 0.0 else 1.0
+        if q < 1.0:  # falling: each next ratio is below this one (c_j ~ j^a r^j), so what is left is below c_j q / (1 - q)
+            left = min(left, cj * q / (1.0 - q))  # (1 - sum c itself rounds at ~1e-16)
+    return tuple(c)
+
+
+def weighted_chi2_sf(x: float, weights, dof: int, tol: float = 1e-15, max_terms: int = 50000) -> float:
+    """``P(sum_k w_k X_k > x)``, ``X_k`` independent chi-square with ``dof`` each, ``w_k > 0``: Ruben's
+    (1962) series in chi-square tails of ``x / beta``, ``beta = min w``, with ``3 W + 2 j`` dof; every
+    term is positive, so a small tail is as exact as a large one (truncated where the coefficients
+    left sum to less than ``tol``). The tails are in logs, stepped up two dof at a time:
+    ``Q(x; d + 2) = Q(x; d) + e^-y y^(d/2) / Gamma(d/2 + 1)``, ``y = x / 2`` (no scipy: the daemon has none)."""
+    w = tuple(float(v) for v in weights)
+    c = _ruben_coefficients(w, float(dof), float(tol), int(max_terms))
+    beta, n = min(w), int(dof) * len(w)
+    xb = x / beta
+    if xb <= 0.0:
+        return 1.0
+    y, log_y = 0.5 * xb, math.log(0.5 * xb)
+    log_q, total = _log_chi2_sf(xb, n), 0.0
+    for j, cj in enumerate(c):
+        if j:
+            d = n + 2 * (j - 1)
+            step = -y + 0.5 * d * log_y - math.lgamma(0.5 * d + 1.0)
+            log_q = max(log_q, step) + math.log1p(math.exp(-abs(log_q - step)))
+        total += cj * math.exp(log_q)
     return float(total)
 
 
@@ -77,11 +120,32 @@ def window_threshold(n: int, alpha: float, differences: bool) -> float:
     """The statistic's ``1 - alpha`` quantile with nothing wrong (white unit residuals, three QoIs)."""
     if not differences or n == 1:
         return chi2_quantile(1.0 - alpha, 3 * n)
-    from scipy.optimize import brentq
-
     w = difference_weights(n)
+    log_alpha, tol = math.log(alpha), alpha * 1e-4
     lo, hi = chi2_quantile(1.0 - alpha, 3 * n), 2.0 * chi2_quantile(1.0 - alpha, 3 * n)  # w < 2, mean w = 1
-    return float(brentq(lambda x: math.log(weighted_chi2_sf(x, w, 3.0, tol=alpha * 1e-4)) - math.log(alpha), lo, hi, xtol=1e-6))
+    for _ in range(100):  # bisection on the log tail (decreasing in x)
+        mid = 0.5 * (lo + hi)
+        if math.log(weighted_chi2_sf(mid, w, 3, tol=tol)) > log_alpha:
+            lo = mid
+        else:
+            hi = mid
+        if hi - lo <= 1e-9 * hi:
+            break
+    return 0.5 * (lo + hi)
+
+
+def standardized_residuals(qois, q_a, dq, demand_span_rad_s, pitch_rad: float, tracking_uncertainty: float) -> list[float]:
+    """``e = (q - q(a)) / dq``, with ``dq`` widened as the tracking check's: every command that may
+    have been flown since the previous sample (a sender faster than ATTITUDE, a late link) adds its
+    span (body rates, per axis; in QoI units bounded through the kinematics) times ``tracking_uncertainty``."""
+    sp = [0.0, 0.0, 0.0] if demand_span_rad_s is None else [abs(float(v)) for v in demand_span_rad_s]
+    tan = abs(math.tan(pitch_rad))
+    q_span = (sp[0], sp[0] + (sp[1] + sp[2]) * tan, sp[1] + sp[2])
+    e = []
+    for j in range(3):
+        d = math.sqrt(dq[j] * dq[j] + (tracking_uncertainty * q_span[j]) ** 2)
+        e.append((float(qois[j]) - q_a[j]) / d if d else math.nan)
+    return e
 
 
 class WindowCheck:
