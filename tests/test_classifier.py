@@ -9,7 +9,7 @@ from sklearn.svm import SVC
 
 from mavguard.model import EnvelopeModel, SVMParams, load_model, save_model
 from mavguard.selector import Selector
-from training.classifier import RegressionSVMConfig, fit_to_regression, sensitivity_scale
+from training.classifier import RegressionSVMConfig, fit_to_regression, heldout_margin_error, qoi_gp, sensitivity_scale
 from training.problems import get_problem
 
 SCALE = np.array([0.05, 0.2, 0.05, 1.0, 0.97, 0.2])
@@ -75,3 +75,40 @@ def test_fit_to_regression_learns_which_inputs_matter_and_agrees_with_the_regres
     assert np.mean((fitted.decision_function(test) >= 0) == (f(test) >= 0)) > 0.97
     np.testing.assert_allclose(fitted.params().decision(test), fitted.decision_function(test), rtol=0, atol=1e-9)
     assert fit_to_regression(lambda x: np.ones(len(x)), 3, np.random.default_rng(6), cfg) is None  # one class: nothing to fit
+
+
+def test_qoi_gp_follows_a_wiggly_qoi_from_noisy_runs_given_their_noise():
+    # multimodal's QoI on its unit box: sin(5 a1 / 2) has about 4 periods across a1
+    p = get_problem("multimodal")
+    rng = np.random.default_rng(7)
+    x = rng.uniform(-1, 1, (150, 2))
+    eps = np.where(rng.uniform(size=150) < 0.5, 0.05, 0.25)  # two tolerances: the loose runs count for less
+    q = np.asarray(p.run(p.box.from_unit(x), eps, rng).qois, float)
+    g = qoi_gp(x, q, eps, seed=0)
+    test = rng.uniform(-1, 1, (4000, 2))
+    truth = p.truth(p.box.from_unit(test))
+    assert g(test).shape == truth.shape
+    rms = float(np.sqrt(np.mean((g(test) - truth) ** 2)))
+    assert rms < 0.1 * float(truth.std())
+    np.testing.assert_array_equal(qoi_gp(x, q, eps, seed=0)(test), g(test))  # seeded: the same fit again
+    q_nan = q.copy()
+    q_nan[:3] = np.nan  # runs without a value are left out, not regressed
+    assert np.all(np.isfinite(qoi_gp(x, q_nan, eps, seed=0)(test)))
+
+
+def test_the_heldout_margin_error_ranks_predictors_as_the_truth_does_despite_the_label_noise():
+    rng = np.random.default_rng(8)
+    truth = rng.uniform(-2, 2, 3000)
+    observed = truth + rng.normal(0, 0.3, truth.size)  # noise far above either predictor's error
+    near = truth + rng.normal(0, 0.05, truth.size)
+    far = truth + rng.normal(0, 0.15, truth.size)
+    assert heldout_margin_error(near, observed) < heldout_margin_error(far, observed)
+    # beyond the clip the size of the error does not count: the sign is settled there
+    assert heldout_margin_error(np.array([5.0, -7.0]), np.array([50.0, -2.0])) == 0.0
+    assert heldout_margin_error(np.array([np.nan]), np.array([-3.0])) == 0.0  # NaN: not valid, as far as the clip
+    assert heldout_margin_error(np.array([0.5]), np.array([0.0]), clip=0.2) == pytest.approx(0.04)
+
+
+def test_regression_sources_are_checked():
+    with pytest.raises(ValueError, match="sources"):
+        RegressionSVMConfig(sources=("critic", "kriging"))

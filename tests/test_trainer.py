@@ -252,3 +252,25 @@ def test_a_30_run_bar2_sac_fit_reproduces_its_recorded_result(bar2):
     assert float(m.svm.intercept) == pytest.approx(-0.5046043967726044, rel=1e-12)
     assert float(np.abs(m.svm.dual_coef).sum()) == pytest.approx(47.78329815700282, rel=1e-12)
     assert m.error_stats["mean_err"] == pytest.approx(0.3679064734946204, rel=1e-12)
+
+
+# --- which regression the shipped SVM is fitted to ----------------------------------------------
+
+
+def test_the_shipped_svm_follows_the_regression_that_is_better_held_out():
+    """multimodal's ``sin(5 a1 / 2)`` is smoothed away by the MLP critic's one L2 penalty; the
+    Gaussian process fits its length scales to the runs. Judged on the held-out runs, the GP is
+    chosen, and the SVM fitted to it beats what the critic-only rule ships from the same runs."""
+    p = get_problem("multimodal")
+    from training.classifier import RegressionSVMConfig
+
+    small = RegressionSVMConfig(pool=20_000, near=1500, uniform=500, gammas=(8.0, 32.0), validation=2000)
+    cfg = replace(CONFIG, budget_runs=120, regression_svm=small)
+    both = fit(p, make_sampler("random"), cfg, seed=3)
+    critic_only = fit(p, make_sampler("random"), replace(cfg, regression_svm=replace(small, sources=("critic",))), seed=3)
+    np.testing.assert_array_equal(np.asarray(both.history.x_unit), np.asarray(critic_only.history.x_unit))  # the same runs
+    rep, old = both.model.meta["classifier"], critic_only.model.meta["classifier"]
+    assert set(rep["heldout_margin_error"]) == {"critic", "gp"} and set(old["heldout_margin_error"]) == {"critic"}
+    assert rep["heldout_margin_error"]["gp"] < rep["heldout_margin_error"]["critic"]
+    assert rep["kind"] == "regression" and rep["source"] == "gp"
+    assert misclassification(both.model, p) < misclassification(critic_only.model, p)

@@ -15,14 +15,24 @@ fits one to what the regression knows:
 3. fit the RBF SVM to those labels for each ``gamma`` in ``gammas`` and keep the one that agrees
    best with the regression on a fresh uniform validation set.
 
-Whether the regression is to be trusted at all is decided by the runs: `choose` compares the
-held-out (K-fold) agreement of the regression's sign and of the label SVM with the observed labels,
-each run weighted by how sure its own label is (``1 - 2 P(label wrong)``), and ships the label SVM
-where the regression does worse (nonconvex's ``tan`` poles, where an MLP of the QoI is 80 % off).
+Which regression, if any, is to be trusted is decided by the runs: the trainer compares the
+held-out (K-fold) agreement of each regression's sign and of the label SVM with the observed
+labels, each run weighted by how sure its own label is (``1 - 2 P(label wrong)``), fits the SVM to
+the regression that agrees best, and ships the label SVM where every regression does worse
+(nonconvex's ``tan`` poles, where an MLP of the QoI is 80 % off). The regressions (``sources``):
+
+- ``critic``: the shipped QoI critic (`training.trainer.qoi_critic`, an MLP with one fixed L2
+  penalty, tuned on the quadrotor);
+- ``gp``: a Gaussian process per QoI on the same runs (`qoi_gp`), each run's noise given as the
+  known variance of a run at its tolerance, its hyper-parameters (ARD length scales, so the
+  smoothness per input) by maximum likelihood on those runs. Where the MLP's one penalty smooths
+  a QoI away (multimodal's ``sin(5 a1 / 2)``: 17 % misclassified at 150 sac runs, seed 100) the
+  GP's fitted length scales follow it (3.2 %).
 """
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass
 from typing import Callable
 
@@ -55,6 +65,16 @@ class RegressionSVMConfig:
     """Least kernel scale of a dimension (relative to the most sensitive one)."""
     validation: int = 5000
     """Uniform inputs on which each gamma's agreement with the regression is measured."""
+    sources: tuple = ("critic", "gp")
+    """The regressions the SVM may be fitted to, each judged on held-out runs (module docstring);
+    on a tie the earlier wins. ``("critic",)`` is the classifier before ``gp`` was added."""
+    gp_restarts: int = 1
+    """Extra random starts of `qoi_gp`'s maximum-likelihood fit of each QoI's hyper-parameters."""
+
+    def __post_init__(self):
+        unknown = [s for s in self.sources if s not in ("critic", "gp")]
+        if unknown:
+            raise ValueError(f"regression sources {unknown} are not 'critic' or 'gp'")
 
 
 @dataclass
@@ -130,6 +150,64 @@ def fit_to_regression(f: Callable[[np.ndarray], np.ndarray], dim: int, rng: np.r
         if best is None or agree > best.agreement:
             best = ScaledSVC(svc, scale, agree)
     return best
+
+
+def qoi_gp(X: np.ndarray, Q: np.ndarray, eps: np.ndarray, seed: int, restarts: int = 1) -> Callable[[np.ndarray], np.ndarray]:
+    """A Gaussian process per QoI (constant * ARD RBF + a small white term, on the unit box, QoIs
+    standardized) fitted to the runs ``X`` (unit inputs) with QoIs ``Q`` at tolerances ``eps``;
+    returns the posterior mean of the QoIs at unit inputs, shape ``(n, n_qoi)``.
+
+    Each run's noise is known, not fitted: the simulator's ``(eps * |y|)^2`` (Section VII.A), as
+    `training.qoi_sampler` gives it; the white term (at most 0.1 of the standardized variance)
+    takes what that model misses. Runs with a non-finite QoI are left out (no value to regress)."""
+    from sklearn.exceptions import ConvergenceWarning
+    from sklearn.gaussian_process import GaussianProcessRegressor
+    from sklearn.gaussian_process.kernels import RBF, ConstantKernel, WhiteKernel
+
+    ok = np.all(np.isfinite(Q), axis=1)
+    X, Q, eps = np.asarray(X, float)[ok], np.asarray(Q, float)[ok], np.asarray(eps, float)[ok]
+    if len(X) < 2:
+        raise ValueError(f"a QoI regression needs at least 2 runs with finite QoIs, got {len(X)}")
+    mean = Q.mean(axis=0)
+    sd = np.where(Q.std(axis=0) > 1e-12, Q.std(axis=0), 1.0)
+    gps = []
+    for j in range(Q.shape[1]):
+        kernel = (ConstantKernel(1.0, (1e-3, 1e3)) * RBF(np.ones(X.shape[1]), (1e-2, 1e2))
+                  + WhiteKernel(1e-4, (1e-8, 1e-1)))
+        noise = (eps * np.abs(Q[:, j]) / sd[j]) ** 2 + 1e-8
+        gp = GaussianProcessRegressor(kernel, alpha=noise, n_restarts_optimizer=restarts, random_state=(int(seed) + j) % (2**32))
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", ConvergenceWarning)  # an irrelevant input's length scale at its bound
+            gps.append(gp.fit(X, (Q[:, j] - mean[j]) / sd[j]))
+
+    def predict(x_unit) -> np.ndarray:
+        x = np.atleast_2d(np.asarray(x_unit, float))
+        return np.stack([gp.predict(x) * sd[j] + mean[j] for j, gp in enumerate(gps)], axis=1)
+
+    return predict
+
+
+MARGIN_CLIP = 0.2
+"""``|f_hat|`` beyond which `heldout_margin_error` counts a margin as this far: the sign is settled
+there, and far errors (bar2's margin reaches -4, nonconvex's ``tan`` poles blow up) would swamp the
+mean otherwise. Chosen on sac fits of seeds 100-101 (bar2, nonconvex, multimodal, disjoint4,
+quadrotor at their bench budgets), not on the reported seeds: at 1.0 bar2's far errors rank the MLP
+first although the GP's sign is the better classifier (seed 100: 0.42 % against 0.62 %); at 0.1 the
+quadrotor's two tie; at 0.2 the GP ranks first on all ten fits, and where the shipped SVM was
+measured both ways it was the better one on all but nonconvex seed 100 (2.55 % against 2.21 %)."""
+
+
+def heldout_margin_error(f_pred: np.ndarray, f_obs: np.ndarray, clip: float = MARGIN_CLIP) -> float:
+    """Mean squared error of held-out predictions of ``f_hat`` against the runs' observed ones,
+    both clipped to ``[-clip, clip]`` (a NaN counts as ``-clip``: no value, not valid).
+
+    The observed ``f_hat`` carries each run's noise, independent of any predictor fitted without
+    that run, so (the clip aside) this is the predictor's error against the truth plus one constant:
+    two regressions compare as on the noise-free truth, with the spread of a mean of squares rather
+    than of a share of 0/1 agreements with noisy labels."""
+    p = np.clip(np.nan_to_num(np.asarray(f_pred, float), nan=-clip), -clip, clip)
+    o = np.clip(np.nan_to_num(np.asarray(f_obs, float), nan=-clip), -clip, clip)
+    return float(np.mean((p - o) ** 2))
 
 
 def heldout_agreement(pred_valid: np.ndarray, observed_valid: np.ndarray, weight: np.ndarray) -> float:

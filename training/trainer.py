@@ -17,7 +17,7 @@ import numpy as np
 from mavguard.model import CriticParams, EnvelopeModel
 
 from .algorithm1 import History, TrainConfig, reward_of, run
-from .classifier import ScaledSVC, fit_to_regression, heldout_agreement
+from .classifier import ScaledSVC, fit_to_regression, heldout_agreement, heldout_margin_error, qoi_gp
 from .executors import RunPool
 from .journal import Journal
 from .problem import Problem, cost_of
@@ -62,9 +62,12 @@ def fit(problem: Problem, sampler: Sampler, config: TrainConfig = TrainConfig(),
 def _regression_classifier(problem, config, seed, hist, label_svm, critic, cv, sampler_regression=None):
     """`training.classifier`'s SVM fitted to a regression of the QoIs: the sampler's own
     (``sampler_regression``, unit inputs -> ``f_hat``, e.g. ``qoi_akmcs``'s Gaussian processes,
-    which know each run's tolerance), else the QoI critic where the critic's held-out sign agrees
-    with the runs' labels at least as well as the label SVM's held-out prediction does; else the
-    label SVM. Returns the classifier and what decided (for the model's metadata)."""
+    which know each run's tolerance), else the best of ``config.regression_svm.sources`` (the QoI
+    critic, a Gaussian process per QoI) on the held-out runs, provided its held-out sign agrees with
+    the runs' labels at least as well as the label SVM's held-out prediction does; else the label
+    SVM. The regressions are ranked by their held-out error of ``f_hat`` (`heldout_margin_error`),
+    which, unlike the share of agreeing labels, has the runs' label noise only in a constant
+    offset. Returns the classifier and what decided (for the model's metadata)."""
     report = {"kind": "paper", "requested": "regression"}
     if sampler_regression is not None and not isinstance(label_svm, ConstantClassifier):
         fitted = fit_to_regression(sampler_regression, problem.dim, np.random.default_rng([seed, 13]), config.regression_svm)
@@ -72,25 +75,34 @@ def _regression_classifier(problem, config, seed, hist, label_svm, critic, cv, s
             report.update(kind="regression", source="sampler", gamma=float(fitted.svc.gamma),
                           scale=[float(v) for v in fitted.scale], agreement_with_regression=fitted.agreement)
             return fitted, report
-    if critic.output != "qoi" or cv is None or cv.get("f_hat") is None or isinstance(label_svm, ConstantClassifier):
-        report["why"] = ("the shipped critic regresses the reward, not the QoIs" if critic.output != "qoi" else
-                         "one class seen" if isinstance(label_svm, ConstantClassifier) else "too few runs to judge held out")
+    regs = {} if cv is None else cv.get("regressions", {})
+    if not regs or isinstance(label_svm, ConstantClassifier):
+        report["why"] = ("one class seen" if isinstance(label_svm, ConstantClassifier) else
+                         "too few runs to judge held out" if cv is None else
+                         "no regression of the QoIs among the sources (the shipped critic regresses the reward)")
         return label_svm, report
     X, F, E, _ = hist.arrays()
+    Q = np.asarray(hist.qois, float)
     observed = np.nan_to_num(F, nan=-1.0) >= 0
-    weight = np.maximum(1.0 - 2.0 * label_flip_prob(problem.envelope, np.asarray(hist.qois, float), E), 0.0)
-    reg_agree = heldout_agreement(np.nan_to_num(cv["f_hat"], nan=-1.0) >= 0, observed, weight)
+    weight = np.maximum(1.0 - 2.0 * label_flip_prob(problem.envelope, Q, E), 0.0)
+    errors = {name: heldout_margin_error(f_cv, F) for name, f_cv in regs.items()}
+    best = min(regs, key=lambda name: errors[name])  # dicts keep the sources' order: a tie goes to the earlier
+    reg_agree = heldout_agreement(np.nan_to_num(regs[best], nan=-1.0) >= 0, observed, weight)
     svm_agree = heldout_agreement(cv["svm_valid"], observed, weight)
-    report.update(heldout_regression=reg_agree, heldout_svm=svm_agree)
+    report.update(heldout_regression=reg_agree, heldout_svm=svm_agree, heldout_margin_error=errors, source=best)
     if reg_agree < svm_agree:
         report["why"] = "the label SVM agrees better with the held-out runs"
         return label_svm, report
-    f = (lambda x: problem.envelope.f_hat(critic.qois(x)))
+    if best == "gp":
+        g = qoi_gp(X, Q, E, seed, config.regression_svm.gp_restarts)
+        f = (lambda x: problem.envelope.f_hat(g(x)))
+    else:
+        f = (lambda x: problem.envelope.f_hat(critic.qois(x)))
     fitted = fit_to_regression(f, problem.dim, np.random.default_rng([seed, 13]), config.regression_svm)
     if fitted is None:
         report["why"] = "the regression sees one class only"
         return label_svm, report
-    report.update(kind="regression", source="critic", gamma=float(fitted.svc.gamma), scale=[float(v) for v in fitted.scale],
+    report.update(kind="regression", gamma=float(fitted.svc.gamma), scale=[float(v) for v in fitted.scale],
                   agreement_with_regression=fitted.agreement)
     return fitted, report
 
@@ -188,14 +200,15 @@ def cross_validated_rewards(hist: History, problem: Problem, seed: int, config: 
     recipe), or ``None`` with too few runs. A critic fitted to a few hundred runs in six dimensions
     all but interpolates them (the quadrotor's reward critic is ~0.005 off in sample against ~0.15
     held out), so only held-out errors say how far Theorem 2 and the fault cutoff may trust it."""
-    cv = _cross_validate(hist, problem, seed, config)
+    cv = _cross_validate(hist, problem, seed, config, regressions=False)
     return None if cv is None else cv["reward"]
 
 
-def _cross_validate(hist: History, problem: Problem, seed: int, config: TrainConfig) -> dict | None:
-    """K-fold predictions of each run by models fitted without it: the critic's ``reward``, a QoI
-    critic's signed ``f_hat`` (else ``None``), and the label SVM's ``svm_valid``; ``None`` with too
-    few runs."""
+def _cross_validate(hist: History, problem: Problem, seed: int, config: TrainConfig, regressions: bool = True) -> dict | None:
+    """K-fold predictions of each run by models fitted without it: the critic's ``reward``, the
+    label SVM's ``svm_valid`` and, with ``regressions``, the signed ``f_hat`` of each of
+    ``config.regression_svm.sources`` (``regressions``: name -> array; the critic only where it
+    regresses the QoIs); ``None`` with too few runs."""
     X, F, E, _ = hist.arrays()
     Q = np.asarray(hist.qois, float)
     n, folds = len(X), config.critic_folds
@@ -206,19 +219,24 @@ def _cross_validate(hist: History, problem: Problem, seed: int, config: TrainCon
     p_wrong = label_flip_prob(problem.envelope, Q, E) if config.svm.weighting == "flip" else None
     perm = np.random.default_rng([seed, 11]).permutation(n)
     pred = np.empty(n)
-    f_pred = np.full(n, np.nan)
     svm_valid = np.zeros(n, bool)
+    sources = tuple(config.regression_svm.sources) if regressions else ()
+    qoi = config.shipped_critic == "qoi"
+    regs = {name: np.full(n, np.nan) for name in sources if name != "critic" or qoi}
     for k in range(folds):
         test = perm[k::folds]
         train = np.setdiff1d(perm, test)
         critic = _fit_critic(X[train], Q[train], r[train], problem, seed + 1 + k, config)
         pred[test] = _critic_rewards(critic, X[test])
-        if critic.output == "qoi":
-            f_pred[test] = problem.envelope.f_hat(critic.qois(X[test]))
+        if "critic" in regs:
+            regs["critic"][test] = problem.envelope.f_hat(critic.qois(X[test]))
+        if "gp" in regs:
+            regs["gp"][test] = problem.envelope.f_hat(qoi_gp(X[train], Q[train], E[train], seed + 1 + k,
+                                                             config.regression_svm.gp_restarts)(X[test]))
         svc = fit_svm(X[train], valid[train], E[train], config.eps_ref, config.svm,
                       p_wrong=None if p_wrong is None else p_wrong[train])
         svm_valid[test] = (svc.decision_function(X[test]) >= 0) if svc is not None else bool(valid[train].all())
-    return {"reward": pred, "f_hat": f_pred if config.shipped_critic == "qoi" else None, "svm_valid": svm_valid}
+    return {"reward": pred, "regressions": regs, "svm_valid": svm_valid}
 
 
 def critic_error_stats(r, rbar, cv, E, config) -> dict:
