@@ -128,8 +128,8 @@ class TrainConfig:
     regression_svm: RegressionSVMConfig = field(default_factory=RegressionSVMConfig)
     """How the ``regression`` classifier is fitted (`training.classifier`)."""
     classifier: str = "regression"
-    """The SVM the model file ships (`training.classifier`): ``regression`` (ours: fitted to the
-    QoI critic's labels where that beats the label SVM on held-out runs) or ``paper`` (the loop's
+    """The SVM the model file ships (`training.classifier`): ``regression`` (ours: fitted to the QoI
+    critic's or a GP's labels where that beats the label SVM on held-out runs) or ``paper`` (the loop's
     own label SVM, line 19). The loop itself always refits the label SVM (the samplers read it)."""
 
     def __post_init__(self):
