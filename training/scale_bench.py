@@ -18,7 +18,10 @@ Each cell times the whole loop (`training.algorithm1.run`, budget = ``--runs``; 
 `training.trainer.fit`, which adds the shipped critic, cross-validation and the regression SVM
 after the loop) from opening the executor to closing it, as ``mavguard-train fit`` does: wall time,
 its ratio to the same repeat's inline cell of the same sampler, and the driver's own CPU time
-(``time.process_time``: the driver process alone, not the simulator's processes nor the workers).
+(``time.process_time``: the driver process alone, not the simulator's processes nor the workers),
+and ``driver_busy`` = driver CPU / wall: near the driver's share of a core under the machine's load
+(about cores / load average), the driver was computing whenever it got the CPU, and the fit is
+bound by the driver, not by the runs.
 Repeats are interleaved (repeat 1 of every cell, then repeat 2, ...) so that a change in machine
 load hits every cell alike; the 1-minute load average is recorded with each cell. A table on
 stdout (or ``--json``: one document), progress lines on stderr. Timings are measurements, never
@@ -107,8 +110,8 @@ def time_cell(yaml: Path, sampler_name: str, executor: str | None, runs: int, se
         res = (fit if whole_fit else run)(problem, sampler, config, seed=seed, executor=pool)
         width = pool.width
     wall, cpu = time.perf_counter() - t0, time.process_time() - c0
-    return {"wall_s": wall, "driver_cpu_s": cpu, "runs": int(res.runs), "batch": config.batch, "width": width,
-            "failed_runs": len(res.history.failed), "load_1min": load}
+    return {"wall_s": wall, "driver_cpu_s": cpu, "driver_busy": cpu / wall, "runs": int(res.runs), "batch": config.batch,
+            "width": width, "failed_runs": len(res.history.failed), "load_1min": load}
 
 
 def _stats(xs: list[float]) -> dict:
@@ -124,7 +127,8 @@ def summarize(cells: list[dict], samplers: list[str], executors: list[str]) -> l
             if not mine:
                 continue
             row = {"sampler": s, "executor": e, "wall_s": _stats([c["wall_s"] for c in mine]),
-                   "driver_cpu_s": _stats([c["driver_cpu_s"] for c in mine])}
+                   "driver_cpu_s": _stats([c["driver_cpu_s"] for c in mine]),
+                   "driver_busy": _stats([c["driver_busy"] for c in mine])}
             ratios = [c["ratio_to_inline"] for c in mine if c["ratio_to_inline"] is not None]
             row["ratio_to_inline"] = _stats(ratios) if ratios else None
             rows.append(row)
@@ -136,7 +140,9 @@ def bench(runs: int, sleep_s: float, samplers: list[str], executors: list[str], 
     """Every sampler on every executor, ``repeats`` times interleaved; the document ``--json`` prints."""
     log = log or (lambda msg: print(msg, file=sys.stderr, flush=True))
     kinds = {e: parse_spec(e) for e in executors}
-    import training.sac, training.trainer  # noqa: F401  (torch's import is not the first cell's)
+    from training.sac import StatelessSAC
+
+    StatelessSAC(2)  # its optimizers import much of torch (seconds): not the first cell's to pay
     cells = []
     with tempfile.TemporaryDirectory(prefix="scale_bench_") as tmp, contextlib.ExitStack() as stack:
         yaml = write_problem(Path(tmp) / "sim", sleep_s)
@@ -175,7 +181,8 @@ def format_table(doc: dict) -> str:
     lines = [head, f"{'sampler':<10} {'executor':<10} {'wall s':<24} {'ratio to inline':<24} {'driver CPU s':<24}"]
     for r in doc["summary"]:
         lines.append(f"{r['sampler']:<10} {r['executor']:<10} {span(r['wall_s'], '.2f'):<24} "
-                     f"{span(r['ratio_to_inline'], '.3f'):<24} {span(r['driver_cpu_s'], '.2f'):<24}")
+                     f"{span(r['ratio_to_inline'], '.3f'):<24} {span(r['driver_cpu_s'], '.2f'):<24} "
+                     f"{span(r['driver_busy'], '.2f'):<20}")
     return "\n".join(lines)
 
 
