@@ -2,7 +2,7 @@
 Dask cluster.
 
     inline            in this process, one at a time (no ``--executor``, or ``local:1``)
-    local:N           a ``concurrent.futures.ProcessPoolExecutor`` of N spawned processes
+    local:N           a ``concurrent.futures.ProcessPoolExecutor`` of N worker processes (forkserver)
     dask://HOST:PORT  an existing Dask ``distributed`` scheduler, through ``Client.get_executor()``
 
 `open_executor` yields a `RunPool`: the ``concurrent.futures.Executor`` (``None`` inline), how many
@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import concurrent.futures as cf
 import multiprocessing as mp
+import sys
 from contextlib import contextmanager
 from typing import Callable
 
@@ -77,9 +78,33 @@ def parse_executor(spec: str | None) -> tuple[str, int | str | None]:
     raise ConfigError("executor", f"{spec!r} is not an executor", EXECUTORS)
 
 
+#: What the fork server imports once, so that a worker forked from it starts with them loaded
+#: (and the driver's main module, which every worker imports as ``__mp_main__``: `_preload`).
+PRELOAD = ["__main__", "training.dispatch", "training.problem_spec"]
+
+
+def _preload() -> list[str]:
+    spec = getattr(sys.modules.get("__main__"), "__spec__", None)  # `python -m training.cli`: training.cli
+    name = getattr(spec, "name", None)
+    return PRELOAD + ([name] if name and not name.endswith("__main__") else [])
+
+
+def _worker_context():
+    """The multiprocessing context of a local pool's workers: never ``fork`` (the driver holds torch
+    and maybe threads; a forked copy of them can deadlock). ``forkserver`` where the platform has
+    it: a clean server process, started once per driver, imports `PRELOAD` and forks each worker
+    from itself, so a worker starts in milliseconds instead of starting Python and importing numpy
+    (``spawn``: ~2.8 s before the first of 8 workers ran under a load of 6 on 2 cores,
+    `training.scale_bench`). Elsewhere ``spawn``. Where runs execute changes nothing they compute."""
+    if "forkserver" not in mp.get_all_start_methods():
+        return mp.get_context("spawn")
+    ctx = mp.get_context("forkserver")
+    ctx.set_forkserver_preload(_preload())  # read when the server starts; later calls are no-ops then
+    return ctx
+
+
 def _process_pool(n: int) -> Callable[[], cf.Executor]:
-    # spawn, not fork: the driver holds torch and maybe threads; a forked copy of them can deadlock
-    return lambda: cf.ProcessPoolExecutor(max_workers=n, mp_context=mp.get_context("spawn"))
+    return lambda: cf.ProcessPoolExecutor(max_workers=n, mp_context=_worker_context())
 
 
 @contextmanager
