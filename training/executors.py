@@ -94,8 +94,8 @@ def _worker_context():
     and maybe threads; a forked copy of them can deadlock). ``forkserver`` where the platform has
     it: a clean server process, started once per driver, imports `PRELOAD` and forks each worker
     from itself, so a worker starts in milliseconds instead of starting Python and importing numpy
-    (``spawn``: ~2.8 s before the first of 8 workers ran under a load of 6 on 2 cores,
-    `training.scale_bench`). Elsewhere ``spawn``. Where runs execute changes nothing they compute."""
+    (a pool of 8 ran its first trivial task after 0.2 s, 0.03 s for a later pool; ``spawn``: 2.8 s,
+    under a load of 6 on 2 cores). Elsewhere ``spawn``. Where runs execute changes nothing they compute."""
     if "forkserver" not in mp.get_all_start_methods():
         return mp.get_context("spawn")
     ctx = mp.get_context("forkserver")
