@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import concurrent.futures as cf
 import multiprocessing as mp
-import sys
 from contextlib import contextmanager
 from typing import Callable
 
@@ -78,15 +77,11 @@ def parse_executor(spec: str | None) -> tuple[str, int | str | None]:
     raise ConfigError("executor", f"{spec!r} is not an executor", EXECUTORS)
 
 
-#: What the fork server imports once, so that a worker forked from it starts with them loaded
-#: (and the driver's main module, which every worker imports as ``__mp_main__``: `_preload`).
+#: What the fork server imports once, so that a worker forked from it starts with them loaded.
+#: ``__main__`` is the driver's script when it has a path (spawn's way of preloading it); a main
+#: module run by name (``python -m training.cli``) is not preloaded: runpy re-runs it in every
+#: worker and warns when it is already imported, and its imports beyond these take ~40 ms.
 PRELOAD = ["__main__", "training.dispatch", "training.problem_spec"]
-
-
-def _preload() -> list[str]:
-    spec = getattr(sys.modules.get("__main__"), "__spec__", None)  # `python -m training.cli`: training.cli
-    name = getattr(spec, "name", None)
-    return PRELOAD + ([name] if name and not name.endswith("__main__") else [])
 
 
 def _worker_context():
@@ -99,7 +94,7 @@ def _worker_context():
     if "forkserver" not in mp.get_all_start_methods():
         return mp.get_context("spawn")
     ctx = mp.get_context("forkserver")
-    ctx.set_forkserver_preload(_preload())  # read when the server starts; later calls are no-ops then
+    ctx.set_forkserver_preload(PRELOAD)  # read when the server starts; later calls are no-ops then
     return ctx
 
 
