@@ -95,11 +95,11 @@ def dask_cluster(n: int):
 
 def time_cell(yaml: Path, sampler_name: str, executor: str | None, runs: int, seed: int, whole_fit: bool) -> dict:
     """One fit, timed: wall and driver CPU seconds from opening the executor to closing it."""
-    from training.algorithm1 import TrainConfig, run
-    from training.executors import open_executor
-    from training.problem_spec import load_problem
-    from training.samplers import make_sampler
-    from training.trainer import fit
+    from .algorithm1 import TrainConfig, run
+    from .executors import open_executor
+    from .problem_spec import load_problem
+    from .samplers import make_sampler
+    from .trainer import fit
 
     problem = load_problem(yaml)
     sampler = make_sampler(sampler_name)
@@ -140,7 +140,7 @@ def bench(runs: int, sleep_s: float, samplers: list[str], executors: list[str], 
     """Every sampler on every executor, ``repeats`` times interleaved; the document ``--json`` prints."""
     log = log or (lambda msg: print(msg, file=sys.stderr, flush=True))
     kinds = {e: parse_spec(e) for e in executors}
-    from training.sac import StatelessSAC
+    from .sac import StatelessSAC
 
     StatelessSAC(2)  # its optimizers import much of torch (seconds): not the first cell's to pay
     cells = []
@@ -199,7 +199,7 @@ def main(argv=None) -> int:
                    "cross-validation + regression SVM) instead of the loop alone")
     p.add_argument("--json", action="store_true", help="print one JSON document instead of the table")
     args = p.parse_args(argv)
-    from training.samplers import SAMPLERS
+    from .samplers import SAMPLERS
 
     samplers = [s for s in args.samplers.split(",") if s]
     executors = [e for e in args.executors.split(",") if e]
