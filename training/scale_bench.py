@@ -11,8 +11,9 @@ folder) sleeps ``--sleep-s`` and then returns the 2-segment bar's compliance ``0
     inline     in the driver, one run at a time (q = 1: the sequential fit)
     local:N    ``--executor local:N``: N spawned worker processes, q = N
     dask:N     a real ``distributed.LocalCluster(n_workers=N, threads_per_worker=1, processes=True,
-               host="127.0.0.1")`` started here (not timed: it stands for an existing cluster),
-               passed as ``--executor dask://HOST:PORT``, q = N
+               host="127.0.0.1")`` started in a child process (not timed: it stands for an existing
+               cluster; in the driver its scheduler's CPU would count as the driver's), passed as
+               ``--executor dask://HOST:PORT``, q = N
 
 Each cell times the whole loop (`training.algorithm1.run`, budget = ``--runs``; with ``--whole-fit``
 `training.trainer.fit`, which adds the shipped critic, cross-validation and the regression SVM
@@ -35,6 +36,7 @@ import contextlib
 import json
 import os
 import statistics
+import subprocess
 import sys
 import tempfile
 import time
@@ -81,16 +83,38 @@ def parse_spec(spec: str) -> tuple[str, int]:
     return kind, int(n)
 
 
+#: Run by a child process: a LocalCluster whose scheduler lives there, not in the driver (whose CPU
+#: time would then count the scheduler's, every later cell's too); its address on stdout; closed at EOF.
+CLUSTER = """
+import sys, distributed
+n = int(sys.argv[1])
+with distributed.LocalCluster(n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
+                              dashboard_address=None) as lc:
+    with distributed.Client(lc) as client:
+        client.wait_for_workers(n, timeout=120)
+    print(lc.scheduler_address, flush=True)
+    sys.stdin.read()
+"""
+
+
 @contextlib.contextmanager
 def dask_cluster(n: int):
-    """A loopback LocalCluster of ``n`` single-threaded worker processes; yields its ``dask://`` address."""
-    import distributed
-
-    with distributed.LocalCluster(n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
-                                  dashboard_address=None) as lc:
-        with distributed.Client(lc) as client:
-            client.wait_for_workers(n, timeout=120)
-        yield "dask://" + lc.scheduler_address.split("://", 1)[1]
+    """A loopback LocalCluster of ``n`` single-threaded worker processes, scheduler included, in a
+    child process (an existing cluster, as far as the driver can tell); yields its ``dask://`` address."""
+    proc = subprocess.Popen([sys.executable, "-c", CLUSTER, str(n)], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                            text=True)
+    try:
+        address = proc.stdout.readline().strip()
+        if "://" not in address:
+            raise RuntimeError(f"the {n}-worker LocalCluster did not start (exit status {proc.poll()})")
+        yield "dask://" + address.split("://", 1)[1]
+    finally:
+        proc.stdin.close()
+        try:
+            proc.wait(timeout=60)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
 
 
 def time_cell(yaml: Path, sampler_name: str, executor: str | None, runs: int, seed: int, whole_fit: bool) -> dict:
@@ -178,7 +202,7 @@ def format_table(doc: dict) -> str:
 
     head = (f"{doc['runs']} runs of a {doc['sleep_s']:g} s simulator, {doc['repeats']} repeats, "
             f"{'the whole fit' if doc['whole_fit'] else 'the loop (algorithm1.run)'}; median [min, max]")
-    lines = [head, f"{'sampler':<10} {'executor':<10} {'wall s':<24} {'ratio to inline':<24} {'driver CPU s':<24}"]
+    lines = [head, f"{'sampler':<10} {'executor':<10} {'wall s':<24} {'ratio to inline':<24} {'driver CPU s':<24} {'driver busy':<20}"]
     for r in doc["summary"]:
         lines.append(f"{r['sampler']:<10} {r['executor']:<10} {span(r['wall_s'], '.2f'):<24} "
                      f"{span(r['ratio_to_inline'], '.3f'):<24} {span(r['driver_cpu_s'], '.2f'):<24} "
