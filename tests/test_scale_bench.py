@@ -53,4 +53,5 @@ def test_a_tiny_bench_reports_every_cell_and_ratios_that_follow_from_its_times(c
             assert r[key] == {"median": statistics.median(xs), "min": min(xs), "max": max(xs), "n": 2}
     assert len([line for line in err.splitlines() if line.startswith("repeat ")]) == 4
     table = scale_bench.format_table(doc).splitlines()
-    assert len(table) == 2 + 2 and table[2].split()[:2] == ["random", "inline"] and table[3].split()[:2] == ["random", "local:2"]
+    assert len(table) == 2 + 2 and table[1].split()[-2:] == ["driver", "busy"]
+    assert table[2].split()[:2] == ["random", "inline"] and table[3].split()[:2] == ["random", "local:2"]

@@ -202,7 +202,8 @@ def format_table(doc: dict) -> str:
 
     head = (f"{doc['runs']} runs of a {doc['sleep_s']:g} s simulator, {doc['repeats']} repeats, "
             f"{'the whole fit' if doc['whole_fit'] else 'the loop (algorithm1.run)'}; median [min, max]")
-    lines = [head, f"{'sampler':<10} {'executor':<10} {'wall s':<24} {'ratio to inline':<24} {'driver CPU s':<24} {'driver busy':<20}"]
+    lines = [head, f"{'sampler':<10} {'executor':<10} {'wall s':<24} {'ratio to inline':<24} {'driver CPU s':<24} "
+                   f"{'driver busy':<20}"]
     for r in doc["summary"]:
         lines.append(f"{r['sampler']:<10} {r['executor']:<10} {span(r['wall_s'], '.2f'):<24} "
                      f"{span(r['ratio_to_inline'], '.3f'):<24} {span(r['driver_cpu_s'], '.2f'):<24} "
