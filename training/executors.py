@@ -2,7 +2,7 @@
 Dask cluster.
 
     inline            in this process, one at a time (no ``--executor``, or ``local:1``)
-    local:N           a ``concurrent.futures.ProcessPoolExecutor`` of N spawned processes
+    local:N           a ``concurrent.futures.ProcessPoolExecutor`` of N worker processes (forkserver)
     dask://HOST:PORT  an existing Dask ``distributed`` scheduler, through ``Client.get_executor()``
 
 `open_executor` yields a `RunPool`: the ``concurrent.futures.Executor`` (``None`` inline), how many
@@ -77,9 +77,29 @@ def parse_executor(spec: str | None) -> tuple[str, int | str | None]:
     raise ConfigError("executor", f"{spec!r} is not an executor", EXECUTORS)
 
 
+#: What the fork server imports once, so that a worker forked from it starts with them loaded.
+#: ``__main__`` is the driver's script when it has a path (spawn's way of preloading it); a main
+#: module run by name (``python -m training.cli``) is not preloaded: runpy re-runs it in every
+#: worker and warns when it is already imported, and its imports beyond these take ~40 ms.
+PRELOAD = ["__main__", "training.dispatch", "training.problem_spec"]
+
+
+def _worker_context():
+    """The multiprocessing context of a local pool's workers: never ``fork`` (the driver holds torch
+    and maybe threads; a forked copy of them can deadlock). ``forkserver`` where the platform has
+    it: a clean server process, started once per driver, imports `PRELOAD` and forks each worker
+    from itself, so a worker starts in milliseconds instead of starting Python and importing numpy
+    (a pool of 8 ran its first trivial task after 0.2 s, 0.03 s for a later pool; ``spawn``: 2.8 s,
+    under a load of 6 on 2 cores). Elsewhere ``spawn``. Where runs execute changes nothing they compute."""
+    if "forkserver" not in mp.get_all_start_methods():
+        return mp.get_context("spawn")
+    ctx = mp.get_context("forkserver")
+    ctx.set_forkserver_preload(PRELOAD)  # read when the server starts; later calls are no-ops then
+    return ctx
+
+
 def _process_pool(n: int) -> Callable[[], cf.Executor]:
-    # spawn, not fork: the driver holds torch and maybe threads; a forked copy of them can deadlock
-    return lambda: cf.ProcessPoolExecutor(max_workers=n, mp_context=mp.get_context("spawn"))
+    return lambda: cf.ProcessPoolExecutor(max_workers=n, mp_context=_worker_context())
 
 
 @contextmanager
