@@ -133,7 +133,6 @@ class Health:
         """The demanded body rates low-passed with ``tracking_time_constant_s`` (what the vehicle should fly)."""
         self._outside_n = 0
         self._outside = False
-        self._window_result = None
 
     def _demand(self, t_s, command, pilot_rates_rad_s, custom_mode=None) -> tuple[np.ndarray, bool, bool]:
         """Body rates the vehicle should be following: the checked command while the vehicle is in
@@ -163,10 +162,9 @@ class Health:
             self.late_samples += 1
             self._in_step_from_t_s = att.t_s + self.settle_after_late_s
         in_step = att.t_s >= self._in_step_from_t_s
-        span = None
-        if flown and in_step:
+        span, flown = None, flown and in_step
+        if flown:
             span, flown = self._command_span(recent_commands, self._measured_t_s - latency, att.t_s)
-        flown = flown and in_step
         self._measured_t_s = att.t_s - delay  # when it was measured, on our clock
         if att.dt_s is not None and att.dt_s > 0:
             tau = self.settings.tracking_time_constant_s
@@ -217,7 +215,7 @@ class Health:
         margin = float(self.model.envelope.f_hat(qois[None])[0])
         err, cutoff = math.nan, math.nan
         if self.detector is not None and state.armed and state.in_box and not singular and pending.in_step:
-            err, cutoff, event, axis = self._detect(angles, euler_kf, qois, margin, pending)
+            err, cutoff, event, axis, window = self._detect(angles, euler_kf, qois, margin, pending)
             if event == "raised":
                 if self.standardized:
                     text = f"MG FAULT critic z {err:.1f}>{cutoff:.1f} {axis}"
@@ -227,7 +225,7 @@ class Health:
                                  | ({"axis": axis} if self.standardized else {})))
             elif event == "cleared":
                 out.append(Event("fault_cleared", "MG fault cleared", t_s, {"cutoff": round(cutoff, 5)}))
-            out += self._window_events(t_s)
+            out += self._window_events(window, t_s)
         elif self.window is not None:
             self.window.reset()
         if state.armed:
@@ -291,24 +289,22 @@ class Health:
     def _detect(self, angles, euler_kf, qois, margin, pending):
         """eq. 16: |r_observed - rbar(a)|, ``a`` as DESIGN.md's fault detection says; as printed
         against the cutoff, or standardized by its expected size (`mavguard.residual`).
-        Returns (statistic, cutoff, event, axis)."""
+        Returns (statistic, cutoff, event, axis, the window check's result or None if it judged nothing)."""
         if pending.commanded:
             try:
                 rates = np.array(body_to_euler_rates(angles[0], angles[1], *pending.demand_rad_s), float)
                 raw = np.array(body_to_euler_rates(angles[0], angles[1], *pending.raw_demand_rad_s), float)
             except SingularAttitudeError:
-                self._window_result = None
-                return math.nan, math.nan, None, None
+                return math.nan, math.nan, None, None, None
         else:
             rates = raw = euler_kf
         a = np.concatenate([angles, rates])
-        self._window_result = None
         if not self.model.box.contains(a)[0]:
-            return math.nan, self.detector.cutoff, None, None
+            return math.nan, self.detector.cutoff, None, None, None
         rbar = float(self.model.critic_reward(a[None])[0])
         err = abs(-abs(margin) - rbar)
         if not self.standardized:
-            return err, self.detector.cutoff, self.detector.update(err), None
+            return err, self.detector.cutoff, self.detector.update(err), None, None
         # per QoI on floats: numpy's elementwise operations on 3-vectors, in its order
         q_a = qois_of_inputs(a)[0].tolist()
         q_raw = qois_of_inputs(np.concatenate([angles, raw]))[0].tolist()
@@ -329,21 +325,23 @@ class Health:
         expected, _ = expected_size(self.model.envelope, self.critic_error.scale(rbar), q_a, dq)
         z = err / expected
         axis = QOI_NAMES[_argmax([_ratio(abs(float(qois[j]) - q_a[j]), dq[j]) for j in range(3)])]
+        window = None
         if self.window is not None and (pending.flown_command or not pending.commanded):
             # as the tracking check: not the sticks (RC_CHANNELS come at a few Hz, the vehicle moves
             # before the demand is seen) nor a fallback's attitude setpoint
             e = standardized_residuals(qois, q_a, dq, pending.demand_span_rad_s, angles[1], tu)
-            self._window_result = self.window.update(e)
-        return z, self.detector.cutoff, self.detector.update(z), axis
+            window = self.window.update(e)
+        return z, self.detector.cutoff, self.detector.update(z), axis, window
 
-    def _window_events(self, t_s):
-        """The window check's alarm or clearing for the input `_detect` just judged (none judged: the window empties)."""
+    def _window_events(self, result, t_s):
+        """The window check's alarm or clearing for the input `_detect` just judged (``result`` None:
+        it judged nothing, and the window empties)."""
         if self.window is None:
             return []
-        if self._window_result is None:
+        if result is None:
             self.window.reset()
             return []
-        stat, axis, event = self._window_result
+        stat, axis, event = result
         cutoff = self.window.detector.cutoff
         if event == "raised":
             return [Event("fault", f"MG FAULT critic window chi2 {stat:.0f}>{cutoff:.0f} {axis}", t_s,
