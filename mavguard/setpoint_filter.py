@@ -198,7 +198,6 @@ class SetpointFilter:
         box, kernel = model.box, self.selector.kernel
         self._box_lo, self._box_hi = box.lo.tolist(), box.hi.tolist()  # floats for the edge look-ahead
         self._rate_lo, self._rate_hi = kernel.lo_c.tolist(), kernel.hi_c.tolist()
-        self.command = NO_COMMAND
         self.recent_commands: deque[Command] = deque([NO_COMMAND], maxlen=RECENT_COMMANDS)
         """What was let through lately, oldest first: several setpoints can arrive between two
         ATTITUDE samples, and the tracking check must know every one the vehicle may have flown."""
@@ -309,8 +308,12 @@ class SetpointFilter:
         policy = "level" if self.settings.fallback == "drop" else self.settings.fallback
         return self._fallback(reason, sp, state, info, alarm="unchecked", policy=policy)
 
+    @property
+    def command(self) -> Command:
+        """The latest `Command` let through."""
+        return self.recent_commands[-1]
+
     def _let_through(self, command: Command) -> None:
-        self.command = command
         self.recent_commands.append(command)
 
     def _fallback(self, reason, sp: Setpoint, state, info, alarm, policy=None):
