@@ -36,7 +36,7 @@ import numpy as np
 
 from .config import EstimatorConfig
 from .kalman import KalmanFilter, q_discrete_white_noise_2
-from .kinematics import wrap_pi
+from .kinematics import wrap_pi, wrap_pi_float as _wrap
 
 _ANGLE, _RATE = (0, 2, 4), (1, 3, 5)
 
@@ -176,12 +176,6 @@ class AttitudeEstimator:
         x[4, 0] = _wrap(float(x[4, 0]))
         p = self._kf.P
         self._kf.P = 0.5 * (p + p.T)
-
-
-def _wrap(a: float) -> float:
-    """`wrap_pi` of one float, the same operations: to [-pi, pi)."""
-    w = (a + math.pi) % (2.0 * math.pi) - math.pi
-    return w - 2.0 * math.pi if w >= math.pi else w
 
 
 def _dist2(a, b) -> float:

@@ -73,3 +73,9 @@ def wrap_pi(angle_rad):
     """Wrap angles to [-pi, pi)."""
     w = (np.asarray(angle_rad, float) + np.pi) % (2.0 * np.pi) - np.pi
     return w - 2.0 * np.pi * (w >= np.pi)  # just below -pi, the modulo rounds up to 2 pi: keep [-pi, pi)
+
+
+def wrap_pi_float(a: float) -> float:
+    """`wrap_pi` of one float, by the same operations (a fraction of the cost of a 0-d array)."""
+    w = (a + math.pi) % (2.0 * math.pi) - math.pi
+    return w - 2.0 * math.pi if w >= math.pi else w
