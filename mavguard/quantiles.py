@@ -58,6 +58,27 @@ def chi2_sf(x: float, dof: int) -> float:
     return total
 
 
+def log_chi2_sf(x: float, dof: int) -> float:
+    """``log P(chi2_dof > x)`` for a whole ``dof`` >= 1: `chi2_sf`'s closed form summed in logs, so
+    it does not underflow however far out (the window check's exact tail needs that)."""
+    if x <= 0.0:
+        return 0.0
+    y = 0.5 * x
+    m, odd = divmod(int(dof), 2)
+    if odd:
+        t = math.sqrt(y)
+        if y < 600.0:
+            logs = [math.log(math.erfc(t))]
+        else:  # log erfc(t), asymptotic: e^-t^2 / (t sqrt pi) (1 - 1/(2t^2) + 3/(4t^4) - 15/(8t^6))
+            u = 1.0 / (2.0 * y)
+            logs = [-y - math.log(t * math.sqrt(math.pi)) + math.log1p(-u + 3.0 * u * u - 15.0 * u ** 3)]
+        logs += [-y + (i + 0.5) * math.log(y) - math.lgamma(i + 1.5) for i in range(m)]
+    else:
+        logs = [-y + i * math.log(y) - math.lgamma(i + 1.0) for i in range(m)]
+    top = max(logs)
+    return top + math.log(sum(math.exp(v - top) for v in logs))
+
+
 def _log_pdf(x: float, dof: int) -> float:
     k = 0.5 * dof
     return (k - 1.0) * math.log(x) - 0.5 * x - k * math.log(2.0) - math.lgamma(k)

@@ -38,8 +38,8 @@ from collections import deque
 import numpy as np
 
 from .config import DetectorConfig
-from .consistency import chi2_quantile
 from .detector import FaultDetector
+from .quantiles import chi2_quantile, log_chi2_sf
 
 QOI_NAMES = ("p", "phi_dot", "theta_dot")
 
@@ -48,26 +48,6 @@ def difference_weights(n: int) -> np.ndarray:
     """Eigenvalues of the sum of ``n`` squared consecutive differences over sqrt 2 of white unit
     residuals: ``1 - cos(k pi / (n + 1))``, k = 1..n (the differences overlap, so the sum is not chi-square)."""
     return 1.0 - np.cos(np.arange(1, n + 1) * math.pi / (n + 1))
-
-
-def _log_chi2_sf(x: float, dof: int) -> float:
-    """``log P(chi2_dof > x)`` for a whole ``dof`` >= 1, in logs (no underflow however far out)."""
-    if x <= 0.0:
-        return 0.0
-    y = 0.5 * x
-    m, odd = divmod(int(dof), 2)
-    if odd:
-        t = math.sqrt(y)
-        if y < 600.0:
-            logs = [math.log(math.erfc(t))]
-        else:  # log erfc(t), asymptotic: e^-t^2 / (t sqrt pi) (1 - 1/(2t^2) + 3/(4t^4) - 15/(8t^6))
-            u = 1.0 / (2.0 * y)
-            logs = [-y - math.log(t * math.sqrt(math.pi)) + math.log1p(-u + 3.0 * u * u - 15.0 * u ** 3)]
-        logs += [-y + (i + 0.5) * math.log(y) - math.lgamma(i + 1.5) for i in range(m)]
-    else:
-        logs = [-y + i * math.log(y) - math.lgamma(i + 1.0) for i in range(m)]
-    top = max(logs)
-    return top + math.log(sum(math.exp(v - top) for v in logs))
 
 
 @functools.lru_cache(maxsize=64)
@@ -105,7 +85,7 @@ def weighted_chi2_sf(x: float, weights, dof: int, tol: float = 1e-15, max_terms:
     if xb <= 0.0:
         return 1.0
     y, log_y = 0.5 * xb, math.log(0.5 * xb)
-    log_q, total = _log_chi2_sf(xb, n), 0.0
+    log_q, total = log_chi2_sf(xb, n), 0.0
     for j, cj in enumerate(c):
         if j:
             d = n + 2 * (j - 1)
