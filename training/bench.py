@@ -2,8 +2,8 @@
 
 A cell is one ``fit`` (problem, sampler, seed, run budget, sigma0) and what it measured: the shipped
 model's misclassification on the problem's fixed 10,000-input test set against the noise-free
-truth, its runs and cost under both cost models, Table 1 (`training.evaluate.table1`, the daemon's
-own selector), and the curves of the paper's figures: the loop's classifier's misclassification at
+truth, its runs and cost under both cost models, Table 1 (`training.evaluate.table1`: Algorithm 2 as
+the paper has it, and the daemon's own selector as ``mavguard run`` loads it by default), and the curves of the paper's figures: the loop's classifier's misclassification at
 every refit against runs and against the total cost under both cost models (Figs. 8-13 and the cost
 axis they lack), each run's tolerance against its index (Fig. 7) and the critic's error before each
 run (Fig. 14). The sampler ``gp_reference`` is anchors.md's outside reference
@@ -85,7 +85,7 @@ def run_cell(cell: Cell, models_dir: str | None = None) -> dict:
         ref = gp_random_reference(problem, cell.budget, cell.seed, cell.noise)
         return {**base, "runs": ref["runs"], "cost": ref["cost"], "cost_monte_carlo": ref["cost"], "cost_iterative": ref["cost"],
                 "misclassification": ref["misclassification"], "classifier": "gp", "support_vectors": None,
-                "table1": None, "curve": [], "eps": [], "critic_err": [], "seconds": time.perf_counter() - t0}
+                "table1": None, "table1_daemon": None, "curve": [], "eps": [], "critic_err": [], "seconds": time.perf_counter() - t0}
     x_test = problem.box.to_unit(problem.test_set)
     curve = []
 
@@ -106,7 +106,8 @@ def run_cell(cell: Cell, models_dir: str | None = None) -> dict:
     _, f_hat, _, _ = res.history.arrays()
     r_obs = -np.minimum(np.abs(np.nan_to_num(f_hat, nan=5.0)), 5.0)
     critic_err = np.abs(np.asarray(res.history.rbar_before, float) - r_obs)
-    t1 = table1(res.model, problem, n=200) if cell.small else table1(res.model, problem)
+    n1 = {"n": 200} if cell.small else {}
+    t1, t1d = table1(res.model, problem, **n1), table1(res.model, problem, selector="daemon", **n1)
     if models_dir is not None and problem.dim == 2:
         save_model(res.model, Path(models_dir) / f"{cell.problem}-{cell.sampler}-{cell.seed}-{cell.budget}.mgm")
     x = problem.box.from_unit(np.asarray(res.history.x_unit))
@@ -116,10 +117,14 @@ def run_cell(cell: Cell, models_dir: str | None = None) -> dict:
             "classifier": res.model.meta.get("classifier", {}).get("kind"),
             "support_vectors": int(len(res.model.svm.support_vectors)),
             "median_abs_margin_last50": float(np.median(np.abs(problem.true_margin(x[-50:])))),
-            "table1": {k: (None if isinstance(v, float) and not np.isfinite(v) else v) for k, v in t1.items()},
+            "table1": _finite(t1), "table1_daemon": _finite(t1d),
             "curve": curve, "eps": eps.tolist(), "x": x.tolist() if problem.dim == 2 else None,
             "critic_err": [None if not np.isfinite(e) else float(e) for e in critic_err],
             "seconds": time.perf_counter() - t0}
+
+
+def _finite(d: dict) -> dict:
+    return {k: (None if isinstance(v, float) and not np.isfinite(v) else v) for k, v in d.items()}
 
 
 def _mean_sd(v) -> tuple[float | None, float | None]:
@@ -157,10 +162,11 @@ def summarize(cells: list[dict]) -> list[dict]:
                "cost_monte_carlo_mean": _mean_sd([c["cost_monte_carlo"] for c in cs])[0],
                "cost_iterative_mean": _mean_sd([c["cost_iterative"] for c in cs])[0],
                "support_vectors_mean": _mean_sd([c.get("support_vectors") for c in cs])[0]}
-        t1 = [c["table1"] for c in cs if c.get("table1")]
-        row["table1_candidates"] = _mean_sd([t["candidates"] for t in t1])[0]
-        row["table1_targets"] = _mean_sd([t["targets"] for t in t1])[0]
-        row["table1_no_target"] = _mean_sd([t["no_target"] / t["n"] for t in t1])[0]
+        for key in ("table1", "table1_daemon"):  # a cell from before the daemon's row has none of it
+            t1 = [c[key] for c in cs if c.get(key)]
+            row[f"{key}_candidates"] = _mean_sd([t["candidates"] for t in t1])[0]
+            row[f"{key}_targets"] = _mean_sd([t["targets"] for t in t1])[0]
+            row[f"{key}_no_target"] = _mean_sd([t["no_target"] / t["n"] for t in t1])[0]
         g = greedy.get((prob, noise))
         reach = [cost_to_reach(c, g) for c in cs] if g is not None and smp != REFERENCE else []
         row["cost_to_greedy_final"] = (_mean_sd(reach)[0] if reach and all(r is not None for r in reach) else None)
@@ -190,12 +196,19 @@ def summary_markdown(summary: list[dict], default_sampler: str) -> str:
         out.append(f"| {r['problem']} | {r['noise']:g} | {r['sampler']} | {r['seeds']} | {r['runs']:.0f} | "
                    f"{_pct(r['misclassification_mean'])}{sd} | {r['cost_monte_carlo_mean']:.1f} | {r['cost_iterative_mean']:.1f} | "
                    f"{svs} | {reach} |")
-    out += ["\n## Table 1 (1,000 random candidates, Algorithm 2 with the daemon's selector, D = 64)\n",
-            "| problem | sigma0 | sampler | candidates % | targets % | without a target % |", "|---|---|---|---|---|---|"]
+    out += ["\n## Table 1 (1,000 random candidates: misclassification on them and on the selector's targets)\n",
+            "Selector `paper`: Algorithm 2 as the paper has it (D = 64 perturbations of 0.1 of each input's "
+            "half-width, the safest the SVM calls valid). Selector `daemon`: what `mavguard run` does with each "
+            "candidate with its default settings: forward it if certified, else the minimax selector's replacement "
+            "(quadrotor: exactly the daemon's; the other problems have no fallback input, so no path certificate "
+            "and no line candidates). Without a target: the selector found nothing (the daemon sends its fallback).\n",
+            "| problem | sigma0 | sampler | selector | candidates % | targets % | without a target % |",
+            "|---|---|---|---|---|---|---|"]
     for r in summary:
-        if r["table1_candidates"] is not None:
-            out.append(f"| {r['problem']} | {r['noise']:g} | {r['sampler']} | {_pct(r['table1_candidates'])} | "
-                       f"{_pct(r['table1_targets'])} | {_pct(r['table1_no_target'])} |")
+        for key, name in (("table1", "paper"), ("table1_daemon", "daemon")):
+            if r[f"{key}_candidates"] is not None:
+                out.append(f"| {r['problem']} | {r['noise']:g} | {r['sampler']} | {name} | {_pct(r[f'{key}_candidates'])} | "
+                           f"{_pct(r[f'{key}_targets'])} | {_pct(r[f'{key}_no_target'])} |")
     return "\n".join(out) + "\n"
 
 
@@ -208,12 +221,13 @@ def write_outputs(out: Path, cells: list[dict], default_sampler: str) -> dict:
 
     out.mkdir(parents=True, exist_ok=True)
     with open(out / "cells.csv", "w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=list(SCALARS) + ["table1_candidates", "table1_targets", "table1_no_target"])
+        t1_cols = [f"{key}_{v}" for key in ("table1", "table1_daemon") for v in ("candidates", "targets", "no_target")]
+        w = csv.DictWriter(f, fieldnames=list(SCALARS) + t1_cols)
         w.writeheader()
         for c in cells:
-            t1 = c.get("table1") or {}
-            w.writerow({**{k: c.get(k) for k in SCALARS}, "table1_candidates": t1.get("candidates"),
-                        "table1_targets": t1.get("targets"), "table1_no_target": t1.get("no_target")})
+            t1 = {f"{key}_{v}": (c.get(key) or {}).get(v) for key in ("table1", "table1_daemon")
+                  for v in ("candidates", "targets", "no_target")}
+            w.writerow({**{k: c.get(k) for k in SCALARS}, **t1})
     with open(out / "curves.csv", "w", newline="") as f:
         w = csv.writer(f)
         w.writerow(["problem", "sampler", "seed", "noise", "runs", "cost_monte_carlo", "cost_iterative",
@@ -222,9 +236,10 @@ def write_outputs(out: Path, cells: list[dict], default_sampler: str) -> dict:
             for row in c["curve"]:
                 w.writerow([c["problem"], c["sampler"], c["seed"], c["noise"], *row[:4], row[4] if len(row) > 4 else ""])
     summary = summarize(cells)
-    table1 = [{"problem": c["problem"], "sampler": c["sampler"], "seed": c["seed"], "noise": c["noise"], **c["table1"]}
-              for c in cells if c.get("table1")]
-    doc = {"default_sampler": default_sampler, "cells": cells, "summary": summary, "table1": table1, "fault_detection": []}
+    table1, table1_daemon = ([{"problem": c["problem"], "sampler": c["sampler"], "seed": c["seed"], "noise": c["noise"], **c[key]}
+                              for c in cells if c.get(key)] for key in ("table1", "table1_daemon"))
+    doc = {"default_sampler": default_sampler, "cells": cells, "summary": summary, "table1": table1,
+           "table1_daemon": table1_daemon, "fault_detection": []}
     (out / "cells.json").write_text(json.dumps(doc, indent=2, allow_nan=False))
     (out / "summary.md").write_text(summary_markdown(summary, default_sampler) + bench_plots.write_all(out, cells))
     return doc

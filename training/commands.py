@@ -132,10 +132,10 @@ def cmd_evaluate(args) -> int:
     if problem.truth is None:
         raise ConfigError("problem", f"{problem.name} has no noise-free truth to evaluate against", "a problem with truth:")
     mis = misclassification(model, problem)
-    t1 = table1(model, problem)
+    t1, t1d = table1(model, problem), table1(model, problem, selector="daemon")
     doc = {"model": str(args.model), "problem": problem.name, "sampler": meta.get("sampler"), "seed": meta.get("seed"),
            "runs": meta.get("runs"), "cost": meta.get("cost"), "misclassification": mis,
-           "table1": {k: _finite(v) for k, v in t1.items()}}
+           "table1": {k: _finite(v) for k, v in t1.items()}, "table1_daemon": {k: _finite(v) for k, v in t1d.items()}}
     if args.json:
         _json_out(doc)
     else:
@@ -144,6 +144,8 @@ def cmd_evaluate(args) -> int:
         print(f"  misclassification on the 10,000-input test set: {100 * mis:.2f} %")
         print(f"  Table 1 ({t1['n']} random candidates, D = {t1['D']}): candidates {100 * t1['candidates']:.1f} %, "
               f"targets {100 * t1['targets']:.1f} % ({t1['no_target']} without a target)")
+        print(f"  Table 1 with the daemon's selector (its default settings): targets {100 * t1d['targets']:.1f} % "
+              f"({t1d['no_target']} without a target)")
     return 0
 
 

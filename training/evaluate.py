@@ -2,23 +2,36 @@
 
 Misclassification (Figs. 8-13): the share of the problem's fixed 10,000 uniform test inputs whose
 SVM label differs from the truth. Table 1 (Section VII.B): ``C = 1,000`` random candidate inputs;
-for each, Algorithm 2 picks a target among ``D`` perturbations (the one the critic thinks safest
-that the SVM calls valid); the misclassification on the candidates is compared with that on the
-targets.
+for each, a selector picks a target; the misclassification on the candidates is compared with that
+on the targets. Two selectors (`TABLE1_SELECTORS`), on the same seeded candidates:
+
+- ``paper``: Algorithm 2 literally (the paper's protocol, kept for reproduction): among ``D``
+  perturbations, the one the critic thinks safest that the SVM calls valid;
+- ``daemon``: what ``mavguard run`` does with each candidate as a setpoint, with the settings it
+  loads by default (`DaemonConfig().filter`, the bounds from the model file by
+  `mavguard.setpoint_filter.filter_bounds`): forward it if `Selector.check` certifies it, else the
+  minimax selector's replacement, else nothing (the daemon's fallback; counted as no target).
 """
 
 from __future__ import annotations
 
 import numpy as np
 
+import dataclasses
+from collections import Counter
+
 from mavguard.box import InputBox
+from mavguard.config import DaemonConfig
 from mavguard.model import EnvelopeModel
+from mavguard.monitor import INPUTS
 from mavguard.selector import Selector, SelectorSettings
+from mavguard.setpoint_filter import filter_bounds, selector_settings
 
 from .problem import Problem
 
 TABLE1_CANDIDATES = 1000
 TABLE1_SEED = 1
+TABLE1_SELECTORS = ("paper", "daemon")
 
 
 def misclassification(model: EnvelopeModel, problem: Problem) -> float:
@@ -27,36 +40,75 @@ def misclassification(model: EnvelopeModel, problem: Problem) -> float:
 
 
 def table1(model: EnvelopeModel, problem: Problem, n: int = TABLE1_CANDIDATES, candidates: int = 64,
-           sigma_alpha_unit: float = 0.1, seed: int = TABLE1_SEED) -> dict:
-    """Algorithm 2 over ``n`` random candidates: misclassification on candidates vs on targets.
+           sigma_alpha_unit: float = 0.1, seed: int = TABLE1_SEED, selector: str = "paper") -> dict:
+    """Table 1 over ``n`` random candidates with ``selector`` (`TABLE1_SELECTORS`): misclassification
+    on the candidates vs on the targets. A candidate that gets no target is left out of the target
+    rate (counted in ``no_target``).
 
-    The paper leaves sigma_alpha open; ours: 0.1 of the half-width of each input (``sigma_alpha_unit``
-    in the normalized space), all input dimensions perturbed as in Section VII.B. A candidate for
-    which Algorithm 2 returns nothing has no target and is left out of the target rate (counted
-    in ``no_target``).
+    ``paper``: the paper leaves sigma_alpha open; ours: 0.1 of the half-width of each input
+    (``sigma_alpha_unit`` in the normalized space), all input dimensions perturbed as in Section
+    VII.B, ``D = candidates``. ``daemon``: `_daemon_selector` (``candidates`` and
+    ``sigma_alpha_unit`` are not used there: the daemon's own settings apply).
     """
+    if selector not in TABLE1_SELECTORS:
+        raise ValueError(f"selector {selector!r} is not one of {TABLE1_SELECTORS}")
     rng = np.random.default_rng(seed)
     a = problem.box.uniform(n, rng)
-    settings = SelectorSettings(mode="paper", candidates=candidates, sigma_alpha=sigma_alpha_unit,
-                                state_perturbations=0, path_points=0, line_candidates=0)
-    selector = Selector(_unit_model(model), settings, controls=tuple(range(problem.dim)))
+    if selector == "paper":
+        settings = SelectorSettings(mode="paper", candidates=candidates, sigma_alpha=sigma_alpha_unit,
+                                    state_perturbations=0, path_points=0, line_candidates=0)
+        sel, unit, extra = Selector(_unit_model(model), settings, controls=tuple(range(problem.dim))), True, {}
+    else:
+        sel, unit, extra = _daemon_selector(model)
+    kinds: Counter = Counter()
     targets = []
-    for x in problem.box.to_unit(a):
-        sel = selector.select(x, rng)
-        if sel.a is not None:
-            targets.append(problem.box.from_unit(np.clip(sel.a, -1.0, 1.0)))
+    for x in (problem.box.to_unit(a) if unit else a):
+        if selector == "daemon" and sel.check(x).certified:  # the daemon's fast path: forwarded as it is
+            kind, t = "certified", x
+        else:
+            pick = sel.select(x, rng)
+            kind, t = pick.kind, pick.a
+        kinds[kind] += 1
+        if t is not None:
+            targets.append(problem.box.from_unit(np.clip(t, -1.0, 1.0)) if unit else t)
     t = np.array(targets).reshape(-1, problem.dim)
     cand_rate = float(np.mean(model.predict_valid(a) != problem.true_valid(a)))
     targ_rate = float(np.mean(model.predict_valid(t) != problem.true_valid(t))) if len(t) else float("nan")
-    return {
+    out = {
         "candidates": cand_rate,
         "targets": targ_rate,
         "no_target": int(n - len(t)),
         "candidates_truly_valid": float(np.mean(problem.true_valid(a))),
         "targets_truly_valid": float(np.mean(problem.true_valid(t))) if len(t) else float("nan"),
         "n": int(n),
-        "D": int(candidates),
+        "D": int(sel.settings.candidates),
     }
+    if selector == "daemon":
+        out.update(extra, selector="daemon", kinds=dict(sorted(kinds.items())))
+    return out
+
+
+def _daemon_selector(model: EnvelopeModel) -> tuple[Selector, bool, dict]:
+    """The daemon's selector for ``model``, whether it works in the unit box, and what to report.
+
+    A model of the daemon's own inputs (`mavguard.monitor.INPUTS`: attitude, Euler rates) gets
+    exactly the `Selector` that `SetpointFilter` builds from `DaemonConfig().filter` (controls the
+    rates, anchor zero rates, state perturbations of the attitude, path certificate). Every other
+    problem has no measured state and no input known to be valid everywhere (the daemon's
+    fallback), so ours: every dimension is a control, in the unit box, with the daemon's settings
+    less what needs an anchor (``path_points = 0``: Theorem 2 at the point; no line candidates) and
+    ``sigma_alpha`` of 0.1 in the unit box (the daemon's 0.1 rad/s is in its physical units). The
+    edge look-ahead needs the measured rates and is not part of Table 1.
+    """
+    config = DaemonConfig().filter
+    bound, strict, _ = filter_bounds(model, config)
+    settings = selector_settings(config, bound, strict)
+    info = {"error_bound": bound, "candidate_bound": strict}
+    if tuple(model.box.names) == INPUTS:
+        return Selector(model, settings), False, {**info, "anchor": "zero rates", "path_points": settings.path_points}
+    settings = dataclasses.replace(settings, path_points=0, line_candidates=0, sigma_alpha=0.1)
+    unit = _unit_model(model)
+    return Selector(unit, settings, controls=tuple(range(model.box.dim))), True, {**info, "anchor": None, "path_points": 0}
 
 
 def _unit_model(model: EnvelopeModel) -> EnvelopeModel:
