@@ -23,6 +23,11 @@ def test_daemon_row_counts_each_candidate_once_and_its_targets_are_certified_inp
     assert t["selector"] == "daemon" and t["n"] == 300
     assert sum(t["kinds"].values()) == 300 and t["no_target"] == t["kinds"].get("none", 0)
     assert t["kinds"]["certified"] > 0
+    # each truly valid candidate is forwarded or lost for one reason (the fixture certifies no invalid one)
+    n_valid = round(t["candidates_truly_valid"] * 300)
+    assert sum(t["valid_lost"].values()) + t["kinds"]["certified"] == n_valid
+    assert set(t["valid_lost"]) <= {"outside_box", "svm_invalid", "state_perturbation", "error_bound", "path"}
+    assert t["valid_unchanged"] == pytest.approx(t["kinds"]["certified"] / n_valid)
     # every target is a request the daemon forwards or a replacement it certified: more often truly valid
     assert t["targets_truly_valid"] > t["candidates_truly_valid"]
     # the same seeded candidates as the paper's row

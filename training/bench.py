@@ -167,6 +167,7 @@ def summarize(cells: list[dict]) -> list[dict]:
             row[f"{key}_candidates"] = _mean_sd([t["candidates"] for t in t1])[0]
             row[f"{key}_targets"] = _mean_sd([t["targets"] for t in t1])[0]
             row[f"{key}_no_target"] = _mean_sd([t["no_target"] / t["n"] for t in t1])[0]
+            row[f"{key}_valid_unchanged"] = _mean_sd([t.get("valid_unchanged") for t in t1])[0]
         g = greedy.get((prob, noise))
         reach = [cost_to_reach(c, g) for c in cs] if g is not None and smp != REFERENCE else []
         row["cost_to_greedy_final"] = (_mean_sd(reach)[0] if reach and all(r is not None for r in reach) else None)
@@ -201,14 +202,15 @@ def summary_markdown(summary: list[dict], default_sampler: str) -> str:
             "half-width, the safest the SVM calls valid). Selector `daemon`: what `mavguard run` does with each "
             "candidate with its default settings: forward it if certified, else the minimax selector's replacement "
             "(quadrotor: exactly the daemon's; the other problems have no fallback input, so no path certificate "
-            "and no line candidates). Without a target: the selector found nothing (the daemon sends its fallback).\n",
-            "| problem | sigma0 | sampler | selector | candidates % | targets % | without a target % |",
-            "|---|---|---|---|---|---|---|"]
+            "and no line candidates). Without a target: the selector found nothing (the daemon sends its fallback). "
+            "Valid forwarded: the share of the truly valid candidates the daemon forwards unchanged.\n",
+            "| problem | sigma0 | sampler | selector | candidates % | targets % | without a target % | valid forwarded % |",
+            "|---|---|---|---|---|---|---|---|"]
     for r in summary:
         for key, name in (("table1", "paper"), ("table1_daemon", "daemon")):
             if r[f"{key}_candidates"] is not None:
                 out.append(f"| {r['problem']} | {r['noise']:g} | {r['sampler']} | {name} | {_pct(r[f'{key}_candidates'])} | "
-                           f"{_pct(r[f'{key}_targets'])} | {_pct(r[f'{key}_no_target'])} |")
+                           f"{_pct(r[f'{key}_targets'])} | {_pct(r[f'{key}_no_target'])} | {_pct(r[f'{key}_valid_unchanged'])} |")
     return "\n".join(out) + "\n"
 
 

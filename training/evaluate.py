@@ -26,6 +26,7 @@ from mavguard.model import EnvelopeModel
 from mavguard.monitor import INPUTS
 from mavguard.selector import Selector, SelectorSettings
 from mavguard.setpoint_filter import filter_bounds, selector_settings
+from mavguard.svm_kernel import DEC_GUARD
 
 from .problem import Problem
 
@@ -61,9 +62,14 @@ def table1(model: EnvelopeModel, problem: Problem, n: int = TABLE1_CANDIDATES, c
     else:
         sel, unit, extra = _daemon_selector(model)
     kinds: Counter = Counter()
+    lost: Counter = Counter()  # truly valid candidates the daemon does not forward as they are, by reason
     targets = []
-    for x in (problem.box.to_unit(a) if unit else a):
-        if selector == "daemon" and sel.check(x).certified:  # the daemon's fast path: forwarded as it is
+    truly = problem.true_valid(a)
+    for x, ok in zip(problem.box.to_unit(a) if unit else a, truly):
+        check = sel.check(x) if selector == "daemon" else None
+        if check is not None and not check.certified and ok:
+            lost[_lost_reason(sel, x, check)] += 1
+        if check is not None and check.certified:  # the daemon's fast path: forwarded as it is
             kind, t = "certified", x
         else:
             pick = sel.select(x, rng)
@@ -84,8 +90,22 @@ def table1(model: EnvelopeModel, problem: Problem, n: int = TABLE1_CANDIDATES, c
         "D": int(sel.settings.candidates),
     }
     if selector == "daemon":
-        out.update(extra, selector="daemon", kinds=dict(sorted(kinds.items())))
+        out.update(extra, selector="daemon", kinds=dict(sorted(kinds.items())), valid_lost=dict(sorted(lost.items())),
+                   valid_unchanged=float(kinds["certified"] / max(int(truly.sum()), 1)))
     return out
+
+
+def _lost_reason(sel: Selector, x: np.ndarray, check) -> str:
+    """The first of the certificate's checks (`mavguard.selector`, 1-3) that an uncertified input fails."""
+    if not check.in_box:
+        return "outside_box"
+    if check.decision < DEC_GUARD:
+        return "svm_invalid"  # the SVM calls it invalid at the measured state
+    if float(sel.kernel.decisions64(x, sel.judged.weights(x[sel.states])).min()) < DEC_GUARD:
+        return "state_perturbation"  # valid at the measured state, not at every perturbed one (sigma_state)
+    if not abs(check.rbar) >= sel.settings.error_bound:
+        return "error_bound"  # Theorem 2 at the point: |rbar| below the critic's error bound
+    return "path"  # the pair rule on the segment from the anchor
 
 
 def _daemon_selector(model: EnvelopeModel) -> tuple[Selector, bool, dict]:
