@@ -37,6 +37,17 @@ def test_daemon_row_counts_each_candidate_once_and_its_targets_are_certified_inp
     assert table1(quadrotor_model, quadrotor_problem, n=300, selector="daemon") == t  # seeded
 
 
+def test_boundary_overestimate_is_measured_where_the_truth_is_near_the_boundary(quadrotor_model, quadrotor_problem):
+    from training.evaluate import boundary_overestimate
+
+    b = boundary_overestimate(quadrotor_model, quadrotor_problem, n=20_000)
+    assert b["n_near"] > 100 and b["max"] >= b["q999"] >= b["q99"]
+    assert boundary_overestimate(quadrotor_model, quadrotor_problem, n=20_000) == b  # seeded
+    # a narrower band around the boundary holds fewer of the same inputs
+    narrow = boundary_overestimate(quadrotor_model, quadrotor_problem, n=20_000, near=0.01)
+    assert 0 < narrow["n_near"] < b["n_near"]
+
+
 def test_an_unknown_table1_selector_is_refused(quadrotor_model, quadrotor_problem):
     with pytest.raises(ValueError, match="selector"):
         table1(quadrotor_model, quadrotor_problem, n=10, selector="nearest")

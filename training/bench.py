@@ -168,6 +168,9 @@ def summarize(cells: list[dict]) -> list[dict]:
             row[f"{key}_targets"] = _mean_sd([t["targets"] for t in t1])[0]
             row[f"{key}_no_target"] = _mean_sd([t["no_target"] / t["n"] for t in t1])[0]
             row[f"{key}_valid_unchanged"] = _mean_sd([t.get("valid_unchanged") for t in t1])[0]
+        t1 = [c["table1_daemon"] for c in cs if c.get("table1_daemon")]
+        row["table1_daemon_error_bound"] = _mean_sd([t.get("error_bound") for t in t1])[0]
+        row["table1_daemon_boundary_overestimate"] = _mean_sd([(t.get("boundary_overestimate") or {}).get("max") for t in t1])[0]
         g = greedy.get((prob, noise))
         reach = [cost_to_reach(c, g) for c in cs] if g is not None and smp != REFERENCE else []
         row["cost_to_greedy_final"] = (_mean_sd(reach)[0] if reach and all(r is not None for r in reach) else None)
@@ -177,6 +180,10 @@ def summarize(cells: list[dict]) -> list[dict]:
 
 def _pct(x) -> str:
     return "–" if x is None else f"{100 * x:.2f}"
+
+
+def _num(x) -> str:
+    return "–" if x is None else f"{x:.3f}"
 
 
 def summary_markdown(summary: list[dict], default_sampler: str) -> str:
@@ -203,14 +210,19 @@ def summary_markdown(summary: list[dict], default_sampler: str) -> str:
             "candidate with its default settings: forward it if certified, else the minimax selector's replacement "
             "(quadrotor: exactly the daemon's; the other problems have no fallback input, so no path certificate "
             "and no line candidates). Without a target: the selector found nothing (the daemon sends its fallback). "
-            "Valid forwarded: the share of the truly valid candidates the daemon forwards unchanged.\n",
-            "| problem | sigma0 | sampler | selector | candidates % | targets % | without a target % | valid forwarded % |",
-            "|---|---|---|---|---|---|---|---|"]
+            "Valid forwarded: the share of the truly valid candidates the daemon forwards unchanged. Bound: the critic "
+            "error bound a request must clear (from the model file, as the daemon takes it); overestimate: the largest "
+            "|rbar| - |f| of the critic where the truth is within 0.05 of the boundary (what Theorem 2's bound must "
+            "cover), mean over the seeds.\n",
+            "| problem | sigma0 | sampler | selector | candidates % | targets % | without a target % | valid forwarded % | "
+            "bound | overestimate |",
+            "|---|---|---|---|---|---|---|---|---|---|"]
     for r in summary:
         for key, name in (("table1", "paper"), ("table1_daemon", "daemon")):
             if r[f"{key}_candidates"] is not None:
                 out.append(f"| {r['problem']} | {r['noise']:g} | {r['sampler']} | {name} | {_pct(r[f'{key}_candidates'])} | "
-                           f"{_pct(r[f'{key}_targets'])} | {_pct(r[f'{key}_no_target'])} | {_pct(r[f'{key}_valid_unchanged'])} |")
+                           f"{_pct(r[f'{key}_targets'])} | {_pct(r[f'{key}_no_target'])} | {_pct(r[f'{key}_valid_unchanged'])} | "
+                           f"{_num(r.get(f'{key}_error_bound'))} | {_num(r.get(f'{key}_boundary_overestimate'))} |")
     return "\n".join(out) + "\n"
 
 

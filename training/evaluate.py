@@ -91,8 +91,30 @@ def table1(model: EnvelopeModel, problem: Problem, n: int = TABLE1_CANDIDATES, c
     }
     if selector == "daemon":
         out.update(extra, selector="daemon", kinds=dict(sorted(kinds.items())), valid_lost=dict(sorted(lost.items())),
-                   valid_unchanged=float(kinds["certified"] / max(int(truly.sum()), 1)))
+                   valid_unchanged=float(kinds["certified"] / max(int(truly.sum()), 1)),
+                   boundary_overestimate=boundary_overestimate(model, problem, n=20 * n))
     return out
+
+
+def boundary_overestimate(model: EnvelopeModel, problem: Problem, n: int = 20_000, near: float = 0.05,
+                          seed: int = TABLE1_SEED) -> dict:
+    """How far the critic overstates the distance to the boundary where the truth is on it.
+
+    Theorem 2 trusts the SVM's side where ``|rbar| >= b``; that fails exactly where the truth
+    crosses (``f = 0``) while the critic says ``|rbar| >= b``. So the bound the certificate needs is
+    the critic's overestimate ``|rbar| - |f|`` at inputs with ``|f| < near`` (``n`` seeded uniform
+    inputs, the problem's noise-free truth): its ``max``, ``q999`` and ``q99``, against the model
+    file's ``error_bound``. ``None`` values when no input is that near."""
+    if model.critic is None:
+        return {"n_near": 0, "max": None, "q999": None, "q99": None}
+    a = problem.box.uniform(n, np.random.default_rng([seed, 1]))
+    f = np.abs(np.nan_to_num(problem.true_margin(a), nan=np.inf))
+    k = f < near
+    over = np.abs(model.critic_reward(a[k])) - f[k]
+    if not k.any():
+        return {"n_near": 0, "max": None, "q999": None, "q99": None}
+    return {"n_near": int(k.sum()), "max": float(over.max()), "q999": float(np.quantile(over, 0.999)),
+            "q99": float(np.quantile(over, 0.99))}
 
 
 def _lost_reason(sel: Selector, x: np.ndarray, check) -> str:
