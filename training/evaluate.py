@@ -15,10 +15,10 @@ on the targets. Two selectors (`TABLE1_SELECTORS`), on the same seeded candidate
 
 from __future__ import annotations
 
-import numpy as np
-
 import dataclasses
 from collections import Counter
+
+import numpy as np
 
 from mavguard.box import InputBox
 from mavguard.config import DaemonConfig
