@@ -3,7 +3,9 @@
 1. Decision latency: ``Monitor.on_message`` on Table-1-style setpoints (body rates uniform in the
    model's box at a measured attitude), the filter with the configured ``D`` (64 by default);
    reported over all requests and over the ones that needed the selector, after ``WARMUP``
-   untimed ones (as for 2.).
+   untimed ones (as for 2.). Beside the wall-clock times, the same decisions' CPU time on this
+   thread (``decision_cpu_us``): a shared machine's preemptions stretch the wall clock's tail, not
+   the CPU time, so the two together say whether a slow p99 is our work or the machine's.
 2. Detector latency: ``Monitor.on_message`` on an ATTITUDE sample while armed and streaming
    (Kalman step, QoIs, critic, eq. 16).
 3. End to end over UDP loopback: a vehicle and an offboard peer in this process, the proxy in a
@@ -57,24 +59,27 @@ WARMUP = 200
 
 
 def decision_latency(model, config, n: int, seed: int):
-    """Per-setpoint decision times (s), and which ones went through the selector."""
+    """Per-setpoint decision times (s, wall clock and this thread's CPU time), and which ones went
+    through the selector."""
     mon = _flying_monitor(model, config)
     rng = np.random.default_rng(seed)
     box = model.box
     m = n + WARMUP
     angles = rng.uniform(box.lo[:3] * 0.8, box.hi[:3] * 0.8, size=(m, 3))
     rates = rng.uniform(box.lo[3:], box.hi[3:], size=(m, 3))
-    times, selected = np.empty(m), np.zeros(m, bool)
-    clock = time.perf_counter
+    times, cpu, selected = np.empty(m), np.empty(m), np.zeros(m, bool)
+    clock, cpu_clock = time.perf_counter, time.thread_time
     for k in range(m):
         t_s = 0.01 * (k + 1)
         mon.on_message(_attitude(int(t_s * 1000), *angles[k]), t_s)
         msg = _setpoint(k, rates[k])
         t0 = clock()
+        c0 = cpu_clock()
         out = mon.on_message(msg, t_s, "offboard")
+        cpu[k] = cpu_clock() - c0
         times[k] = clock() - t0
         selected[k] = out[0].action != "forward"
-    return times[WARMUP:], selected[WARMUP:], dict(mon.counters)
+    return times[WARMUP:], cpu[WARMUP:], selected[WARMUP:], dict(mon.counters)
 
 
 def detector_latency(model, config, n: int, seed: int):
@@ -169,7 +174,7 @@ def end_to_end(mode: str, model_path: str, config_path: str | None, requests: np
 
 
 def run_bench(model, config: DaemonConfig, model_path: str, n: int = 2000, seed: int = 0, config_path: str | None = None) -> dict:
-    times, selected, counters = decision_latency(model, config, n, seed)
+    times, cpu, selected, counters = decision_latency(model, config, n, seed)
     det = detector_latency(model, config, n, seed)
     rng = np.random.default_rng(seed + 1)
     m = max(200, n // 4)
@@ -184,6 +189,7 @@ def run_bench(model, config: DaemonConfig, model_path: str, n: int = 2000, seed:
         "support_vectors": int(len(model.svm.support_vectors)),
         "decision_us": _pct(times),
         "decision_selector_us": _pct(times[selected]) if selected.any() else None,
+        "decision_cpu_us": _pct(cpu),
         "selector_share": round(float(selected.mean()), 3),
         "detector_us": _pct(det),
         "passthrough_us": {"p50": p_pass["p50"], "p99": p_pass["p99"], "n": p_pass["n"]},
@@ -200,7 +206,8 @@ def format_report(r: dict) -> str:
         return f"  {name:<34} p50 {p['p50']:8.1f}  p99 {p['p99']:8.1f}{extra}  (us)"
 
     out = [f"mavguard bench: {r['model']} ({r['support_vectors']} support vectors, D = {r['candidates_D']})",
-           line("filter decision, all setpoints", r["decision_us"])]
+           line("filter decision, all setpoints", r["decision_us"]),
+           line("  the same, CPU time of the thread", r["decision_cpu_us"])]
     if r["decision_selector_us"]:
         out.append(line(f"filter decision, selector ({r['selector_share']:.0%})", r["decision_selector_us"]))
     out += [line("detector, one ATTITUDE", r["detector_us"]),

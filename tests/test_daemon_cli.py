@@ -84,4 +84,5 @@ def test_bench_json_carries_the_contract_keys(quadrotor_model_file):
     assert set(doc["end_to_end_added_us"]) >= {"p50", "p99"} and set(doc["passthrough_us"]) >= {"p50", "p99"}
     assert doc["candidates_D"] == 64
     assert doc["decision_us"]["p50"] <= doc["decision_us"]["p99"] <= doc["decision_us"]["max"]
+    assert doc["decision_cpu_us"]["n"] == doc["decision_us"]["n"] and doc["decision_cpu_us"]["p50"] > 0
     assert doc["mavguard_us"]["n"] > 100 and doc["passthrough_us"]["n"] > 100
