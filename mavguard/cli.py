@@ -125,7 +125,8 @@ def cmd_replay(args) -> int:
     from .config import DaemonConfig, load
     from .errors import LogError
     from .model import load_model
-    from .replay import bench_replay, replay_log
+    from .replay import replay_log
+    from .replay_bench import bench_replay
     from .report import document, summary, write_index, write_report
 
     config = load(DaemonConfig, args.config) if args.config else DaemonConfig()

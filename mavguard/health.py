@@ -31,12 +31,11 @@ from .consistency import FrozenCheck, GyroAttitudeCheck
 from .detector import FaultDetector, SensorCheck, model_cutoff
 from .errors import SingularAttitudeError
 from .estimator import AttitudeEstimator
+from .health_rows import NO_INPUT, OUT_OF_BOX, QOI_NAMES, Step, evaluate  # noqa: F401  (QOI_NAMES: its old home)
 from .kinematics import body_to_euler_rates
-from .residual import CriticErrorModel, expected_size, qois_of_inputs
+from .residual import CriticErrorModel
 from .tracking import TrackingCheck, TransitDelay
-from .window import WindowCheck, standardized_residuals
-
-QOI_NAMES = ("p", "phi_dot", "theta_dot")
+from .window import WindowCheck
 SETTLE_AFTER_SINGULAR_S = 0.25
 """After the singular band the filter's Euler rates catch up with the jump they did not see: not judged for this long."""
 
@@ -194,7 +193,21 @@ class Health:
 
     def finish(self, pending: PendingSample, armed: bool) -> tuple[VehicleState, list[Event]]:
         """The rest of a sample (module docstring); ``armed`` is the vehicle's state now (the
-        detector and sensor check go by the sample's)."""
+        detector and sensor check go by the sample's). A batch of one (`finish_batch`)."""
+        return self.finish_batch([(pending, armed)])[0]
+
+    def finish_batch(self, items) -> list[tuple[VehicleState, list[Event]]]:
+        """`finish` of ``(pending, armed)`` pairs, in order: the estimator sample by sample, the
+        per-sample maths of all of them at once (`mavguard.health_rows`), then the sequential checks
+        sample by sample. The same results as finishing them one by one."""
+        steps = [self._step(pending) for pending, _ in items]
+        margins, judged, self._prev_q_a = evaluate(self.model, self.settings, self.critic_error, steps, self._prev_q_a,
+                                                   self.window is not None)
+        return [self._judge(step, margin, j, armed)
+                for step, margin, j, (_, armed) in zip(steps, margins.tolist(), judged, items)]
+
+    def _step(self, pending: PendingSample) -> Step:
+        """The estimator's half of `finish`: the Kalman filter's Euler rates, the singular band, the QoIs."""
         state, dt = pending.state, pending.dt_s
         angles, body, t_s = state.angles_rad, state.body_rates_rad_s, state.t_s
         _, euler_kf = self.estimator.step(angles, dt)
@@ -211,11 +224,18 @@ class Health:
             if not self._singular and state.armed:
                 out.append(Event("singular", f"MG pitch {math.degrees(angles[1]):.0f}deg: rates not judged", t_s))
         self._singular = singular
-        qois = np.array([body[0], euler_kf[0], euler_kf[1]])
-        margin = float(self.model.envelope.f_hat(qois[None])[0])
+        judged = self.detector is not None and state.armed and state.in_box and not singular and pending.in_step
+        var = self.estimator.rate_variances.tolist() if judged and self.standardized else None
+        return Step(pending, euler_gyro, euler_kf, np.array([body[0], euler_kf[0], euler_kf[1]]), judged, var, out)
+
+    def _judge(self, step: Step, margin: float, judged, armed: bool) -> tuple[VehicleState, list[Event]]:
+        """The sequential half of `finish`, with `health_rows.evaluate`'s values for the sample."""
+        pending = step.pending
+        state, dt, qois, out = pending.state, pending.dt_s, step.qois, step.events
+        t_s = state.t_s
         err, cutoff = math.nan, math.nan
-        if self.detector is not None and state.armed and state.in_box and not singular and pending.in_step:
-            err, cutoff, event, axis, window = self._detect(angles, euler_kf, qois, margin, pending)
+        if step.judged:
+            err, cutoff, event, axis, window = self._detect(judged)
             if event == "raised":
                 if self.standardized:
                     text = f"MG FAULT critic z {err:.1f}>{cutoff:.1f} {axis}"
@@ -229,11 +249,11 @@ class Health:
         elif self.window is not None:
             self.window.reset()
         if state.armed:
-            out += self._sensors(state, dt, euler_gyro, euler_kf)
+            out += self._sensors(state, dt, step.euler_gyro, step.euler_kf)
             out += self._track(pending)
         self._previous = pending
-        done = VehicleState(state.t_s, state.vehicle_t_s, angles, body, euler_gyro, euler_kf, qois, margin, -abs(margin),
-                            state.in_box, state.armed, err, cutoff)  # dataclasses.replace's result, built directly
+        done = VehicleState(state.t_s, state.vehicle_t_s, state.angles_rad, state.body_rates_rad_s, step.euler_gyro,
+                            step.euler_kf, qois, margin, -abs(margin), state.in_box, state.armed, err, cutoff)
         return done, out + self._check_outside(margin, qois, t_s, armed)
 
     def _sensors(self, state, dt, euler_gyro, euler_kf):
@@ -286,52 +306,17 @@ class Health:
             return [Event("tracking_cleared", "MG vehicle follows commands again", t_s)]
         return []
 
-    def _detect(self, angles, euler_kf, qois, margin, pending):
-        """eq. 16: |r_observed - rbar(a)|, ``a`` as DESIGN.md's fault detection says; as printed
-        against the cutoff, or standardized by its expected size (`mavguard.residual`).
+    def _detect(self, judged):
+        """eq. 16 at a judged sample, from `health_rows.evaluate`'s ``(kind, statistic, axis, e)``: as
+        printed against the cutoff, or standardized by its expected size (`mavguard.residual`).
         Returns (statistic, cutoff, event, axis, the window check's result or None if it judged nothing)."""
-        if pending.commanded:
-            try:
-                rates = np.array(body_to_euler_rates(angles[0], angles[1], *pending.demand_rad_s), float)
-                raw = np.array(body_to_euler_rates(angles[0], angles[1], *pending.raw_demand_rad_s), float)
-            except SingularAttitudeError:
-                return math.nan, math.nan, None, None, None
-        else:
-            rates = raw = euler_kf
-        a = np.concatenate([angles, rates])
-        if not self.model.box.contains(a)[0]:
+        kind, stat, axis, e = judged
+        if kind == NO_INPUT:
+            return math.nan, math.nan, None, None, None
+        if kind == OUT_OF_BOX:
             return math.nan, self.detector.cutoff, None, None, None
-        rbar = float(self.model.critic_reward(a[None])[0])
-        err = abs(-abs(margin) - rbar)
-        if not self.standardized:
-            return err, self.detector.cutoff, self.detector.update(err), None, None
-        # per QoI on floats: numpy's elementwise operations on 3-vectors, in its order
-        q_a = qois_of_inputs(a)[0].tolist()
-        q_raw = qois_of_inputs(np.concatenate([angles, raw]))[0].tolist()
-        var = self.estimator.rate_variances.tolist()
-        noise = (self.settings.gyro_noise_rad_s ** 2 + (var[0] + var[2] * math.sin(angles[1]) ** 2
-                                                        if not pending.commanded else 0.0), var[0], var[1])
-        lag = [0.0, 0.0, 0.0]  # the Kalman filter's Euler rates trail fast-changing ones by about kf_lag_s
-        if self._prev_q_a is not None and pending.dt_s:
-            for j in (1, 2):
-                lag[j] = self.settings.kf_lag_s * abs(q_a[j] - self._prev_q_a[j]) / pending.dt_s
-        self._prev_q_a = q_a
-        tu = self.settings.tracking_uncertainty
-        dq = []
-        for j in range(3):
-            spread = tu * abs(q_raw[j] - q_a[j])
-            v = noise[j] + spread * spread + lag[j] * lag[j]
-            dq.append(math.sqrt(v) if v >= 0.0 else math.nan)
-        expected, _ = expected_size(self.model.envelope, self.critic_error.scale(rbar), q_a, dq)
-        z = err / expected
-        axis = QOI_NAMES[_argmax([_ratio(abs(float(qois[j]) - q_a[j]), dq[j]) for j in range(3)])]
-        window = None
-        if self.window is not None and (pending.flown_command or not pending.commanded):
-            # as the tracking check: not the sticks (RC_CHANNELS come at a few Hz, the vehicle moves
-            # before the demand is seen) nor a fallback's attitude setpoint
-            e = standardized_residuals(qois, q_a, dq, pending.demand_span_rad_s, angles[1], tu)
-            window = self.window.update(e)
-        return z, self.detector.cutoff, self.detector.update(z), axis, window
+        window = None if e is None else self.window.update(e)
+        return stat, self.detector.cutoff, self.detector.update(stat), axis, window
 
     def _window_events(self, result, t_s):
         """The window check's alarm or clearing for the input `_detect` just judged (``result`` None:
@@ -373,21 +358,3 @@ def _critic_error_of(model, quantile: float) -> CriticErrorModel:
     if quantile not in cache:
         cache[quantile] = CriticErrorModel.fit(model, quantile=quantile)
     return cache[quantile]
-
-
-def _ratio(num: float, den: float) -> float:
-    """``num / den`` as numpy divides (a zero divisor gives inf, or NaN for 0 / 0), for ``num >= 0``."""
-    if den:
-        return num / den
-    return math.inf if num > 0 else math.nan
-
-
-def _argmax(values) -> int:
-    """``np.argmax`` of a few floats: the first largest, or the first NaN."""
-    best = 0
-    for i, v in enumerate(values):
-        if v != v:
-            return i
-        if v > values[best]:
-            best = i
-    return best

@@ -135,6 +135,35 @@ class CriticParams:
             out = out * self.out_scale + self.out_mean
         return out
 
+    def reward_rows(self, x_unit) -> np.ndarray:
+        """`reward` of each row of ``x_unit`` as if it came alone, bit for bit: every layer is a
+        stack of one-row products, which numpy hands to BLAS one row at a time (a many-row product
+        takes BLAS's matrix kernel, whose sums round differently in the last bit). The health
+        checks' critic: one sample live, a few hundred in a replay batch (`mavguard.health_rows`)."""
+        x = np.asarray(x_unit, float)
+        x = x.reshape(-1, x.shape[-1])
+        twins = len(self.critics) > 1
+        h = x[:, None, None, :] if twins else x[:, None, :]  # (row, [twin,] 1, in)
+        act = _ACTIVATIONS[self.activation]
+        for w, b in self._layers[:-1]:
+            h = h @ w
+            h += b
+            h = act(h)
+        if self.output == "qoi":
+            if self.envelope is None:
+                raise ValueError("a QoI critic needs the envelope's limits (EnvelopeModel sets them)")
+            _, w, b = self._margins_of(self.envelope)
+            m = h @ w
+            m += b
+            return -np.abs((m[:, 0, 0] if twins else m[:, 0]).min(axis=-1))  # the first twin's, as `reward`
+        w, b = self._layers[-1]
+        out = h @ w
+        out += b
+        out = out[:, :, 0, 0].min(axis=1) if twins else out[:, 0, 0]
+        if self.out_scale != 1.0 or self.out_mean != 0.0:
+            out = out * self.out_scale + self.out_mean
+        return out
+
     def _margins_of(self, envelope):
         """The last layer giving the per-limit margins (envelope.margins of the estimated QoIs)
         directly: ``m_j = sign_j (q_i - value_j) / s_j`` with ``q = out * out_scale + out_mean`` is
@@ -210,6 +239,12 @@ class EnvelopeModel:
         if self.critic is None:
             raise ModelFileError(self.meta.get("path", "model"), "this model has no critic (sampler without one)")
         return self.critic.reward(self.box.to_unit(a))
+
+    def critic_reward_rows(self, a) -> np.ndarray:
+        """`critic_reward` of each row as if it came alone (`CriticParams.reward_rows`)."""
+        if self.critic is None:
+            raise ModelFileError(self.meta.get("path", "model"), "this model has no critic (sampler without one)")
+        return self.critic.reward_rows(self.box.to_unit(a))
 
     # ------------------------------------------------------------------ the file's contents
     def to_parts(self) -> tuple[dict, dict]:

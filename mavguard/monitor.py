@@ -93,6 +93,10 @@ class Monitor:
         self.settings = settings
         self.defer = False
         """Leave an ATTITUDE sample's rest to `flush` (the daemon's choice; replay and tests flush at once)."""
+        self.batch: list | None = None
+        """Replay's: ``flush`` queues each sample here and `finish_batch` finishes them together (None:
+        each at its flush). The state other policies see meanwhile is the sample's first half, as
+        when the daemon defers."""
         self.counters = {k: 0 for k in COUNTERS}
         self.filter = SetpointFilter(model, settings.filter, self.counters)
         self.selector = self.filter.selector
@@ -182,12 +186,31 @@ class Monitor:
         if self._pending is None:
             return []
         pending, self._pending = self._pending, None
+        if self.batch is not None:
+            self.batch.append((pending, self.armed))
+            if self.state is pending.state and pending.state.in_box and self.prepare_selector:
+                self.selector.prepare(pending.state.angles_rad)
+            return []
         done, events = self.health.finish(pending, self.armed)
         if self.state is pending.state:
             self.state = done
             if done.in_box and self.prepare_selector:
                 self.selector.prepare(done.angles_rad)
         return self._emit(events)
+
+    def finish_batch(self) -> list[tuple[VehicleState, list]]:
+        """The samples ``flush`` queued in ``batch``, finished in one `Health.finish_batch`: per
+        sample its finished state and its alarms, gated as they would have been at its flush (with
+        the armed state then). Gated later than the events of the messages that came between, the
+        same alarms all the same: the gate limits each kind on its own, and no other policy raises
+        the health checks' kinds."""
+        items, self.batch = self.batch, []
+        out = []
+        for (pending, armed), (done, events) in zip(items, self.health.finish_batch(items)):
+            if self.state is pending.state:
+                self.state = done
+            out.append((done, [self.alarms.gate(e, armed) for e in events]))
+        return out
 
     def _emit(self, items: list) -> list:
         """Decisions as they are, events through the alarm gate, in order."""

@@ -14,7 +14,6 @@ that timeline; each outside interval says which alarm flagged it, or why none di
 from __future__ import annotations
 
 import math
-import os
 from dataclasses import dataclass, field
 from statistics import median
 
@@ -55,6 +54,9 @@ class ReplaySettings:
     (a log recorded at 1 Hz is not a link that went stale every second)"""
     stale_window: int = 25
     """attitude intervals the median is taken over"""
+    batch: int = 512
+    """ATTITUDE samples the health checks finish together (`Monitor.finish_batch`); 1: each at once,
+    as the daemon does. The same decisions and alarms either way"""
     prepare_selector: str = "auto"
     """``auto``: skip the selector's per-sample state half in a DataFlash log, which holds no
     setpoint (the pilot-demand check then computes it when it needs it); ``always``: as the daemon"""
@@ -102,6 +104,7 @@ def replay_log(path, model, config: DaemonConfig | None = None, settings: Replay
     a_cols = tuple(att.values())
     armed_since, last_tick, t_s = None, -math.inf, 0.0
     events = out.events
+    monitor.batch, slots = [], []  # slots: per queued sample, where its alarms go in events and its row
     max_age_s = monitor.settings.filter.max_attitude_age_s
     daemon_stale, shadow_stale = 0, False  # what the daemon's own age rule would have raised
     for t_s, msg in read_log(path, stats):
@@ -114,6 +117,8 @@ def replay_log(path, model, config: DaemonConfig | None = None, settings: Replay
             g_r.append(msg["r_rad_s"])
             continue
         events += monitor.on_message(msg, t_s, "offboard" if kind == "SET_ATTITUDE_TARGET" else "vehicle")
+        if len(monitor.batch) > len(slots):  # an ATTITUDE sample: its alarms come right after its message's
+            slots.append((len(events), len(att["t_s"])))
         if t_s - last_tick >= settings.tick_s:
             last_tick = t_s
             events += monitor.tick(t_s)
@@ -126,7 +131,7 @@ def replay_log(path, model, config: DaemonConfig | None = None, settings: Replay
                 angles, body = s.angles_rad, s.body_rates_rad_s
                 for col, v in zip(a_cols, (t_s, s.vehicle_t_s, angles[0], angles[1], angles[2], body[0], body[1], body[2],
                                            s.margin, s.fault_err, s.fault_cutoff, s.armed, s.in_box)):
-                    col.append(v)
+                    col.append(v)  # margin and the detector's: NaN until its batch is finished
                 shadow_stale = False
                 n = len(att["t_s"])
                 if n >= 4 and (n <= settings.stale_window or n % 10 == 0):
@@ -139,6 +144,10 @@ def replay_log(path, model, config: DaemonConfig | None = None, settings: Replay
             elif not monitor.armed and armed_since is not None:
                 out.armed.append([armed_since, t_s])
                 armed_since = None
+        if len(slots) >= settings.batch:
+            _finish_batch(monitor, events, slots, att)
+    _finish_batch(monitor, events, slots, att)
+    monitor.batch = None
     events += monitor.flush()
     if armed_since is not None:
         out.armed.append([armed_since, t_s])
@@ -153,6 +162,25 @@ def replay_log(path, model, config: DaemonConfig | None = None, settings: Replay
     out.timeline = _timeline(out.samples, {k: np.asarray(v, float) for k, v in gyro.items()}, model, out.armed)
     out.intervals = _intervals(out, settings)
     return out
+
+
+def _finish_batch(monitor: Monitor, events: list, slots: list, att: dict) -> None:
+    """The queued samples finished (`Monitor.finish_batch`): each one's alarms into ``events`` where
+    finishing it at once would have put them, its margin and detector statistic into its row."""
+    if not slots:
+        return
+    done = monitor.finish_batch()
+    assert len(done) == len(slots)
+    start = slots[0][0]
+    merged, last = events[start:start], start
+    for (at, row), (state, alarms) in zip(slots, done):
+        if row < len(att["t_s"]) and att["t_s"][row] == state.t_s:
+            att["margin"][row], att["fault_err"][row], att["fault_cutoff"][row] = state.margin, state.fault_err, state.fault_cutoff
+        merged += events[last:at]
+        merged += alarms
+        last = at
+    events[start:] = merged + events[last:]
+    slots.clear()
 
 
 def _rates(out: Replay, settings: ReplaySettings) -> None:
@@ -339,40 +367,3 @@ def _judged(out: Replay, rec: dict, start_s: float, end_s: float, att: dict, set
 def _round(v, digits=4):
     """``v`` rounded, ``None`` for no value or a non-finite one (JSON has no NaN)."""
     return None if v is None or not math.isfinite(float(v)) else round(float(v), digits)
-
-
-def bench_replay(path, model, config: DaemonConfig | None = None, repeats: int = 2) -> dict:
-    """Seconds for a bare pymavlink parse of ``path`` (every message, nothing done with it) and for
-    the whole replay of it, alternated ``repeats`` times in this process; the best of each. Also
-    replay's reading alone (``read_s``: the types it needs, decoded) and building the Monitor."""
-    import time
-
-    from pymavlink import mavutil
-
-    parse, whole, build, read = [], [], [], []
-    messages = 0
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        conn = mavutil.mavlink_connection(str(path))
-        messages = 0
-        while conn.recv_match() is not None:
-            messages += 1
-        conn.close()
-        parse.append(time.perf_counter() - t0)
-        t0 = time.perf_counter()
-        for _ in read_log(path):
-            pass
-        read.append(time.perf_counter() - t0)
-        t0 = time.perf_counter()
-        make_monitor(model, config)
-        build.append(time.perf_counter() - t0)
-        t0 = time.perf_counter()
-        result = replay_log(path, model, config)
-        whole.append(time.perf_counter() - t0)
-    size = os.path.getsize(path)
-    p, w, b, r = min(parse), min(whole), min(build), min(read)
-    return {"log": str(path), "bytes": size, "messages": messages, "parse_s": round(p, 4), "replay_s": round(w, 4),
-            "monitor_build_s": round(b, 4), "read_s": round(r, 4), "replay_after_build_s": round(w - b, 4),
-            "parse_mb_s": round(size / p / 1e6, 3), "replay_mb_s": round(size / w / 1e6, 3),
-            "ratio": round(p / w, 3), "ratio_after_build": round(p / max(w - b, 1e-9), 3),
-            "attitude_samples": int(result.samples["t_s"].size), "timeline_samples": int(result.timeline["t_s"].size)}

@@ -82,13 +82,23 @@ class CriticErrorModel:
 
 def expected_size(envelope, critic_scale: float, q_expected: np.ndarray, dq: np.ndarray) -> tuple[float, np.ndarray]:
     """``(expected, dr)``: the residual's expected size and each QoI's share ``dr_j`` of it."""
-    q = np.asarray(q_expected, float).reshape(3)
-    rows = np.empty((7, 3))
-    rows[:] = q
+    expected, dr = expected_sizes(envelope, [critic_scale], np.asarray(q_expected, float).reshape(1, 3),
+                                  np.asarray(dq, float).reshape(1, 3))
+    return float(expected[0]), dr[0]
+
+
+def expected_sizes(envelope, critic_scales, q_expected: np.ndarray, dq: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """`expected_size` of ``n`` rows at once (``n`` scales as floats, ``(n, 3)`` QoIs and deviations):
+    elementwise and within-row operations only, so each row's result is the one it gets alone."""
+    q = np.asarray(q_expected, float).reshape(-1, 3)
+    n = len(q)
+    rows = np.empty((n, 7, 3))
+    rows[:] = q[:, None, :]
     for j in range(3):
-        rows[1 + 2 * j, j] += dq[j]
-        rows[2 + 2 * j, j] -= dq[j]
-    r = reward_of_qois(envelope, rows)
-    up, down = np.abs(r[1::2] - r[0]), np.abs(r[2::2] - r[0])
+        rows[:, 1 + 2 * j, j] += dq[:, j]
+        rows[:, 2 + 2 * j, j] -= dq[:, j]
+    r = reward_of_qois(envelope, rows.reshape(7 * n, 3)).reshape(n, 7)
+    up, down = np.abs(r[:, 1::2] - r[:, :1]), np.abs(r[:, 2::2] - r[:, :1])
     dr = np.where(down > up, down, up)  # max(up, down) as Python's max takes it (the first unless the second is larger)
-    return math.sqrt(critic_scale ** 2 + float(np.sum(dr ** 2))), dr
+    # the scales squared as floats, by libm's pow as before (numpy squares by x * x: at times a bit apart)
+    return np.sqrt(np.array([float(s) ** 2 for s in critic_scales]) + np.sum(dr ** 2, axis=1)), dr
