@@ -124,6 +124,12 @@ class GyroAttitudeCheck:
         self._samples.clear()
 
     def update(self, t_s: float, angles_rad, body_rates_rad_s, max_gap_s: float = 0.5):
+        pairs = self.advance(t_s, angles_rad, body_rates_rad_s, max_gap_s)
+        return self.judge(self.nis_rows([pairs])[0])
+
+    def advance(self, t_s: float, angles_rad, body_rates_rad_s, max_gap_s: float = 0.5):
+        """The sample taken in (the gyro integrated to it): the ``(old, cur)`` pairs whose NIS it
+        is judged by, one per window that reaches back far enough; None for a first sample."""
         roll, pitch, yaw = np.asarray(angles_rad, float).tolist()
         w = tuple(np.asarray(body_rates_rad_s, float).tolist())
         if self._samples and not (0.0 < t_s - self._samples[-1].t_s <= max_gap_s):
@@ -133,7 +139,7 @@ class GyroAttitudeCheck:
         ee = ee @ ee.T
         if not self._samples:
             self._samples.append(_Sample(t_s, q, w, (1.0, 0.0, 0.0, 0.0), ee, 0.0, 0.0))
-            return math.nan, None, None
+            return None
         prev = self._samples[-1]
         dt = t_s - prev.t_s
         pw = prev.w
@@ -150,12 +156,19 @@ class GyroAttitudeCheck:
         self._samples.append(cur)
         while len(self._samples) > 2 and t_s - self._samples[1].t_s >= self.windows_s[-1]:
             self._samples.popleft()
-        nis, axis = math.nan, None
+        pairs = []
         for window in self.windows_s:
             old = self._oldest_within(t_s, window)
-            if old is None:
-                continue
-            value, ax = self._nis(old, cur)
+            if old is not None:
+                pairs.append((old, cur))
+        return pairs
+
+    def judge(self, results):
+        """(NIS, axis, event) of a sample from its windows' ``(NIS, axis)`` (None: a first sample)."""
+        if results is None:
+            return math.nan, None, None
+        nis, axis = math.nan, None
+        for value, ax in results:
             if not (value <= nis):  # the larger (NaN loses)
                 nis, axis = value, ax
         self.last_nis = nis
@@ -170,22 +183,52 @@ class GyroAttitudeCheck:
                 return s if t_s - s.t_s >= 0.5 * window else None
         return None
 
-    def _nis(self, old: _Sample, cur: _Sample):
-        rel = quat_mul(quat_conj(old.gyro_q), cur.gyro_q)  # the gyro's rotation from old to cur
-        q_hat = quat_mul(old.q, rel)
-        nu = rotation_vector(quat_mul(quat_conj(q_hat), cur.q))
-        r = rotation_matrix(rel).T  # old body frame to the current one
-        res = self.settings.nis_time_resolution_s
-        cov = self.var_angle * (cur.ee + r @ old.ee @ r.T)
-        extra = (cur.var_gyro - old.var_gyro) + (cur.bend - old.bend) ** 2
-        extra += (res * (math.hypot(*cur.w) + math.hypot(*old.w))) ** 2
-        cov = cov + extra * _EYE3
+    def nis_rows(self, samples) -> list:
+        """Per sample, None (``advance`` found a first sample) or its pairs' ``(NIS, axis)``: every
+        pair of the batch in one stacked product and solve, each 3x3 its own BLAS/LAPACK call as
+        alone (the same bits); the innovation's quadratic form a stacked 1x3 by 3x1 product (a dot,
+        as ``nu @ sol`` of one pair)."""
+        flat = [pair for pairs in samples if pairs for pair in pairs]
+        if not flat:
+            return [None if pairs is None else [] for pairs in samples]
+        res, nus, rots, extras = self.settings.nis_time_resolution_s, [], [], []
+        for old, cur in flat:
+            rel = quat_mul(quat_conj(old.gyro_q), cur.gyro_q)  # the gyro's rotation from old to cur
+            q_hat = quat_mul(old.q, rel)
+            nus.append(rotation_vector(quat_mul(quat_conj(q_hat), cur.q)))
+            rots.append(rotation_matrix(rel))
+            extra = (cur.var_gyro - old.var_gyro) + (cur.bend - old.bend) ** 2
+            extra += (res * (math.hypot(*cur.w) + math.hypot(*old.w))) ** 2
+            extras.append(extra)
+        nu, m = np.array(nus), np.array(rots)
+        r = np.swapaxes(m, 1, 2)  # old body frame to the current one
+        cov = self.var_angle * (np.array([c.ee for _, c in flat]) + r @ np.array([o.ee for o, _ in flat]) @ m)
+        cov = cov + np.array(extras)[:, None, None] * _EYE3
         try:
-            sol = np.linalg.solve(cov, nu)
-        except np.linalg.LinAlgError:
-            return math.nan, None
-        z = nu / np.sqrt(np.diag(cov))
-        return float(nu @ sol), AXES[int(np.argmax(np.abs(z)))]
+            values = (nu[:, None, :] @ np.linalg.solve(cov, nu[:, :, None]))[:, 0, 0].tolist()
+        except np.linalg.LinAlgError:  # one singular: each on its own, as alone
+            values = [_quadratic(c, v) for c, v in zip(cov, nu)]
+        z = nu / np.sqrt(np.diagonal(cov, axis1=1, axis2=2))
+        axes = np.argmax(np.abs(z), axis=1).tolist()
+        out, k = [], 0
+        for pairs in samples:
+            if pairs is None:
+                out.append(None)
+                continue
+            got = []
+            for _ in pairs:
+                got.append((math.nan, None) if values[k] is None else (values[k], AXES[axes[k]]))
+                k += 1
+            out.append(got)
+        return out
+
+
+def _quadratic(cov, nu):
+    """``nu^T cov^-1 nu`` of one pair, None if ``cov`` is singular."""
+    try:
+        return float(nu @ np.linalg.solve(cov, nu))
+    except np.linalg.LinAlgError:
+        return None
 
 
 class FrozenCheck:

@@ -203,8 +203,9 @@ class Health:
         steps = [self._step(pending) for pending, _ in items]
         margins, judged, self._prev_q_a = evaluate(self.model, self.settings, self.critic_error, steps, self._prev_q_a,
                                                    self.window is not None)
-        return [self._judge(step, margin, j, armed)
-                for step, margin, j, (_, armed) in zip(steps, margins.tolist(), judged, items)]
+        nis = self.gyro_check.nis_rows([s.nis_pairs for s in steps]) if self.gyro_check is not None else [None] * len(steps)
+        return [self._judge(step, margin, j, n, armed)
+                for step, margin, j, n, (_, armed) in zip(steps, margins.tolist(), judged, nis, items)]
 
     def _step(self, pending: PendingSample) -> Step:
         """The estimator's half of `finish`: the Kalman filter's Euler rates, the singular band, the QoIs."""
@@ -226,10 +227,14 @@ class Health:
         self._singular = singular
         judged = self.detector is not None and state.armed and state.in_box and not singular and pending.in_step
         var = self.estimator.rate_variances.tolist() if judged and self.standardized else None
-        return Step(pending, euler_gyro, euler_kf, np.array([body[0], euler_kf[0], euler_kf[1]]), judged, var, out)
+        pairs = None  # the NIS check's windows (`GyroAttitudeCheck.advance`): armed samples only, as it judges
+        if self.gyro_check is not None and state.armed:
+            pairs = self.gyro_check.advance(state.vehicle_t_s, angles, body, self.estimator.settings.max_gap_s)
+        return Step(pending, euler_gyro, euler_kf, np.array([body[0], euler_kf[0], euler_kf[1]]), judged, var, out, pairs)
 
-    def _judge(self, step: Step, margin: float, judged, armed: bool) -> tuple[VehicleState, list[Event]]:
-        """The sequential half of `finish`, with `health_rows.evaluate`'s values for the sample."""
+    def _judge(self, step: Step, margin: float, judged, nis, armed: bool) -> tuple[VehicleState, list[Event]]:
+        """The sequential half of `finish`, with `health_rows.evaluate`'s values for the sample and
+        its NIS windows' (`GyroAttitudeCheck.nis_rows`)."""
         pending = step.pending
         state, dt, qois, out = pending.state, pending.dt_s, step.qois, step.events
         t_s = state.t_s
@@ -249,14 +254,14 @@ class Health:
         elif self.window is not None:
             self.window.reset()
         if state.armed:
-            out += self._sensors(state, dt, step.euler_gyro, step.euler_kf)
+            out += self._sensors(state, dt, step.euler_gyro, step.euler_kf, nis)
             out += self._track(pending)
         self._previous = pending
         done = VehicleState(state.t_s, state.vehicle_t_s, state.angles_rad, state.body_rates_rad_s, step.euler_gyro,
                             step.euler_kf, qois, margin, -abs(margin), state.in_box, state.armed, err, cutoff)
         return done, out + self._check_outside(margin, qois, t_s, armed)
 
-    def _sensors(self, state, dt, euler_gyro, euler_kf):
+    def _sensors(self, state, dt, euler_gyro, euler_kf, nis_windows):
         """The checks that need no critic: frozen readings, and the gyro against the attitude."""
         out, t_s = [], state.t_s
         if self.frozen is not None:
@@ -267,8 +272,7 @@ class Health:
             elif event == "cleared":
                 out.append(Event("frozen_cleared", "MG sensor readings move again", t_s))
         if self.gyro_check is not None:
-            nis, axis, event = self.gyro_check.update(state.vehicle_t_s, state.angles_rad, state.body_rates_rad_s,
-                                                      self.estimator.settings.max_gap_s)
+            nis, axis, event = self.gyro_check.judge(nis_windows)
             check = self.gyro_check.detector
             if event == "raised":
                 out.append(Event("sensor", f"MG FAULT gyro/attitude NIS {nis:.0f}>{check.cutoff:.0f} {axis}", t_s,

@@ -47,6 +47,8 @@ class Step:
     rate_variances: list | None
     """The filter's Euler-rate variances after this sample (standardized statistic only)."""
     events: list
+    nis_pairs: list | None = None
+    """The NIS check's ``(old, cur)`` windows (`GyroAttitudeCheck.advance`; None: not taken in or a first sample)."""
 
 
 def evaluate(model, settings, critic_error, steps: list[Step], prev_q_a, window: bool):
