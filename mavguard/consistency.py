@@ -77,15 +77,24 @@ def quat_exp(w_rad_s, dt_s: float):
 
 def rotation_vector(qq) -> np.ndarray:
     """The small rotation of a quaternion (rad), ``2 vec(q)`` with ``w >= 0``."""
-    sign = 1.0 if qq[0] >= 0 else -1.0
-    return 2.0 * sign * np.array(qq[1:])
+    return np.array(_rotation_vector(qq))
+
+
+def _rotation_vector(qq) -> tuple[float, float, float]:
+    f = 2.0 if qq[0] >= 0 else -2.0  # 2.0 * sign, as numpy took it before the vector
+    return f * qq[1], f * qq[2], f * qq[3]
 
 
 def rotation_matrix(qq) -> np.ndarray:
+    return np.array(_rotation_entries(qq)).reshape(3, 3)
+
+
+def _rotation_entries(qq) -> tuple:
+    """`rotation_matrix`'s nine entries, row by row, as floats."""
     w, x, y, z = qq
-    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-                     [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-                     [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
+    return (1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
+            2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
+            2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y))
 
 
 def euler_jacobian(roll: float, pitch: float) -> np.ndarray:
@@ -195,12 +204,12 @@ class GyroAttitudeCheck:
         for old, cur in flat:
             rel = quat_mul(quat_conj(old.gyro_q), cur.gyro_q)  # the gyro's rotation from old to cur
             q_hat = quat_mul(old.q, rel)
-            nus.append(rotation_vector(quat_mul(quat_conj(q_hat), cur.q)))
-            rots.append(rotation_matrix(rel))
+            nus.append(_rotation_vector(quat_mul(quat_conj(q_hat), cur.q)))
+            rots.append(_rotation_entries(rel))
             extra = (cur.var_gyro - old.var_gyro) + (cur.bend - old.bend) ** 2
             extra += (res * (math.hypot(*cur.w) + math.hypot(*old.w))) ** 2
             extras.append(extra)
-        nu, m = np.array(nus), np.array(rots)
+        nu, m = np.array(nus), np.array(rots).reshape(-1, 3, 3)
         r = np.swapaxes(m, 1, 2)  # old body frame to the current one
         cov = self.var_angle * (np.array([c.ee for _, c in flat]) + r @ np.array([o.ee for o, _ in flat]) @ m)
         cov = cov + np.array(extras)[:, None, None] * _EYE3
