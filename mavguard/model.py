@@ -51,10 +51,13 @@ class SVMParams:
         sv = self.support_vectors
         if not self.isotropic:
             x, sv = x * self.scale, sv * self.scale
-        # |x - sv|^2 = |x|^2 + |sv|^2 - 2 x.sv, clipped at 0 against round-off
-        d2 = (x * x).sum(1)[:, None] + (sv * sv).sum(1)[None, :] - 2.0 * x @ sv.T
+        # |x - sv|^2 = |x|^2 + |sv|^2 - 2 x.sv, clipped at 0 against round-off; in place, the same
+        # operations in the same order (replay evaluates thousands of rows against every support vector)
+        d2 = (x * x).sum(1)[:, None] + (sv * sv).sum(1)[None, :]
+        d2 -= 2.0 * x @ sv.T
         np.maximum(d2, 0.0, out=d2)
-        return np.exp(-self.gamma * d2) @ self.dual_coef + self.intercept
+        d2 *= -self.gamma
+        return np.exp(d2, out=d2) @ self.dual_coef + self.intercept
 
     @classmethod
     def from_sklearn(cls, svc, scale=None) -> "SVMParams":
