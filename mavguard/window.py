@@ -140,26 +140,33 @@ class WindowCheck:
         self.threshold = window_threshold(n, settings.window_alpha, self.differences)
         self.detector = FaultDetector(self.threshold, settings, floor=self.threshold, k_sigma=settings.sensor_k_sigma,
                                       alarm_while_calibrating=False)
-        self._e2: deque[np.ndarray] = deque(maxlen=n)
-        self._previous: np.ndarray | None = None
+        self._e2: deque[list[float]] = deque(maxlen=n)
+        self._previous: list[float] | None = None
 
     def reset(self) -> None:
         self._e2.clear()
         self._previous = None
 
     def update(self, e) -> tuple[float, str | None, str | None]:
-        e = np.asarray(e, float).reshape(3)
-        if not np.all(np.isfinite(e)):
+        # on floats: numpy's operations on the 3-vectors and its sum down the window's rows (row by
+        # row, in order), at a fraction of the cost of small arrays once a judged input
+        e = np.asarray(e, float).reshape(3).tolist()
+        if not all(map(math.isfinite, e)):
             self.reset()
             return math.nan, None, None
         if self.differences:
             previous, self._previous = self._previous, e
             if previous is None:
                 return math.nan, None, None
-            e = (e - previous) / math.sqrt(2.0)  # white residuals: the same spread; a slow model error: cancels
-        self._e2.append(e * e)
+            root2 = math.sqrt(2.0)
+            e = [(v - p) / root2 for v, p in zip(e, previous)]  # white residuals: the same spread; a slow model error: cancels
+        self._e2.append([v * v for v in e])
         if len(self._e2) < self._e2.maxlen:
             return math.nan, None, None
-        per_qoi = np.sum(self._e2, axis=0)
-        stat = float(per_qoi.sum())  # chi-square, 3 W dof with nothing wrong
-        return stat, QOI_NAMES[int(np.argmax(per_qoi))], self.detector.update(stat)
+        rows = iter(self._e2)
+        per_qoi = list(next(rows))
+        for row in rows:
+            per_qoi = [a + b for a, b in zip(per_qoi, row)]
+        stat = per_qoi[0] + per_qoi[1] + per_qoi[2]  # chi-square, 3 W dof with nothing wrong
+        best = 0 if per_qoi[0] >= per_qoi[1] and per_qoi[0] >= per_qoi[2] else (1 if per_qoi[1] >= per_qoi[2] else 2)
+        return stat, QOI_NAMES[best], self.detector.update(stat)
