@@ -264,7 +264,8 @@ class FrozenCheck:
         if self._last is not None:
             self._same = [s + 1 if v == old else 0 for s, v, old in zip(self._same, values, self._last)]
         self._last = values
-        worst = int(np.argmax(self._same))
+        same = self._same
+        worst = max(range(len(same)), key=same.__getitem__)  # np.argmax's: the first largest
         frozen = self._same[worst] + 1 >= n
         if frozen:
             self._fresh = 0

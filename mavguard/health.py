@@ -265,7 +265,7 @@ class Health:
         """The checks that need no critic: frozen readings, and the gyro against the attitude."""
         out, t_s = [], state.t_s
         if self.frozen is not None:
-            channel, event = self.frozen.update(tuple(state.angles_rad) + tuple(state.body_rates_rad_s))
+            channel, event = self.frozen.update(state.angles_rad.tolist() + state.body_rates_rad_s.tolist())
             if event == "raised":
                 sensor = "attitude" if channel in ("roll", "pitch", "yaw") else "gyro"
                 out.append(Event("frozen", f"MG FAULT {sensor} {channel} frozen", t_s, {"channel": channel}))

@@ -63,19 +63,19 @@ def evaluate(model, settings, critic_error, steps: list[Step], prev_q_a, window:
         if not s.judged:
             continue
         p = s.pending
-        angles = p.state.angles_rad
+        angles = p.state.angles_rad.tolist()
         if p.commanded:
             try:
-                rates = body_to_euler_rates(angles[0], angles[1], *p.demand_rad_s)
-                raw = body_to_euler_rates(angles[0], angles[1], *p.raw_demand_rad_s)
+                rates = list(body_to_euler_rates(angles[0], angles[1], *p.demand_rad_s.tolist()))
+                raw = list(body_to_euler_rates(angles[0], angles[1], *p.raw_demand_rad_s.tolist()))
             except SingularAttitudeError:
                 judged[i] = (NO_INPUT, math.nan, None, None)
                 continue
         else:
-            rates = raw = s.euler_kf
+            rates = raw = s.euler_kf.tolist()
         rows.append(i)
-        a_rows.append((*angles, *rates))
-        raw_rows.append((*angles, *raw))
+        a_rows.append(angles + rates)
+        raw_rows.append(angles + raw)
     if not rows:
         return margins, judged, prev_q_a
     a = np.array(a_rows, float)
