@@ -3,8 +3,9 @@ the outside-envelope warning.
 
 Each sample comes in two steps. `Health.sample` at once: what the setpoint filter needs (the
 angles, their age, whether they are in the trained box) and the demanded rates low-passed
-through the rate loop's lag. `Health.finish` later (the daemon defers it; replay and tests do it
-at once): the Kalman filter's Euler rates, the QoIs ``[p, phi_dot, theta_dot]``, margin and
+through the rate loop's lag. `Health.finish` later (the daemon defers it; tests do it at once;
+replay finishes a few hundred samples together, `Health.finish_batch`, whose per-sample maths is
+`mavguard.health_rows`): the Kalman filter's Euler rates, the QoIs ``[p, phi_dot, theta_dot]``, margin and
 reward; the fault detector on the critic's error while armed in the box (``detector.statistic``:
 ``standardized``, eq. 16's residual over its expected size, `mavguard.residual`; or ``paper``,
 eq. 16–17 as printed), and beside ``standardized`` a windowed test of the QoIs' part of that
@@ -36,6 +37,7 @@ from .kinematics import body_to_euler_rates
 from .residual import CriticErrorModel
 from .tracking import TrackingCheck, TransitDelay
 from .window import WindowCheck
+
 SETTLE_AFTER_SINGULAR_S = 0.25
 """After the singular band the filter's Euler rates catch up with the jump they did not see: not judged for this long."""
 
@@ -258,7 +260,7 @@ class Health:
             out += self._track(pending)
         self._previous = pending
         done = VehicleState(state.t_s, state.vehicle_t_s, state.angles_rad, state.body_rates_rad_s, step.euler_gyro,
-                            step.euler_kf, qois, margin, -abs(margin), state.in_box, state.armed, err, cutoff)
+                            step.euler_kf, qois, margin, -abs(margin), state.in_box, state.armed, err, cutoff)  # replace's, built directly
         return done, out + self._check_outside(margin, qois, t_s, armed)
 
     def _sensors(self, state, dt, euler_gyro, euler_kf, nis_windows):

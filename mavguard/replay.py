@@ -3,10 +3,13 @@
 ``replay_log(path, model)`` feeds every message of ``flightlog.read_log`` to one ``Monitor`` (the
 code ``mavguard run`` uses; only the clock differs) and returns a ``Replay``: the Monitor's
 decisions and alarms with their log times, its evaluated ATTITUDE samples, the armed intervals,
-and the timeline of body-rate samples. The timeline is evaluated afterwards in one batch: the
-measured body rates (IMU at its own rate in a DataFlash log, with the ATT angles interpolated to
-it; ATTITUDE's rates in a .tlog) through the kinematics give the QoIs ``[p, phi_dot, theta_dot]``
-and the envelope's margin, and the model's SVM gives its decision where the input is in the box.
+and the timeline of body-rate samples. The Monitor's health checks finish the ATTITUDE samples
+``ReplaySettings.batch`` at a time (`Monitor.finish_batch`, `mavguard.health_rows`): the same
+decisions, alarms and values, bit for bit, as finishing each at once. The timeline is evaluated
+afterwards in one batch: the measured body rates (IMU at its own rate in a DataFlash log, with the
+ATT angles interpolated to it; ATTITUDE's rates in a .tlog) through the kinematics give the QoIs
+``[p, phi_dot, theta_dot]`` and the envelope's margin, and the model's SVM gives its decision
+where the input is in the box.
 Intervals outside (margin < 0) and near (0 <= margin < ``near_margin``) the envelope come from
 that timeline; each outside interval says which alarm flagged it, or why none did.
 """
