@@ -30,6 +30,9 @@ from .monitor import Alarm, Decision, Monitor, MonitorSettings
 
 #: alarm kinds that flag an excursion from the envelope (measured, demanded or a fault)
 FLAG_KINDS = ("outside", "envelope", "fault", "sensor")
+#: `Replay.samples`' columns: the Monitor's evaluated ATTITUDE samples
+ATTITUDE_COLUMNS = ("t_s", "boot_s", "roll", "pitch", "yaw", "p", "q", "r", "margin", "fault_err", "fault_cutoff", "armed",
+                    "in_box")
 
 
 def make_monitor(model, config: DaemonConfig | None = None) -> Monitor:
@@ -100,11 +103,7 @@ def replay_log(path, model, config: DaemonConfig | None = None, settings: Replay
     # a DataFlash log holds no offboard setpoint (flightlog makes none of it): the selector's
     # per-sample state half, which only setpoints use, is left out
     monitor.prepare_selector = settings.prepare_selector == "always" or stats.format != "dataflash"
-    att = {k: [] for k in ("t_s", "boot_s", "roll", "pitch", "yaw", "p", "q", "r", "margin", "fault_err",
-                           "fault_cutoff", "armed", "in_box")}
-    gyro = {k: [] for k in ("t_s", "boot_s", "p", "q", "r")}
-    g_t, g_boot, g_p, g_q, g_r = gyro.values()
-    a_cols = tuple(att.values())
+    att_t, att_rows, gyro_rows = [], [], []  # a row a sample, made columns at the end
     armed_since, last_tick, t_s = None, -math.inf, 0.0
     events = out.events
     monitor.batch, slots = [], []  # slots: per queued sample, where its alarms go in events and its row
@@ -113,15 +112,11 @@ def replay_log(path, model, config: DaemonConfig | None = None, settings: Replay
     for t_s, msg in read_log(path, stats):
         kind = msg["mavpackettype"]
         if kind == "BODY_RATES":
-            g_t.append(t_s)
-            g_boot.append(msg["boot_s"])
-            g_p.append(msg["p_rad_s"])
-            g_q.append(msg["q_rad_s"])
-            g_r.append(msg["r_rad_s"])
+            gyro_rows.append((t_s, msg["boot_s"], msg["p_rad_s"], msg["q_rad_s"], msg["r_rad_s"]))
             continue
         events += monitor.on_message(msg, t_s, "offboard" if kind == "SET_ATTITUDE_TARGET" else "vehicle")
         if len(monitor.batch) > len(slots):  # an ATTITUDE sample: its alarms come right after its message's
-            slots.append((len(events), len(att["t_s"])))
+            slots.append((len(events), len(att_t)))
         if t_s - last_tick >= settings.tick_s:
             last_tick = t_s
             events += monitor.tick(t_s)
@@ -131,14 +126,13 @@ def replay_log(path, model, config: DaemonConfig | None = None, settings: Replay
         if kind == "ATTITUDE":
             s = monitor.state
             if s is not None and s.t_s == t_s:
-                angles, body = s.angles_rad, s.body_rates_rad_s
-                for col, v in zip(a_cols, (t_s, s.vehicle_t_s, angles[0], angles[1], angles[2], body[0], body[1], body[2],
-                                           s.margin, s.fault_err, s.fault_cutoff, s.armed, s.in_box)):
-                    col.append(v)  # margin and the detector's: NaN until its batch is finished
+                att_t.append(t_s)  # margin and the detector's: NaN until its batch is finished
+                att_rows.append([t_s, s.vehicle_t_s, *s.angles_rad.tolist(), *s.body_rates_rad_s.tolist(), s.margin,
+                                 s.fault_err, s.fault_cutoff, s.armed, s.in_box])
                 shadow_stale = False
-                n = len(att["t_s"])
+                n = len(att_t)
                 if n >= 4 and (n <= settings.stale_window or n % 10 == 0):
-                    recent = att["t_s"][-settings.stale_window - 1:]
+                    recent = att_t[-settings.stale_window - 1:]
                     policy_s = settings.stale_factor * median(b - a for a, b in zip(recent, recent[1:]))
                     monitor.stale_after_s = policy_s if policy_s > max_age_s else None
         elif kind == "HEARTBEAT":
@@ -148,8 +142,8 @@ def replay_log(path, model, config: DaemonConfig | None = None, settings: Replay
                 out.armed.append([armed_since, t_s])
                 armed_since = None
         if len(slots) >= settings.batch:
-            _finish_batch(monitor, events, slots, att)
-    _finish_batch(monitor, events, slots, att)
+            _finish_batch(monitor, events, slots, att_t, att_rows)
+    _finish_batch(monitor, events, slots, att_t, att_rows)
     monitor.batch = None
     events += monitor.flush()
     if armed_since is not None:
@@ -158,16 +152,22 @@ def replay_log(path, model, config: DaemonConfig | None = None, settings: Replay
     if stats.unreadable:
         out.notes.append(stats.unreadable)
     out.counters = dict(monitor.counters)
-    out.samples = {k: np.asarray(v, float) for k, v in att.items()}
+    out.samples = _columns(att_rows, ATTITUDE_COLUMNS)
     out.limits = {f"{lim.qoi}_{lim.kind}": lim.value for lim in model.envelope.limits}
     _rates(out, settings)
     _staleness(out, monitor, max_age_s, daemon_stale, settings)
-    out.timeline = _timeline(out.samples, {k: np.asarray(v, float) for k, v in gyro.items()}, model, out.armed)
+    out.timeline = _timeline(out.samples, _columns(gyro_rows, ("t_s", "boot_s", "p", "q", "r")), model, out.armed)
     out.intervals = _intervals(out, settings)
     return out
 
 
-def _finish_batch(monitor: Monitor, events: list, slots: list, att: dict) -> None:
+def _columns(rows: list, names: tuple) -> dict:
+    """Rows of floats as one float array per name."""
+    cols = np.array(rows, float).reshape(-1, len(names)).T.copy()
+    return dict(zip(names, cols))
+
+
+def _finish_batch(monitor: Monitor, events: list, slots: list, att_t: list, att_rows: list) -> None:
     """The queued samples finished (`Monitor.finish_batch`): each one's alarms into ``events`` where
     finishing it at once would have put them, its margin and detector statistic into its row."""
     if not slots:
@@ -177,8 +177,8 @@ def _finish_batch(monitor: Monitor, events: list, slots: list, att: dict) -> Non
     start = slots[0][0]
     merged, last = events[start:start], start
     for (at, row), (state, alarms) in zip(slots, done):
-        if row < len(att["t_s"]) and att["t_s"][row] == state.t_s:
-            att["margin"][row], att["fault_err"][row], att["fault_cutoff"][row] = state.margin, state.fault_err, state.fault_cutoff
+        if row < len(att_t) and att_t[row] == state.t_s:
+            att_rows[row][8:11] = state.margin, state.fault_err, state.fault_cutoff
         merged += events[last:at]
         merged += alarms
         last = at
