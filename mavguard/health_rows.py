@@ -79,21 +79,26 @@ def evaluate(model, settings, critic_error, steps: list[Step], prev_q_a, window:
     if not rows:
         return margins, judged, prev_q_a
     a = np.array(a_rows, float)
-    inside = model.box.contains(a)
-    keep = [i for i, ok in zip(rows, inside.tolist()) if ok]
-    for i, ok in zip(rows, inside.tolist()):
-        if not ok:
+    inside = model.box.contains(a).tolist()
+    keep, kept = [], []
+    for k, (i, ok) in enumerate(zip(rows, inside)):
+        if ok:
+            keep.append(i)
+            kept.append(k)
+        else:
             judged[i] = (OUT_OF_BOX, math.nan, None, None)
     if not keep:
         return margins, judged, prev_q_a
-    a = a[inside]
-    rbar = model.critic_reward_rows(a)
-    err = np.abs(-np.abs(margins[keep]) - rbar).tolist()  # eq. 16: |r_observed - rbar(a)|
+    if len(kept) < len(rows):
+        a = a[kept]
+    rbar = model.critic_reward_rows(a).tolist()
+    m = margins.tolist()
+    err = [abs(-abs(m[i]) - r) for i, r in zip(keep, rbar)]  # eq. 16: |r_observed - rbar(a)|, on floats
     if settings.statistic != "standardized":
         for i, e in zip(keep, err):
             judged[i] = (JUDGED, e, None, None)
         return margins, judged, prev_q_a
-    q = qois_of_inputs(np.concatenate([a, np.array(raw_rows, float)[inside]])).tolist()
+    q = qois_of_inputs(np.array([a_rows[k] for k in kept] + [raw_rows[k] for k in kept], float)).tolist()
     q_as, q_raws = q[:len(keep)], q[len(keep):]
     tu, dqs = settings.tracking_uncertainty, []
     for i, q_a, q_raw in zip(keep, q_as, q_raws):
@@ -112,7 +117,7 @@ def evaluate(model, settings, critic_error, steps: list[Step], prev_q_a, window:
             v = noise[j] + spread * spread + lag[j] * lag[j]
             dq.append(math.sqrt(v) if v >= 0.0 else math.nan)
         dqs.append(dq)
-    scales = [critic_error.scale(r) for r in rbar.tolist()]
+    scales = [critic_error.scale(r) for r in rbar]
     expected, _ = expected_sizes(model.envelope, scales, np.array(q_as), np.array(dqs))
     for i, e, x, q_a, dq in zip(keep, err, expected.tolist(), q_as, dqs):
         p, qois = steps[i].pending, steps[i].qois

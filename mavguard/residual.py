@@ -87,6 +87,9 @@ def expected_size(envelope, critic_scale: float, q_expected: np.ndarray, dq: np.
     return float(expected[0]), dr[0]
 
 
+_UP, _DOWN, _QOI = np.array([1, 3, 5]), np.array([2, 4, 6]), np.array([0, 1, 2])
+
+
 def expected_sizes(envelope, critic_scales, q_expected: np.ndarray, dq: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """`expected_size` of ``n`` rows at once (``n`` scales as floats, ``(n, 3)`` QoIs and deviations):
     elementwise and within-row operations only, so each row's result is the one it gets alone."""
@@ -94,9 +97,8 @@ def expected_sizes(envelope, critic_scales, q_expected: np.ndarray, dq: np.ndarr
     n = len(q)
     rows = np.empty((n, 7, 3))
     rows[:] = q[:, None, :]
-    for j in range(3):
-        rows[:, 1 + 2 * j, j] += dq[:, j]
-        rows[:, 2 + 2 * j, j] -= dq[:, j]
+    rows[:, _UP, _QOI] += dq  # row 1 + 2 j: QoI j plus its deviation; row 2 + 2 j: minus
+    rows[:, _DOWN, _QOI] -= dq
     r = reward_of_qois(envelope, rows.reshape(7 * n, 3)).reshape(n, 7)
     up, down = np.abs(r[:, 1::2] - r[:, :1]), np.abs(r[:, 2::2] - r[:, :1])
     dr = np.where(down > up, down, up)  # max(up, down) as Python's max takes it (the first unless the second is larger)
