@@ -3,8 +3,9 @@ the outside-envelope warning.
 
 Each sample comes in two steps. `Health.sample` at once: what the setpoint filter needs (the
 angles, their age, whether they are in the trained box) and the demanded rates low-passed
-through the rate loop's lag. `Health.finish` later (the daemon defers it; replay and tests do it
-at once): the Kalman filter's Euler rates, the QoIs ``[p, phi_dot, theta_dot]``, margin and
+through the rate loop's lag. `Health.finish` later (the daemon defers it; tests do it at once;
+replay finishes a few hundred samples together, `Health.finish_batch`, whose per-sample maths is
+`mavguard.health_rows`): the Kalman filter's Euler rates, the QoIs ``[p, phi_dot, theta_dot]``, margin and
 reward; the fault detector on the critic's error while armed in the box (``detector.statistic``:
 ``standardized``, eq. 16's residual over its expected size, `mavguard.residual`; or ``paper``,
 eq. 16–17 as printed), and beside ``standardized`` a windowed test of the QoIs' part of that
@@ -31,12 +32,12 @@ from .consistency import FrozenCheck, GyroAttitudeCheck
 from .detector import FaultDetector, SensorCheck, model_cutoff
 from .errors import SingularAttitudeError
 from .estimator import AttitudeEstimator
+from .health_rows import NO_INPUT, OUT_OF_BOX, QOI_NAMES, Step, evaluate  # noqa: F401  (QOI_NAMES: its old home)
 from .kinematics import body_to_euler_rates
-from .residual import CriticErrorModel, expected_size, qois_of_inputs
+from .residual import CriticErrorModel
 from .tracking import TrackingCheck, TransitDelay
-from .window import WindowCheck, standardized_residuals
+from .window import WindowCheck
 
-QOI_NAMES = ("p", "phi_dot", "theta_dot")
 SETTLE_AFTER_SINGULAR_S = 0.25
 """After the singular band the filter's Euler rates catch up with the jump they did not see: not judged for this long."""
 
@@ -194,7 +195,22 @@ class Health:
 
     def finish(self, pending: PendingSample, armed: bool) -> tuple[VehicleState, list[Event]]:
         """The rest of a sample (module docstring); ``armed`` is the vehicle's state now (the
-        detector and sensor check go by the sample's)."""
+        detector and sensor check go by the sample's). A batch of one (`finish_batch`)."""
+        return self.finish_batch([(pending, armed)])[0]
+
+    def finish_batch(self, items) -> list[tuple[VehicleState, list[Event]]]:
+        """`finish` of ``(pending, armed)`` pairs, in order: the estimator sample by sample, the
+        per-sample maths of all of them at once (`mavguard.health_rows`), then the sequential checks
+        sample by sample. The same results as finishing them one by one."""
+        steps = [self._step(pending) for pending, _ in items]
+        margins, judged, self._prev_q_a = evaluate(self.model, self.settings, self.critic_error, steps, self._prev_q_a,
+                                                   self.window is not None)
+        nis = self.gyro_check.nis_rows([s.nis_pairs for s in steps]) if self.gyro_check is not None else [None] * len(steps)
+        return [self._judge(step, margin, j, n, armed)
+                for step, margin, j, n, (_, armed) in zip(steps, margins.tolist(), judged, nis, items)]
+
+    def _step(self, pending: PendingSample) -> Step:
+        """The estimator's half of `finish`: the Kalman filter's Euler rates, the singular band, the QoIs."""
         state, dt = pending.state, pending.dt_s
         angles, body, t_s = state.angles_rad, state.body_rates_rad_s, state.t_s
         _, euler_kf = self.estimator.step(angles, dt)
@@ -211,11 +227,22 @@ class Health:
             if not self._singular and state.armed:
                 out.append(Event("singular", f"MG pitch {math.degrees(angles[1]):.0f}deg: rates not judged", t_s))
         self._singular = singular
-        qois = np.array([body[0], euler_kf[0], euler_kf[1]])
-        margin = float(self.model.envelope.f_hat(qois[None])[0])
+        judged = self.detector is not None and state.armed and state.in_box and not singular and pending.in_step
+        var = self.estimator.rate_variances.tolist() if judged and self.standardized else None
+        pairs = None  # the NIS check's windows (`GyroAttitudeCheck.advance`): armed samples only, as it judges
+        if self.gyro_check is not None and state.armed:
+            pairs = self.gyro_check.advance(state.vehicle_t_s, angles, body, self.estimator.settings.max_gap_s)
+        return Step(pending, euler_gyro, euler_kf, np.array([body[0], euler_kf[0], euler_kf[1]]), judged, var, out, pairs)
+
+    def _judge(self, step: Step, margin: float, judged, nis, armed: bool) -> tuple[VehicleState, list[Event]]:
+        """The sequential half of `finish`, with `health_rows.evaluate`'s values for the sample and
+        its NIS windows' (`GyroAttitudeCheck.nis_rows`)."""
+        pending = step.pending
+        state, dt, qois, out = pending.state, pending.dt_s, step.qois, step.events
+        t_s = state.t_s
         err, cutoff = math.nan, math.nan
-        if self.detector is not None and state.armed and state.in_box and not singular and pending.in_step:
-            err, cutoff, event, axis, window = self._detect(angles, euler_kf, qois, margin, pending)
+        if step.judged:
+            err, cutoff, event, axis, window = self._detect(judged)
             if event == "raised":
                 if self.standardized:
                     text = f"MG FAULT critic z {err:.1f}>{cutoff:.1f} {axis}"
@@ -229,26 +256,25 @@ class Health:
         elif self.window is not None:
             self.window.reset()
         if state.armed:
-            out += self._sensors(state, dt, euler_gyro, euler_kf)
+            out += self._sensors(state, dt, step.euler_gyro, step.euler_kf, nis)
             out += self._track(pending)
         self._previous = pending
-        done = VehicleState(state.t_s, state.vehicle_t_s, angles, body, euler_gyro, euler_kf, qois, margin, -abs(margin),
-                            state.in_box, state.armed, err, cutoff)  # dataclasses.replace's result, built directly
+        done = VehicleState(state.t_s, state.vehicle_t_s, state.angles_rad, state.body_rates_rad_s, step.euler_gyro,
+                            step.euler_kf, qois, margin, -abs(margin), state.in_box, state.armed, err, cutoff)  # replace's, built directly
         return done, out + self._check_outside(margin, qois, t_s, armed)
 
-    def _sensors(self, state, dt, euler_gyro, euler_kf):
+    def _sensors(self, state, dt, euler_gyro, euler_kf, nis_windows):
         """The checks that need no critic: frozen readings, and the gyro against the attitude."""
         out, t_s = [], state.t_s
         if self.frozen is not None:
-            channel, event = self.frozen.update(tuple(state.angles_rad) + tuple(state.body_rates_rad_s))
+            channel, event = self.frozen.update(state.angles_rad.tolist() + state.body_rates_rad_s.tolist())
             if event == "raised":
                 sensor = "attitude" if channel in ("roll", "pitch", "yaw") else "gyro"
                 out.append(Event("frozen", f"MG FAULT {sensor} {channel} frozen", t_s, {"channel": channel}))
             elif event == "cleared":
                 out.append(Event("frozen_cleared", "MG sensor readings move again", t_s))
         if self.gyro_check is not None:
-            nis, axis, event = self.gyro_check.update(state.vehicle_t_s, state.angles_rad, state.body_rates_rad_s,
-                                                      self.estimator.settings.max_gap_s)
+            nis, axis, event = self.gyro_check.judge(nis_windows)
             check = self.gyro_check.detector
             if event == "raised":
                 out.append(Event("sensor", f"MG FAULT gyro/attitude NIS {nis:.0f}>{check.cutoff:.0f} {axis}", t_s,
@@ -286,52 +312,17 @@ class Health:
             return [Event("tracking_cleared", "MG vehicle follows commands again", t_s)]
         return []
 
-    def _detect(self, angles, euler_kf, qois, margin, pending):
-        """eq. 16: |r_observed - rbar(a)|, ``a`` as DESIGN.md's fault detection says; as printed
-        against the cutoff, or standardized by its expected size (`mavguard.residual`).
+    def _detect(self, judged):
+        """eq. 16 at a judged sample, from `health_rows.evaluate`'s ``(kind, statistic, axis, e)``: as
+        printed against the cutoff, or standardized by its expected size (`mavguard.residual`).
         Returns (statistic, cutoff, event, axis, the window check's result or None if it judged nothing)."""
-        if pending.commanded:
-            try:
-                rates = np.array(body_to_euler_rates(angles[0], angles[1], *pending.demand_rad_s), float)
-                raw = np.array(body_to_euler_rates(angles[0], angles[1], *pending.raw_demand_rad_s), float)
-            except SingularAttitudeError:
-                return math.nan, math.nan, None, None, None
-        else:
-            rates = raw = euler_kf
-        a = np.concatenate([angles, rates])
-        if not self.model.box.contains(a)[0]:
+        kind, stat, axis, e = judged
+        if kind == NO_INPUT:
+            return math.nan, math.nan, None, None, None
+        if kind == OUT_OF_BOX:
             return math.nan, self.detector.cutoff, None, None, None
-        rbar = float(self.model.critic_reward(a[None])[0])
-        err = abs(-abs(margin) - rbar)
-        if not self.standardized:
-            return err, self.detector.cutoff, self.detector.update(err), None, None
-        # per QoI on floats: numpy's elementwise operations on 3-vectors, in its order
-        q_a = qois_of_inputs(a)[0].tolist()
-        q_raw = qois_of_inputs(np.concatenate([angles, raw]))[0].tolist()
-        var = self.estimator.rate_variances.tolist()
-        noise = (self.settings.gyro_noise_rad_s ** 2 + (var[0] + var[2] * math.sin(angles[1]) ** 2
-                                                        if not pending.commanded else 0.0), var[0], var[1])
-        lag = [0.0, 0.0, 0.0]  # the Kalman filter's Euler rates trail fast-changing ones by about kf_lag_s
-        if self._prev_q_a is not None and pending.dt_s:
-            for j in (1, 2):
-                lag[j] = self.settings.kf_lag_s * abs(q_a[j] - self._prev_q_a[j]) / pending.dt_s
-        self._prev_q_a = q_a
-        tu = self.settings.tracking_uncertainty
-        dq = []
-        for j in range(3):
-            spread = tu * abs(q_raw[j] - q_a[j])
-            v = noise[j] + spread * spread + lag[j] * lag[j]
-            dq.append(math.sqrt(v) if v >= 0.0 else math.nan)
-        expected, _ = expected_size(self.model.envelope, self.critic_error.scale(rbar), q_a, dq)
-        z = err / expected
-        axis = QOI_NAMES[_argmax([_ratio(abs(float(qois[j]) - q_a[j]), dq[j]) for j in range(3)])]
-        window = None
-        if self.window is not None and (pending.flown_command or not pending.commanded):
-            # as the tracking check: not the sticks (RC_CHANNELS come at a few Hz, the vehicle moves
-            # before the demand is seen) nor a fallback's attitude setpoint
-            e = standardized_residuals(qois, q_a, dq, pending.demand_span_rad_s, angles[1], tu)
-            window = self.window.update(e)
-        return z, self.detector.cutoff, self.detector.update(z), axis, window
+        window = None if e is None else self.window.update(e)
+        return stat, self.detector.cutoff, self.detector.update(stat), axis, window
 
     def _window_events(self, result, t_s):
         """The window check's alarm or clearing for the input `_detect` just judged (``result`` None:
@@ -373,21 +364,3 @@ def _critic_error_of(model, quantile: float) -> CriticErrorModel:
     if quantile not in cache:
         cache[quantile] = CriticErrorModel.fit(model, quantile=quantile)
     return cache[quantile]
-
-
-def _ratio(num: float, den: float) -> float:
-    """``num / den`` as numpy divides (a zero divisor gives inf, or NaN for 0 / 0), for ``num >= 0``."""
-    if den:
-        return num / den
-    return math.inf if num > 0 else math.nan
-
-
-def _argmax(values) -> int:
-    """``np.argmax`` of a few floats: the first largest, or the first NaN."""
-    best = 0
-    for i, v in enumerate(values):
-        if v != v:
-            return i
-        if v > values[best]:
-            best = i
-    return best

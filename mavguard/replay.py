@@ -3,10 +3,13 @@
 ``replay_log(path, model)`` feeds every message of ``flightlog.read_log`` to one ``Monitor`` (the
 code ``mavguard run`` uses; only the clock differs) and returns a ``Replay``: the Monitor's
 decisions and alarms with their log times, its evaluated ATTITUDE samples, the armed intervals,
-and the timeline of body-rate samples. The timeline is evaluated afterwards in one batch: the
-measured body rates (IMU at its own rate in a DataFlash log, with the ATT angles interpolated to
-it; ATTITUDE's rates in a .tlog) through the kinematics give the QoIs ``[p, phi_dot, theta_dot]``
-and the envelope's margin, and the model's SVM gives its decision where the input is in the box.
+and the timeline of body-rate samples. The Monitor's health checks finish the ATTITUDE samples
+``ReplaySettings.batch`` at a time (`Monitor.finish_batch`, `mavguard.health_rows`): the same
+decisions, alarms and values, bit for bit, as finishing each at once. The timeline is evaluated
+afterwards in one batch: the measured body rates (IMU at its own rate in a DataFlash log, with the
+ATT angles interpolated to it; ATTITUDE's rates in a .tlog) through the kinematics give the QoIs
+``[p, phi_dot, theta_dot]`` and the envelope's margin, and the model's SVM gives its decision
+where the input is in the box.
 Intervals outside (margin < 0) and near (0 <= margin < ``near_margin``) the envelope come from
 that timeline; each outside interval says which alarm flagged it, or why none did.
 """
@@ -14,7 +17,6 @@ that timeline; each outside interval says which alarm flagged it, or why none di
 from __future__ import annotations
 
 import math
-import os
 from dataclasses import dataclass, field
 from statistics import median
 
@@ -28,6 +30,9 @@ from .monitor import Alarm, Decision, Monitor, MonitorSettings
 
 #: alarm kinds that flag an excursion from the envelope (measured, demanded or a fault)
 FLAG_KINDS = ("outside", "envelope", "fault", "sensor")
+#: `Replay.samples`' columns: the Monitor's evaluated ATTITUDE samples
+ATTITUDE_COLUMNS = ("t_s", "boot_s", "roll", "pitch", "yaw", "p", "q", "r", "margin", "fault_err", "fault_cutoff", "armed",
+                    "in_box")
 
 
 def make_monitor(model, config: DaemonConfig | None = None) -> Monitor:
@@ -55,6 +60,9 @@ class ReplaySettings:
     (a log recorded at 1 Hz is not a link that went stale every second)"""
     stale_window: int = 25
     """attitude intervals the median is taken over"""
+    batch: int = 512
+    """ATTITUDE samples the health checks finish together (`Monitor.finish_batch`); 1: each at once,
+    as the daemon does. The same decisions and alarms either way"""
     prepare_selector: str = "auto"
     """``auto``: skip the selector's per-sample state half in a DataFlash log, which holds no
     setpoint (the pilot-demand check then computes it when it needs it); ``always``: as the daemon"""
@@ -95,25 +103,20 @@ def replay_log(path, model, config: DaemonConfig | None = None, settings: Replay
     # a DataFlash log holds no offboard setpoint (flightlog makes none of it): the selector's
     # per-sample state half, which only setpoints use, is left out
     monitor.prepare_selector = settings.prepare_selector == "always" or stats.format != "dataflash"
-    att = {k: [] for k in ("t_s", "boot_s", "roll", "pitch", "yaw", "p", "q", "r", "margin", "fault_err",
-                           "fault_cutoff", "armed", "in_box")}
-    gyro = {k: [] for k in ("t_s", "boot_s", "p", "q", "r")}
-    g_t, g_boot, g_p, g_q, g_r = gyro.values()
-    a_cols = tuple(att.values())
+    att_t, att_rows, gyro_rows = [], [], []  # a row a sample, made columns at the end
     armed_since, last_tick, t_s = None, -math.inf, 0.0
     events = out.events
+    monitor.batch, slots = [], []  # slots: per queued sample, where its alarms go in events and its row
     max_age_s = monitor.settings.filter.max_attitude_age_s
     daemon_stale, shadow_stale = 0, False  # what the daemon's own age rule would have raised
     for t_s, msg in read_log(path, stats):
         kind = msg["mavpackettype"]
         if kind == "BODY_RATES":
-            g_t.append(t_s)
-            g_boot.append(msg["boot_s"])
-            g_p.append(msg["p_rad_s"])
-            g_q.append(msg["q_rad_s"])
-            g_r.append(msg["r_rad_s"])
+            gyro_rows.append((t_s, msg["boot_s"], msg["p_rad_s"], msg["q_rad_s"], msg["r_rad_s"]))
             continue
         events += monitor.on_message(msg, t_s, "offboard" if kind == "SET_ATTITUDE_TARGET" else "vehicle")
+        if len(monitor.batch) > len(slots):  # an ATTITUDE sample: its alarms come right after its message's
+            slots.append((len(events), len(att_t)))
         if t_s - last_tick >= settings.tick_s:
             last_tick = t_s
             events += monitor.tick(t_s)
@@ -123,14 +126,13 @@ def replay_log(path, model, config: DaemonConfig | None = None, settings: Replay
         if kind == "ATTITUDE":
             s = monitor.state
             if s is not None and s.t_s == t_s:
-                angles, body = s.angles_rad, s.body_rates_rad_s
-                for col, v in zip(a_cols, (t_s, s.vehicle_t_s, angles[0], angles[1], angles[2], body[0], body[1], body[2],
-                                           s.margin, s.fault_err, s.fault_cutoff, s.armed, s.in_box)):
-                    col.append(v)
+                att_t.append(t_s)  # margin and the detector's: NaN until its batch is finished
+                att_rows.append([t_s, s.vehicle_t_s, *s.angles_rad.tolist(), *s.body_rates_rad_s.tolist(), s.margin,
+                                 s.fault_err, s.fault_cutoff, s.armed, s.in_box])
                 shadow_stale = False
-                n = len(att["t_s"])
+                n = len(att_t)
                 if n >= 4 and (n <= settings.stale_window or n % 10 == 0):
-                    recent = att["t_s"][-settings.stale_window - 1:]
+                    recent = att_t[-settings.stale_window - 1:]
                     policy_s = settings.stale_factor * median(b - a for a, b in zip(recent, recent[1:]))
                     monitor.stale_after_s = policy_s if policy_s > max_age_s else None
         elif kind == "HEARTBEAT":
@@ -139,6 +141,10 @@ def replay_log(path, model, config: DaemonConfig | None = None, settings: Replay
             elif not monitor.armed and armed_since is not None:
                 out.armed.append([armed_since, t_s])
                 armed_since = None
+        if len(slots) >= settings.batch:
+            _finish_batch(monitor, events, slots, att_t, att_rows)
+    _finish_batch(monitor, events, slots, att_t, att_rows)
+    monitor.batch = None
     events += monitor.flush()
     if armed_since is not None:
         out.armed.append([armed_since, t_s])
@@ -146,13 +152,38 @@ def replay_log(path, model, config: DaemonConfig | None = None, settings: Replay
     if stats.unreadable:
         out.notes.append(stats.unreadable)
     out.counters = dict(monitor.counters)
-    out.samples = {k: np.asarray(v, float) for k, v in att.items()}
+    out.samples = _columns(att_rows, ATTITUDE_COLUMNS)
     out.limits = {f"{lim.qoi}_{lim.kind}": lim.value for lim in model.envelope.limits}
     _rates(out, settings)
     _staleness(out, monitor, max_age_s, daemon_stale, settings)
-    out.timeline = _timeline(out.samples, {k: np.asarray(v, float) for k, v in gyro.items()}, model, out.armed)
+    out.timeline = _timeline(out.samples, _columns(gyro_rows, ("t_s", "boot_s", "p", "q", "r")), model, out.armed)
     out.intervals = _intervals(out, settings)
     return out
+
+
+def _columns(rows: list, names: tuple) -> dict:
+    """Rows of floats as one float array per name."""
+    cols = np.array(rows, float).reshape(-1, len(names)).T.copy()
+    return dict(zip(names, cols))
+
+
+def _finish_batch(monitor: Monitor, events: list, slots: list, att_t: list, att_rows: list) -> None:
+    """The queued samples finished (`Monitor.finish_batch`): each one's alarms into ``events`` where
+    finishing it at once would have put them, its margin and detector statistic into its row."""
+    if not slots:
+        return
+    done = monitor.finish_batch()
+    assert len(done) == len(slots)
+    start = slots[0][0]
+    merged, last = events[start:start], start
+    for (at, row), (state, alarms) in zip(slots, done):
+        if row < len(att_t) and att_t[row] == state.t_s:
+            att_rows[row][8:11] = state.margin, state.fault_err, state.fault_cutoff
+        merged += events[last:at]
+        merged += alarms
+        last = at
+    events[start:] = merged + events[last:]
+    slots.clear()
 
 
 def _rates(out: Replay, settings: ReplaySettings) -> None:
@@ -339,40 +370,3 @@ def _judged(out: Replay, rec: dict, start_s: float, end_s: float, att: dict, set
 def _round(v, digits=4):
     """``v`` rounded, ``None`` for no value or a non-finite one (JSON has no NaN)."""
     return None if v is None or not math.isfinite(float(v)) else round(float(v), digits)
-
-
-def bench_replay(path, model, config: DaemonConfig | None = None, repeats: int = 2) -> dict:
-    """Seconds for a bare pymavlink parse of ``path`` (every message, nothing done with it) and for
-    the whole replay of it, alternated ``repeats`` times in this process; the best of each. Also
-    replay's reading alone (``read_s``: the types it needs, decoded) and building the Monitor."""
-    import time
-
-    from pymavlink import mavutil
-
-    parse, whole, build, read = [], [], [], []
-    messages = 0
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        conn = mavutil.mavlink_connection(str(path))
-        messages = 0
-        while conn.recv_match() is not None:
-            messages += 1
-        conn.close()
-        parse.append(time.perf_counter() - t0)
-        t0 = time.perf_counter()
-        for _ in read_log(path):
-            pass
-        read.append(time.perf_counter() - t0)
-        t0 = time.perf_counter()
-        make_monitor(model, config)
-        build.append(time.perf_counter() - t0)
-        t0 = time.perf_counter()
-        result = replay_log(path, model, config)
-        whole.append(time.perf_counter() - t0)
-    size = os.path.getsize(path)
-    p, w, b, r = min(parse), min(whole), min(build), min(read)
-    return {"log": str(path), "bytes": size, "messages": messages, "parse_s": round(p, 4), "replay_s": round(w, 4),
-            "monitor_build_s": round(b, 4), "read_s": round(r, 4), "replay_after_build_s": round(w - b, 4),
-            "parse_mb_s": round(size / p / 1e6, 3), "replay_mb_s": round(size / w / 1e6, 3),
-            "ratio": round(p / w, 3), "ratio_after_build": round(p / max(w - b, 1e-9), 3),
-            "attitude_samples": int(result.samples["t_s"].size), "timeline_samples": int(result.timeline["t_s"].size)}
