@@ -50,6 +50,11 @@ class QoIAKMCSConfig:
     with Algorithm 1's 0.2 the quadrotor@300 reached 0.18 % (GP) at a cost of 5,762 (19 a run)."""
     eps_max_factor: float = 5.0
     round_size: int = 10
+    log_positive: bool = False
+    """Regress ``log q`` for a QoI whose runs so far are all positive: the simulator's relative noise
+    ``eps |q|`` is then the same ``eps`` everywhere, and a QoI such as the bar's ``sum(l_i / E_i)``,
+    steep near small ``E``, is nearer the stationary process the kernel assumes. Mean and spread are
+    mapped back by ``exp`` and the delta method (``sigma_q = q sigma_log``). Ours, not AK-MCS's."""
 
 
 class QoIAKMCSSampler(Sampler):
@@ -77,13 +82,18 @@ class QoIAKMCSSampler(Sampler):
         Q = self.Q_
         ok = np.all(np.isfinite(Q), axis=1)
         X, Q, eps = self.X_[ok], Q[ok], self.eps_[ok]
-        self._mean, self._sd = Q.mean(axis=0), np.where(Q.std(axis=0) > 1e-12, Q.std(axis=0), 1.0)
-        hyper = self.gps_ is None or len(self.X_) - self._at_hyperfit >= self.config.refit_every
+        log = np.array([self.config.log_positive and bool(np.all(Q[:, j] > 0)) for j in range(Q.shape[1])])
+        fresh = self.gps_ is None or not np.array_equal(log, self._log)  # a QoI's space changed: new kernel
+        self._log = log
+        Y = np.where(log, np.log(np.where(log, Q, 1.0)), Q)
+        self._mean, self._sd = Y.mean(axis=0), np.where(Y.std(axis=0) > 1e-12, Y.std(axis=0), 1.0)
+        hyper = fresh or len(self.X_) - self._at_hyperfit >= self.config.refit_every
         gps = []
         for j in range(Q.shape[1]):
-            noise = (eps * np.abs(Q[:, j]) / self._sd[j]) ** 2 + 1e-8
+            # each run's known noise: (eps q)^2, or eps^2 for log q (Var log(q (1 + eps z)) ~ eps^2)
+            noise = ((eps if log[j] else eps * np.abs(Q[:, j])) / self._sd[j]) ** 2 + 1e-8
             if hyper:
-                kernel = (self.gps_[j].kernel_ if self.gps_ is not None else
+                kernel = (self.gps_[j].kernel_ if not fresh else
                           ConstantKernel(1.0, (1e-3, 1e3)) * RBF(np.ones(X.shape[1]), (1e-2, 1e2))
                           + WhiteKernel(1e-4, (1e-8, 1e-1)))
                 gp = GaussianProcessRegressor(kernel, alpha=noise, n_restarts_optimizer=0, random_state=self._seed + j)
@@ -91,7 +101,7 @@ class QoIAKMCSSampler(Sampler):
                 gp = GaussianProcessRegressor(self.gps_[j].kernel_, alpha=noise, optimizer=None)
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore", ConvergenceWarning)  # an irrelevant input's scale at its bound
-                gps.append(gp.fit(X, (Q[:, j] - self._mean[j]) / self._sd[j]))
+                gps.append(gp.fit(X, (Y[:, j] - self._mean[j]) / self._sd[j]))
         if hyper:
             self._at_hyperfit = len(self.X_)
         self.gps_ = gps
@@ -99,12 +109,7 @@ class QoIAKMCSSampler(Sampler):
     def margin_posterior(self, x_unit) -> tuple[np.ndarray, np.ndarray]:
         """Mean and standard deviation of the binding (least-mean) limit's margin at each input."""
         env = self._envelope
-        mus, sds = [], []
-        for j, gp in enumerate(self.gps_):
-            m, s = gp.predict(x_unit, return_std=True)
-            mus.append(m * self._sd[j] + self._mean[j])
-            sds.append(s * self._sd[j])
-        mq, sq = np.stack(mus, axis=1), np.stack(sds, axis=1)
+        mq, sq = self._qois(x_unit, True)
         margins = env.margins(mq)  # (n, n_limits)
         idx = np.asarray(env._index)
         scale = np.array([lim.s for lim in env.limits])
@@ -119,9 +124,23 @@ class QoIAKMCSSampler(Sampler):
 
     def regression(self, x_unit) -> np.ndarray:
         """The posterior mean of ``f_hat`` (the least margin of the mean QoIs) at unit inputs."""
-        env = self._envelope
-        mq = np.stack([gp.predict(x_unit) * self._sd[j] + self._mean[j] for j, gp in enumerate(self.gps_)], axis=1)
-        return env.f_hat(mq)
+        return self._envelope.f_hat(self._qois(x_unit, False)[0])
+
+    def _qois(self, x_unit, with_sd: bool):
+        """Posterior mean (and sd, else ``None``) of every QoI at unit inputs, back in the QoI's units."""
+        mus, sds = [], []
+        for j, gp in enumerate(self.gps_):
+            if with_sd:
+                m, s = gp.predict(x_unit, return_std=True)
+            else:
+                m, s = gp.predict(x_unit), 0.0
+            m, s = m * self._sd[j] + self._mean[j], s * self._sd[j]
+            if self._log[j]:
+                m = np.exp(m)
+                s = m * s  # delta method
+            mus.append(m)
+            sds.append(s)
+        return np.stack(mus, axis=1), (np.stack(sds, axis=1) if with_sd else None)
 
     # ------------------------------------------------------------------ the sampler interface
     def propose(self, n: int, ctx) -> np.ndarray:
