@@ -9,6 +9,9 @@ posterior: ``mu_m = sign (mu_q - value) / s``, ``sigma_m = sigma_q / s``; the pr
 pool point (of a random subset) of least ``U = |mu_m| / sigma_m`` among the limits' least margins,
 a batch the ``n`` least.
 
+A QoI whose runs are all positive is regressed as ``log q`` (``log_positive``; there the relative
+noise is the same ``eps`` at every input), and mapped back.
+
 The tolerance is as loose as the regression allows: eq. 12's ``d_t |rbar|`` with ``rbar = -|mu_m|``
 (far from the boundary a loose run cannot flip a label), and never tighter than ``sigma_m``, the
 regression's own uncertainty there (a run much more precise than what is known at its input costs
@@ -50,11 +53,13 @@ class QoIAKMCSConfig:
     with Algorithm 1's 0.2 the quadrotor@300 reached 0.18 % (GP) at a cost of 5,762 (19 a run)."""
     eps_max_factor: float = 5.0
     round_size: int = 10
-    log_positive: bool = False
+    log_positive: bool = True
     """Regress ``log q`` for a QoI whose runs so far are all positive: the simulator's relative noise
     ``eps |q|`` is then the same ``eps`` everywhere, and a QoI such as the bar's ``sum(l_i / E_i)``,
     steep near small ``E``, is nearer the stationary process the kernel assumes. Mean and spread are
-    mapped back by ``exp`` and the delta method (``sigma_q = q sigma_log``). Ours, not AK-MCS's."""
+    mapped back by ``exp`` and the delta method (``sigma_q = q sigma_log``). Ours, not AK-MCS's.
+    Chosen on seeds 100-103: bar2@100 1.47 % -> 0.82 % (3 of 4 seeds better), bar10@300 seeds
+    100-101 14.64 % -> 14.87 % (one better, one worse); a QoI with a non-positive run is untouched."""
 
 
 class QoIAKMCSSampler(Sampler):
