@@ -1,5 +1,6 @@
 """``qoi_akmcs``'s regression: with ``log_positive`` an all-positive QoI is regressed as ``log q``
-and mapped back; a QoI with a non-positive run is left as it is, so such problems fit as without it."""
+and mapped back; a QoI with a non-positive run from the first fit on is left as it is, so such a
+fit is the one without the option."""
 
 from __future__ import annotations
 

@@ -59,7 +59,10 @@ class QoIAKMCSConfig:
     steep near small ``E``, is nearer the stationary process the kernel assumes. Mean and spread are
     mapped back by ``exp`` and the delta method (``sigma_q = q sigma_log``). Ours, not AK-MCS's.
     Chosen on seeds 100-103: bar2@100 1.47 % -> 0.82 % (3 of 4 seeds better), bar10@300 seeds
-    100-101 14.64 % -> 14.87 % (one better, one worse); a QoI with a non-positive run is untouched."""
+    100-101 14.64 % -> 14.87 % (one better, one worse). A QoI with a non-positive run so far is
+    regressed as it is; one that changes sign but whose first runs are all positive is regressed in
+    log until its first non-positive run, which changes that fit's path (nonconvex@150 seed 3 of
+    0-9, the only such fit among the four sign-changing problems: 1.97 % -> 4.51 %)."""
 
 
 class QoIAKMCSSampler(Sampler):
