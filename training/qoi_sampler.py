@@ -62,7 +62,9 @@ class QoIAKMCSConfig:
     100-101 14.64 % -> 14.87 % (one better, one worse). A QoI with a non-positive run so far is
     regressed as it is; one that changes sign but whose first runs are all positive is regressed in
     log until its first non-positive run, which changes that fit's path (nonconvex@150 seed 3 of
-    0-9, the only such fit among the four sign-changing problems: 1.97 % -> 4.51 %)."""
+    0-9, the only such fit among the four sign-changing problems: 1.97 % -> 4.51 %). On seeds 0-9:
+    bar2@100 2.23 -> 1.03 % (6 of 10 better; seed 9 8.98 -> 0.95 %), bar10@300 seeds 0-3, 8, 9
+    16.80 -> 17.04 % (4 of 6 better; seed 8 16.58 -> 25.84 %)."""
 
 
 class QoIAKMCSSampler(Sampler):
