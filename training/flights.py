@@ -32,6 +32,8 @@ class Flight:
     alarms: list = field(default_factory=list)
     truth: list = field(default_factory=list)
     decisions: dict = field(default_factory=dict)
+    t_s: float = 0.0
+    """The simulator's clock when the flight ended (s)."""
 
     def critical(self, after_s: float = -math.inf) -> list:
         from mavguard.statustext import CRITICAL
@@ -151,8 +153,9 @@ def _setpoint_message(rates, t_s, sysid):
 
 
 def fly(scenario, model, settings=None, seed: int | None = None, requests: Requests | None = None,
-        rate_hz: float = 50.0) -> Flight:
-    """One closed-loop flight (module docstring); ``scenario`` a `sitl_mock.scenario.Scenario`."""
+        rate_hz: float = 50.0, watch=None) -> Flight:
+    """One closed-loop flight (module docstring); ``scenario`` a `sitl_mock.scenario.Scenario`;
+    ``watch(monitor)`` is called once before the first tick (`training.quiet_flight` hooks its detectors)."""
     from pymavlink.dialects.v20 import common as mavlink
 
     from mavguard.monitor import Alarm, Decision, Monitor, MonitorSettings
@@ -164,6 +167,8 @@ def fly(scenario, model, settings=None, seed: int | None = None, requests: Reque
     sim = Simulation(scenario, seed, record=truth.append)
     monitor = Monitor(model, settings or MonitorSettings())
     flight = Flight(monitor, truth=truth)
+    if watch is not None:
+        watch(monitor)
     codec, parser = Codec(), mavlink.MAVLink(None)
     parser.robust_parsing = True
     every = max(1, round(sim.physics_rate_hz / rate_hz))
@@ -201,6 +206,7 @@ def fly(scenario, model, settings=None, seed: int | None = None, requests: Reque
         outs = sim.step()
         flight.alarms += [a for a in monitor.tick(sim.t_s) if isinstance(a, Alarm)]
     flight.alarms += [a for a in monitor.flush() if isinstance(a, Alarm)]
+    flight.t_s = sim.t_s
     sim.finish("duration")
     return flight
 
