@@ -70,6 +70,10 @@ detector:                         # Fault detection (Section V.B, eq. 16–17).
   command_latency_s: 0.02         # how late a command may take effect at the vehicle, and a sample reach us, beyond the link's quickest: the tracking check counts every command let through from this long before an interval as possibly in force, and does not judge a sample that came later than this (0.0 .. 1.0)
   tracking_window: 10             # samples whose standardized squares the tracking check sums (chi-square dof) (1 .. 1000)
   tracking_alpha: 1.0e-10         # chi-square tail probability of the tracking check's cutoff (the rate-loop model is rougher than the sensors') (1e-15 .. 0.1)
+  gain_check: true                # with the tracking check: also fit the rate loop's gain relative to rate_time_constants_s over gain_window intervals and alarm where it is surely below gain_min (a loop that lost its gain)
+  gain_window: 50                 # intervals (ATTITUDE samples) over which the rate loop's gain is fitted (3 .. 1000)
+  gain_min: 0.6                   # a rate loop slower than this share of the modelled one is a fault (0.01 .. 1.0)
+  gain_alpha: 1.0e-9              # one-sided normal tail probability of the gain check's cutoff (per fit, no fault) (1e-15 .. 0.1)
   frozen_samples: 5               # this many exactly equal readings in a row on one axis: a stuck sensor (0 = off) (0 .. 10000)
 
 estimator:                        # Attitude Kalman filter (Euler rates from the angle sequence).

@@ -278,6 +278,11 @@ class DetectorConfig(Checked):
     tracking_window: int = option(10, lo=1, hi=1000, doc="samples whose standardized squares the tracking check sums (chi-square dof)")
     tracking_alpha: float = option(1e-10, lo=1e-15, hi=0.1,
                                    doc="chi-square tail probability of the tracking check's cutoff (the rate-loop model is rougher than the sensors')")
+    gain_check: bool = option(True, doc="with the tracking check: also fit the rate loop's gain relative to rate_time_constants_s over "
+                                        "gain_window intervals and alarm where it is surely below gain_min (a loop that lost its gain)")
+    gain_window: int = option(50, lo=3, hi=1000, doc="intervals (ATTITUDE samples) over which the rate loop's gain is fitted")
+    gain_min: float = option(0.6, lo=0.01, hi=1.0, doc="a rate loop slower than this share of the modelled one is a fault")
+    gain_alpha: float = option(1e-9, lo=1e-15, hi=0.1, doc="one-sided normal tail probability of the gain check's cutoff (per fit, no fault)")
     frozen_samples: int = option(5, lo=0, hi=10000, doc="this many exactly equal readings in a row on one axis: a stuck sensor (0 = off)")
 
 

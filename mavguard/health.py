@@ -275,16 +275,21 @@ class Health:
         if not (pending.flown_command and prev is not None and prev.flown_command and pending.dt_s):
             self.tracking.reset()
             return []
-        stat, axis, event = self.tracking.update(pending.dt_s, prev.raw_demand_rad_s, pending.raw_demand_rad_s,
-                                                 prev.state.body_rates_rad_s, pending.state.body_rates_rad_s,
-                                                 pending.demand_span_rad_s)
-        check, t_s = self.tracking.detector, pending.state.t_s
+        stat, axis, event, fit = self.tracking.update(pending.dt_s, prev.raw_demand_rad_s, pending.raw_demand_rad_s,
+                                                      prev.state.body_rates_rad_s, pending.state.body_rates_rad_s,
+                                                      pending.demand_span_rad_s)
+        check, t_s, out = self.tracking.detector, pending.state.t_s, []
         if event == "raised":
-            return [Event("tracking", f"MG FAULT not following {axis} chi2 {stat:.0f}>{check.cutoff:.0f}", t_s,
-                          {"check": "tracking", "stat": round(stat, 2), "cutoff": round(check.cutoff, 2), "axis": axis})]
-        if event == "cleared":
-            return [Event("tracking_cleared", "MG vehicle follows commands again", t_s)]
-        return []
+            out.append(Event("tracking", f"MG FAULT not following {axis} chi2 {stat:.0f}>{check.cutoff:.0f}", t_s,
+                             {"check": "tracking", "stat": round(stat, 2), "cutoff": round(check.cutoff, 2), "axis": axis}))
+        elif event == "cleared":
+            out.append(Event("tracking_cleared", "MG vehicle follows commands again", t_s))
+        if fit.event == "raised":  # the rate loop's gain over a window (`mavguard.tracking.GainCheck`)
+            out.append(Event("tracking", f"MG FAULT not following {fit.axis} gain {fit.gain:.2f}<{self.settings.gain_min:g}", t_s,
+                             {"check": "gain", "stat": round(fit.stat, 2), "gain": round(fit.gain, 3), "axis": fit.axis}))
+        elif fit.event == "cleared":
+            out.append(Event("tracking_cleared", "MG rate loop gain as modelled again", t_s, {"check": "gain"}))
+        return out
 
     def _detect(self, angles, euler_kf, qois, margin, pending):
         """eq. 16: |r_observed - rbar(a)|, ``a`` as DESIGN.md's fault detection says; as printed

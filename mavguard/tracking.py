@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import math
 from collections import deque
+from typing import NamedTuple
 
 import numpy as np
 
@@ -56,10 +57,23 @@ class TransitDelay:
         return offset - self._offsets[0][1]
 
 
+class GainFit(NamedTuple):
+    """`GainCheck.update`'s result: the statistic, the axis it names, the event, that axis' gain."""
+
+    stat: float
+    axis: str | None
+    event: str | None
+    gain: float
+
+
+NO_FIT = GainFit(math.nan, None, None, math.nan)
+
+
 class TrackingCheck:
     """``update(dt_s, demand_before, demand_now, rates_before, rates_now, demand_span=None)`` →
-    (statistic, axis, event), ``demand_span`` per axis (default ``|demand_now - demand_before|``);
-    ``reset()`` when the command is not judged."""
+    (statistic, axis, event, `GainFit`), ``demand_span`` per axis (default ``|demand_now -
+    demand_before|``), the `GainFit` of `GainCheck` over the same intervals (``NO_FIT`` without
+    ``gain_check``); ``reset()`` when the command is not judged."""
 
     def __init__(self, settings: DetectorConfig):
         self.settings = settings
@@ -69,11 +83,19 @@ class TrackingCheck:
         self.detector = FaultDetector(self.threshold, settings, floor=self.threshold, k_sigma=settings.sensor_k_sigma,
                                       alarm_while_calibrating=False)
         self._z2: deque[np.ndarray] = deque(maxlen=n)
+        self.gain = GainCheck(settings) if settings.gain_check else None
+        """The rate loop's gain fitted over the same intervals (`GainCheck`), reset with this check."""
 
     def reset(self) -> None:
         self._z2.clear()
+        if self.gain is not None:
+            self.gain.reset()
 
     def update(self, dt_s, demand_before, demand_now, rates_before, rates_now, demand_span=None):
+        fit = NO_FIT if self.gain is None else self.gain.update(dt_s, demand_before, rates_before, rates_now, demand_span)
+        return self._update(dt_s, demand_before, demand_now, rates_before, rates_now, demand_span) + (fit,)
+
+    def _update(self, dt_s, demand_before, demand_now, rates_before, rates_now, demand_span):
         alpha = -np.expm1(-dt_s / self.tau_s)
         d0, d1 = np.asarray(demand_before, float), np.asarray(demand_now, float)
         w0, w1 = np.asarray(rates_before, float), np.asarray(rates_now, float)
@@ -88,3 +110,63 @@ class TrackingCheck:
         axis = int(np.argmax(total))
         stat = float(total[axis])
         return stat, AXES[axis], self.detector.update(stat)
+
+
+class GainCheck:
+    """Is the rate loop as quick as modelled? Its gain relative to the model's, fitted over a window.
+
+    Per axis and interval the model's step is ``u = (d_prev - w_prev)(1 - exp(-dt / tau))`` and the
+    gyro's ``y = w - w_prev``; with the loop's gain ``g`` times the model's, ``y = g u + c + e``
+    (``c`` absorbs a steady offset: a bias, a lost motor's torque, which `TrackingCheck` sees). Least
+    squares of ``y`` on ``u`` would be biased: ``u`` and ``y`` share ``w_prev``'s noise, which in a
+    hover pulls the fit towards ``1 / (1 - exp(-dt / tau))``, about 5. So an instrumental variable
+    (weighted, with the intercept): ``z = d_prev - w_before``, the gap to the reading before
+    ``w_prev``, whose noise ``e`` does not hold. Over the last ``gain_window`` intervals, with weights
+    ``1 / var(e)`` (the gyro noise of both readings, and ``(u's step) * demand_span`` where the
+    command changed within the interval, as in `TrackingCheck`) and ``S_ab`` the weighted centred
+    cross sums: ``g_hat = S_zy / S_zu``, standard error ``se = sqrt(S_zz) / |S_zu|``. The statistic
+    ``(gain_min - g_hat) / se`` (the Anderson-Rubin form: N(0, 1) at ``g = gain_min`` however weak
+    the instrument) is the evidence, in standard errors, that the loop is slower than ``gain_min``
+    of the model (well outside the time constants' ``rate_tau_uncertainty``); its cutoff the
+    one-sided normal ``1 - gain_alpha`` quantile, debounced as every check. ``se`` is small only
+    where the demand moves away from the rates: a slow loop is visible whenever the commands
+    change and invisible in a steady hover (the statistic then stays near or below zero). Our
+    addition, not in the paper. Pure: numbers in, events out.
+    """
+
+    def __init__(self, settings: DetectorConfig):
+        from .quantiles import normal_quantile
+
+        self.settings = settings
+        self.tau_s = np.asarray(settings.rate_time_constants_s, float)
+        self.threshold = normal_quantile(1.0 - settings.gain_alpha)
+        self.detector = FaultDetector(self.threshold, settings, floor=self.threshold, k_sigma=0.0, alarm_while_calibrating=True)
+        self._rows: deque[np.ndarray] = deque(maxlen=settings.gain_window)
+        self._before: np.ndarray | None = None
+        self.gain = np.full(3, math.nan)
+        """The latest fit's ``g_hat`` per axis."""
+
+    def reset(self) -> None:
+        self._rows.clear()
+        self._before = None
+
+    def update(self, dt_s, demand_before, rates_before, rates_now, demand_span=None) -> GainFit:
+        """``demand_span`` per axis (default none)."""
+        alpha = -np.expm1(-dt_s / self.tau_s)
+        d0, w0, w1 = np.asarray(demand_before, float), np.asarray(rates_before, float), np.asarray(rates_now, float)
+        before, self._before = self._before, w0
+        if before is None:  # no instrument yet
+            return NO_FIT
+        u, y, z = (d0 - w0) * alpha, w1 - w0, d0 - before
+        span = np.zeros(3) if demand_span is None else np.asarray(demand_span, float)
+        k = 1.0 / (self.settings.gyro_noise_rad_s ** 2 * (1.0 + (1.0 - alpha) ** 2) + (alpha * span) ** 2)
+        self._rows.append(np.stack([k, k * z, k * u, k * y, k * z * z, k * z * u, k * z * y]))  # weighted sums' terms
+        if len(self._rows) < self._rows.maxlen:
+            return NO_FIT
+        sk, sz, su, sy, szz, szu, szy = np.sum(self._rows, axis=0)
+        szz, szu, szy = szz - sz * sz / sk, szu - sz * su / sk, szy - sz * sy / sk  # centred
+        with np.errstate(divide="ignore", invalid="ignore"):
+            self.gain = szy / szu
+            stat = np.where(szz > 0, (self.settings.gain_min * szu - szy) * np.sign(szu) / np.sqrt(szz), -np.inf)
+        axis = int(np.argmax(stat))
+        return GainFit(float(stat[axis]), AXES[axis], self.detector.update(float(stat[axis])), float(self.gain[axis]))

@@ -12,7 +12,7 @@ from training import quiet_flight
 
 pytestmark = [pytest.mark.slow]
 
-CHECKS = ["critic z (eq. 16)", "critic window", "gyro/attitude NIS", "tracking"]
+CHECKS = ["critic z (eq. 16)", "critic window", "gyro/attitude NIS", "tracking", "rate-loop gain"]
 
 
 def test_a_short_quiet_flight_reports_every_count_and_every_statistic(quadrotor_model_file, capsys, tmp_path):

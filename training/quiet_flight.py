@@ -74,7 +74,8 @@ def hook(monitor) -> list[Peak]:
              ("critic window", h.window.detector if h.window is not None else None),
              ("gyro/attitude NIS", h.gyro_check.detector if h.gyro_check is not None else None),
              ("gyro/attitude gap", h.sensor_check),
-             ("tracking", h.tracking.detector if h.tracking is not None else None)]
+             ("tracking", h.tracking.detector if h.tracking is not None else None),
+             ("rate-loop gain", h.tracking.gain.detector if h.tracking is not None and h.tracking.gain is not None else None)]
     return [Peak(name, det) for name, det in found if det is not None]
 
 

@@ -1,0 +1,72 @@
+"""`mavguard.tracking.GainCheck`: the rate loop's gain fitted over a window, on a first-order lag
+with seeded gyro noise (the model `sitl_mock`'s vehicle flies)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from mavguard.config import DetectorConfig
+from mavguard.tracking import GainCheck, TrackingCheck
+
+DT = 0.01
+
+
+def flight(demand, gain=1.0, bias=(0.0, 0.0, 0.0), seed=0, settings=DetectorConfig()):
+    """Feed a lag with ``gain`` times the modelled loop's through a GainCheck; its fits, per sample."""
+    rng = np.random.default_rng(seed)
+    check = GainCheck(settings)
+    tau = np.asarray(settings.rate_time_constants_s) / gain
+    w = np.zeros(3)
+    read = w + rng.normal(0, settings.gyro_noise_rad_s, 3) + bias
+    fits = []
+    for d in demand:
+        w = w + (d - w) * -np.expm1(-DT / tau)
+        now = w + rng.normal(0, settings.gyro_noise_rad_s, 3) + bias
+        fits.append(check.update(DT, d, read, now))
+        read = now
+    return check, fits
+
+
+def steps(n=3000, size=1.5, every=50, seed=1):
+    """Demand steps on every axis every ``every`` samples (hard flying's 0.5 s on/off at 100 Hz)."""
+    rng = np.random.default_rng(seed)
+    levels = rng.uniform(-size, size, (n // every + 1, 3))
+    return [levels[i // every] for i in range(n)]
+
+
+def test_the_modelled_loop_is_fitted_near_its_gain_and_never_alarms():
+    check, fits = flight(steps())
+    assert np.all(np.abs(check.gain - 1.0) < 0.1)
+    stats = [f.stat for f in fits if np.isfinite(f.stat)]
+    assert len(stats) > 2900 and max(stats) < check.threshold
+    assert not any(f.event for f in fits)
+
+
+def test_a_loop_at_a_fifth_of_its_gain_raises_after_the_first_step_and_names_the_axis_and_gain():
+    demand = [np.zeros(3)] * 100 + [np.array([0.0, 1.0, 0.0])] * 100
+    check, fits = flight(demand, gain=np.array([1.0, 0.2, 1.0]))
+    raised = [i for i, f in enumerate(fits) if f.event == "raised"]
+    assert raised and 100 <= raised[0] <= 130
+    fit = fits[raised[0]]
+    assert fit.axis == "pitch" and 0.1 < fit.gain < 0.35 and fit.stat > check.threshold
+
+
+def test_in_a_steady_hover_a_slow_loop_cannot_be_seen():
+    check, fits = flight([np.zeros(3)] * 3000, gain=0.2)
+    assert not any(f.event for f in fits)
+    assert max(f.stat for f in fits if np.isfinite(f.stat)) < check.threshold
+
+
+def test_a_steady_gyro_offset_is_not_a_slow_loop():
+    # the intercept takes a bias (the tracking check's and the NIS check's to see)
+    _, fits = flight(steps(), bias=(0.2, -0.3, 0.1))
+    assert not any(f.event for f in fits)
+
+
+@pytest.mark.parametrize("enabled", [True, False])
+def test_the_tracking_check_carries_the_fit_unless_it_is_switched_off(enabled):
+    check = TrackingCheck(DetectorConfig(gain_check=enabled))
+    assert (check.gain is not None) == enabled
+    *_, fit = check.update(DT, np.zeros(3), np.zeros(3), np.zeros(3), np.zeros(3))
+    assert fit.event is None
