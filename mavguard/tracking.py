@@ -12,7 +12,9 @@ a sender may send several between two samples). Each axis' standardized
 squares are summed over ``tracking_window`` samples, chi-square with that many degrees of
 freedom; the largest axis goes to a `mavguard.detector.FaultDetector` floored at the quantile
 ``1 - tracking_alpha``. A weaker rate loop shows in transients, a lost motor's torque as a steady
-offset, extra gyro noise everywhere.
+offset, extra gyro noise everywhere. Beside it, over the same intervals, `GainCheck` fits the
+loop's gain: a loop that lost most of its gain leaves each one-sample residual only a little
+over its expected size, but its fitted gain plainly low, wherever the commands change.
 
 A sample judged must have come on time (`TransitDelay`): one the link held back, or one of a
 burst, was measured at a time the daemon cannot match to the commands it sent.
