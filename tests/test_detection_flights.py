@@ -52,8 +52,10 @@ CASES = [  # (kind, size, flying, the first alarm's text has all the words of on
     ("dropout", 0.0, "gentle", ("stale",)),
     ("spoof", 0.0, "gentle", ("ATTITUDE from 42:1 ignored",)),  # no CRITICAL: the spoofed stream is ignored
     ("motor lost", 20.0, "hard", ("not following", "critic window")),
-    # a sluggish rate loop leaves the vehicle off the lag model by more than dq, and the window's
-    # differences jump as the demand changes
+    # a sluggish rate loop: its gain fitted over the window (tracking.GainCheck) is plainly low as
+    # the demand changes; the tracking check's residuals and the window's differences grow too. In
+    # gentle flying the roll and pitch demands change by a few tenths of a rad/s at most, and in a
+    # steady hover not at all: there a weak loop is not seen (the bench measures how often)
     ("rate-loop gain drop (roll, pitch)", 0.2, "hard", ("not following", "critic window")),
 ]
 
