@@ -69,6 +69,8 @@ class GainFit(NamedTuple):
 
 
 NO_FIT = GainFit(math.nan, None, None, math.nan)
+JUMP_SIGMAS = 6.0
+"""`GainCheck`: a gyro step beyond the quickest plausible loop's by this many standard deviations restarts the fit."""
 
 
 class TrackingCheck:
@@ -132,7 +134,9 @@ class GainCheck:
     of the model (well outside the time constants' ``rate_tau_uncertainty``); its cutoff the
     one-sided normal ``1 - gain_alpha`` quantile, debounced as every check. ``se`` is small only
     where the demand moves away from the rates: a slow loop is visible whenever the commands
-    change and invisible in a steady hover (the statistic then stays near or below zero). Our
+    change and invisible in a steady hover (the statistic then stays near or below zero). A gyro
+    step larger than a loop ``1 / gain_min`` times the model's could make towards the demands in
+    force (beyond ``JUMP_SIGMAS`` of noise) is no rate loop's: the fit starts afresh after it. Our
     addition, not in the paper. Pure: numbers in, events out.
     """
 
@@ -161,7 +165,13 @@ class GainCheck:
             return NO_FIT
         u, y, z = (d0 - w0) * alpha, w1 - w0, d0 - before
         span = np.zeros(3) if demand_span is None else np.asarray(demand_span, float)
-        k = 1.0 / (self.settings.gyro_noise_rad_s ** 2 * (1.0 + (1.0 - alpha) ** 2) + (alpha * span) ** 2)
+        var = self.settings.gyro_noise_rad_s ** 2 * (1.0 + (1.0 - alpha) ** 2) + (alpha * span) ** 2
+        if np.any(np.abs(y) > (np.abs(d0 - w0) + span) * alpha / self.settings.gain_min + JUMP_SIGMAS * np.sqrt(var)):
+            # a step no loop up to 1 / gain_min times the model's could make: the gyro jumped (a bias's
+            # onset or end: the other checks' to see), and a fit across it would read a low gain
+            self._rows.clear()
+            return NO_FIT
+        k = 1.0 / var
         self._rows.append(np.stack([k, k * z, k * u, k * y, k * z * z, k * z * u, k * z * y]))  # weighted sums' terms
         if len(self._rows) < self._rows.maxlen:
             return NO_FIT

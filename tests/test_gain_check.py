@@ -70,3 +70,21 @@ def test_the_tracking_check_carries_the_fit_unless_it_is_switched_off(enabled):
     assert (check.gain is not None) == enabled
     *_, fit = check.update(DT, np.zeros(3), np.zeros(3), np.zeros(3), np.zeros(3))
     assert fit.event is None
+
+
+def test_a_gyro_step_restarts_the_fit_instead_of_reading_a_slow_loop():
+    # a 0.5 rad/s roll-gyro bias from sample 1025 on (mid-hold): the loop never flew that step
+    demand = steps(2000)
+    bias = np.zeros((2000, 3))
+    bias[1025:, 0] = 0.5
+    settings = DetectorConfig()
+    rng = np.random.default_rng(3)
+    check, tau, w = GainCheck(settings), np.asarray(settings.rate_time_constants_s), np.zeros(3)
+    read, fits = w.copy(), []
+    for d, b in zip(demand, bias):
+        w = w + (d - w) * -np.expm1(-DT / tau)
+        now = w + rng.normal(0, settings.gyro_noise_rad_s, 3) + b
+        fits.append(check.update(DT, d, read, now))
+        read = now
+    assert np.isnan(fits[1025].stat)  # the step itself: not fitted
+    assert not any(f.event for f in fits)
