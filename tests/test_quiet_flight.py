@@ -34,6 +34,7 @@ def test_a_short_quiet_flight_reports_every_count_and_every_statistic(quadrotor_
                 assert 0.0 < s["t_s"] <= 6.0
     offboard, acro = docs
     assert offboard["requests"] > 200 and offboard["replaced"] > 0  # hard requests over the box: some replaced
+    assert offboard["fallback"] == 10  # the burst of NaN requests at 5-5.2 s, at 50 Hz
     assert acro["requests"] == 0  # the sticks fly, no offboard stream
     judged = {s["check"]: s["judged"] for s in offboard["statistics"]}
     assert all(judged[c] > 50 for c in CHECKS)

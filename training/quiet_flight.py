@@ -1,13 +1,17 @@
 """Hard flying without a fault, lockstep: does the Monitor stay silent? (issue 12's must-show)
 
-``python -m training.quiet_flight --model MODEL [--minutes 10] [--mode offboard|acro|both] [--seed 3] [--json] [--out FILE]``
+``python -m training.quiet_flight --model MODEL [--minutes 10] [--mode offboard|acro|both] [--seed 3]
+[--fallback-every-s 10] [--json] [--out FILE]``
 
 A closed-loop flight of sitl_mock through the daemon's Monitor on the simulator's clock
 (`training.flights.fly`), with no fault in the scenario:
 
 - ``offboard``: the aggressive companion `training.flights.hard_requests` over the whole trained
-  box: uniform requests up to and beyond its rates (replaced ones, and fallbacks where nothing
-  safe is near), steps, sine sweeps, climbs to the box's angle edge and holds there;
+  box: uniform requests up to and beyond its rates (replaced ones: at the box's edge the filter's
+  look-ahead replaces what would leave it, so these alone give no fallback), steps, sine sweeps,
+  climbs to the box's angle edge and holds there; and every ``--fallback-every-s`` (from 5 s on)
+  0.2 s of requests that are not numbers, as from a companion with a bug: each gets the fallback
+  (the vehicle levels itself), and the requests after it are flown again;
 - ``acro``: the scripted pilot's ACRO sticks (`training.flights.acro_pilot`: stick steps, full roll
   flips, full pitch loops through ±90°, a sweep), no offboard stream.
 
@@ -31,6 +35,22 @@ from collections import Counter
 from pathlib import Path
 
 SEVERITY_NAMES = ("EMERGENCY", "ALERT", "CRITICAL", "ERROR", "WARNING", "NOTICE", "INFO", "DEBUG")
+
+
+FALLBACK_BURST_S = 0.2
+
+
+class WithFallbacks:
+    """``requests`` with a burst of NaN requests (``FALLBACK_BURST_S`` long) every ``every_s`` from 5 s on."""
+
+    def __init__(self, requests, every_s: float):
+        self.requests, self.every_s = requests, every_s
+
+    def __call__(self, t_s, angles_rad):
+        rates = self.requests(t_s, angles_rad)
+        if rates is not None and self.every_s > 0 and t_s >= 5.0 and (t_s - 5.0) % self.every_s < FALLBACK_BURST_S:
+            return (math.nan, math.nan, math.nan)
+        return rates
 
 
 class Peak:
@@ -79,7 +99,7 @@ def hook(monitor) -> list[Peak]:
     return [Peak(name, det) for name, det in found if det is not None]
 
 
-def quiet_flight(model, minutes: float, mode: str, seed: int = 3, settings=None) -> dict:
+def quiet_flight(model, minutes: float, mode: str, seed: int = 3, settings=None, fallback_every_s: float = 10.0) -> dict:
     """One flight of ``minutes`` (module docstring) and what it gave."""
     from .flights import acro_scenario, fly, hard_requests, offboard_scenario
 
@@ -97,7 +117,7 @@ def quiet_flight(model, minutes: float, mode: str, seed: int = 3, settings=None)
         monitor.health.finish = timed
 
     if mode == "offboard":
-        flight = fly(offboard_scenario(duration_s, seed=seed), model, settings, requests=hard_requests(duration_s, seed=seed),
+        flight = fly(offboard_scenario(duration_s, seed=seed), model, settings, requests=WithFallbacks(hard_requests(duration_s, seed=seed), fallback_every_s),
                      watch=watch)
     elif mode == "acro":
         flight = fly(acro_scenario(duration_s, seed=seed), model, settings, watch=watch)
@@ -144,6 +164,7 @@ def main(argv=None) -> int:
     ap.add_argument("--minutes", type=float, default=10.0)
     ap.add_argument("--mode", choices=("offboard", "acro", "both"), default="both")
     ap.add_argument("--seed", type=int, default=3)
+    ap.add_argument("--fallback-every-s", type=float, default=10.0, help="offboard: a 0.2 s burst of NaN requests this often (0 = none)")
     ap.add_argument("--json", action="store_true")
     ap.add_argument("--out", type=Path)
     args = ap.parse_args(argv)
@@ -151,7 +172,7 @@ def main(argv=None) -> int:
 
     model = load_model(args.model)
     modes = ("offboard", "acro") if args.mode == "both" else (args.mode,)
-    docs = [dict(quiet_flight(model, args.minutes, mode, args.seed), model=str(args.model)) for mode in modes]
+    docs = [dict(quiet_flight(model, args.minutes, mode, args.seed, fallback_every_s=args.fallback_every_s), model=str(args.model)) for mode in modes]
     if args.out:
         args.out.parent.mkdir(parents=True, exist_ok=True)
         args.out.write_text(json.dumps(docs, indent=1))
