@@ -80,8 +80,8 @@ class PendingSample:
     demand_span_rad_s: np.ndarray | None = None
     """Per axis, how far apart the commands that may have been in force since the previous sample lie."""
     in_step: bool = True
-    """The sample came on time, and so did those of the last ``settle_after_late_s``: what the
-    vehicle flew is what we let through."""
+    """The sample came on time with no fallback in force, and so did those of the last
+    ``settle_after_late_s``: what the vehicle flew is what we let through."""
 
 
 class Health:
@@ -120,8 +120,8 @@ class Health:
         self._measured_t_s = -math.inf
         self._in_step_from_t_s = -math.inf
         self.settle_after_late_s = 3.0 * max(settings.rate_time_constants_s)
-        """After a late sample the vehicle may have flown other commands than we think: the rate
-        loop forgets them in a few of its time constants."""
+        """After a late sample, or a fallback (its attitude controller's rates), the vehicle may have
+        flown other rates than we think: the rate loop forgets them in a few of its time constants."""
         self.late_samples = 0
         """Samples that came later than ``command_latency_s``: from each, for ``settle_after_late_s``,
         neither the critic's detector nor the tracking check judges (the sensor checks do: they
@@ -158,8 +158,9 @@ class Health:
         in_box = all(lo <= a <= hi for a, lo, hi in zip(att.angles_rad, box.lower, box.upper))  # the first three bounds
         demand, commanded, flown = self._demand(att.t_s, command, pilot_rates_rad_s, custom_mode)
         latency, delay = self.settings.command_latency_s, self.transit.update(att.t_s, att.vehicle_t_s)
-        if delay > latency:  # held back on the link: which commands were in force is not known
-            self.late_samples += 1
+        fallback = commanded and not flown and demand is not pilot_rates_rad_s  # the vehicle's own controller levels it
+        if delay > latency or fallback:  # held back on the link, or a fallback in force: which rates were flown is not known
+            self.late_samples += delay > latency
             self._in_step_from_t_s = att.t_s + self.settle_after_late_s
         in_step = att.t_s >= self._in_step_from_t_s
         span, flown = None, flown and in_step
