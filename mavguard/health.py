@@ -158,7 +158,7 @@ class Health:
         in_box = all(lo <= a <= hi for a, lo, hi in zip(att.angles_rad, box.lower, box.upper))  # the first three bounds
         demand, commanded, flown = self._demand(att.t_s, command, pilot_rates_rad_s, custom_mode)
         latency, delay = self.settings.command_latency_s, self.transit.update(att.t_s, att.vehicle_t_s)
-        fallback = commanded and not flown and demand is not pilot_rates_rad_s  # the vehicle's own controller levels it
+        fallback = self.standardized and commanded and not flown and demand is not pilot_rates_rad_s  # its own controller flies
         if delay > latency or fallback:  # held back on the link, or a fallback in force: which rates were flown is not known
             self.late_samples += delay > latency
             self._in_step_from_t_s = att.t_s + self.settle_after_late_s
