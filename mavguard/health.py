@@ -81,8 +81,8 @@ class PendingSample:
     demand_span_rad_s: np.ndarray | None = None
     """Per axis, how far apart the commands that may have been in force since the previous sample lie."""
     in_step: bool = True
-    """The sample came on time, and so did those of the last ``settle_after_late_s``: what the
-    vehicle flew is what we let through."""
+    """The sample came on time with no fallback in force, and so did those of the last
+    ``settle_after_late_s``: what the vehicle flew is what we let through."""
 
 
 class Health:
@@ -121,8 +121,8 @@ class Health:
         self._measured_t_s = -math.inf
         self._in_step_from_t_s = -math.inf
         self.settle_after_late_s = 3.0 * max(settings.rate_time_constants_s)
-        """After a late sample the vehicle may have flown other commands than we think: the rate
-        loop forgets them in a few of its time constants."""
+        """After a late sample, or a fallback (its attitude controller's rates), the vehicle may have
+        flown other rates than we think: the rate loop forgets them in a few of its time constants."""
         self.late_samples = 0
         """Samples that came later than ``command_latency_s``: from each, for ``settle_after_late_s``,
         neither the critic's detector nor the tracking check judges (the sensor checks do: they
@@ -159,8 +159,9 @@ class Health:
         in_box = all(lo <= a <= hi for a, lo, hi in zip(att.angles_rad, box.lower, box.upper))  # the first three bounds
         demand, commanded, flown = self._demand(att.t_s, command, pilot_rates_rad_s, custom_mode)
         latency, delay = self.settings.command_latency_s, self.transit.update(att.t_s, att.vehicle_t_s)
-        if delay > latency:  # held back on the link: which commands were in force is not known
-            self.late_samples += 1
+        fallback = self.standardized and commanded and not flown and demand is not pilot_rates_rad_s  # its own controller flies
+        if delay > latency or fallback:  # held back on the link, or a fallback in force: which rates were flown is not known
+            self.late_samples += delay > latency
             self._in_step_from_t_s = att.t_s + self.settle_after_late_s
         in_step = att.t_s >= self._in_step_from_t_s
         span, flown = None, flown and in_step
@@ -301,16 +302,21 @@ class Health:
         if not (pending.flown_command and prev is not None and prev.flown_command and pending.dt_s):
             self.tracking.reset()
             return []
-        stat, axis, event = self.tracking.update(pending.dt_s, prev.raw_demand_rad_s, pending.raw_demand_rad_s,
-                                                 prev.state.body_rates_rad_s, pending.state.body_rates_rad_s,
-                                                 pending.demand_span_rad_s)
-        check, t_s = self.tracking.detector, pending.state.t_s
+        stat, axis, event, fit = self.tracking.update(pending.dt_s, prev.raw_demand_rad_s, pending.raw_demand_rad_s,
+                                                      prev.state.body_rates_rad_s, pending.state.body_rates_rad_s,
+                                                      pending.demand_span_rad_s)
+        check, t_s, out = self.tracking.detector, pending.state.t_s, []
         if event == "raised":
-            return [Event("tracking", f"MG FAULT not following {axis} chi2 {stat:.0f}>{check.cutoff:.0f}", t_s,
-                          {"check": "tracking", "stat": round(stat, 2), "cutoff": round(check.cutoff, 2), "axis": axis})]
-        if event == "cleared":
-            return [Event("tracking_cleared", "MG vehicle follows commands again", t_s)]
-        return []
+            out.append(Event("tracking", f"MG FAULT not following {axis} chi2 {stat:.0f}>{check.cutoff:.0f}", t_s,
+                             {"check": "tracking", "stat": round(stat, 2), "cutoff": round(check.cutoff, 2), "axis": axis}))
+        elif event == "cleared":
+            out.append(Event("tracking_cleared", "MG vehicle follows commands again", t_s))
+        if fit.event == "raised":  # the rate loop's gain over a window (`mavguard.tracking.GainCheck`)
+            out.append(Event("tracking", f"MG FAULT not following {fit.axis} gain {fit.gain:.2f}<{self.settings.gain_min:g}", t_s,
+                             {"check": "gain", "stat": round(fit.stat, 2), "gain": round(fit.gain, 3), "axis": fit.axis}))
+        elif fit.event == "cleared":
+            out.append(Event("tracking_cleared", "MG rate loop gain as modelled again", t_s, {"check": "gain"}))
+        return out
 
     def _detect(self, judged):
         """eq. 16 at a judged sample, from `health_rows.evaluate`'s ``(kind, statistic, axis, e)``: as
