@@ -147,13 +147,18 @@ class GainCheck:
         self.tau_s = np.asarray(settings.rate_time_constants_s, float)
         self.threshold = normal_quantile(1.0 - settings.gain_alpha)
         self.detector = FaultDetector(self.threshold, settings, floor=self.threshold, k_sigma=0.0, alarm_while_calibrating=True)
-        self._rows: deque[np.ndarray] = deque(maxlen=settings.gain_window)
+        n = settings.gain_window
+        self._terms = np.empty((2 * n, 7, 3))
+        """The window's weighted terms, each row stored twice (at ``i`` and ``i + n``) so that the
+        last ``n``, oldest first, are one contiguous slice: summed in the order a list of them would be."""
+        self._count = 0
+        self._next = 0
         self._before: np.ndarray | None = None
         self.gain = np.full(3, math.nan)
         """The latest fit's ``g_hat`` per axis."""
 
     def reset(self) -> None:
-        self._rows.clear()
+        self._count = self._next = 0
         self._before = None
 
     def update(self, dt_s, demand_before, rates_before, rates_now, demand_span=None) -> GainFit:
@@ -169,13 +174,18 @@ class GainCheck:
         if np.any(np.abs(y) > (np.abs(d0 - w0) + span) * alpha / self.settings.gain_min + JUMP_SIGMAS * np.sqrt(var)):
             # a step no loop up to 1 / gain_min times the model's could make: the gyro jumped (a bias's
             # onset or end: the other checks' to see), and a fit across it would read a low gain
-            self._rows.clear()
+            self._count = self._next = 0
             return NO_FIT
         k = 1.0 / var
-        self._rows.append(np.stack([k, k * z, k * u, k * y, k * z * z, k * z * u, k * z * y]))  # weighted sums' terms
-        if len(self._rows) < self._rows.maxlen:
+        n, i = self._terms.shape[0] // 2, self._next
+        row = self._terms[i]
+        row[0], row[1], row[2], row[3] = k, k * z, k * u, k * y  # the weighted sums' terms
+        row[4], row[5], row[6] = row[1] * z, row[1] * u, row[1] * y
+        self._terms[i + n] = row
+        self._next, self._count = (i + 1) % n, min(self._count + 1, n)
+        if self._count < n:
             return NO_FIT
-        sk, sz, su, sy, szz, szu, szy = np.sum(self._rows, axis=0)
+        sk, sz, su, sy, szz, szu, szy = self._terms[self._next:self._next + n].sum(axis=0)
         szz, szu, szy = szz - sz * sz / sk, szu - sz * su / sk, szy - sz * sy / sk  # centred
         with np.errstate(divide="ignore", invalid="ignore"):
             self.gain = szy / szu
