@@ -58,6 +58,25 @@ class Limit:
     def as_dict(self) -> dict:
         return {"qoi": self.qoi, "kind": self.kind, "value": float(self.value), "scale": self.s}
 
+    @classmethod
+    def from_dict(cls, d) -> "Limit":
+        """``{qoi, kind, value, scale?}``, as a model file and a YAML config write it."""
+        return cls(str(d["qoi"]), str(d["kind"]), float(d["value"]), None if d.get("scale") is None else float(d["scale"]))
+
+
+def limits_of(items, where: str) -> list[Limit] | None:
+    """Config items as `Limit`s (``None`` stays ``None``); a malformed item is a ``ConfigError``
+    naming ``where[i]``."""
+    if items is None:
+        return None
+    out = []
+    for i, item in enumerate(items):
+        try:
+            out.append(Limit.from_dict(item))
+        except (KeyError, TypeError, ValueError, AttributeError) as exc:
+            raise ConfigError(f"{where}[{i}]", f"{item!r} is not a limit ({exc})", "{qoi, kind, value, scale?}") from None
+    return out
+
 
 @dataclass(frozen=True)
 class Envelope:
@@ -109,10 +128,7 @@ class Envelope:
     def from_dict(cls, data: dict) -> "Envelope":
         try:
             qois = tuple(str(q) for q in data["qois"])
-            limits = tuple(
-                Limit(str(d["qoi"]), str(d["kind"]), float(d["value"]), None if d.get("scale") is None else float(d["scale"]))
-                for d in data["limits"]
-            )
+            limits = tuple(Limit.from_dict(d) for d in data["limits"])
         except KeyError as exc:
             raise ConfigError(str(exc.args[0]), "missing", "qois: [..], limits: [{qoi, kind, value, scale?}]") from None
         return cls(qois, limits)

@@ -342,8 +342,7 @@ def _plain(value):
 
 
 def _limit_key(lim) -> tuple:
-    d = lim.as_dict() if isinstance(lim, Limit) else Limit(str(lim["qoi"]), str(lim["kind"]), float(lim["value"]),
-                                                           None if lim.get("scale") is None else float(lim["scale"])).as_dict()
+    d = (lim if isinstance(lim, Limit) else Limit.from_dict(lim)).as_dict()
     return d["qoi"], d["kind"], d["value"], d["scale"]
 
 

@@ -33,13 +33,12 @@ from dataclasses import dataclass, field
 from .alarms import Alarm, AlarmGate, Event
 from .config import AlarmConfig, DaemonConfig, DetectorConfig, EstimatorConfig, FilterConfig, IdentityConfig, LinkConfig, RcConfig
 from .decode import AttitudeDecoder, decode_heartbeat, decode_setpoint, decode_sticks, message_type, source
-from .envelope import Limit
-from .errors import ConfigError
+from .envelope import limits_of
 from .health import Health, VehicleState
-from .setpoint_filter import Decision, SetpointFilter, error_bound_of  # error_bound_of: for the callers that import it from here
+from .setpoint_filter import Decision, SetpointFilter
 from .sticks import PilotSticks
 
-__all__ = ["Alarm", "Decision", "Monitor", "MonitorSettings", "VehicleState", "error_bound_of"]
+__all__ = ["Alarm", "Decision", "Monitor", "MonitorSettings", "VehicleState"]
 
 #: The input layout and QoIs the daemon computes; a model of another layout cannot be used.
 INPUTS = ("phi", "theta", "psi", "phi_dot", "theta_dot", "psi_dot")
@@ -70,33 +69,18 @@ class MonitorSettings:
                    vehicle_timeout_s=config.links.vehicle_timeout_s)
 
 
-def _limits(items) -> list[Limit] | None:
-    """``filter.limits`` as `Limit`s (``None`` stays ``None``); a malformed item is a ``ConfigError``."""
-    if items is None:
-        return None
-    out = []
-    for i, item in enumerate(items):
-        try:
-            out.append(Limit(str(item["qoi"]), str(item["kind"]), float(item["value"]),
-                             None if item.get("scale") is None else float(item["scale"])))
-        except (KeyError, TypeError, ValueError) as exc:
-            raise ConfigError(f"filter.limits[{i}]", f"{item!r} is not a limit ({exc})", "{qoi, kind, value, scale?}") from None
-    return out
-
-
 class Monitor:
     """``on_message(msg, t_s, origin)`` with ``origin`` ``"vehicle"`` or ``"offboard"``; ``tick(t_s)``."""
 
     def __init__(self, model, settings: MonitorSettings = MonitorSettings()):
-        model.require(INPUTS, QOIS, _limits(settings.filter.limits))
+        model.require(INPUTS, QOIS, limits_of(settings.filter.limits, "filter.limits"))
         self.model = model
         self.settings = settings
         self.defer = False
         """Leave an ATTITUDE sample's rest to `flush` (the daemon's choice; replay and tests flush at once)."""
         self.batch: list | None = None
-        """Replay's: ``flush`` queues each sample here and `finish_batch` finishes them together (None:
-        each at its flush). The state other policies see meanwhile is the sample's first half, as
-        when the daemon defers."""
+        """Replay's: ``flush`` queues each sample here for `finish_batch` (None: each finished at its
+        flush); other policies see the sample's first half meanwhile, as when the daemon defers."""
         self.counters = {k: 0 for k in COUNTERS}
         self.filter = SetpointFilter(model, settings.filter, self.counters)
         self.selector = self.filter.selector
@@ -120,9 +104,8 @@ class Monitor:
         """Compute the selector's state half with each ATTITUDE sample (`Selector.prepare`), ahead
         of the setpoints; replay turns it off for a log that cannot hold a setpoint."""
         self.stale_after_s: float | None = None
-        """Age at which `tick` calls the attitude stale; ``None``: ``filter.max_attitude_age_s``, as the
-        daemon does. Replay raises it for a log recorded slower than that age (its own policy); the
-        setpoint filter's own age check is unchanged."""
+        """Age at which `tick` calls the attitude stale (``None``: ``filter.max_attitude_age_s``, as the
+        daemon does); replay raises it for a log recorded slower than that. The filter's check is its own."""
 
     def on_message(self, msg, t_s: float, origin: str = "vehicle") -> list:
         kind = message_type(msg)
@@ -186,12 +169,11 @@ class Monitor:
         if self._pending is None:
             return []
         pending, self._pending = self._pending, None
-        if self.batch is not None:
+        if self.batch is not None:  # finished later, by finish_batch
             self.batch.append((pending, self.armed))
-            if self.state is pending.state and pending.state.in_box and self.prepare_selector:
-                self.selector.prepare(pending.state.angles_rad)
-            return []
-        done, events = self.health.finish(pending, self.armed)
+            done, events = pending.state, []
+        else:
+            done, events = self.health.finish(pending, self.armed)
         if self.state is pending.state:
             self.state = done
             if done.in_box and self.prepare_selector:
@@ -199,11 +181,9 @@ class Monitor:
         return self._emit(events)
 
     def finish_batch(self) -> list[tuple[VehicleState, list]]:
-        """The samples ``flush`` queued in ``batch``, finished in one `Health.finish_batch`: per
-        sample its finished state and its alarms, gated as they would have been at its flush (with
-        the armed state then). Gated later than the events of the messages that came between, the
-        same alarms all the same: the gate limits each kind on its own, and no other policy raises
-        the health checks' kinds."""
+        """The samples ``flush`` queued, finished in one `Health.finish_batch`: per sample its state
+        and its alarms, gated with the armed state at its flush (later than the messages between,
+        the same alarms: the gate limits each kind on its own, and only Health raises these kinds)."""
         items, self.batch = self.batch, []
         out = []
         for (pending, armed), (done, events) in zip(items, self.health.finish_batch(items)):

@@ -192,7 +192,7 @@ def test_a_replacement_must_clear_the_stricter_candidate_bound(quadrotor_model):
 
 
 def test_error_bound_rules_of_the_model_file_statistics():
-    from mavguard.monitor import error_bound_of
+    from mavguard.setpoint_filter import error_bound_of
 
     stats = {"mean_err": 0.02, "sigma_err": 0.01, "r_err_max": 0.3}
     assert error_bound_of(stats, "max") == 0.3
@@ -274,7 +274,7 @@ def test_nothing_truly_invalid_is_certified_or_selected_with_the_pair_rule(quadr
     r_err_max for a replacement). With eight path points and no allowance between them (the rule
     before this one) four requests whose segment from zero rates crosses the boundary between two
     points are certified and would be forwarded unchanged; with the pair rule none."""
-    from mavguard.monitor import error_bound_of
+    from mavguard.setpoint_filter import error_bound_of
 
     stats = quadrotor_model.error_stats
     loose, strict = error_bound_of(stats), error_bound_of(stats, "max")
