@@ -250,3 +250,18 @@ def test_no_import_cycles():
     assert {"mavguard.loops", "training.samplers", "training.anchors", "training.problems"} <= set(sources)
     found = cycles(module_graph(sources))
     assert not found, f"import cycles (lazy imports count): {found}"
+
+
+#: The sizes issue 10 set: the Monitor's dispatch and the selector's search stay small; no module
+#: in mavguard/ grows past what one reader holds in mind (split it, as health_rows and replay_bench were).
+MAX_LINES = {"monitor.py": 249, "selector.py": 249}
+MAX_LINES_ANY = 400
+
+
+def test_mavguard_modules_stay_small():
+    too_long = {}
+    for path in sorted((REPO / "mavguard").glob("*.py")):
+        n = len(path.read_text().splitlines())
+        if n > MAX_LINES.get(path.name, MAX_LINES_ANY):
+            too_long[path.name] = n
+    assert not too_long, f"modules over their size ({MAX_LINES} or {MAX_LINES_ANY} lines): {too_long}"
