@@ -32,7 +32,7 @@ from .consistency import FrozenCheck, GyroAttitudeCheck
 from .detector import FaultDetector, SensorCheck, model_cutoff
 from .errors import SingularAttitudeError
 from .estimator import AttitudeEstimator
-from .health_rows import NO_INPUT, OUT_OF_BOX, QOI_NAMES, Step, evaluate  # noqa: F401  (QOI_NAMES: its old home)
+from .health_rows import NO_INPUT, OUT_OF_BOX, Step, evaluate
 from .kinematics import body_to_euler_rates
 from .residual import CriticErrorModel
 from .tracking import TrackingCheck, TransitDelay

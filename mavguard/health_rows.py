@@ -24,10 +24,9 @@ import numpy as np
 
 from .errors import SingularAttitudeError
 from .kinematics import body_to_euler_rates
-from .residual import expected_sizes, qois_of_inputs
+from .residual import QOI_NAMES, expected_sizes, qois_of_inputs
 from .window import standardized_residuals
 
-QOI_NAMES = ("p", "phi_dot", "theta_dot")
 NO_INPUT, OUT_OF_BOX, JUDGED = "no input", "out of box", "judged"
 """What `evaluate` found where the detector judges: no input ``a`` (a commanded demand at the
 singular pitch), ``a`` outside the box (nothing judged), or a statistic."""

@@ -35,14 +35,14 @@ from .config import AlarmConfig, DaemonConfig, DetectorConfig, EstimatorConfig, 
 from .decode import AttitudeDecoder, decode_heartbeat, decode_setpoint, decode_sticks, message_type, source
 from .envelope import limits_of
 from .health import Health, VehicleState
+from .residual import QOI_NAMES
 from .setpoint_filter import Decision, SetpointFilter
 from .sticks import PilotSticks
 
 __all__ = ["Alarm", "Decision", "Monitor", "MonitorSettings", "VehicleState"]
 
-#: The input layout and QoIs the daemon computes; a model of another layout cannot be used.
+#: The input layout the daemon computes (its QoIs: `residual.QOI_NAMES`); a model of another cannot be used.
 INPUTS = ("phi", "theta", "psi", "phi_dot", "theta_dot", "psi_dot")
-QOIS = ("p", "phi_dot", "theta_dot")
 COUNTERS = ("setpoints", "forwarded", "replaced", "fallback", "dropped", "unchecked", "attitude_setpoints",
             "alarms", "alarms_held", "telemetry", "foreign_attitude", "bad_attitude", "bad_packets",
             "signing_rejected", "superseded", "late_attitude")
@@ -73,7 +73,7 @@ class Monitor:
     """``on_message(msg, t_s, origin)`` with ``origin`` ``"vehicle"`` or ``"offboard"``; ``tick(t_s)``."""
 
     def __init__(self, model, settings: MonitorSettings = MonitorSettings()):
-        model.require(INPUTS, QOIS, limits_of(settings.filter.limits, "filter.limits"))
+        model.require(INPUTS, QOI_NAMES, limits_of(settings.filter.limits, "filter.limits"))
         self.model = model
         self.settings = settings
         self.defer = False

@@ -37,6 +37,10 @@ def reward_of_qois(envelope, qois: np.ndarray) -> np.ndarray:
     return -np.abs(envelope.f_hat(qois))
 
 
+QOI_NAMES = ("p", "phi_dot", "theta_dot")
+"""The daemon's QoIs, in the order `qois_of_inputs` gives them (and the checks name their axes)."""
+
+
 def qois_of_inputs(a: np.ndarray) -> np.ndarray:
     """``[p, phi_dot, theta_dot]`` of inputs ``[phi, theta, psi, phi_dot, theta_dot, psi_dot]`` (rows)."""
     a = np.atleast_2d(np.asarray(a, float))

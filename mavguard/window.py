@@ -40,8 +40,7 @@ import numpy as np
 from .config import DetectorConfig
 from .detector import FaultDetector
 from .quantiles import chi2_quantile, log_chi2_sf
-
-QOI_NAMES = ("p", "phi_dot", "theta_dot")
+from .residual import QOI_NAMES
 
 
 def difference_weights(n: int) -> np.ndarray:
