@@ -152,6 +152,14 @@ def fit_to_regression(f: Callable[[np.ndarray], np.ndarray], dim: int, rng: np.r
     return best
 
 
+def qoi_kernel(dim: int):
+    """The kernel of a QoI's Gaussian process (here and `training.qoi_sampler`): constant * ARD RBF
+    on the unit box plus a small white term (at most 0.1 of the standardized variance)."""
+    from sklearn.gaussian_process.kernels import RBF, ConstantKernel, WhiteKernel
+
+    return ConstantKernel(1.0, (1e-3, 1e3)) * RBF(np.ones(dim), (1e-2, 1e2)) + WhiteKernel(1e-4, (1e-8, 1e-1))
+
+
 def qoi_gp(X: np.ndarray, Q: np.ndarray, eps: np.ndarray, seed: int, restarts: int = 1) -> Callable[[np.ndarray], np.ndarray]:
     """A Gaussian process per QoI (constant * ARD RBF + a small white term, on the unit box, QoIs
     standardized) fitted to the runs ``X`` (unit inputs) with QoIs ``Q`` at tolerances ``eps``;
@@ -162,7 +170,6 @@ def qoi_gp(X: np.ndarray, Q: np.ndarray, eps: np.ndarray, seed: int, restarts: i
     takes what that model misses. Runs with a non-finite QoI are left out (no value to regress)."""
     from sklearn.exceptions import ConvergenceWarning
     from sklearn.gaussian_process import GaussianProcessRegressor
-    from sklearn.gaussian_process.kernels import RBF, ConstantKernel, WhiteKernel
 
     ok = np.all(np.isfinite(Q), axis=1)
     X, Q, eps = np.asarray(X, float)[ok], np.asarray(Q, float)[ok], np.asarray(eps, float)[ok]
@@ -172,8 +179,7 @@ def qoi_gp(X: np.ndarray, Q: np.ndarray, eps: np.ndarray, seed: int, restarts: i
     sd = np.where(Q.std(axis=0) > 1e-12, Q.std(axis=0), 1.0)
     gps = []
     for j in range(Q.shape[1]):
-        kernel = (ConstantKernel(1.0, (1e-3, 1e3)) * RBF(np.ones(X.shape[1]), (1e-2, 1e2))
-                  + WhiteKernel(1e-4, (1e-8, 1e-1)))
+        kernel = qoi_kernel(X.shape[1])
         noise = (eps * np.abs(Q[:, j]) / sd[j]) ** 2 + 1e-8
         gp = GaussianProcessRegressor(kernel, alpha=noise, n_restarts_optimizer=restarts, random_state=(int(seed) + j) % (2**32))
         with warnings.catch_warnings():

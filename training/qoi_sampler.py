@@ -30,8 +30,8 @@ from dataclasses import dataclass
 import numpy as np
 from sklearn.exceptions import ConvergenceWarning
 from sklearn.gaussian_process import GaussianProcessRegressor
-from sklearn.gaussian_process.kernels import RBF, ConstantKernel, WhiteKernel
 
+from .classifier import qoi_kernel
 from .sampler import Sampler
 
 
@@ -103,9 +103,7 @@ class QoIAKMCSSampler(Sampler):
             # each run's known noise: (eps q)^2, or eps^2 for log q (Var log(q (1 + eps z)) ~ eps^2)
             noise = ((eps if log[j] else eps * np.abs(Q[:, j])) / self._sd[j]) ** 2 + 1e-8
             if hyper:
-                kernel = (self.gps_[j].kernel_ if not fresh else
-                          ConstantKernel(1.0, (1e-3, 1e3)) * RBF(np.ones(X.shape[1]), (1e-2, 1e2))
-                          + WhiteKernel(1e-4, (1e-8, 1e-1)))
+                kernel = self.gps_[j].kernel_ if not fresh else qoi_kernel(X.shape[1])
                 gp = GaussianProcessRegressor(kernel, alpha=noise, n_restarts_optimizer=0, random_state=self._seed + j)
             else:
                 gp = GaussianProcessRegressor(self.gps_[j].kernel_, alpha=noise, optimizer=None)
