@@ -14,6 +14,8 @@ TEXT_BYTES = 50
 
 # MAV_SEVERITY
 EMERGENCY, ALERT, CRITICAL, ERROR, WARNING, NOTICE, INFO, DEBUG = range(8)
+SEVERITY_NAMES = ("EMERGENCY", "ALERT", "CRITICAL", "ERROR", "WARNING", "NOTICE", "INFO", "DEBUG")
+"""Each MAV_SEVERITY's name, by its value."""
 
 #: Severity of each alarm kind mavguard raises.
 SEVERITY = {

@@ -34,8 +34,7 @@ import sys
 from collections import Counter
 from pathlib import Path
 
-SEVERITY_NAMES = ("EMERGENCY", "ALERT", "CRITICAL", "ERROR", "WARNING", "NOTICE", "INFO", "DEBUG")
-
+from mavguard.statustext import SEVERITY_NAMES
 
 FALLBACK_BURST_S = 0.2
 
@@ -146,7 +145,7 @@ def summary(doc: dict) -> str:
              f"{doc['fallback']} fallback, {doc['refused']} refused",
              f"  alarms: {doc['alarms']} logged, {doc['alarms_sent']} sent ({', '.join(f'{k} {v}' for k, v in doc['alarms_by_severity'].items()) or 'none'}); "
              f"CRITICAL: {doc['critical']}"]
-    lines += [f"    {n:5d}  {k}" for k, v in doc["alarms_by_check"].items() for n in [v]]
+    lines += [f"    {n:5d}  {k}" for k, n in doc["alarms_by_check"].items()]
     lines += [f"    {t}" for t in doc["first_critical"]]
     lines.append("  statistic peaks (where the detector could alarm):")
     for s in doc["statistics"]:
