@@ -33,6 +33,8 @@ FLAG_KINDS = ("outside", "envelope", "fault", "sensor")
 #: `Replay.samples`' columns: the Monitor's evaluated ATTITUDE samples
 ATTITUDE_COLUMNS = ("t_s", "boot_s", "roll", "pitch", "yaw", "p", "q", "r", "margin", "fault_err", "fault_cutoff", "armed",
                     "in_box")
+_FINISHED = slice(ATTITUDE_COLUMNS.index("margin"), ATTITUDE_COLUMNS.index("fault_cutoff") + 1)
+"""The columns a sample's batch fills in when it is finished: margin, fault_err, fault_cutoff."""
 
 
 def make_monitor(model, config: DaemonConfig | None = None) -> Monitor:
@@ -178,7 +180,7 @@ def _finish_batch(monitor: Monitor, events: list, slots: list, att_t: list, att_
     merged, last = events[start:start], start
     for (at, row), (state, alarms) in zip(slots, done):
         if row < len(att_t) and att_t[row] == state.t_s:
-            att_rows[row][8:11] = state.margin, state.fault_err, state.fault_cutoff
+            att_rows[row][_FINISHED] = state.margin, state.fault_err, state.fault_cutoff
         merged += events[last:at]
         merged += alarms
         last = at
