@@ -27,6 +27,10 @@ from pathlib import Path
 
 import numpy as np
 
+TABLE1_KEYS = {"paper": "table1", "daemon": "table1_daemon"}
+"""Each Table 1 selector (`training.evaluate.TABLE1_SELECTORS`) and the key its rows go under in
+cells, CSV and JSON."""
+
 #: Budgets of the issue's comparison (runs); other problems default to 100 runs per dimension.
 DEFAULT_BUDGETS = {"bar2": 100, "quadrotor": 300, "nonconvex": 150, "multimodal": 150, "bar10": 300, "disjoint4": 300}
 
@@ -162,7 +166,7 @@ def summarize(cells: list[dict]) -> list[dict]:
                "cost_monte_carlo_mean": _mean_sd([c["cost_monte_carlo"] for c in cs])[0],
                "cost_iterative_mean": _mean_sd([c["cost_iterative"] for c in cs])[0],
                "support_vectors_mean": _mean_sd([c.get("support_vectors") for c in cs])[0]}
-        for key in ("table1", "table1_daemon"):  # a cell from before the daemon's row has none of it
+        for key in TABLE1_KEYS.values():  # a cell from before the daemon's row has none of it
             t1 = [c[key] for c in cs if c.get(key)]
             row[f"{key}_candidates"] = _mean_sd([t["candidates"] for t in t1])[0]
             row[f"{key}_targets"] = _mean_sd([t["targets"] for t in t1])[0]
@@ -218,7 +222,7 @@ def summary_markdown(summary: list[dict], default_sampler: str) -> str:
             "bound | overestimate |",
             "|---|---|---|---|---|---|---|---|---|---|"]
     for r in summary:
-        for key, name in (("table1", "paper"), ("table1_daemon", "daemon")):
+        for name, key in TABLE1_KEYS.items():
             if r[f"{key}_candidates"] is not None:
                 out.append(f"| {r['problem']} | {r['noise']:g} | {r['sampler']} | {name} | {_pct(r[f'{key}_candidates'])} | "
                            f"{_pct(r[f'{key}_targets'])} | {_pct(r[f'{key}_no_target'])} | {_pct(r[f'{key}_valid_unchanged'])} | "
@@ -235,11 +239,11 @@ def write_outputs(out: Path, cells: list[dict], default_sampler: str) -> dict:
 
     out.mkdir(parents=True, exist_ok=True)
     with open(out / "cells.csv", "w", newline="") as f:
-        t1_cols = [f"{key}_{v}" for key in ("table1", "table1_daemon") for v in ("candidates", "targets", "no_target")]
+        t1_cols = [f"{key}_{v}" for key in TABLE1_KEYS.values() for v in ("candidates", "targets", "no_target")]
         w = csv.DictWriter(f, fieldnames=list(SCALARS) + t1_cols)
         w.writeheader()
         for c in cells:
-            t1 = {f"{key}_{v}": (c.get(key) or {}).get(v) for key in ("table1", "table1_daemon")
+            t1 = {f"{key}_{v}": (c.get(key) or {}).get(v) for key in TABLE1_KEYS.values()
                   for v in ("candidates", "targets", "no_target")}
             w.writerow({**{k: c.get(k) for k in SCALARS}, **t1})
     with open(out / "curves.csv", "w", newline="") as f:
@@ -251,7 +255,7 @@ def write_outputs(out: Path, cells: list[dict], default_sampler: str) -> dict:
                 w.writerow([c["problem"], c["sampler"], c["seed"], c["noise"], *row[:4], row[4] if len(row) > 4 else ""])
     summary = summarize(cells)
     table1, table1_daemon = ([{"problem": c["problem"], "sampler": c["sampler"], "seed": c["seed"], "noise": c["noise"], **c[key]}
-                              for c in cells if c.get(key)] for key in ("table1", "table1_daemon"))
+                              for c in cells if c.get(key)] for key in TABLE1_KEYS.values())
     doc = {"default_sampler": default_sampler, "cells": cells, "summary": summary, "table1": table1,
            "table1_daemon": table1_daemon, "fault_detection": []}
     (out / "cells.json").write_text(json.dumps(doc, indent=2, allow_nan=False))
