@@ -126,6 +126,23 @@ def test_relabel_replaces_rewards_and_the_critic_follows():
         sac.relabel(new_rewards[:-1])
 
 
+@pytest.mark.parametrize("n", [30, 600])  # one batch, and minibatches drawn by the critic's generator
+def test_a_critic_trained_without_the_actor_is_the_same_critic(n):
+    x = np.random.default_rng(5).uniform(-1.0, 1.0, (n, 3))
+    r = -np.abs(x[:, 0] - 0.2 * x[:, 1])
+    full, alone = (StatelessSAC(3, SACConfig(steps_per_sample=1), seed=6) for _ in range(2))
+    full.observe(x, r)
+    alone.observe(x, r, actor=False)
+    for a, b in zip(full.export_critic()["critics"], alone.export_critic()["critics"]):
+        for (wa, ba), (wb, bb) in zip(a, b):
+            np.testing.assert_array_equal(wa, wb)
+            np.testing.assert_array_equal(ba, bb)
+    # the actor did not move without its steps, and did with them
+    probe = np.random.default_rng(7).uniform(-0.9, 0.9, (50, 3))
+    assert not np.allclose(full.log_prob(probe), alone.log_prob(probe))
+    assert np.array_equal(alone.log_prob(probe), StatelessSAC(3, SACConfig(steps_per_sample=1), seed=6).log_prob(probe))
+
+
 # --- the exported critic --------------------------------------------------------------------------
 
 

@@ -337,11 +337,12 @@ class StatelessSAC:
         std = float(self._r.std()) if len(self._r) else 1.0
         self._r_scale = max(std, self.config.min_reward_std)
 
-    def observe(self, x_unit: np.ndarray, rewards: np.ndarray) -> None:
+    def observe(self, x_unit: np.ndarray, rewards: np.ndarray, actor: bool = True) -> None:
         """Store new runs ``(x, r)`` and train: ``steps_per_sample * len(x)`` gradient steps.
 
         ``x_unit`` has shape (n, dim) in the closed box [-1, 1]^dim; ``rewards`` shape (n,).
-        Every sample ever observed is kept and used in every later step.
+        Every sample ever observed is kept and used in every later step. With ``actor=False``
+        only the critics are trained (see `update`).
         """
         x = self._check_x(x_unit, "x_unit")
         if np.any(np.abs(x) > 1.0 + 1e-9):
@@ -350,7 +351,7 @@ class StatelessSAC:
         self._x = np.concatenate([self._x, np.clip(x, -1.0, 1.0)])
         self._r = np.concatenate([self._r, r])
         self._renormalize()
-        self.update(self.config.steps_per_sample * len(x))
+        self.update(self.config.steps_per_sample * len(x), actor=actor)
 
     def relabel(self, rewards: np.ndarray) -> None:
         """Replace the rewards of all stored samples (in the order of ``x_unit_``); no training.
@@ -368,11 +369,13 @@ class StatelessSAC:
         """Normalized critic outputs, shape (k, n)."""
         return self._critics(a)
 
-    def update(self, n_steps: int) -> None:
-        """``n_steps`` critic steps over the stored data, then the actor and temperature steps.
+    def update(self, n_steps: int, actor: bool = True) -> None:
+        """``n_steps`` critic steps over the stored data, then (``actor``) the actor and temperature steps.
 
         With gamma = 0 the critic's target does not depend on the policy, so fitting the critic
-        first and then improving the actor against it is the same algorithm as interleaving them.
+        first and then improving the actor against it is the same algorithm as interleaving them;
+        and a critic fitted for itself alone (``actor=False``, the trainer's post-hoc critic) is the
+        same critic, bit for bit, without the actor steps that would follow it.
         """
         if not _is_int(n_steps) or n_steps < 0:
             raise ValueError(f"n_steps = {n_steps!r}: must be an int >= 0")
@@ -380,7 +383,8 @@ class StatelessSAC:
             return
         with _torch_threads(self.config.torch_threads):
             self._fit_critics(int(n_steps))
-            self._improve_policy(math.ceil(n_steps / self.config.critic_steps_per_actor_step))
+            if actor:
+                self._improve_policy(math.ceil(n_steps / self.config.critic_steps_per_actor_step))
 
     def _fit_critics(self, n_steps: int) -> None:
         # Critic, eq. 9 with gamma = 0: a plain regression of the observed reward. The paper's

@@ -116,9 +116,10 @@ def _fit_critic(X: np.ndarray, Q: np.ndarray, r: np.ndarray, problem: Problem, s
 
 
 def _posthoc_critic(X: np.ndarray, r: np.ndarray, dim: int, seed: int, steps: int) -> StatelessSAC:
-    """A critic fitted to the runs ``(X, r)`` in about ``steps`` gradient steps."""
+    """A critic fitted to the runs ``(X, r)`` in about ``steps`` gradient steps (the critic only:
+    nothing reads this SAC's policy)."""
     sac = StatelessSAC(dim, SACConfig(steps_per_sample=max(1, steps // max(1, len(X)))), seed=seed)
-    sac.observe(X, r)  # steps_per_sample * len(X) ~ steps
+    sac.observe(X, r, actor=False)  # steps_per_sample * len(X) ~ steps
     return sac
 
 
