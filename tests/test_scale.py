@@ -185,6 +185,17 @@ def test_runs_that_raise_or_hang_are_retried_and_the_hopeless_one_is_recorded(tm
     assert calls(folder) == 20 + len(failed) + 2
 
 
+def test_a_fit_whose_runs_all_fail_says_so_and_writes_no_model(tmp_path, capsys):
+    yaml = write_sim(tmp_path / "sim", {"always_fail_at_E1": 0.0})  # E1 >= 1 everywhere: every call fails
+    out = tmp_path / "m.mgm"
+    assert main(["fit", "--problem", str(yaml), "--sampler", "random", "--budget", "4", "--seed", "4",
+                 "--retries", "0", "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()[-1]
+    assert err.startswith("mavguard-train: error: only 0 of the budget's 4 runs returned a result"), err
+    assert not out.exists()
+    assert calls(tmp_path / "sim") == 4
+
+
 def test_the_same_command_after_a_finished_fit_reruns_nothing(tmp_path, capsys):
     folder = tmp_path / "sim"
     yaml = write_sim(folder)

@@ -14,6 +14,7 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
+from mavguard.errors import SimulatorError
 from mavguard.model import CriticParams, EnvelopeModel
 
 from .algorithm1 import History, TrainConfig, reward_of, run
@@ -43,6 +44,9 @@ def fit(problem: Problem, sampler: Sampler, config: TrainConfig = TrainConfig(),
     up to ``config.batch`` runs at once on ``executor``, journaled to ``journal`` (see `run`)."""
     loop = run(problem, sampler, config, seed, executor, progress, journal)
     hist = loop.history
+    if len(hist.x_unit) < 2:  # every run failed, or the budget left one: nothing to fit a model to
+        raise SimulatorError(f"only {len(hist.x_unit)} of the budget's {config.budget_runs} runs returned a result: "
+                             "a model needs at least 2 (the journal and the warnings say why each run failed)")
     X, F, _, _ = hist.arrays()
     sac = getattr(sampler, "sac", None)
     if config.shipped_critic == "reward" and sac is not None:  # the paper's: the SAC's own Q_theta
