@@ -20,8 +20,14 @@ $(STAMP): pyproject.toml | $(BIN)/python
 
 venv: $(STAMP)
 
+# The suite in two parts. First every test not judged by the wall clock, on one pytest-xdist
+# worker per core; a test file runs whole on one worker, so its module fixtures (a fit, a flight)
+# are built once. Then the `realtime` tests (live flights, MAVProxy, run timeouts) alone, so that
+# no other test competes with them for the CPU. Both parts always run; either failing fails.
 test: $(STAMP)
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q -n auto --dist loadfile -m "not realtime"; a=$$?; \
+	$(BIN)/python -m pytest -q -m realtime; b=$$?; \
+	test $$a -eq 0 && test $$b -eq 0
 
 demo: $(STAMP)
 	$(BIN)/python examples/demo.py

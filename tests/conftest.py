@@ -13,6 +13,7 @@ import warnings
 
 import numpy as np
 import pytest
+from filelock import FileLock
 from hypothesis import settings
 
 # the same examples on every run: a property test that fails must fail again, not flake
@@ -67,14 +68,22 @@ def build_quadrotor_model(path, seed: int = 0, n_near: int = 1000, n_uniform: in
 MODEL_BUILDER_VERSION = 3
 
 
+def _machine_lock(config, name: str) -> FileLock:
+    """A lock held across pytest's processes on this machine (``make test`` runs the suite on
+    pytest-xdist workers), for what is built once and shared through a cache on disk."""
+    return FileLock(str(config.cache.mkdir("mavguard-locks") / f"{name}.lock"))
+
+
 @pytest.fixture(scope="session", autouse=True)
-def compiled_loops():
+def compiled_loops(pytestconfig):
     """The selector's compiled loops (mavguard.loops), built (or loaded from numba's cache) once
     before any test runs: a daemon a test starts in a subprocess then loads them from the cache
-    at its start instead of compiling them for seconds."""
+    at its start instead of compiling them for seconds. One process compiles while the others
+    wait, then load what it wrote."""
     from mavguard import loops
 
-    loops.warm()
+    with _machine_lock(pytestconfig, "numba-loops"):
+        loops.warm()
 
 
 @pytest.fixture(scope="session")
@@ -89,13 +98,14 @@ def quadrotor_model_file(request):
 
     folder = request.config.cache.mkdir("mavguard-models")
     path = folder / f"quadrotor-v{MODEL_BUILDER_VERSION}-seed0.mgm"
-    if path.exists():
-        try:
-            load_model(path)
-            return path
-        except ModelFileError:
-            path.unlink()
-    build_quadrotor_model(path, seed=0)
+    with _machine_lock(request.config, path.name):  # one process builds it, the others read it
+        if path.exists():
+            try:
+                load_model(path)
+                return path
+            except ModelFileError:
+                path.unlink()
+        build_quadrotor_model(path, seed=0)
     return path
 
 

@@ -19,7 +19,7 @@ from conftest import free_udp_port
 
 DATA = Path(__file__).parent / "data" / "daemon"
 FAULT_S = 45.0
-pytestmark = [pytest.mark.integration, pytest.mark.slow]
+pytestmark = [pytest.mark.integration, pytest.mark.slow, pytest.mark.realtime]
 
 
 def _mavproxy() -> str:

@@ -15,7 +15,7 @@ from mavguard.cli import main
 
 PACKAGE = Path(mavguard.__file__).parent
 
-pytestmark = pytest.mark.integration
+pytestmark = [pytest.mark.integration, pytest.mark.realtime]
 
 
 def _run(args, timeout=60):

@@ -13,7 +13,7 @@ from daemon_peers import Peer, mavlink, start, stop, wait_for
 
 from conftest import free_tcp_port, free_udp_port
 
-pytestmark = pytest.mark.integration
+pytestmark = [pytest.mark.integration, pytest.mark.realtime]
 KEY = "mavguard-test-passphrase"
 
 

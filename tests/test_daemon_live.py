@@ -22,7 +22,7 @@ from daemon_peers import fly_live, mavlink, stop, wait_for
 from mavguard.kinematics import body_to_euler_rates
 
 DATA = Path(__file__).parent / "data" / "daemon"
-pytestmark = [pytest.mark.integration, pytest.mark.slow]
+pytestmark = [pytest.mark.integration, pytest.mark.slow, pytest.mark.realtime]
 
 TABLE1_N = 1000
 UNSAFE_TAG, SAFE_TAG, NAN_TAG0, TABLE1_TAG0 = 50_000, 50_001, 60_000, 100_000

@@ -17,7 +17,7 @@ from mavguard.daemon import Daemon
 from mavguard.monitor import Monitor
 from mavguard.passthrough import PassThrough
 
-pytestmark = pytest.mark.integration
+pytestmark = [pytest.mark.integration, pytest.mark.realtime]
 
 
 class Clock:

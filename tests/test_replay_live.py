@@ -31,7 +31,7 @@ import pytest
 from daemon_peers import fly_live, stop, wait_for
 from test_flightlog import raw_tlog, write_tlog
 
-pytestmark = [pytest.mark.integration, pytest.mark.slow]
+pytestmark = [pytest.mark.integration, pytest.mark.slow, pytest.mark.realtime]
 DATA = Path(__file__).parent / "data" / "daemon"
 ALARM_TOL_S = 0.1
 MAX_AGE_S = 0.2  # filter.max_attitude_age_s, the default

@@ -30,6 +30,8 @@ from training.problem_spec import load_problem
 from training.problems import get_problem
 from training.samplers import SAMPLERS, make_sampler
 
+pytestmark = pytest.mark.realtime  # run timeouts, hangs and killed workers, by the wall clock
+
 SIM = r'''
 """Test simulator: a 2-segment bar; behaviour.json says what call number k does."""
 import json, os, signal, sys, time

@@ -22,7 +22,7 @@ from training.samplers import make_sampler
 
 distributed = pytest.importorskip("distributed")
 
-pytestmark = [pytest.mark.slow, pytest.mark.integration]
+pytestmark = [pytest.mark.slow, pytest.mark.integration, pytest.mark.realtime]
 
 
 @pytest.fixture(scope="module")

@@ -29,6 +29,8 @@ from sitl_mock import (RealtimeServer, Scenario, Simulation, TruthWriter, open_l
                        parse_connection, read_truth)
 from sitl_mock.cli import main
 
+pytestmark = pytest.mark.realtime  # real-time vehicles, MAVProxy and pymavlink peers
+
 REPO = Path(__file__).resolve().parents[1]
 SCENARIOS = REPO / "config" / "scenarios"
 

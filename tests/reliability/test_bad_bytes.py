@@ -11,7 +11,7 @@ from mavguard.frames import KINDS, MALFORMED, FrameSource
 
 from .rig import Rig, assert_only_checked_setpoints_reached_the_vehicle, setpoint
 
-pytestmark = [pytest.mark.integration]
+pytestmark = [pytest.mark.integration, pytest.mark.realtime]
 N = 1200  # per link: 200 of each kind (mavguard stress tries 100,000)
 
 

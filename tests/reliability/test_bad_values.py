@@ -13,7 +13,7 @@ from mavguard.frames import frame_crc
 
 from .rig import Rig, assert_only_checked_setpoints_reached_the_vehicle, mavlink, setpoint
 
-pytestmark = [pytest.mark.integration]
+pytestmark = [pytest.mark.integration, pytest.mark.realtime]
 BAD = (math.nan, math.inf, -math.inf, 1e30, -3.4e38)
 
 

@@ -24,7 +24,7 @@ from mavguard.monitor import Monitor, MonitorSettings
 
 from .rig import ARMED, OFFBOARD, PX4, QUAD, Rig, assert_only_checked_setpoints_reached_the_vehicle, mavlink, setpoint
 
-pytestmark = [pytest.mark.integration]
+pytestmark = [pytest.mark.integration, pytest.mark.realtime]
 
 
 def _config(**links):

@@ -22,7 +22,7 @@ from mavguard.signing import initial_timestamp
 
 from .rig import Rig, setpoint
 
-pytestmark = [pytest.mark.integration]
+pytestmark = [pytest.mark.integration, pytest.mark.realtime]
 KEY = "reliability-suite-passphrase"
 SECRET = hashlib.sha256(KEY.encode()).digest()
 ATTACKS = ("unsigned", "bad_signature", "replayed", "old_timestamp", "tampered_link_id", "mavlink1")

@@ -9,7 +9,7 @@ import sys
 import pytest
 from daemon_peers import ROOT
 
-pytestmark = [pytest.mark.integration, pytest.mark.slow]
+pytestmark = [pytest.mark.integration, pytest.mark.slow, pytest.mark.realtime]
 
 
 def test_mavguard_stress_reports_the_figures(quadrotor_model_file):
