@@ -14,7 +14,7 @@ filter:                           # Setpoint filter (Section V.A, Theorem 2, Alg
   margin_lipschitz: null          # how fast the margin may change per rad/s of Euler rate, for the path check between its points; null = estimated from the model's critic (0.0 .. 1e6)
   max_path_checks: 16             # perturbed candidates whose own path is checked per decision, at most (bounds the decision time) (0 .. 4096)
   error_bound: null               # critic error bound of Theorem 2 (reward units); null = from the model file's error statistics by error_bound_rule (0.0 .. 10.0)
-  error_bound_rule: k_sigma       # bound a request must clear to pass unchanged. k_sigma: mean_err + error_bound_k * sigma_err (paper Sec. V.A's own alternative); max: r_err_max (Theorem 2 literally). A replacement always clears r_err_max (k_sigma | max)
+  error_bound_rule: auto          # bound a request must clear to pass unchanged. auto: the model file's certification bound (held-out error near the boundary) if it has one, else k_sigma; k_sigma: mean_err + error_bound_k * sigma_err (paper Sec. V.A's own alternative); max: r_err_max (Theorem 2 literally). A replacement clears the maximum error: near the boundary under auto with that field, else r_err_max (auto | k_sigma | max)
   error_bound_k: 4.0              # k of the k_sigma rule (never more than r_err_max) (0.0 .. 100.0)
   fallback: level                 # nothing safe: level = level attitude at the current heading with zero rates; hold = zero body rates; drop = send nothing (level | hold | drop)
   unchecked: fallback             # a setpoint that cannot be checked (stale, NaN, outside the box, sender, mismatch, signing): send the fallback (level if filter.fallback is drop) or nothing (fallback | drop)

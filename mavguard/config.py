@@ -194,8 +194,8 @@ class FilterConfig(Checked):
     margin_lipschitz: float | None = option(None, lo=0.0, hi=1e6, doc="how fast the margin may change per rad/s of Euler rate, for the path check between its points; null = estimated from the model's critic")
     max_path_checks: int = option(16, lo=0, hi=4096, doc="perturbed candidates whose own path is checked per decision, at most (bounds the decision time)")
     error_bound: float | None = option(None, lo=0.0, hi=10.0, doc="critic error bound of Theorem 2 (reward units); null = from the model file's error statistics by error_bound_rule")
-    error_bound_rule: str = option("k_sigma", choices=("k_sigma", "max"),
-                                   doc="bound a request must clear to pass unchanged. k_sigma: mean_err + error_bound_k * sigma_err (paper Sec. V.A's own alternative); max: r_err_max (Theorem 2 literally). A replacement always clears r_err_max")
+    error_bound_rule: str = option("auto", choices=("auto", "k_sigma", "max"),
+                                   doc="bound a request must clear to pass unchanged. auto: the model file's certification bound (held-out error near the boundary) if it has one, else k_sigma; k_sigma: mean_err + error_bound_k * sigma_err (paper Sec. V.A's own alternative); max: r_err_max (Theorem 2 literally). A replacement clears the maximum error: near the boundary under auto with that field, else r_err_max")
     error_bound_k: float = option(4.0, lo=0.0, hi=100.0, doc="k of the k_sigma rule (never more than r_err_max)")
     fallback: str = option("level", choices=("level", "hold", "drop"),
                            doc="nothing safe: level = level attitude at the current heading with zero rates; hold = zero body rates; drop = send nothing")

@@ -64,16 +64,25 @@ RECENT_COMMANDS = 256
 """Commands kept for the tracking check: 0.2 s of a 10x flood at 125 Hz."""
 
 
-def error_bound_of(stats: dict, rule: str = "k_sigma", k: float = 4.0) -> float | None:
+def error_bound_of(stats: dict, rule: str = "auto", k: float = 4.0) -> float | None:
     """The critic error bound of Theorem 2 from a model file's error statistics, or ``None``.
+
+    ``auto`` (the default): the file's ``certification`` bound when it has one -- the held-out
+    error of the runs nearest the boundary, where the certificate is decided (a conformal quantile,
+    `training.certification`) -- else ``k_sigma``. Files written before that field keep exactly
+    the ``k_sigma`` bound they always had.
 
     ``max`` is Theorem 2 literally: ``r_err_max``. But a maximum over finitely many runs is an
     extreme-value statistic: it measures the tail of one sample (the test fixture's critic has
     sigma_err 0.024 and r_err_max 0.26) and made the filter replace half of the truly safe
-    requests. The paper's Section V.A closes with the remedy we take as the default, ``k_sigma``:
+    requests. The paper's Section V.A closes with the remedy ``k_sigma``:
     ``mean_err + k * sigma_err`` (never more than ``r_err_max``). ``mean_weighted_err`` stands in
-    for ``mean_err`` in files that lack it.
+    for ``mean_err`` in files that lack it. Both are over the whole reward range, up to ten times
+    the critic's error near the boundary on some problems (issue 11).
     """
+    cert = stats.get("certification")
+    if rule == "auto" and isinstance(cert, dict) and cert.get("bound") is not None:
+        return float(cert["bound"])
     r_max = stats.get("r_err_max")
     if rule == "max":
         return None if r_max is None else float(r_max)
@@ -83,6 +92,16 @@ def error_bound_of(stats: dict, rule: str = "k_sigma", k: float = 4.0) -> float 
         return None if r_max is None else float(r_max)
     bound = float(mean) + k * float(sigma)
     return bound if r_max is None else min(bound, float(r_max))
+
+
+def strict_bound_of(stats: dict, rule: str = "auto") -> float | None:
+    """The bound a replacement must clear (`SelectorSettings.candidate_bound`): Theorem 2's maximum
+    error, near the boundary (``certification.max``) under ``auto`` when the file has it, else over
+    the runs of the whole-range statistics (``r_err_max``)."""
+    cert = stats.get("certification")
+    if rule == "auto" and isinstance(cert, dict) and cert.get("max") is not None:
+        return float(cert["max"])
+    return error_bound_of(stats, "max")
 
 
 def filter_bounds(model, settings: FilterConfig) -> tuple[float, float, list[str]]:
@@ -96,7 +115,8 @@ def filter_bounds(model, settings: FilterConfig) -> tuple[float, float, list[str
     if bound is None:
         bound = 0.0
         notes.append("the model has no critic error statistics and filter.error_bound is not set: Theorem 2 bound is 0")
-    strict = settings.error_bound if settings.error_bound is not None else error_bound_of(model.error_stats, "max")
+    strict = settings.error_bound if settings.error_bound is not None else strict_bound_of(model.error_stats,
+                                                                                            settings.error_bound_rule)
     bound = float(bound)
     return bound, (bound if strict is None else max(float(strict), bound)), notes
 

@@ -85,6 +85,7 @@ def table1(model: EnvelopeModel, problem: Problem, n: int = TABLE1_CANDIDATES, c
         "targets": targ_rate,
         "no_target": int(n - len(t)),
         "candidates_truly_valid": float(np.mean(problem.true_valid(a))),
+        "targets_invalid": int(np.sum(~problem.true_valid(t))) if len(t) else 0,
         "targets_truly_valid": float(np.mean(problem.true_valid(t))) if len(t) else float("nan"),
         "n": int(n),
         "D": int(sel.settings.candidates),
@@ -92,8 +93,21 @@ def table1(model: EnvelopeModel, problem: Problem, n: int = TABLE1_CANDIDATES, c
     if selector == "daemon":
         out.update(extra, selector="daemon", kinds=dict(sorted(kinds.items())), valid_lost=dict(sorted(lost.items())),
                    valid_unchanged=float(kinds["certified"] / max(int(truly.sum()), 1)),
-                   boundary_overestimate=boundary_overestimate(model, problem, n=20 * n))
+                   boundary_overestimate=boundary_overestimate(model, problem, n=20 * n),
+                   certified_uniform=certified_uniform(sel, unit, problem, n=20 * n))
     return out
+
+
+def certified_uniform(sel: Selector, unit: bool, problem: Problem, n: int = 20_000, seed: int = TABLE1_SEED) -> dict:
+    """What the daemon's certificate alone (`Selector.check`, no replacement) lets through on ``n``
+    seeded uniform inputs: how many, how many of them are truly invalid (what the error bound must
+    prevent), and the share of the truly valid ones it forwards as they are."""
+    a = problem.box.uniform(n, np.random.default_rng([seed, 2]))
+    truly = problem.true_valid(a)
+    x = problem.box.to_unit(a) if unit else a
+    ok = np.array([sel.check(v).certified for v in x], bool)
+    return {"n": int(n), "certified": int(ok.sum()), "certified_invalid": int((ok & ~truly).sum()),
+            "valid_certified": float((ok & truly).sum() / max(int(truly.sum()), 1))}
 
 
 def boundary_overestimate(model: EnvelopeModel, problem: Problem, n: int = 20_000, near: float = 0.05,

@@ -17,6 +17,7 @@ import numpy as np
 from mavguard.model import CriticParams, EnvelopeModel
 
 from .algorithm1 import History, TrainConfig, reward_of, run
+from .certification import certification_bound
 from .classifier import ScaledSVC, fit_to_regression, heldout_agreement, heldout_margin_error, qoi_gp
 from .executors import RunPool
 from .journal import Journal
@@ -54,7 +55,8 @@ def fit(problem: Problem, sampler: Sampler, config: TrainConfig = TrainConfig(),
     if config.classifier == "regression":
         classifier, report = _regression_classifier(problem, config, seed, hist, loop.classifier, critic, cv,
                                                     getattr(sampler, "regression_of_f_hat", lambda: None)())
-    model = _build_model(problem, sampler, config, seed, hist, classifier, critic, loop.cost, cv)
+    model = _build_model(problem, sampler, config, seed, hist, classifier, critic, loop.cost, cv,
+                         _heldout_misclassified(cv, report, F))
     model.meta["classifier"] = report
     return FitResult(model, hist, classifier, loop.runs, loop.cost)
 
@@ -105,6 +107,19 @@ def _regression_classifier(problem, config, seed, hist, label_svm, critic, cv, s
     report.update(kind="regression", gamma=float(fitted.svc.gamma), scale=[float(v) for v in fitted.scale],
                   agreement_with_regression=fitted.agreement)
     return fitted, report
+
+
+def _heldout_misclassified(cv, report: dict, F) -> np.ndarray | None:
+    """The runs that the shipped classifier's held-out stand-in puts on the other side of their
+    observed label: the chosen regression's K-fold sign for an SVM fitted to it, else the label
+    SVM's K-fold prediction (also for a sampler's own regression, which has no held-out form)."""
+    if cv is None:
+        return None
+    regs = cv.get("regressions", {})
+    source = report.get("source")
+    valid = (np.nan_to_num(regs[source], nan=-1.0) >= 0 if report.get("kind") == "regression" and source in regs
+             else np.asarray(cv["svm_valid"], bool))
+    return valid != (np.nan_to_num(F, nan=-1.0) >= 0)
 
 
 def _fit_critic(X: np.ndarray, Q: np.ndarray, r: np.ndarray, problem: Problem, seed: int, config: TrainConfig) -> CriticParams:
@@ -239,10 +254,10 @@ def _cross_validate(hist: History, problem: Problem, seed: int, config: TrainCon
     return {"reward": pred, "regressions": regs, "svm_valid": svm_valid}
 
 
-def critic_error_stats(r, rbar, cv, E, config) -> dict:
+def critic_error_stats(r, rbar, cv, E, config, misclassified=None) -> dict:
     """The critic's error statistics a model file carries: ``r`` the observed rewards, ``rbar``
     the critic's in-sample estimates, ``cv`` its held-out ones (None: in-sample only), ``E`` the
-    runs' tolerances.
+    runs' tolerances, ``misclassified`` the runs the held-out classifier gets wrong (optional).
 
     What the daemon reads (Theorem 2's bound, eq. 17's cutoff) is the held-out error when there is
     one. It is measured against the observed, noisy rewards, so it errs on the safe side -- by
@@ -250,7 +265,9 @@ def critic_error_stats(r, rbar, cv, E, config) -> dict:
     the boundary at up to 5 eps_ref (quadrotor sac@300: |observed - true| 0.10 on those runs,
     against the QoI critic's held-out 0.026). So the statistics come from the runs at or below
     the reference tolerance when there are enough of them (near the boundary, where the
-    certificate is decided), else from all runs."""
+    certificate is decided), else from all runs. ``certification`` is the bound Theorem 2's
+    certificate uses, from the held-out errors of the runs nearest the boundary
+    (`training.certification`); it is left out without held-out estimates or enough runs."""
     held = rbar if cv is None else cv
     low = E <= config.eps_ref * (1.0 + 1e-9)
     use = low if low.sum() >= max(MIN_STAT_RUNS, 2 * config.critic_folds) else np.ones(len(E), bool)
@@ -259,13 +276,16 @@ def critic_error_stats(r, rbar, cv, E, config) -> dict:
     stats["runs_used"] = "all" if use.all() else "eps <= eps_ref"
     stats["all_runs"] = error_stats(r, held, E)
     stats["in_sample"] = error_stats(r, rbar, E)
+    cert = None if cv is None else certification_bound(r, cv, E, config.eps_ref, misclassified)  # held-out only
+    if cert is not None:  # the daemon's bound for Theorem 2 (`mavguard.setpoint_filter.error_bound_of`)
+        stats["certification"] = cert
     return stats
 
 
-def _build_model(problem, sampler, config, seed, hist, classifier, critic, total_cost, cv) -> EnvelopeModel:
+def _build_model(problem, sampler, config, seed, hist, classifier, critic, total_cost, cv, misclassified=None) -> EnvelopeModel:
     X, F, E, C = hist.arrays()
     r = reward_of(F)
-    stats = critic_error_stats(r, _critic_rewards(critic, X), None if cv is None else cv["reward"], E, config)
+    stats = critic_error_stats(r, _critic_rewards(critic, X), None if cv is None else cv["reward"], E, config, misclassified)
     before = np.asarray(hist.rbar_before, float)
     stats["before_run"] = error_stats(r, before, E)  # out-of-sample: the estimate that set eps
     cfg = json.loads(json.dumps(asdict(config)))  # as the model file will hold it (tuples are lists)

@@ -1,0 +1,125 @@
+"""The certification bound measured near the boundary (`training.certification`, issue 11): how it
+is computed from the runs, that the daemon uses it when a model file has it, and that a file
+without it keeps exactly its old bound."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+
+from mavguard.config import DaemonConfig, FilterConfig
+from mavguard.model import load_model
+from mavguard.monitor import Monitor, MonitorSettings
+from mavguard.setpoint_filter import error_bound_of, filter_bounds
+from training.certification import CERT_COVERAGE, CERT_MIN_RUNS, certification_bound
+
+EPS_REF = 0.05
+GOLDEN_MODEL = "tests/data/golden/quadrotor-fixture.mgm"
+
+
+def _runs(n_near=50, n_far=40, n_noisy=60, seed=0):
+    """Runs of a made-up fit: ``n_near`` at eps_ref within 0.1 of the boundary with small held-out
+    errors, ``n_far`` at eps_ref far from it with large ones, ``n_noisy`` at 5 eps_ref near it with
+    large ones. Returns ``(r, held, eps, near_errors)``."""
+    rng = np.random.default_rng(seed)
+    r_near = -rng.uniform(0.0, 0.099, n_near)
+    err_near = rng.uniform(0.0, 0.05, n_near)
+    r_far = -rng.uniform(0.5, 2.0, n_far)
+    r_noisy = -rng.uniform(0.0, 0.099, n_noisy)
+    r = np.concatenate([r_near, r_far, r_noisy])
+    held = np.concatenate([r_near - err_near, r_far + rng.uniform(0.3, 0.5, n_far), r_noisy - rng.uniform(0.3, 0.6, n_noisy)])
+    eps = np.concatenate([np.full(n_near + n_far, EPS_REF), np.full(n_noisy, 5 * EPS_REF)])
+    return r, held, eps, err_near
+
+
+def test_the_bound_is_the_conformal_quantile_of_the_held_out_errors_of_the_runs_nearest_the_boundary():
+    r, held, eps, err_near = _runs()
+    none = np.zeros(len(r), bool)
+    cert = certification_bound(r, held, eps, EPS_REF, none)
+    n = len(err_near)
+    k = math.ceil((n + 1) * CERT_COVERAGE)
+    assert cert["n"] == n and cert["coverage"] == CERT_COVERAGE and cert["runs_used"] == "eps <= eps_ref"
+    assert cert["bound"] == pytest.approx(np.sort(err_near)[k - 1], abs=1e-15)
+    assert cert["max"] == pytest.approx(err_near.max(), abs=1e-15)
+    assert cert["bound"] < 0.05  # the whole range would say far more:
+    assert error_bound_of({"mean_err": float(np.abs(held - r).mean()), "sigma_err": float(np.abs(held - r).std()),
+                           "r_err_max": float(np.abs(held - r).max())}, "k_sigma") > 0.5
+    # the far runs and the noisy near ones do not move it
+    r2, held2, eps2, _ = _runs()
+    held2[n:] = r2[n:] - 3.0
+    assert certification_bound(r2, held2, eps2, EPS_REF, none)["bound"] == cert["bound"]
+
+
+def test_the_band_widens_to_hold_the_fewest_runs_and_too_few_low_runs_give_no_bound():
+    r, held, eps, _ = _runs(n_near=10, n_far=40)
+    cert = certification_bound(r, held, eps, EPS_REF, np.zeros(len(r), bool))
+    assert cert["n"] == CERT_MIN_RUNS and cert["band"] >= 0.5  # 10 near runs and the 30 nearest far ones
+    few, held_f, eps_f, _ = _runs(n_near=20, n_far=CERT_MIN_RUNS - 21)
+    assert certification_bound(few, held_f, eps_f, EPS_REF, np.zeros(len(few), bool)) is None
+    assert certification_bound(r, held, eps, EPS_REF, None) is None  # the classifier's held-out errors unknown
+
+
+def test_no_bound_is_below_the_critics_distance_at_a_run_the_classifier_gets_wrong_held_out():
+    r, held, eps, _ = _runs()
+    wrong = np.zeros(len(r), bool)
+    cert0 = certification_bound(r, held, eps, EPS_REF, wrong)
+    wrong[len(r) - 1] = True  # a run at 5 eps_ref: its observed label is not to be believed
+    assert certification_bound(r, held, eps, EPS_REF, wrong) == cert0
+    far = 60  # a run at eps_ref far from the boundary: the classifier was wrong where the critic says 0.8
+    held[far], wrong[far] = -0.8, True
+    cert = certification_bound(r, held, eps, EPS_REF, wrong)
+    assert cert["bound"] == cert["max"] == cert["misclassified_rbar"] == pytest.approx(abs(held[far]))
+    assert cert["misclassified_runs"] == 1 and cert["conformal"] == cert0["bound"]
+
+
+def test_an_old_model_file_keeps_exactly_its_old_bound(quadrotor_model):
+    golden = load_model(GOLDEN_MODEL)
+    for model in (golden, quadrotor_model):
+        assert "certification" not in model.error_stats
+        stats = model.error_stats
+        old = min(stats.get("mean_err", stats["mean_weighted_err"]) + 4.0 * stats["sigma_err"], stats["r_err_max"])
+        bound, strict, _ = filter_bounds(model, DaemonConfig().filter)
+        assert bound == old and strict == max(stats["r_err_max"], old)
+        assert (bound, strict) == filter_bounds(model, FilterConfig(error_bound_rule="k_sigma"))[:2]
+
+
+def test_the_daemon_uses_the_near_boundary_bound_when_the_model_file_has_it(quadrotor_model, tmp_path):
+    from mavguard.model import save_model
+
+    cert = {"bound": 0.031, "max": 0.047, "coverage": 0.95, "n": 40}
+    model = dataclasses.replace(quadrotor_model, error_stats={**quadrotor_model.error_stats, "certification": cert})
+    save_model(model, tmp_path / "m.mgm")
+    loaded = load_model(tmp_path / "m.mgm")  # the field survives the file
+    assert loaded.error_stats["certification"] == cert
+    sel = Monitor(loaded, MonitorSettings.of(DaemonConfig())).selector
+    assert (sel.settings.error_bound, sel.settings.candidate_bound) == (0.031, 0.047)
+    old = filter_bounds(quadrotor_model, DaemonConfig().filter)
+    assert filter_bounds(loaded, FilterConfig(error_bound_rule="k_sigma"))[:2] == old[:2]  # asked for by name
+    assert filter_bounds(loaded, FilterConfig(error_bound=0.2))[:2] == (0.2, 0.2)  # an explicit bound wins
+
+
+def test_on_bar2_the_daemon_row_forwards_safe_requests_and_no_invalid_one_with_the_bound_a_fit_writes():
+    """A sac fit of 80 runs writes the field; Table 1's daemon row then forwards most truly valid
+    candidates as they are (the whole-range bound, 0.73, forwards none) and no truly invalid one,
+    and the certificate passes no invalid one of 6,000 uniform inputs -- which it does with the
+    bound at 0, so the count can fail."""
+    from training.bench import _small_config
+    from training.evaluate import table1
+    from training.problems import get_problem
+    from training.samplers import make_sampler
+    from training.trainer import TrainConfig, fit
+
+    problem = get_problem("bar2")
+    model = fit(problem, make_sampler("sac"), TrainConfig(budget_runs=80, **_small_config()), seed=0).model
+    cert = model.error_stats["certification"]
+    t = table1(model, problem, n=300, selector="daemon")
+    assert t["error_bound"] == cert["bound"] and t["candidate_bound"] == max(cert["max"], cert["bound"])
+    assert t["targets_invalid"] == 0 and t["certified_uniform"]["certified_invalid"] == 0
+    assert t["valid_unchanged"] > 0.5 and t["no_target"] < 300
+    old = dataclasses.replace(model, error_stats={k: v for k, v in model.error_stats.items() if k != "certification"})
+    assert table1(old, problem, n=300, selector="daemon")["valid_unchanged"] < t["valid_unchanged"]
+    zero = dataclasses.replace(model, error_stats={**model.error_stats, "certification": {"bound": 0.0, "max": 0.0}})
+    assert table1(zero, problem, n=300, selector="daemon")["certified_uniform"]["certified_invalid"] > 0
