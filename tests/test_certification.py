@@ -25,7 +25,7 @@ def _runs(n_near=50, n_far=40, n_noisy=60, seed=0):
     errors, ``n_far`` at eps_ref far from it with large ones, ``n_noisy`` at 5 eps_ref near it with
     large ones. Returns ``(r, held, eps, near_errors)``."""
     rng = np.random.default_rng(seed)
-    r_near = -rng.uniform(0.0, 0.099, n_near)
+    r_near = -rng.uniform(0.0, 0.099, n_near)  # held-out estimates farther from the boundary by err_near
     err_near = rng.uniform(0.0, 0.05, n_near)
     r_far = -rng.uniform(0.5, 2.0, n_far)
     r_noisy = -rng.uniform(0.0, 0.099, n_noisy)
@@ -51,6 +51,13 @@ def test_the_bound_is_the_conformal_quantile_of_the_held_out_errors_of_the_runs_
     r2, held2, eps2, _ = _runs()
     held2[n:] = r2[n:] - 3.0
     assert certification_bound(r2, held2, eps2, EPS_REF, none)["bound"] == cert["bound"]
+    # one-sided: a critic that says a near run is nearer the boundary than it is (an underestimate,
+    # which only refuses safe inputs) does not raise it; one that says farther does
+    r3, held3, eps3, _ = _runs()
+    held3[:5] = 0.0
+    assert certification_bound(r3, held3, eps3, EPS_REF, none)["bound"] <= cert["bound"]
+    held3[:5] = r3[:5] - 0.5
+    assert certification_bound(r3, held3, eps3, EPS_REF, none)["bound"] == pytest.approx(0.5, abs=1e-12)  # 5 of 50 above
 
 
 def test_the_band_widens_to_hold_the_fewest_runs_and_too_few_low_runs_give_no_bound():

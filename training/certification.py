@@ -8,18 +8,23 @@ runs far from the boundary, where an adaptive sampler runs at up to 5 eps_ref an
 most, and was up to ten times the critic's overestimate near the boundary (bar2 sac@100 seed 0: 0.62
 against 0.058). `certification_bound` takes only the runs nearest the boundary.
 
-What it claims (split conformal, one-sided upper quantile): let ``s_i = |rbar_i - r_i|`` be the
-K-fold held-out errors of the ``n`` calibration runs (each run's critic fitted without it, against
-its observed reward). With ``k = ceil((n + 1) * coverage)``, the ``k``-th smallest ``s_i`` bounds the
-held-out error of one more run drawn like them with probability at least ``coverage`` (exchangeability;
-Vovk et al., Angelopoulos & Bates 2021, Sec. 1). Where ours differs from the textbook case:
+What it claims (split conformal, one-sided upper quantile): let ``s_i = |rbar_i| - |r_i|`` be the
+K-fold held-out overestimates of the distance to the boundary at the ``n`` calibration runs (each
+run's critic fitted without it, against its observed reward). Only an overestimate can certify an
+input on the wrong side (Theorem 2: the truth is at ``|f| = 0`` while ``|rbar| >= b``); an
+underestimate only refuses a safe one, so it does not count. With ``k = ceil((n + 1) * coverage)``,
+the ``k``-th smallest ``s_i`` bounds the held-out overestimate of one more run drawn like them with
+probability at least ``coverage`` (exchangeability; Vovk et al.; Angelopoulos & Bates 2021, Sec. 1).
+Where ours differs from the textbook case:
 
 - the shipped critic is fitted on all runs, the scores come from the fold critics (cross-conformal,
   as in Barber et al.'s CV+: the fold critics see fewer runs, so their errors tend to be larger);
 - the calibration runs are those the sampler chose nearest the boundary, not uniform inputs on it:
   the claim is for inputs distributed like them, not for every corner of the box;
-- ``r_i`` is observed with noise (the run's tolerance), so ``s_i`` counts the noise as error (on the
-  safe side for the overestimate ``|rbar| - |f|`` that Theorem 2 needs, up to selection effects).
+- ``r_i`` is observed with noise (the run's tolerance, at most eps_ref here); near ``f = 0`` the
+  noise makes ``|r_i|`` larger on average than ``|f_i|``, so ``s_i`` can understate the overestimate
+  by about the noise. The safety of the result is therefore checked against the truth, not claimed
+  from the quantile alone (RESULTS.md: no truly invalid input certified in 20,000 uniform ones).
 
 Calibration runs: the runs at or below eps_ref that have a held-out estimate; of those, every run
 with ``|r| < band``, and at least the ``min_runs`` of smallest ``|r|`` (the band widens to hold
@@ -74,7 +79,7 @@ def certification_bound(r, held, eps, eps_ref: float, misclassified, coverage: f
     order = np.argsort(dist, kind="stable")
     n = max(int((dist < band).sum()), min_runs)
     use = idx[order[:n]]
-    score = np.abs(held[use] - r[use])
+    score = np.abs(held[use]) - np.abs(r[use])  # the overestimate: how much farther the critic says it is
     k = math.ceil((n + 1) * coverage)
     bound = float(np.sort(score)[k - 1]) if k <= n else float(score.max())  # k > n: the max, the most one can say
     wrong = low & np.asarray(misclassified, bool)  # where the observed label is to be believed
@@ -89,6 +94,6 @@ def certification_bound(r, held, eps, eps_ref: float, misclassified, coverage: f
         "n": int(n),
         "band": float(np.abs(r[use]).max()),
         "runs_used": "eps <= eps_ref",
-        "score": "|rbar_heldout - r| of the runs nearest the boundary",
+        "score": "|rbar_heldout| - |r| of the runs nearest the boundary",
         "method": "split-conformal upper quantile",
     }
