@@ -175,6 +175,9 @@ def summarize(cells: list[dict]) -> list[dict]:
         t1 = [c["table1_daemon"] for c in cs if c.get("table1_daemon")]
         row["table1_daemon_error_bound"] = _mean_sd([t.get("error_bound") for t in t1])[0]
         row["table1_daemon_boundary_overestimate"] = _mean_sd([(t.get("boundary_overestimate") or {}).get("max") for t in t1])[0]
+        uni = [t["certified_uniform"] for t in t1 if t.get("certified_uniform")]  # cells from before it have none
+        row["table1_daemon_certified_invalid"] = (f"{sum(u['certified_invalid'] for u in uni)}/{sum(u['n'] for u in uni)}"
+                                                  if uni else None)
         g = greedy.get((prob, noise))
         reach = [cost_to_reach(c, g) for c in cs] if g is not None and smp != REFERENCE else []
         row["cost_to_greedy_final"] = (_mean_sd(reach)[0] if reach and all(r is not None for r in reach) else None)
@@ -217,16 +220,18 @@ def summary_markdown(summary: list[dict], default_sampler: str) -> str:
             "Valid forwarded: the share of the truly valid candidates the daemon forwards unchanged. Bound: the critic "
             "error bound a request must clear (from the model file, as the daemon takes it); overestimate: the largest "
             "|rbar| - |f| of the critic where the truth is within 0.05 of the boundary (what Theorem 2's bound must "
-            "cover), mean over the seeds.\n",
+            "cover), mean over the seeds. Invalid certified: truly invalid inputs the daemon's certificate alone passes, "
+            "of 20 uniform inputs per candidate, summed over the seeds.\n",
             "| problem | sigma0 | sampler | selector | candidates % | targets % | without a target % | valid forwarded % | "
-            "bound | overestimate |",
-            "|---|---|---|---|---|---|---|---|---|---|"]
+            "bound | overestimate | invalid certified |",
+            "|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in summary:
         for name, key in TABLE1_KEYS.items():
             if r[f"{key}_candidates"] is not None:
                 out.append(f"| {r['problem']} | {r['noise']:g} | {r['sampler']} | {name} | {_pct(r[f'{key}_candidates'])} | "
                            f"{_pct(r[f'{key}_targets'])} | {_pct(r[f'{key}_no_target'])} | {_pct(r[f'{key}_valid_unchanged'])} | "
-                           f"{_num(r.get(f'{key}_error_bound'))} | {_num(r.get(f'{key}_boundary_overestimate'))} |")
+                           f"{_num(r.get(f'{key}_error_bound'))} | {_num(r.get(f'{key}_boundary_overestimate'))} | "
+                           f"{r.get(f'{key}_certified_invalid') or '–'} |")
     return "\n".join(out) + "\n"
 
 
