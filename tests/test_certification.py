@@ -14,7 +14,7 @@ from mavguard.config import DaemonConfig, FilterConfig
 from mavguard.model import load_model
 from mavguard.monitor import Monitor, MonitorSettings
 from mavguard.setpoint_filter import error_bound_of, filter_bounds
-from training.certification import CERT_COVERAGE, CERT_MIN_RUNS, certification_bound
+from training.certification import CERT_GATE_COVERAGE, CERT_MIN_RUNS, certification_bound
 
 EPS_REF = 0.05
 GOLDEN_MODEL = "tests/data/golden/quadrotor-fixture.mgm"
@@ -35,15 +35,15 @@ def _runs(n_near=50, n_far=40, n_noisy=60, seed=0):
     return r, held, eps, err_near
 
 
-def test_the_bound_is_the_conformal_quantile_of_the_held_out_errors_of_the_runs_nearest_the_boundary():
+def test_the_bound_is_the_largest_held_out_overestimate_of_the_runs_nearest_the_boundary():
     r, held, eps, err_near = _runs()
     none = np.zeros(len(r), bool)
     cert = certification_bound(r, held, eps, EPS_REF, none)
     n = len(err_near)
-    k = math.ceil((n + 1) * CERT_COVERAGE)
-    assert cert["n"] == n and cert["coverage"] == CERT_COVERAGE and cert["runs_used"] == "eps <= eps_ref"
-    assert cert["bound"] == pytest.approx(np.sort(err_near)[k - 1], abs=1e-15)
-    assert cert["max"] == pytest.approx(err_near.max(), abs=1e-15)
+    k = math.ceil((n + 1) * CERT_GATE_COVERAGE)
+    assert cert["n"] == n and cert["coverage"] == n / (n + 1) and cert["runs_used"] == "eps <= eps_ref"
+    assert cert["bound"] == cert["max"] == pytest.approx(err_near.max(), abs=1e-15)
+    assert cert["conformal"] == pytest.approx(np.sort(err_near)[k - 1], abs=1e-15)
     assert cert["bound"] < 0.05  # the whole range would say far more:
     assert error_bound_of({"mean_err": float(np.abs(held - r).mean()), "sigma_err": float(np.abs(held - r).std()),
                            "r_err_max": float(np.abs(held - r).max())}, "k_sigma") > 0.5
@@ -57,7 +57,7 @@ def test_the_bound_is_the_conformal_quantile_of_the_held_out_errors_of_the_runs_
     held3[:5] = 0.0
     assert certification_bound(r3, held3, eps3, EPS_REF, none)["bound"] <= cert["bound"]
     held3[:5] = r3[:5] - 0.5
-    assert certification_bound(r3, held3, eps3, EPS_REF, none)["bound"] == pytest.approx(0.5, abs=1e-12)  # 5 of 50 above
+    assert certification_bound(r3, held3, eps3, EPS_REF, none)["bound"] == pytest.approx(0.5, abs=1e-12)
 
 
 def test_the_band_widens_to_hold_the_fewest_runs_and_too_few_low_runs_give_no_bound():
@@ -69,17 +69,20 @@ def test_the_band_widens_to_hold_the_fewest_runs_and_too_few_low_runs_give_no_bo
     assert certification_bound(r, held, eps, EPS_REF, None) is None  # the classifier's held-out errors unknown
 
 
-def test_no_bound_is_below_the_critics_distance_at_a_run_the_classifier_gets_wrong_held_out():
+def test_no_bound_where_the_classifier_is_wrong_held_out_beyond_where_the_critic_can_vouch():
     r, held, eps, _ = _runs()
     wrong = np.zeros(len(r), bool)
     cert0 = certification_bound(r, held, eps, EPS_REF, wrong)
     wrong[len(r) - 1] = True  # a run at 5 eps_ref: its observed label is not to be believed
-    assert certification_bound(r, held, eps, EPS_REF, wrong) == cert0
-    far = 60  # a run at eps_ref far from the boundary: the classifier was wrong where the critic says 0.8
-    held[far], wrong[far] = -0.8, True
+    assert certification_bound(r, held, eps, EPS_REF, wrong) == {**cert0, "misclassified_runs": 0}
+    near = 3  # wrong at a run where the critic says it is within its own overestimate: Theorem 2 allows it
+    held[near], wrong[near] = -cert0["conformal"], True
     cert = certification_bound(r, held, eps, EPS_REF, wrong)
-    assert cert["bound"] == cert["max"] == cert["misclassified_rbar"] == pytest.approx(abs(held[far]))
-    assert cert["misclassified_runs"] == 1 and cert["conformal"] == cert0["bound"]
+    assert cert["misclassified_runs"] == 1 and cert["misclassified_rbar"] == cert["conformal"]
+    assert cert["bound"] == cert0["bound"]  # r[3]'s own overestimate is no larger than before
+    far = 60  # wrong at eps_ref far from the boundary, where the critic says 0.8: the premise fails
+    held[far], wrong[far] = -0.8, True
+    assert certification_bound(r, held, eps, EPS_REF, wrong) is None
 
 
 def test_an_old_model_file_keeps_exactly_its_old_bound(quadrotor_model):
