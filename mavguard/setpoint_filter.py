@@ -67,10 +67,10 @@ RECENT_COMMANDS = 256
 def error_bound_of(stats: dict, rule: str = "auto", k: float = 4.0) -> float | None:
     """The critic error bound of Theorem 2 from a model file's error statistics, or ``None``.
 
-    ``auto`` (the default): the file's ``certification`` bound when it has one -- the held-out
-    error of the runs nearest the boundary, where the certificate is decided (a conformal quantile,
-    `training.certification`) -- else ``k_sigma``. Files written before that field keep exactly
-    the ``k_sigma`` bound they always had.
+    ``auto`` (the default): the file's ``certification`` bound when it has one -- the largest
+    held-out overestimate of the distance to the boundary among the runs nearest it, where the
+    certificate is decided (`training.certification`) -- else ``k_sigma``. Files written before
+    that field keep exactly the ``k_sigma`` bound they always had.
 
     ``max`` is Theorem 2 literally: ``r_err_max``. But a maximum over finitely many runs is an
     extreme-value statistic: it measures the tail of one sample (the test fixture's critic has
