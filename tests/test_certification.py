@@ -60,13 +60,20 @@ def test_the_bound_is_the_largest_held_out_overestimate_of_the_runs_nearest_the_
     assert certification_bound(r3, held3, eps3, EPS_REF, none)["bound"] == pytest.approx(0.5, abs=1e-12)
 
 
-def test_the_band_widens_to_hold_the_fewest_runs_and_too_few_low_runs_give_no_bound():
-    r, held, eps, _ = _runs(n_near=10, n_far=40)
-    cert = certification_bound(r, held, eps, EPS_REF, np.zeros(len(r), bool))
-    assert cert["n"] == CERT_MIN_RUNS and cert["band"] >= 0.5  # 10 near runs and the 30 nearest far ones
+def test_the_band_widens_to_hold_the_fewest_runs_up_to_its_cap_and_too_few_low_runs_give_no_bound():
+    from training.certification import CERT_BAND_MAX
+
+    rng = np.random.default_rng(1)
+    r = -np.concatenate([rng.uniform(0.0, 0.099, 10), rng.uniform(0.11, 0.24, 30), rng.uniform(0.5, 2.0, 20)])
+    held, eps, none = r - 0.01, np.full(len(r), EPS_REF), np.zeros(len(r), bool)
+    cert = certification_bound(r, held, eps, EPS_REF, none)
+    assert cert["n"] == CERT_MIN_RUNS and 0.11 <= cert["band"] < CERT_BAND_MAX  # 10 near runs and the 30 next
+    r[10:40] = -rng.uniform(0.3, 0.5, 30)  # the 40 nearest now reach beyond the cap: not near the boundary
+    assert certification_bound(r, r - 0.01, eps, EPS_REF, none) is None
     few, held_f, eps_f, _ = _runs(n_near=20, n_far=CERT_MIN_RUNS - 21)
     assert certification_bound(few, held_f, eps_f, EPS_REF, np.zeros(len(few), bool)) is None
-    assert certification_bound(r, held, eps, EPS_REF, None) is None  # the classifier's held-out errors unknown
+    near, held_n, eps_n, _ = _runs()
+    assert certification_bound(near, held_n, eps_n, EPS_REF, None) is None  # the classifier's held-out errors unknown
 
 
 def test_no_bound_where_the_classifier_is_wrong_held_out_beyond_where_the_critic_can_vouch():
