@@ -43,7 +43,9 @@ them, up to ``band_max``). No bound is written -- the daemon keeps the whole-ran
   of three bar2 seeds; on bar10 a lower bound let 41 invalid inputs through where the whole-range
   one let 8).
 
-Measured on the branch that added this module: /work/runs/t1/RESULTS.md.
+Measured on seeds 0-2 of the six problems when this module was added (issue 11): it lowers the
+bound on the quadrotor (0.109-0.275 to 0.069-0.096) and leaves the others their old bound (bar2 seed
+1 gets the field, at its old 0.199).
 """
 
 from __future__ import annotations
