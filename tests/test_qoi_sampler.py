@@ -42,3 +42,57 @@ def test_a_sign_changing_qoi_fits_exactly_as_without_the_option(name):
     np.testing.assert_array_equal(on.eps_, off.eps_)
     x = np.random.default_rng(6).uniform(-1.0, 1.0, size=(200, on.X_.shape[1]))
     np.testing.assert_array_equal(on.regression(x), off.regression(x))
+
+
+# --- akmcs_cover: qoi_akmcs with a space-filling share -------------------------------------------
+
+
+def _cover_loop(runs: int = 40, seed: int = 0, batch: int = 1):
+    from training.qoi_sampler import QoIAKMCSCoverSampler
+
+    problem = get_problem("bar2", eps_ref=0.05)
+    sampler = QoIAKMCSCoverSampler()
+    seen = []
+
+    class Spy(QoIAKMCSCoverSampler):  # records how many runs each process was conditioned on at each run
+        def observe(self, x_unit, reward, eps, ctx):
+            super().observe(x_unit, reward, eps, ctx)
+            seen.append(None if self.gps_ is None else len(self.gps_[0].X_train_))
+
+    sampler = Spy()
+    res = run(problem, sampler, TrainConfig(budget_runs=runs, eps_ref=0.05, pool_size=20_000, check_size=200, batch=batch), seed)
+    return sampler, res, seen
+
+
+def test_cover_runs_the_sobol_design_first_then_one_sobol_run_in_every_explore_every():
+    from scipy.stats import qmc
+
+    s, res, seen = _cover_loop()
+    c = s.config
+    n0 = max(c.initial_design, round(c.initial_fraction * 40))  # at least the uniform design's 10
+    assert s._n0 == n0
+    x = np.asarray(res.history.x_unit)
+    eps = np.asarray(res.history.eps)
+    sobol = 2.0 * qmc.Sobol(2, scramble=True, seed=np.random.default_rng([s._seed, 1])).random(16) - 1.0
+    explore = list(range(n0)) + [i for i in range(n0, 40) if (i - n0) % c.explore_every == c.explore_every - 1]
+    assert len(explore) == n0 + (40 - n0) // c.explore_every
+    # each snapped to its nearest pool point (eq. 13): 20,000 points in [-1, 1]^2 are ~0.014 apart
+    assert np.max(np.linalg.norm(x[explore] - sobol[: len(explore)], axis=1)) < 0.05
+    np.testing.assert_allclose(eps[:n0], c.eps_max_factor * 0.05)  # nothing regressed yet: the loosest
+    # the processes are fitted once the design is in, then conditioned on every run as it comes
+    assert seen[: n0 - 1] == [None] * (n0 - 1) and seen[n0 - 1:] == list(range(n0, 41))
+
+
+def test_cover_keeps_a_batch_apart_from_the_runs_in_flight():
+    from training.sampler import pending_radius
+
+    s, res, _ = _cover_loop(runs=30)
+    ctx = s.ctx
+    pending = np.asarray(res.history.x_unit)[-3:]  # stand-ins for runs in flight, at the boundary
+    picks = s.propose_batch(4, ctx, pending)
+    assert picks.shape == (4, 2)
+    r = pending_radius(30, 2)
+    u_picks = [j for j in range(4) if (ctx.runs + 3 + j - s._n0) % s.config.explore_every != s.config.explore_every - 1]
+    for j in u_picks:
+        others = np.vstack([pending, picks[:j]])
+        assert np.min(np.linalg.norm(others - picks[j], axis=1)) >= r

@@ -296,6 +296,8 @@ class Context:
     last_qois: np.ndarray | None = None
     envelope: object = None
     """The problem's limits (for samplers that regress the QoIs)."""
+    budget_runs: int | None = None
+    """The fit's run budget (`TrainConfig.budget_runs`), for samplers that plan a share of it."""
 
 
 @dataclass
@@ -346,7 +348,8 @@ def run(problem: Problem, sampler: Sampler, config: TrainConfig = TrainConfig(),
     root = np.random.SeedSequence(seed)
     pool_ss, sampler_ss, check_ss = root.spawn(3)
     ctx = Context(problem.dim, CandidatePool(problem.dim, config.pool_size, np.random.default_rng(pool_ss)),
-                  np.random.default_rng(sampler_ss), config.eps_ref, envelope=problem.envelope)  # line 3
+                  np.random.default_rng(sampler_ss), config.eps_ref, envelope=problem.envelope,
+                  budget_runs=config.budget_runs)  # line 3
     check = np.random.default_rng(check_ss).uniform(-1, 1, size=(config.check_size, problem.dim))
     hist = History()  # line 1: A^train
     sampler.start(ctx)  # line 2

@@ -29,10 +29,11 @@ from dataclasses import dataclass
 
 import numpy as np
 from sklearn.exceptions import ConvergenceWarning
+from scipy.stats import qmc
 from sklearn.gaussian_process import GaussianProcessRegressor
 
 from .classifier import qoi_kernel
-from .sampler import Sampler
+from .sampler import Sampler, far_from, pending_radius
 
 
 @dataclass(frozen=True)
@@ -65,6 +66,21 @@ class QoIAKMCSConfig:
     0-9, the only such fit among the four sign-changing problems: 1.97 % -> 4.51 %). On seeds 0-9:
     bar2@100 2.23 -> 1.03 % (6 of 10 better; seed 9 8.98 -> 0.95 %), bar10@300 seeds 0-3, 8, 9
     16.80 -> 17.04 % (4 of 6 better; seed 8 16.58 -> 25.84 %)."""
+    initial_fraction: float = 0.0
+    """Ours, not AK-MCS's (``akmcs_cover``): a scrambled Sobol design of this share of the run budget
+    (``ctx.budget_runs``; at least ``initial_design`` runs) replaces the uniform initial design,
+    each point snapped to the pool (eq. 13). 0: ``initial_design`` uniform pool points."""
+    explore_every: int = 0
+    """Ours (``akmcs_cover``): after the initial design, every this-th run continues the Sobol
+    sequence instead of taking the least ``U`` (0: never). AK-MCS scores a fixed Monte Carlo
+    population and trusts the Kriging variance to send it to unexplored regions; a GP fitted to a few
+    runs is confidently wrong about a mode it has not seen (multimodal, disjoint4), so a share of the
+    runs keeps covering the box. These runs mostly get eq. 12's loosest tolerance (far from the
+    regression's boundary, or where it knows little), so they cost about ``1 / eps_max_factor^2``."""
+    sequential: bool = False
+    """Ours (``akmcs_cover``): condition the processes on every run as it is taken in (the kernel's
+    hyper-parameters kept between ``refit_every`` refits), as AK-MCS adds one point at a time; else
+    only once a round, so a round's runs are the round's least ``U``, often side by side."""
 
 
 class QoIAKMCSSampler(Sampler):
@@ -86,6 +102,11 @@ class QoIAKMCSSampler(Sampler):
         self._at_hyperfit = 0
         self._seed = int(ctx.rng.integers(2**31))
         self._envelope = None
+        c = self.config
+        budget = getattr(ctx, "budget_runs", None)
+        self._n0 = max(c.initial_design, int(round(c.initial_fraction * budget)) if budget else 0)
+        self._sobol = (qmc.Sobol(ctx.dim, scramble=True, seed=np.random.default_rng([self._seed, 1]))
+                       if c.initial_fraction > 0 or c.explore_every > 0 else None)
 
     # ------------------------------------------------------------------ the regression
     def _fit(self) -> None:
@@ -152,6 +173,8 @@ class QoIAKMCSSampler(Sampler):
 
     # ------------------------------------------------------------------ the sampler interface
     def propose(self, n: int, ctx) -> np.ndarray:
+        if self._sobol is not None:
+            return self.propose_batch(n, ctx, np.empty((0, ctx.dim)))
         ctx.pool.ensure(n)
         if self.gps_ is None:
             return super().propose(n, ctx)
@@ -160,6 +183,36 @@ class QoIAKMCSSampler(Sampler):
         mu, sig = self.margin_posterior(ctx.pool.points[sub])
         u = np.abs(mu) / np.maximum(sig, 1e-12)
         return ctx.pool.take(sub[np.argsort(u, kind="stable")[:n]])
+
+    def propose_batch(self, n: int, ctx, pending) -> np.ndarray:
+        """With a space-filling share (``initial_fraction``, ``explore_every``): run ``i`` (in
+        submission order) continues the Sobol sequence during the initial design and every
+        ``explore_every``-th run after it; the others take the least ``U`` of the alive candidates
+        at least `pending_radius` from the runs in flight and those already chosen (the variance
+        does not know of a run before its result is in)."""
+        if self._sobol is None:
+            return self.propose(n, ctx)
+        c, out = self.config, []
+        first = ctx.runs + len(pending)
+        for j in range(n):
+            i = first + j
+            explore = i < self._n0 or self.gps_ is None or (c.explore_every > 0 and (i - self._n0) % c.explore_every == c.explore_every - 1)
+            if explore:
+                with warnings.catch_warnings():
+                    warnings.simplefilter("ignore", UserWarning)  # balance properties need 2^m points; a prefix is fine
+                    out.append(ctx.pool.snap(2.0 * self._sobol.random(1) - 1.0)[0])  # eq. 13
+                continue
+            ctx.pool.ensure(1)
+            alive = ctx.pool.alive_indices()
+            sub = ctx.rng.choice(alive, size=min(c.n_candidates, len(alive)), replace=False)
+            pts = ctx.pool.points[sub]
+            blockers = np.vstack([np.asarray(pending, float).reshape(-1, ctx.dim)] + [np.atleast_2d(x) for x in out])
+            keep = far_from(pts, blockers, pending_radius(ctx.budget_runs or ctx.runs + n, ctx.dim))
+            if keep.any():
+                sub, pts = sub[keep], pts[keep]
+            mu, sig = self.margin_posterior(pts)
+            out.append(ctx.pool.take(sub[[int(np.argmin(np.abs(mu) / np.maximum(sig, 1e-12)))]])[0])
+        return np.asarray(out, float).reshape(-1, ctx.dim)
 
     def tolerance(self, x_unit, ctx) -> np.ndarray:
         c = self.config
@@ -182,7 +235,24 @@ class QoIAKMCSSampler(Sampler):
         self.X_ = np.vstack([self.X_, np.asarray(x_unit, float)])
         self.Q_ = np.asarray(q, float) if self.Q_ is None else np.vstack([self.Q_, q])
         self.eps_ = np.concatenate([self.eps_, np.asarray(eps, float)])
+        if self.config.sequential and len(self.X_) >= self._n0:
+            self._fit()
 
     def end_round(self, ctx) -> None:
-        if len(self.X_) >= self.config.initial_design:
+        fitted = self.config.sequential and self.gps_ is not None and len(self.X_) >= self._n0
+        if len(self.X_) >= self._n0 and not fitted:
             self._fit()
+
+
+#: ``akmcs_cover``: qoi_akmcs with a space-filling share (ours; see the three fields' notes).
+COVER_CONFIG = QoIAKMCSConfig(initial_fraction=0.2, explore_every=5, sequential=True)
+
+
+class QoIAKMCSCoverSampler(QoIAKMCSSampler):
+    """``qoi_akmcs`` that also covers the box: a Sobol initial design of a share of the budget, a
+    Sobol run every ``explore_every`` runs, the processes conditioned on every run (`COVER_CONFIG`)."""
+
+    name = "akmcs_cover"
+
+    def __init__(self, config: QoIAKMCSConfig = COVER_CONFIG):
+        super().__init__(config)
