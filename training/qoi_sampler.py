@@ -244,8 +244,14 @@ class QoIAKMCSSampler(Sampler):
             self._fit()
 
 
-#: ``akmcs_cover``: qoi_akmcs with a space-filling share (ours; see the three fields' notes).
-COVER_CONFIG = QoIAKMCSConfig(initial_fraction=0.2, explore_every=5, sequential=True)
+#: ``akmcs_cover``: qoi_akmcs with a space-filling share (ours; see the three fields' notes) and the
+#: tolerance's floor at half the regression's sigma. Chosen on seeds 100-102 (mean misclassification
+#: of the shipped model, %): with sigma_factor 1, multimodal@150 0.83, disjoint4@300 1.42, bar2@100
+#: 0.88, quadrotor@300 1.45; a larger share (initial 0.3, every 3rd) multimodal 6.60 (seed 101 never
+#: tightened a run: 16.35 % at a cost of 6), disjoint4 1.54, bar2 0.96; sigma_factor 0.5 multimodal
+#: 0.63, disjoint4 1.09 at about 1.5-3x the (small) cost. bar2, quadrotor, nonconvex and bar10 were not
+#: tuned with sigma_factor 0.5.
+COVER_CONFIG = QoIAKMCSConfig(initial_fraction=0.2, explore_every=5, sequential=True, sigma_factor=0.5)
 
 
 class QoIAKMCSCoverSampler(QoIAKMCSSampler):
