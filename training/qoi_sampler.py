@@ -48,6 +48,11 @@ class QoIAKMCSConfig:
     """eq. 12's tolerance per unit of estimated distance to the boundary (as Algorithm 1's)."""
     sigma_factor: float = 1.0
     """The tolerance is at least this times the regression's ``sigma_m`` at the input."""
+    sigma_cap: float | None = None
+    """Ours (``akmcs_cover``): that floor is at most this times ``eps_ref`` (None: no cap). Without
+    it a regression that knows little everywhere keeps every run at ``eps_max``, whose noise keeps it
+    knowing little (multimodal@150 seed 101 of the tuning seeds, initial share 0.3: every run at
+    ``eps_max``, 16.35 %; capped at 2: 0.96 %)."""
     eps_min_factor: float = 1.0
     """Tightest tolerance, times ``eps_ref``: no run costs more than one at ``eps_ref``. The GP
     weighs each run by its known noise and averages neighbours, so a looser run is worth its price;
@@ -220,7 +225,8 @@ class QoIAKMCSSampler(Sampler):
         if self.gps_ is None:
             return np.full(len(x_unit), hi)
         mu, sig = self.margin_posterior(x_unit)
-        return np.clip(np.maximum(c.d_t * np.abs(mu), c.sigma_factor * sig), lo, hi)
+        floor = c.sigma_factor * sig if c.sigma_cap is None else np.minimum(c.sigma_factor * sig, c.sigma_cap * ctx.eps_ref)
+        return np.clip(np.maximum(c.d_t * np.abs(mu), floor), lo, hi)
 
     def critic_estimate(self, x_unit):
         if self.gps_ is None:
@@ -249,9 +255,11 @@ class QoIAKMCSSampler(Sampler):
 #: of the shipped model, %): with sigma_factor 1, multimodal@150 0.83, disjoint4@300 1.42, bar2@100
 #: 0.88, quadrotor@300 1.45; a larger share (initial 0.3, every 3rd) multimodal 6.60 (seed 101 never
 #: tightened a run: 16.35 % at a cost of 6), disjoint4 1.54, bar2 0.96; sigma_factor 0.5 multimodal
-#: 0.63, disjoint4 1.09 at about 1.5-3x the (small) cost. bar2, quadrotor, nonconvex and bar10 were not
-#: tuned with sigma_factor 0.5.
-COVER_CONFIG = QoIAKMCSConfig(initial_fraction=0.2, explore_every=5, sequential=True, sigma_factor=0.5)
+#: 0.63, disjoint4 1.09 at about 1.5-3x the (small) cost; with the floor capped at 2 eps_ref as well
+#: multimodal 0.59, disjoint4 0.68 (cost 52 -> 101 of 300). bar2, quadrotor, nonconvex and bar10 were
+#: not tuned beyond sigma_factor 1. Without the cap, seeds 0-9: multimodal seed 9 ran every run at
+#: eps_max (3.95 %, cost 7.5).
+COVER_CONFIG = QoIAKMCSConfig(initial_fraction=0.2, explore_every=5, sequential=True, sigma_factor=0.5, sigma_cap=2.0)
 
 
 class QoIAKMCSCoverSampler(QoIAKMCSSampler):
