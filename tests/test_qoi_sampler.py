@@ -96,3 +96,16 @@ def test_cover_keeps_a_batch_apart_from_the_runs_in_flight():
     for j in u_picks:
         others = np.vstack([pending, picks[:j]])
         assert np.min(np.linalg.norm(others - picks[j], axis=1)) >= r
+
+
+def test_cover_caps_the_sigma_floor_of_the_tolerance_at_sigma_cap_eps_ref():
+    s, res, _ = _cover_loop(runs=20)
+    c, ctx = s.config, s.ctx
+    x = np.random.default_rng(7).uniform(-1.0, 1.0, size=(2000, 2))
+    mu, sig = s.margin_posterior(x)
+    eps = s.tolerance(x, ctx)
+    lo, hi = c.eps_min_factor * 0.05, c.eps_max_factor * 0.05
+    np.testing.assert_allclose(eps, np.clip(np.maximum(c.d_t * np.abs(mu), np.minimum(c.sigma_factor * sig, c.sigma_cap * 0.05)), lo, hi))
+    capped = (c.sigma_factor * sig > c.sigma_cap * 0.05) & (c.d_t * np.abs(mu) < c.sigma_cap * 0.05)
+    assert capped.any()  # inputs where the uncapped floor would be looser: there the cap decides
+    np.testing.assert_allclose(eps[capped], max(lo, c.sigma_cap * 0.05))
