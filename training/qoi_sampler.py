@@ -20,6 +20,11 @@ regression's own uncertainty there (a run much more precise than what is known a
 The hyper-parameters are refit by maximum likelihood every ``refit_every`` runs (warm-started);
 between, only the Cholesky factor is updated. ``regression(x_unit)`` is the posterior mean of
 ``f_hat``, which the trainer may fit the shipped SVM to (`training.classifier`).
+
+``akmcs_cover`` (`COVER_CONFIG`, ours) also covers the box: a scrambled Sobol design of a fifth of
+the run budget first, then every fifth run from the same sequence, the processes conditioned on
+every run, and the tolerance's sigma floor halved and capped at ``2 eps_ref``. AK-MCS has none of
+these: it scores a fixed Monte Carlo population with one Kriging model refitted after each point.
 """
 
 from __future__ import annotations
