@@ -77,6 +77,25 @@ def test_fit_to_regression_learns_which_inputs_matter_and_agrees_with_the_regres
     assert fit_to_regression(lambda x: np.ones(len(x)), 3, np.random.default_rng(6), cfg) is None  # one class: nothing to fit
 
 
+def test_fit_to_regression_follows_a_regression_with_a_pole_without_flooring_the_other_input():
+    # nonconvex's noise-free f_hat as the "regression": |tan(a2/2 + 2)| has a pole in the box, so
+    # d f / d a2 is huge near it. An RMS scale still leaves a1 at 0.27-0.31 (seeds 4-6); were a1
+    # floored at 0.05 (the failure seen on a GP fitted to greedy runs) this fit would need 338
+    # support vectors instead of 126 for the same agreement (the daemon's decision time grows
+    # with them)
+    p = get_problem("nonconvex")
+
+    def f(x):
+        return p.envelope.f_hat(p.truth(p.box.from_unit(x)))
+
+    cfg = RegressionSVMConfig(pool=20_000, near=1500, uniform=500, gammas=(8.0, 32.0), validation=2000)
+    fitted = fit_to_regression(f, 2, np.random.default_rng(4), cfg)
+    assert fitted.scale[1] == 1.0 and fitted.scale[0] > 0.2
+    assert len(fitted.svc.support_vectors_) < 250
+    test = np.random.default_rng(5).uniform(-1, 1, (20_000, 2))
+    assert np.mean((fitted.decision_function(test) >= 0) == (f(test) >= 0)) > 0.997  # 0.9990 measured
+
+
 def test_qoi_gp_follows_a_wiggly_qoi_from_noisy_runs_given_their_noise():
     # multimodal's QoI on its unit box: sin(5 a1 / 2) has about 4 periods across a1
     p = get_problem("multimodal")

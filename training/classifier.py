@@ -49,7 +49,19 @@ DEFAULT_CLASSIFIER = "regression"
 
 @dataclass(frozen=True)
 class RegressionSVMConfig:
-    """How the shipped SVM is fitted to the regression (module docstring, steps 1-3)."""
+    """How the shipped SVM is fitted to the regression (module docstring, steps 1-3).
+
+    Measured against alternatives on sac fits of tuning seeds 100-101 (the GP regression refitted
+    to each fit's runs; misclassification of the shipped SVM, support vectors). Only the quadrotor
+    loses to its regression's own sign (0.61 % / 0.66 %, this SVM 1.07 % / 1.03 %, ~800 SVs); on
+    bar2, nonconvex, multimodal and disjoint4 the SVM equals the sign to ~0.02 pp. On the
+    quadrotor none of these did better on both seeds: ``C`` 300 1.11 / -, 1e4 1.27 / -; ``band``
+    0.07 1.11 / 1.05, 0.2 1.30 / 1.34, 0.3 1.59 / 1.98; the ``near`` points of least ``|f|``
+    1.53 / - (1485 SVs); 12,000 near + 3,000 uniform 1.11 / - (1241 SVs); 4,000 uniform 1.12 /
+    1.09, 8,000 0.92 / 1.04 (~880 SVs); gammas (4, 8, 16) or (2, 8, 32, 128) the same gamma 8;
+    a scale from the RMS unit normal 1.05 / 1.09; validation stratified by ``|f|`` the same picks;
+    kernel ridge on ``clip(f / band)`` with 1,500 centres 1.49 / -; a refit with 1,000 pool points
+    it labels against the regression added validated worse on both (not kept)."""
 
     pool: int = 100_000
     """Uniform inputs labelled by the regression."""
