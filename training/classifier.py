@@ -75,8 +75,12 @@ class RegressionSVMConfig:
     C: float = 1e3
     scale_floor: float = 0.05
     """Least kernel scale of a dimension (relative to the most sensitive one)."""
-    validation: int = 5000
-    """Uniform inputs on which each gamma's agreement with the regression is measured."""
+    validation: int = 20_000
+    """Uniform inputs on which each gamma's agreement with the regression is measured. Only the
+    ~16 % near the boundary tell the gammas apart, so 5,000 was too few: on quadrotor sac tuning
+    seed 102 it picked gamma 2 (1.77 % misclassified, 1452 support vectors) over 8 (20,000: 1.54 %,
+    859); seeds 100-101 and disjoint4's pick the same with either. The regression and the SVM are
+    evaluated once more per input, cheap beside the SVM fits."""
     sources: tuple = ("critic", "gp")
     """The regressions the SVM may be fitted to, each judged on held-out runs (module docstring);
     on a tie the earlier wins. ``("critic",)`` is the classifier before ``gp`` was added."""
