@@ -22,9 +22,12 @@ venv: $(STAMP)
 
 # The suite in two parts. First every test not judged by the wall clock, on one pytest-xdist
 # worker per core; a test file runs whole on one worker, so its module fixtures (a fit, a flight)
-# are built once. Then the `realtime` tests (live flights, MAVProxy, run timeouts) alone, so that
-# no other test competes with them for the CPU. Both parts always run; either failing fails.
+# are built once; one BLAS/OpenMP thread each, as two workers with two threads each on two cores
+# wait on each other's spinning threads. Then the `realtime` tests (live flights, MAVProxy, run
+# timeouts) alone, so that no other test competes with them for the CPU. Both parts always run;
+# either failing fails.
 test: $(STAMP)
+	OMP_NUM_THREADS=1 MKL_NUM_THREADS=1 OPENBLAS_NUM_THREADS=1 \
 	$(BIN)/python -m pytest -q -n auto --dist loadfile -m "not realtime"; a=$$?; \
 	$(BIN)/python -m pytest -q -m realtime; b=$$?; \
 	test $$a -eq 0 && test $$b -eq 0

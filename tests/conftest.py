@@ -68,6 +68,18 @@ def build_quadrotor_model(path, seed: int = 0, n_near: int = 1000, n_uniform: in
 MODEL_BUILDER_VERSION = 3
 
 
+#: The test files that take a minute or more, started first: pytest-xdist hands whole files to its
+#: workers in collection order (`make test`), and one long file left to the end keeps one worker busy
+#: while the other idles.
+LONGEST_FIRST = ("test_cli_train.py", "test_trainer.py", "test_bench.py", "test_anchors.py", "test_model_file.py",
+                 "test_refine.py")
+
+
+def pytest_collection_modifyitems(config, items):
+    rank = {name: i for i, name in enumerate(LONGEST_FIRST)}
+    items.sort(key=lambda item: rank.get(item.path.name, len(rank)))  # stable: the rest keep their order
+
+
 def _machine_lock(config, name: str) -> FileLock:
     """A lock held across pytest's processes on this machine (``make test`` runs the suite on
     pytest-xdist workers), for what is built once and shared through a cache on disk."""
