@@ -5,7 +5,7 @@
 with ``--basetemp DIR``: ``DIR/live0/decisions.jsonl``) and the model file it flew, this rebuilds
 the daemon's selector (`Monitor` with the default `DaemonConfig`, as that test's config leaves the
 filter at its defaults), takes each request at the attitude the log says it was judged at, and
-counts, for the truly valid ones, the first check that failed (`training.evaluate._lost_reason`,
+counts, for the truly valid ones, the first check that failed (`training.evaluate.lost_reason`,
 the same reasons as Table 1's daemon row), the edge look-ahead's hold first (issue 14; it needs the
 live rates, which the log records as ``edge``). The truth is judged at the measured attitude (the
 test judges it at the simulator's true one: a few requests may differ).
@@ -27,7 +27,7 @@ from mavguard.config import DaemonConfig
 from mavguard.kinematics import body_to_euler_rates
 from mavguard.model import load_model
 from mavguard.monitor import Monitor, MonitorSettings
-from training.evaluate import _lost_reason
+from training.evaluate import lost_reason
 from training.problems import get_problem
 
 TABLE1_N, TABLE1_SEED = 1000, 2024  # tests/test_daemon_live.py's
@@ -69,7 +69,7 @@ def main() -> None:
                 reasons["edge_lookahead"] += 1
             else:
                 check = selector.check(a)
-                reasons["certified_offline" if check.certified else _lost_reason(selector, a, check)] += 1
+                reasons["certified_offline" if check.certified else lost_reason(selector, a, check)] += 1
     doc = {"matched": matched, "safe": safe, "reasons": dict(reasons.most_common()),
            "error_bound": selector.settings.error_bound, "candidate_bound": selector.settings.candidate_bound}
     if args.json:

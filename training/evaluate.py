@@ -68,7 +68,7 @@ def table1(model: EnvelopeModel, problem: Problem, n: int = TABLE1_CANDIDATES, c
     for x, ok in zip(problem.box.to_unit(a) if unit else a, truly):
         check = sel.check(x) if selector == "daemon" else None
         if check is not None and not check.certified and ok:
-            lost[_lost_reason(sel, x, check)] += 1
+            lost[lost_reason(sel, x, check)] += 1
         if check is not None and check.certified:  # the daemon's fast path: forwarded as it is
             kind, t = "certified", x
         else:
@@ -131,7 +131,7 @@ def boundary_overestimate(model: EnvelopeModel, problem: Problem, n: int = 20_00
             "q99": float(np.quantile(over, 0.99))}
 
 
-def _lost_reason(sel: Selector, x: np.ndarray, check) -> str:
+def lost_reason(sel: Selector, x: np.ndarray, check) -> str:
     """The first of the certificate's checks (`mavguard.selector`, 1-3) that an uncertified input fails."""
     if not check.in_box:
         return "outside_box"
