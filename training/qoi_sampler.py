@@ -188,11 +188,18 @@ class QoIAKMCSSampler(Sampler):
         ctx.pool.ensure(n)
         if self.gps_ is None:
             return super().propose(n, ctx)
+        sub = self._candidates(ctx)
+        return ctx.pool.take(sub[np.argsort(self._u(ctx.pool.points[sub]), kind="stable")[:n]])
+
+    def _candidates(self, ctx) -> np.ndarray:
+        """Pool indices of the alive points scored for a proposal (a random subset)."""
         alive = ctx.pool.alive_indices()
-        sub = ctx.rng.choice(alive, size=min(self.config.n_candidates, len(alive)), replace=False)
-        mu, sig = self.margin_posterior(ctx.pool.points[sub])
-        u = np.abs(mu) / np.maximum(sig, 1e-12)
-        return ctx.pool.take(sub[np.argsort(u, kind="stable")[:n]])
+        return ctx.rng.choice(alive, size=min(self.config.n_candidates, len(alive)), replace=False)
+
+    def _u(self, x_unit) -> np.ndarray:
+        """AK-MCS's ``U = |mu| / sigma`` of the binding margin at ``x_unit``: least where the sign is least sure."""
+        mu, sig = self.margin_posterior(x_unit)
+        return np.abs(mu) / np.maximum(sig, 1e-12)
 
     def propose_batch(self, n: int, ctx, pending) -> np.ndarray:
         """With a space-filling share (``initial_fraction``, ``explore_every``): run ``i`` (in
@@ -213,15 +220,13 @@ class QoIAKMCSSampler(Sampler):
                     out.append(ctx.pool.snap(2.0 * self._sobol.random(1) - 1.0)[0])  # eq. 13
                 continue
             ctx.pool.ensure(1)
-            alive = ctx.pool.alive_indices()
-            sub = ctx.rng.choice(alive, size=min(c.n_candidates, len(alive)), replace=False)
+            sub = self._candidates(ctx)
             pts = ctx.pool.points[sub]
             blockers = np.vstack([np.asarray(pending, float).reshape(-1, ctx.dim)] + [np.atleast_2d(x) for x in out])
             keep = far_from(pts, blockers, pending_radius(ctx.budget_runs or ctx.runs + n, ctx.dim))
             if keep.any():
                 sub, pts = sub[keep], pts[keep]
-            mu, sig = self.margin_posterior(pts)
-            out.append(ctx.pool.take(sub[[int(np.argmin(np.abs(mu) / np.maximum(sig, 1e-12)))]])[0])
+            out.append(ctx.pool.take(sub[[int(np.argmin(self._u(pts)))]])[0])
         return np.asarray(out, float).reshape(-1, ctx.dim)
 
     def tolerance(self, x_unit, ctx) -> np.ndarray:
