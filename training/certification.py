@@ -68,6 +68,12 @@ CERT_MIN_RUNS = 40
 daemon then keeps the whole-range rule)."""
 
 
+def at_reference(eps, eps_ref: float) -> np.ndarray:
+    """Which runs were made at or below the reference tolerance (a relative 1e-9 of slack for the
+    rounding of a tolerance set to ``eps_ref``): the runs the error statistics prefer."""
+    return np.asarray(eps, float) <= eps_ref * (1.0 + 1e-9)
+
+
 def certification_bound(r, held, eps, eps_ref: float, misclassified, band: float = CERT_BAND,
                         min_runs: int = CERT_MIN_RUNS, gate_coverage: float = CERT_GATE_COVERAGE,
                         band_max: float = CERT_BAND_MAX) -> dict | None:
@@ -87,7 +93,7 @@ def certification_bound(r, held, eps, eps_ref: float, misclassified, band: float
     ``misclassified`` (not known, e.g. `training.refine`'s refit)."""
     r, held, eps = (np.asarray(v, float) for v in (r, held, eps))
     ok = np.isfinite(r) & np.isfinite(held)
-    low = ok & (eps <= eps_ref * (1.0 + 1e-9))
+    low = ok & at_reference(eps, eps_ref)
     if misclassified is None or low.sum() < min_runs:
         return None
     idx = np.flatnonzero(low)
@@ -104,9 +110,10 @@ def certification_bound(r, held, eps, eps_ref: float, misclassified, band: float
     floor = float(np.abs(held[wrong]).max()) if wrong.any() else 0.0
     if floor > conformal:
         return None
+    largest = float(score.max())
     return {
-        "bound": float(score.max()),
-        "max": float(score.max()),
+        "bound": largest,
+        "max": largest,
         "coverage": float(n / (n + 1)),
         "conformal": conformal,
         "conformal_coverage": float(gate_coverage),

@@ -18,7 +18,7 @@ from mavguard.errors import SimulatorError
 from mavguard.model import CriticParams, EnvelopeModel
 
 from .algorithm1 import History, TrainConfig, reward_of, run
-from .certification import certification_bound
+from .certification import at_reference, certification_bound
 from .classifier import ScaledSVC, fit_to_regression, heldout_agreement, heldout_margin_error, qoi_gp
 from .executors import RunPool
 from .journal import Journal
@@ -274,7 +274,7 @@ def critic_error_stats(r, rbar, cv, E, config, misclassified=None) -> dict:
     certificate uses, from the held-out errors of the runs nearest the boundary
     (`training.certification`); it is left out without held-out estimates or enough runs."""
     held = rbar if cv is None else cv
-    low = E <= config.eps_ref * (1.0 + 1e-9)
+    low = at_reference(E, config.eps_ref)
     use = low if low.sum() >= max(MIN_STAT_RUNS, 2 * config.critic_folds) else np.ones(len(E), bool)
     stats = error_stats(r[use], held[use], E[use])
     stats["source"] = "in_sample" if cv is None else f"{config.critic_folds}-fold"
