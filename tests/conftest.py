@@ -9,7 +9,9 @@ run builds the same model.
 from __future__ import annotations
 
 import socket
+import tempfile
 import warnings
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -82,8 +84,11 @@ def pytest_collection_modifyitems(config, items):
 
 def _machine_lock(config, name: str) -> FileLock:
     """A lock held across pytest's processes on this machine (``make test`` runs the suite on
-    pytest-xdist workers), for what is built once and shared through a cache on disk."""
-    return FileLock(str(config.cache.mkdir("mavguard-locks") / f"{name}.lock"))
+    pytest-xdist workers), for what is built once and shared through a cache on disk. In pytest's
+    cache directory, or the system's temporary one when the cache plugin is off (``-p no:cacheprovider``)."""
+    cache = getattr(config, "cache", None)
+    where = cache.mkdir("mavguard-locks") if cache is not None else Path(tempfile.gettempdir())
+    return FileLock(str(where / f"mavguard-{name}.lock"))
 
 
 @pytest.fixture(scope="session", autouse=True)
