@@ -2,9 +2,12 @@
 prints a CRITICAL fault alarm of a sitl_mock vehicle with an injected gyro fault, when alarms go
 out as the autopilot's own component (``alarms.source: autopilot``).
 
-Real time on loopback UDP, so slow. The delay is judged by the simulator's clock: MAVProxy's own
-telemetry log holds every message it received in order, and the last ATTITUDE before the alarm's
-STATUSTEXT carries the vehicle's ``time_boot_ms`` at that moment."""
+Real time on loopback UDP. The peers start in turn, each once the one before is ready: MAVProxy
+(listening), then mavguard (serving), then the simulator, so the fault's time on the simulator's
+clock needs to leave room only for the checks' calibration, however slowly the others started. The
+delay is judged by the simulator's clock: MAVProxy's own telemetry log holds every message it
+received in order, and the last ATTITUDE before the alarm's STATUSTEXT carries the vehicle's
+``time_boot_ms`` at that moment."""
 
 from __future__ import annotations
 
@@ -13,12 +16,12 @@ import time
 from pathlib import Path
 
 import pytest
-from daemon_peers import start, stop
+from daemon_peers import start, stop, wait_started
 
 from conftest import free_udp_port
 
 DATA = Path(__file__).parent / "data" / "daemon"
-FAULT_S = 45.0
+FAULT_S = 15.0
 pytestmark = [pytest.mark.integration, pytest.mark.slow, pytest.mark.realtime]
 
 
@@ -42,12 +45,10 @@ def test_mavproxy_shows_the_critical_alarm_as_the_autopilots_text(quadrotor_mode
     cfg.write_text("alarms:\n  source: autopilot\n")
     p_sim, p_gcs = free_udp_port(), free_udp_port()
     tlog = tmp_path / "mavproxy.tlog"
-    sim = start(["-m", "sitl_mock", "--connect", f"udpin:127.0.0.1:{p_sim}", "--scenario", str(DATA / "mavproxy_fault.yaml")])
-    gcs = subprocess.Popen([sys.executable, mavproxy, f"--master=udpin:127.0.0.1:{p_gcs}", "--non-interactive",
+    gcs = subprocess.Popen([sys.executable, "-u", mavproxy, f"--master=udpin:127.0.0.1:{p_gcs}", "--non-interactive",
                             f"--logfile={tlog}", f"--state-basedir={tmp_path}"],
                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, text=True, cwd=tmp_path)
-    guard = start(["-m", "mavguard.cli", "run", "--master", f"udpout:127.0.0.1:{p_sim}", "--out", f"udpout:127.0.0.1:{p_gcs}",
-                   "--model", str(quadrotor_model_file), "--config", str(cfg), "--log", str(tmp_path / "decisions.jsonl")])
+    guard = sim = None
     console = []
     try:
         import os
@@ -56,20 +57,33 @@ def test_mavproxy_shows_the_critical_alarm_as_the_autopilots_text(quadrotor_mode
         os.set_blocking(gcs.stdout.fileno(), False)
         sel = selectors.DefaultSelector()
         sel.register(gcs.stdout, selectors.EVENT_READ)
-        deadline = time.monotonic() + 150.0
-        while time.monotonic() < deadline and not any("MG FAULT" in line for line in console):
-            for _ in sel.select(0.5):
-                chunk = gcs.stdout.read()
-                if chunk:
-                    console += chunk.splitlines()
-            assert sim.poll() is None and guard.poll() is None, "the simulator or the daemon stopped:\n" + "\n".join(console[-30:])
+
+        def read_console(until, deadline_s):
+            deadline = time.monotonic() + deadline_s
+            while time.monotonic() < deadline and not any(until in line for line in console):
+                for _ in sel.select(0.5):
+                    chunk = gcs.stdout.read()
+                    if chunk:
+                        console.extend(chunk.splitlines())
+                assert gcs.poll() is None, "MAVProxy stopped:\n" + "\n".join(console[-30:])
+                assert all(p is None or p.poll() is None for p in (sim, guard)), \
+                    "the simulator or the daemon stopped:\n" + "\n".join(console[-30:])
+
+        read_console("Waiting for heartbeat", 120.0)  # MAVProxy's link is open; the 120 s only fail a hang
+        assert any("Waiting for heartbeat" in line for line in console), "MAVProxy did not open its link:\n" + "\n".join(console)
+        guard = start(["-m", "mavguard.cli", "run", "--master", f"udpout:127.0.0.1:{p_sim}", "--out", f"udpout:127.0.0.1:{p_gcs}",
+                       "--model", str(quadrotor_model_file), "--config", str(cfg), "--log", str(tmp_path / "decisions.jsonl")])
+        wait_started(guard)
+        sim = start(["-m", "sitl_mock", "--connect", f"udpin:127.0.0.1:{p_sim}", "--scenario", str(DATA / "mavproxy_fault.yaml")])
+        read_console("MG FAULT", 120.0)
         # MAVProxy writes its tlog from a queue: wait (bounded) until the alarm is in it before stopping it
         logged = time.monotonic() + 30.0
         while time.monotonic() < logged and not (tlog.exists() and b"MG FAULT" in tlog.read_bytes()):
             time.sleep(0.2)
     finally:
         for proc in (guard, sim):
-            stop(proc)
+            if proc is not None:
+                stop(proc)
         gcs.terminate()
         try:
             gcs.wait(10)

@@ -1,8 +1,10 @@
 # The MAVProxy test's flight (real time): a PX4 vehicle armed at 0.5 s, hovering in STABILIZED,
-# whose roll gyro gets a 1 rad/s bias at 45 s: the daemon and MAVProxy have started (slowly on a loaded machine) and the checks have calibrated by then.
+# whose roll gyro gets a 1 rad/s bias at 15 s. The test starts this simulator only once MAVProxy
+# listens and mavguard serves, so by then only the checks' calibration (300 armed ATTITUDE samples
+# at 100 Hz: 3 s after arming) has to be done.
 name: mavproxy_fault
 seed: 4
-duration_s: 100
+duration_s: 70
 vehicle:
   autopilot: px4
 telemetry:
@@ -10,4 +12,4 @@ telemetry:
 offboard:
   arm_s: 0.5
 faults:
-  - {kind: bias, sensor: gyro, axes: [roll], value: 1.0, start_s: 45.0, end_s: null}
+  - {kind: bias, sensor: gyro, axes: [roll], value: 1.0, start_s: 15.0, end_s: null}
