@@ -92,6 +92,70 @@ def test_no_bound_where_the_classifier_is_wrong_held_out_beyond_where_the_critic
     assert certification_bound(r, held, eps, EPS_REF, wrong) is None
 
 
+def test_beyond_80_runs_the_bound_is_the_40_of_41_quantile_and_the_max_stays_the_largest():
+    """The claim is coverage 40/41 at any n: the largest score up to 80 runs (a 40-run fit's bound is
+    as before), the ceil((n + 1) 40/41)-th smallest beyond, so more runs at the boundary do not make
+    the bound a rarer tail."""
+    rng = np.random.default_rng(3)
+    for n, rank in ((CERT_MIN_RUNS, CERT_MIN_RUNS), (80, 80), (81, 80), (120, 119)):
+        r = -rng.uniform(0.0, 0.099, n)
+        err = rng.permutation(np.linspace(0.0, 0.1, n))  # distinct scores, the largest 0.1
+        cert = certification_bound(r, r - err, np.full(n, EPS_REF), EPS_REF, np.zeros(n, bool))
+        assert cert["n"] == n and cert["rank"] == rank == math.ceil((n + 1) * CERT_MIN_RUNS / (CERT_MIN_RUNS + 1) - 1e-9)
+        assert cert["bound"] == pytest.approx(np.sort(err)[rank - 1], abs=1e-15)
+        assert cert["max"] == pytest.approx(0.1, abs=1e-15)
+        assert cert["coverage"] == rank / (n + 1) >= CERT_MIN_RUNS / (CERT_MIN_RUNS + 1)
+    assert cert["bound"] < cert["max"]
+
+
+def _flip_prob(r, eps):
+    """`label_flip_prob` of runs with one QoI ``y`` under ``y <= 1`` observed at margin ``|r|``."""
+    from mavguard.envelope import Envelope, Limit
+    from training.svm import label_flip_prob
+
+    return label_flip_prob(Envelope(("y",), (Limit("y", "max", 1.0),)), (1.0 + np.asarray(r))[:, None], eps)
+
+
+def test_the_gate_believes_a_label_by_its_noise_not_by_its_tolerance():
+    """At eps_ref on the boundary a label is a coin flip: a classifier "wrong" there, where the
+    critic vouches, is no evidence against it once the noise model is known; a loose run far from
+    the boundary is, since no noise of its tolerance flips its label."""
+    r, held, eps, _ = _runs()
+    none = np.zeros(len(r), bool)
+    cert0 = certification_bound(r, held, eps, EPS_REF, none)
+    p_flip = _flip_prob(r, eps)
+    near = np.flatnonzero((eps == EPS_REF) & (np.abs(r) < 0.05))[:5]  # 1 noise sd of their margin or less
+    assert (p_flip[near] > 0.15).all()
+    held[near], wrong = r[near] - cert0["conformal"] * 1.01, none.copy()  # the critic vouches beyond the gate's quantile
+    wrong[near] = True
+    assert certification_bound(r, held, eps, EPS_REF, wrong) is None  # every label at eps_ref believed: withheld
+    cert = certification_bound(r, held, eps, EPS_REF, wrong, p_flip=p_flip)
+    assert cert is not None and cert["misclassified_runs"] == 0 and cert["believed"] == "P(label flipped) <= 0.025"
+    assert cert == certification_bound(r, held, eps, EPS_REF, none, p_flip=p_flip)  # as if it erred nowhere
+    far = int(np.flatnonzero(np.abs(r) > 0.5)[0])  # a far run made loose: out of the calibration set, label sure
+    eps[far] = 5 * EPS_REF
+    p_flip = _flip_prob(r, eps)
+    assert p_flip[far] < 1e-6
+    assert certification_bound(r, held, eps, EPS_REF, wrong, p_flip=p_flip) is not None
+    wrong[far] = True  # the classifier errs there, and the critic says it is far: the premise fails
+    assert certification_bound(r, held, eps, EPS_REF, wrong, p_flip=p_flip) is None
+    assert certification_bound(r, held, eps, EPS_REF, wrong & (eps == 5 * EPS_REF)) is not None  # the old rule ignores it
+
+
+def test_an_svm_fitted_to_a_samplers_regression_is_judged_by_the_k_fold_gp_sign():
+    from training.trainer import _heldout_misclassified
+
+    F = np.array([0.2, -0.1, 0.05, -0.3])
+    cv = {"svm_valid": np.array([False, True, True, False]),
+          "regressions": {"gp": np.array([0.1, 0.02, -0.01, -0.2]), "critic": np.array([0.1, -0.1, 0.1, 0.3])}}
+    sampler = {"kind": "regression", "source": "sampler"}
+    assert _heldout_misclassified(cv, sampler, F).tolist() == [False, True, True, False]
+    assert _heldout_misclassified(cv, {"kind": "regression", "source": "critic"}, F).tolist() == [False, False, False, True]
+    assert _heldout_misclassified(cv, {"kind": "paper"}, F).tolist() == [True, True, False, False]
+    no_gp = {**cv, "regressions": {"critic": cv["regressions"]["critic"]}}
+    assert _heldout_misclassified(no_gp, sampler, F).tolist() == [True, True, False, False]  # the label SVM's
+
+
 def test_an_old_model_file_keeps_exactly_its_old_bound(quadrotor_model):
     golden = load_model(GOLDEN_MODEL)
     for model in (golden, quadrotor_model):

@@ -40,7 +40,11 @@ them, up to ``band_max``). No bound is written -- the daemon keeps the whole-ran
   the critic believes the boundary is, so low-tolerance runs are the evidence that the sampler
   found it; runs at up to 5 eps_ref are observed with up to five times the noise. Where sac has few
   (multimodal, disjoint4, nonconvex at their budgets), the critic errs far more at inputs no run is
-  near than at the runs: a bound from all runs let 8-107 truly invalid inputs of 20,000 through;
+  near than at the runs: a bound from all runs let 8-107 truly invalid inputs of 20,000 through.
+  A looser run could join with its score raised by ``z`` noise sd of its margin (``|f| >= |r| -
+  |noise|``), but the looser runs near the boundary are mostly at 5 eps_ref (sd about 0.25): with
+  ``z = 2`` the 40/41 quantile goes from 0.067-0.088 to 0.59-0.65 on quadrotor akmcs_cover seeds 0-2
+  (sac seeds 0-1: 0.074-0.096 to 0.75-0.93), above the whole-range bound, so they do not join;
 - the classifier's held-out stand-in gets a run wrong whose observed label is to be believed where
   the held-out critic says it is farther from the boundary than the 0.95 quantile of the
   overestimates: Theorem 2 presumes the classifier right wherever the critic vouches, and there it
