@@ -118,8 +118,8 @@ def _flip_prob(r, eps):
 
 def test_the_gate_believes_a_label_by_its_noise_not_by_its_tolerance():
     """At eps_ref on the boundary a label is a coin flip: a classifier "wrong" there, where the
-    critic vouches, is no evidence against it once the noise model is known; a loose run far from
-    the boundary is, since no noise of its tolerance flips its label."""
+    critic vouches, is no evidence against it once the noise model is known; at eps_ref far from the
+    boundary it is. A looser run's label is not believed (the module docstring says why)."""
     r, held, eps, _ = _runs()
     none = np.zeros(len(r), bool)
     cert0 = certification_bound(r, held, eps, EPS_REF, none)
@@ -130,16 +130,16 @@ def test_the_gate_believes_a_label_by_its_noise_not_by_its_tolerance():
     wrong[near] = True
     assert certification_bound(r, held, eps, EPS_REF, wrong) is None  # every label at eps_ref believed: withheld
     cert = certification_bound(r, held, eps, EPS_REF, wrong, p_flip=p_flip)
-    assert cert is not None and cert["misclassified_runs"] == 0 and cert["believed"] == "P(label flipped) <= 0.025"
+    assert cert is not None and cert["misclassified_runs"] == 0 and cert["believed"] == "eps <= eps_ref, P(label flipped) <= 0.025"
     assert cert == certification_bound(r, held, eps, EPS_REF, none, p_flip=p_flip)  # as if it erred nowhere
-    far = int(np.flatnonzero(np.abs(r) > 0.5)[0])  # a far run made loose: out of the calibration set, label sure
-    eps[far] = 5 * EPS_REF
-    p_flip = _flip_prob(r, eps)
+    far = int(np.flatnonzero(np.abs(r) > 0.5)[0])  # at eps_ref far from the boundary: its label is sure
     assert p_flip[far] < 1e-6
-    assert certification_bound(r, held, eps, EPS_REF, wrong, p_flip=p_flip) is not None
     wrong[far] = True  # the classifier errs there, and the critic says it is far: the premise fails
     assert certification_bound(r, held, eps, EPS_REF, wrong, p_flip=p_flip) is None
-    assert certification_bound(r, held, eps, EPS_REF, wrong & (eps == 5 * EPS_REF)) is not None  # the old rule ignores it
+    eps[far] = 5 * EPS_REF  # the same run made loose: its label is not believed, however sure it looks
+    p_flip = _flip_prob(r, eps)
+    assert p_flip[far] < 1e-6
+    assert certification_bound(r, held, eps, EPS_REF, wrong, p_flip=p_flip) == cert
 
 
 def test_an_svm_fitted_to_a_samplers_regression_is_judged_by_the_k_fold_gp_sign():
@@ -196,6 +196,7 @@ def test_on_bar2_the_daemon_row_forwards_safe_requests_and_no_invalid_one_with_t
     problem = get_problem("bar2")
     model = fit(problem, make_sampler("sac"), TrainConfig(budget_runs=80, **_small_config()), seed=0).model
     cert = model.error_stats["certification"]
+    assert cert["believed"] == "eps <= eps_ref, P(label flipped) <= 0.025"  # the trainer gives the gate the noise model
     t = table1(model, problem, n=300, selector="daemon")
     assert t["error_bound"] == cert["bound"] and t["candidate_bound"] == max(cert["max"], cert["bound"])
     assert t["targets_invalid"] == 0 and t["certified_uniform"]["certified_invalid"] == 0

@@ -49,16 +49,19 @@ them, up to ``band_max``). No bound is written -- the daemon keeps the whole-ran
   the held-out critic says it is farther from the boundary than the 0.95 quantile of the
   overestimates: Theorem 2 presumes the classifier right wherever the critic vouches, and there it
   is not (bar10 and two of three bar2 seeds; on bar10 a lower bound let 41 invalid inputs through
-  where the whole-range one let 8). A label is believed where the simulator's noise (Section
-  VII.A: ``eps * |y|`` on each QoI, so ``eps |y_b| / s_b`` on the binding margin) flips it with
-  probability at most ``CERT_SURE_FLIP`` (`training.svm.label_flip_prob`), at any tolerance: a run at
-  5 eps_ref far from the boundary says as surely which side it is on as one at eps_ref. It used to
-  be every run at or below eps_ref (still so without ``p_flip``), but at the boundary those are coin
-  flips: of akmcs_cover's quadrotor runs at eps_ref within 0.1 of it, 64-70 of 172-183 have the
-  wrong observed label against the truth, so any classifier is "wrong" at a third of them and the
-  field was never written (seeds 0-2). Assumed: the noise model, Gaussian, with the observed
-  ``|y|`` for the true one and the binding limit's noise for ``f``'s (a second limit as near is
-  ignored); among the runs believed, 1-2 per fit were flipped against 0.3-0.4 expected.
+  where the whole-range one let 8). A label is believed at a run at or below eps_ref where the
+  simulator's noise (Section VII.A: ``eps * |y|`` on each QoI, so ``eps |y_b| / s_b`` on the binding
+  margin) flips it with probability at most ``CERT_SURE_FLIP`` (`training.svm.label_flip_prob`). It
+  used to be every run at or below eps_ref (still so without ``p_flip``), but at the boundary those
+  are coin flips: of akmcs_cover's quadrotor runs at eps_ref within 0.1 of it, 64-70 of 172-183
+  have the wrong observed label against the truth, so any classifier is "wrong" at a third of them
+  and the field was never written (seeds 0-2). Fewer runs are believed than before, so a fit that
+  had the field keeps it (with the same stand-in). Looser runs are not believed however sure their label looks: in 19 fits,
+  three runs at 4.5-5 eps_ref with ``P <= 0.02`` had the wrong label against the truth (quadrotor sac
+  seed 2, akmcs_cover seeds 3 and 5), and with them the gate withheld sac seed 2's field; the binding
+  limit's noise with the observed ``|y|`` understates a loose run's (another limit's noise, ``|y|``
+  itself off by up to ``2 eps``). Assumed: that noise model; at eps_ref, 1-2 believed labels per
+  quadrotor fit were wrong against 0.3-0.4 expected, which can only withhold the field.
 
 Measured on seeds 0-2 of the six problems when this module was added (issue 11): it lowers the
 bound on the quadrotor (0.109-0.275 to 0.069-0.096) and leaves the others their old bound (bar2 seed
@@ -84,8 +87,8 @@ CERT_MIN_RUNS = 40
 """Fewest calibration runs; with fewer held-out runs at or below eps_ref, no bound is given (the
 daemon then keeps the whole-range rule). It also sets the bound's coverage, ``40 / 41``, at any ``n``."""
 CERT_SURE_FLIP = 0.025
-"""The gate believes a run's observed label where noise flips it with at most this probability
-(`training.svm.label_flip_prob`: ``|f_obs| >= 1.96`` noise sd of its binding margin), at any tolerance."""
+"""The gate believes the observed label of a run at or below eps_ref where noise flips it with at most
+this probability (`training.svm.label_flip_prob`: ``|f_obs| >=`` 1.96 noise sd of its binding margin)."""
 
 
 def at_reference(eps, eps_ref: float) -> np.ndarray:
@@ -101,7 +104,8 @@ def certification_bound(r, held, eps, eps_ref: float, misclassified, band: float
     their held-out critic estimates ``held``, tolerances ``eps`` and ``misclassified`` (bool per run:
     the shipped classifier's held-out stand-in puts it on the other side of its observed label), or
     ``None`` (module docstring). ``p_flip``: each run's probability that noise flipped its observed
-    label (`training.svm.label_flip_prob`); ``None``: every run at or below eps_ref is believed.
+    label (`training.svm.label_flip_prob`); the gate believes the runs at or below eps_ref whose
+    label it flips rarely, or, without it, every run at or below eps_ref.
 
     ``bound`` (what a request must clear): the ``k``-th smallest held-out overestimate of the ``n``
     calibration runs, ``k = ceil((n + 1) * min_runs / (min_runs + 1))`` -- the largest up to
@@ -129,7 +133,7 @@ def certification_bound(r, held, eps, eps_ref: float, misclassified, band: float
     score = np.sort(np.abs(held[use]) - np.abs(r[use]))  # the overestimate: how much farther the critic says it is
     k = math.ceil((n + 1) * gate_coverage)
     conformal = float(score[min(k, n) - 1])
-    believed = low if p_flip is None else ok & (np.asarray(p_flip, float) <= CERT_SURE_FLIP)
+    believed = low if p_flip is None else low & (np.asarray(p_flip, float) <= CERT_SURE_FLIP)
     wrong = believed & np.asarray(misclassified, bool)  # where the observed label is to be believed
     floor = float(np.abs(held[wrong]).max()) if wrong.any() else 0.0
     if floor > conformal:
@@ -144,7 +148,7 @@ def certification_bound(r, held, eps, eps_ref: float, misclassified, band: float
         "conformal_coverage": float(gate_coverage),
         "misclassified_rbar": floor,
         "misclassified_runs": int(wrong.sum()),
-        "believed": "eps <= eps_ref" if p_flip is None else f"P(label flipped) <= {CERT_SURE_FLIP}",
+        "believed": "eps <= eps_ref" if p_flip is None else f"eps <= eps_ref, P(label flipped) <= {CERT_SURE_FLIP}",
         "n": int(n),
         "band": float(np.abs(r[use]).max()),
         "runs_used": "eps <= eps_ref",
