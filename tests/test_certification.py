@@ -92,56 +92,6 @@ def test_no_bound_where_the_classifier_is_wrong_held_out_beyond_where_the_critic
     assert certification_bound(r, held, eps, EPS_REF, wrong) is None
 
 
-def test_beyond_80_runs_the_bound_is_the_40_of_41_quantile_and_the_max_stays_the_largest():
-    """The claim is coverage 40/41 at any n: the largest score up to 80 runs (a 40-run fit's bound is
-    as before), the ceil((n + 1) 40/41)-th smallest beyond, so more runs at the boundary do not make
-    the bound a rarer tail."""
-    rng = np.random.default_rng(3)
-    for n, rank in ((CERT_MIN_RUNS, CERT_MIN_RUNS), (80, 80), (81, 80), (120, 119)):
-        r = -rng.uniform(0.0, 0.099, n)
-        err = rng.permutation(np.linspace(0.0, 0.1, n))  # distinct scores, the largest 0.1
-        cert = certification_bound(r, r - err, np.full(n, EPS_REF), EPS_REF, np.zeros(n, bool))
-        assert cert["n"] == n and cert["rank"] == rank == math.ceil((n + 1) * CERT_MIN_RUNS / (CERT_MIN_RUNS + 1) - 1e-9)
-        assert cert["bound"] == pytest.approx(np.sort(err)[rank - 1], abs=1e-15)
-        assert cert["max"] == pytest.approx(0.1, abs=1e-15)
-        assert cert["coverage"] == rank / (n + 1) >= CERT_MIN_RUNS / (CERT_MIN_RUNS + 1)
-    assert cert["bound"] < cert["max"]
-
-
-def _flip_prob(r, eps):
-    """`label_flip_prob` of runs with one QoI ``y`` under ``y <= 1`` observed at margin ``|r|``."""
-    from mavguard.envelope import Envelope, Limit
-    from training.svm import label_flip_prob
-
-    return label_flip_prob(Envelope(("y",), (Limit("y", "max", 1.0),)), (1.0 + np.asarray(r))[:, None], eps)
-
-
-def test_the_gate_believes_a_label_by_its_noise_not_by_its_tolerance():
-    """At eps_ref on the boundary a label is a coin flip: a classifier "wrong" there, where the
-    critic vouches, is no evidence against it once the noise model is known; at eps_ref far from the
-    boundary it is. A looser run's label is not believed (the module docstring says why)."""
-    r, held, eps, _ = _runs()
-    none = np.zeros(len(r), bool)
-    cert0 = certification_bound(r, held, eps, EPS_REF, none)
-    p_flip = _flip_prob(r, eps)
-    near = np.flatnonzero((eps == EPS_REF) & (np.abs(r) < 0.05))[:5]  # 1 noise sd of their margin or less
-    assert (p_flip[near] > 0.15).all()
-    held[near], wrong = r[near] - cert0["conformal"] * 1.01, none.copy()  # the critic vouches beyond the gate's quantile
-    wrong[near] = True
-    assert certification_bound(r, held, eps, EPS_REF, wrong) is None  # every label at eps_ref believed: withheld
-    cert = certification_bound(r, held, eps, EPS_REF, wrong, p_flip=p_flip)
-    assert cert is not None and cert["misclassified_runs"] == 0 and cert["believed"] == "eps <= eps_ref, P(label flipped) <= 0.025"
-    assert cert == certification_bound(r, held, eps, EPS_REF, none, p_flip=p_flip)  # as if it erred nowhere
-    far = int(np.flatnonzero(np.abs(r) > 0.5)[0])  # at eps_ref far from the boundary: its label is sure
-    assert p_flip[far] < 1e-6
-    wrong[far] = True  # the classifier errs there, and the critic says it is far: the premise fails
-    assert certification_bound(r, held, eps, EPS_REF, wrong, p_flip=p_flip) is None
-    eps[far] = 5 * EPS_REF  # the same run made loose: its label is not believed, however sure it looks
-    p_flip = _flip_prob(r, eps)
-    assert p_flip[far] < 1e-6
-    assert certification_bound(r, held, eps, EPS_REF, wrong, p_flip=p_flip) == cert
-
-
 def test_an_svm_fitted_to_a_samplers_regression_is_judged_by_the_k_fold_gp_sign():
     from training.trainer import _heldout_misclassified
 
@@ -196,7 +146,6 @@ def test_on_bar2_the_daemon_row_forwards_safe_requests_and_no_invalid_one_with_t
     problem = get_problem("bar2")
     model = fit(problem, make_sampler("sac"), TrainConfig(budget_runs=80, **_small_config()), seed=0).model
     cert = model.error_stats["certification"]
-    assert cert["believed"] == "eps <= eps_ref, P(label flipped) <= 0.025"  # the trainer gives the gate the noise model
     t = table1(model, problem, n=300, selector="daemon")
     assert t["error_bound"] == cert["bound"] and t["candidate_bound"] == max(cert["max"], cert["bound"])
     assert t["targets_invalid"] == 0 and t["certified_uniform"]["certified_invalid"] == 0

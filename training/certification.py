@@ -12,14 +12,10 @@ What it claims (split conformal): let ``s_i = |rbar_i| - |r_i|`` be the K-fold h
 overestimates of the distance to the boundary at the ``n`` calibration runs (each run's critic
 fitted without it, against its observed reward). Only an overestimate can certify an input on the
 wrong side (Theorem 2: the truth is at ``|f| = 0`` while ``|rbar| >= b``); an underestimate only
-refuses a safe one, so it does not count. The bound is the ``k``-th smallest ``s_i``,
-``k = ceil((n + 1) * 40 / 41)`` (``CERT_MIN_RUNS`` = 40): at one more run drawn like them, the
-held-out critic overstates the distance by no more than that with probability at least
-``k / (n + 1) >= 40 / 41 = 0.976`` (exchangeability, Vovk et al.; Angelopoulos & Bates 2021, Sec. 1).
-Up to 80 runs ``k = n``: the largest, as a sac quadrotor fit with its 40 runs has. The largest of
-more runs is a rarer tail than the claim needs, and a sampler that puts more runs at the boundary
-got a looser bound for it: akmcs_cover's quadrotor fits have 172-183 (the largest 0.12-0.17 against
-a 0.976 quantile of 0.067-0.088; seeds 0-2). The 0.95 quantile instead let 2 truly invalid inputs of
+refuses a safe one, so it does not count. The bound is the largest ``s_i``: at one more run drawn
+like them, the held-out critic overstates the distance by no more than that with probability at
+least ``n / (n + 1)`` (0.976 with the 40 runs a quadrotor fit has; exchangeability, Vovk et al.;
+Angelopoulos & Bates 2021, Sec. 1). The 0.95 quantile instead let 2 truly invalid inputs of
 20,000 through on the quadrotor sac@300 seed 1 (in the corner at pitch -0.95, yaw rate 3.8, where
 its critic overstates by 0.10-0.12); the largest refuses them. Where ours differs from the textbook:
 
@@ -40,32 +36,36 @@ them, up to ``band_max``). No bound is written -- the daemon keeps the whole-ran
   the critic believes the boundary is, so low-tolerance runs are the evidence that the sampler
   found it; runs at up to 5 eps_ref are observed with up to five times the noise. Where sac has few
   (multimodal, disjoint4, nonconvex at their budgets), the critic errs far more at inputs no run is
-  near than at the runs: a bound from all runs let 8-107 truly invalid inputs of 20,000 through.
-  A looser run could join with its score raised by ``z`` noise sd of its margin (``|f| >= |r| -
-  |noise|``), but the looser runs near the boundary are mostly at 5 eps_ref (sd about 0.25): with
-  ``z = 2`` the 40/41 quantile goes from 0.067-0.088 to 0.59-0.65 on quadrotor akmcs_cover seeds 0-2
-  (sac seeds 0-1: 0.074-0.096 to 0.75-0.93), above the whole-range bound, so they do not join;
-- the classifier's held-out stand-in gets a run wrong whose observed label is to be believed where
-  the held-out critic says it is farther from the boundary than the 0.95 quantile of the
-  overestimates: Theorem 2 presumes the classifier right wherever the critic vouches, and there it
-  is not (bar10 and two of three bar2 seeds; on bar10 a lower bound let 41 invalid inputs through
-  where the whole-range one let 8). A label is believed at a run at or below eps_ref where the
-  simulator's noise (Section VII.A: ``eps * |y|`` on each QoI, so ``eps |y_b| / s_b`` on the binding
-  margin) flips it with probability at most ``CERT_SURE_FLIP`` (`training.svm.label_flip_prob`). It
-  used to be every run at or below eps_ref (still so without ``p_flip``), but at the boundary those
-  are coin flips: of akmcs_cover's quadrotor runs at eps_ref within 0.1 of it, 64-70 of 172-183
-  have the wrong observed label against the truth, so any classifier is "wrong" at a third of them
-  and the field was never written (seeds 0-2). Fewer runs are believed than before, so a fit that
-  had the field keeps it (with the same stand-in). Looser runs are not believed however sure their label looks: in 19 fits,
-  three runs at 4.5-5 eps_ref with ``P <= 0.02`` had the wrong label against the truth (quadrotor sac
-  seed 2, akmcs_cover seeds 3 and 5), and with them the gate withheld sac seed 2's field; the binding
-  limit's noise with the observed ``|y|`` understates a loose run's (another limit's noise, ``|y|``
-  itself off by up to ``2 eps``). Assumed: that noise model; at eps_ref, 1-2 believed labels per
-  quadrotor fit were wrong against 0.3-0.4 expected, which can only withhold the field.
+  near than at the runs: a bound from all runs let 8-107 truly invalid inputs of 20,000 through;
+- the classifier's held-out stand-in gets a run at or below eps_ref wrong where the held-out
+  critic says it is farther from the boundary than the 0.95 quantile of the overestimates: Theorem
+  2 presumes the classifier right wherever the critic vouches, and there it is not (bar10 and two
+  of three bar2 seeds; on bar10 a lower bound let 41 invalid inputs through where the whole-range
+  one let 8).
 
 Measured on seeds 0-2 of the six problems when this module was added (issue 11): it lowers the
 bound on the quadrotor (0.109-0.275 to 0.069-0.096) and leaves the others their old bound (bar2 seed
 1 gets the field, at its old 0.199).
+
+akmcs_cover's quadrotor fits get no field (seeds 0-5; issue 11, branch cert2): two thirds of their
+runs are at eps_ref, 172-183 of them within 0.1 of the boundary, where a third of the observed labels
+are wrong against the truth, so the classifier's stand-in is "wrong" where the critic vouches and
+the second rule withholds the field. Tried and not kept, since each certified more truly invalid
+inputs than this rule on some fit (of 20,000 uniform inputs, the Table 1 daemon row):
+
+- believing only the labels at eps_ref that noise flips with P <= 0.025 (`training.svm.label_flip_prob`):
+  akmcs_cover seeds 0, 2, 3, 4 got the field (valid_unchanged 0.61-0.66 to 0.71-0.77 for seeds 2
+  and 4 at the largest score; seed 0's largest, 0.174, is above its whole-range 0.146), but bar2
+  sac@100 seed 8 then certified 12 invalid inputs (0 here) and seed 5 4 (1 here): on bar2 the
+  largest near-boundary score (0.068-0.070) is below the truth's overestimate (0.11-0.15), and the
+  rule's label-noise "errors" were what withheld it. Believing sure labels at any tolerance also
+  failed: three runs at 4.5-5 eps_ref with P <= 0.02 had the wrong label against the truth (the
+  binding limit's noise with the observed ``|y|`` understates a loose run's);
+- the ``ceil((n + 1) 40/41)``-th smallest score instead of the largest (the same coverage claim as a
+  40-run fit at any ``n``): akmcs_cover seed 4 certified 1 invalid input at 0.084 (0 at its largest,
+  0.099), bar10 akmcs_cover seed 0 64 (22 at the largest);
+- letting runs above eps_ref join with their score raised by 2 noise sd of their margin: they are
+  mostly at 5 eps_ref, and the bound went to 0.59-0.65 (akmcs_cover seeds 0-2), above the whole-range one.
 """
 
 from __future__ import annotations
@@ -85,10 +85,7 @@ bound from them let 443 invalid inputs of 20,000 through against the whole-range
 after seeing seeds 0-2: the quadrotor's 40 nearest runs reach 0.18-0.21."""
 CERT_MIN_RUNS = 40
 """Fewest calibration runs; with fewer held-out runs at or below eps_ref, no bound is given (the
-daemon then keeps the whole-range rule). It also sets the bound's coverage, ``40 / 41``, at any ``n``."""
-CERT_SURE_FLIP = 0.025
-"""The gate believes the observed label of a run at or below eps_ref where noise flips it with at most
-this probability (`training.svm.label_flip_prob`: ``|f_obs| >=`` 1.96 noise sd of its binding margin)."""
+daemon then keeps the whole-range rule)."""
 
 
 def at_reference(eps, eps_ref: float) -> np.ndarray:
@@ -99,25 +96,21 @@ def at_reference(eps, eps_ref: float) -> np.ndarray:
 
 def certification_bound(r, held, eps, eps_ref: float, misclassified, band: float = CERT_BAND,
                         min_runs: int = CERT_MIN_RUNS, gate_coverage: float = CERT_GATE_COVERAGE,
-                        band_max: float = CERT_BAND_MAX, p_flip=None) -> dict | None:
+                        band_max: float = CERT_BAND_MAX) -> dict | None:
     """The model file's ``error_stats["certification"]`` from the runs' observed rewards ``r``,
     their held-out critic estimates ``held``, tolerances ``eps`` and ``misclassified`` (bool per run:
     the shipped classifier's held-out stand-in puts it on the other side of its observed label), or
-    ``None`` (module docstring). ``p_flip``: each run's probability that noise flipped its observed
-    label (`training.svm.label_flip_prob`); the gate believes the runs at or below eps_ref whose
-    label it flips rarely, or, without it, every run at or below eps_ref.
+    ``None`` (module docstring).
 
-    ``bound`` (what a request must clear): the ``k``-th smallest held-out overestimate of the ``n``
-    calibration runs, ``k = ceil((n + 1) * min_runs / (min_runs + 1))`` -- the largest up to
-    ``2 min_runs`` runs, so conformal coverage ``k / (n + 1) >= min_runs / (min_runs + 1)``
-    (``coverage``) whatever ``n``; ``max`` (a replacement): the largest, Theorem 2's maximum
-    measured where it matters. ``conformal``: the ``gate_coverage`` quantile.
-    ``misclassified_rbar``: the largest held-out ``|rbar|`` at a run whose observed label is believed
-    and that the classifier gets wrong (``misclassified_runs`` of them). No bound when that is above
+    ``bound`` (what a request must clear) and ``max`` (a replacement): the largest held-out
+    overestimate of the ``n`` calibration runs, Theorem 2's maximum measured where it matters
+    (conformal coverage ``n / (n + 1)``, ``coverage``). ``conformal``: the ``gate_coverage``
+    quantile. ``misclassified_rbar``: the largest held-out ``|rbar|`` at a run at or below eps_ref
+    that the classifier gets wrong (``misclassified_runs`` of them). No bound when that is above
     ``conformal`` -- the classifier errs where the critic would vouch for the input, which Theorem 2
     presumes it does not -- nor with fewer than ``min_runs`` runs at or below eps_ref within
-    ``band_max`` of the boundary, nor without ``misclassified`` (not known, e.g.
-    `training.refine`'s refit)."""
+    ``band_max`` of the boundary, nor without
+    ``misclassified`` (not known, e.g. `training.refine`'s refit)."""
     r, held, eps = (np.asarray(v, float) for v in (r, held, eps))
     ok = np.isfinite(r) & np.isfinite(held)
     low = ok & at_reference(eps, eps_ref)
@@ -130,28 +123,25 @@ def certification_bound(r, held, eps, eps_ref: float, misclassified, band: float
     use = idx[order[:n]]
     if np.abs(r[use]).max() >= band_max:  # not enough runs near the boundary
         return None
-    score = np.sort(np.abs(held[use]) - np.abs(r[use]))  # the overestimate: how much farther the critic says it is
+    score = np.abs(held[use]) - np.abs(r[use])  # the overestimate: how much farther the critic says it is
     k = math.ceil((n + 1) * gate_coverage)
-    conformal = float(score[min(k, n) - 1])
-    believed = low if p_flip is None else low & (np.asarray(p_flip, float) <= CERT_SURE_FLIP)
-    wrong = believed & np.asarray(misclassified, bool)  # where the observed label is to be believed
+    conformal = float(np.sort(score)[min(k, n) - 1])
+    wrong = low & np.asarray(misclassified, bool)  # where the observed label is to be believed
     floor = float(np.abs(held[wrong]).max()) if wrong.any() else 0.0
     if floor > conformal:
         return None
-    rank = -(-(n + 1) * min_runs // (min_runs + 1))  # ceil, in integers: the largest while n < 2 min_runs + 1
+    largest = float(score.max())
     return {
-        "bound": float(score[min(rank, n) - 1]),
-        "max": float(score[-1]),
-        "coverage": float(min(rank, n) / (n + 1)),
-        "rank": int(min(rank, n)),
+        "bound": largest,
+        "max": largest,
+        "coverage": float(n / (n + 1)),
         "conformal": conformal,
         "conformal_coverage": float(gate_coverage),
         "misclassified_rbar": floor,
         "misclassified_runs": int(wrong.sum()),
-        "believed": "eps <= eps_ref" if p_flip is None else f"eps <= eps_ref, P(label flipped) <= {CERT_SURE_FLIP}",
         "n": int(n),
         "band": float(np.abs(r[use]).max()),
         "runs_used": "eps <= eps_ref",
         "score": "|rbar_heldout| - |r| of the runs nearest the boundary",
-        "method": "split-conformal: the rank-th smallest of n scores",
+        "method": "split-conformal: the largest of n scores",
     }

@@ -120,8 +120,10 @@ def _heldout_misclassified(cv, report: dict, F) -> np.ndarray | None:
     the K-fold sign of ``gp``, the same model (a Gaussian process per QoI with each run's known
     noise; ours has no ``log`` QoIs and fits its kernel afresh); else the label SVM's K-fold
     prediction. The label SVM is no stand-in for an SVM fitted to a regression: on the quadrotor
-    akmcs_cover@300 seed 2 it gets 21 runs wrong whose observed label noise would flip with
-    P <= 0.025, out to held-out |rbar| 0.48, where the ``gp`` sign gets 3, within 0.035 (issue 11)."""
+    akmcs_cover@300 seed 2 it gets 92 of the 205 runs at eps_ref wrong, 21 of all runs where noise
+    flips the observed label with P <= 0.025 (out to held-out |rbar| 0.48); the ``gp`` sign 75 and 3
+    (within 0.035). On 12 akmcs_cover fits of the six problems this changed one field (multimodal seed
+    0, 0.92, the same number as its whole-range bound), so the same decisions (issue 11)."""
     if cv is None:
         return None
     regs = cv.get("regressions", {})
@@ -266,11 +268,10 @@ def _cross_validate(hist: History, problem: Problem, seed: int, config: TrainCon
     return {"reward": pred, "regressions": regs, "svm_valid": svm_valid}
 
 
-def critic_error_stats(r, rbar, cv, E, config, misclassified=None, p_flip=None) -> dict:
+def critic_error_stats(r, rbar, cv, E, config, misclassified=None) -> dict:
     """The critic's error statistics a model file carries: ``r`` the observed rewards, ``rbar``
     the critic's in-sample estimates, ``cv`` its held-out ones (None: in-sample only), ``E`` the
-    runs' tolerances, ``misclassified`` the runs the held-out classifier gets wrong and ``p_flip``
-    the chance that noise flipped each run's observed label (both optional; `certification_bound`).
+    runs' tolerances, ``misclassified`` the runs the held-out classifier gets wrong (optional).
 
     What the daemon reads (Theorem 2's bound, eq. 17's cutoff) is the held-out error when there is
     one. It is measured against the observed, noisy rewards, so it errs on the safe side -- by
@@ -289,8 +290,7 @@ def critic_error_stats(r, rbar, cv, E, config, misclassified=None, p_flip=None) 
     stats["runs_used"] = "all" if use.all() else "eps <= eps_ref"
     stats["all_runs"] = error_stats(r, held, E)
     stats["in_sample"] = error_stats(r, rbar, E)
-    cert = None if cv is None else certification_bound(r, cv, E, config.eps_ref, misclassified,
-                                                      p_flip=p_flip)  # held-out only
+    cert = None if cv is None else certification_bound(r, cv, E, config.eps_ref, misclassified)  # held-out only
     if cert is not None:  # the daemon's bound for Theorem 2 (`mavguard.setpoint_filter.error_bound_of`)
         stats["certification"] = cert
     return stats
@@ -299,9 +299,7 @@ def critic_error_stats(r, rbar, cv, E, config, misclassified=None, p_flip=None) 
 def _build_model(problem, sampler, config, seed, hist, classifier, critic, total_cost, cv, misclassified=None) -> EnvelopeModel:
     X, F, E, C = hist.arrays()
     r = reward_of(F)
-    p_flip = label_flip_prob(problem.envelope, np.asarray(hist.qois, float), E)  # the noise model (Section VII.A)
-    stats = critic_error_stats(r, _critic_rewards(critic, X), None if cv is None else cv["reward"], E, config, misclassified,
-                               p_flip)
+    stats = critic_error_stats(r, _critic_rewards(critic, X), None if cv is None else cv["reward"], E, config, misclassified)
     before = np.asarray(hist.rbar_before, float)
     stats["before_run"] = error_stats(r, before, E)  # out-of-sample: the estimate that set eps
     cfg = json.loads(json.dumps(asdict(config)))  # as the model file will hold it (tuples are lists)
