@@ -46,6 +46,26 @@ them, up to ``band_max``). No bound is written -- the daemon keeps the whole-ran
 Measured on seeds 0-2 of the six problems when this module was added (issue 11): it lowers the
 bound on the quadrotor (0.109-0.275 to 0.069-0.096) and leaves the others their old bound (bar2 seed
 1 gets the field, at its old 0.199).
+
+akmcs_cover's quadrotor fits get no field (seeds 0-5; issue 11, branch cert2): two thirds of their
+runs are at eps_ref, 172-183 of them within 0.1 of the boundary, where a third of the observed labels
+are wrong against the truth, so the classifier's stand-in is "wrong" where the critic vouches and
+the second rule withholds the field. Tried and not kept, since each certified more truly invalid
+inputs than this rule on some fit (of 20,000 uniform inputs, the Table 1 daemon row):
+
+- believing only the labels at eps_ref that noise flips with P <= 0.025 (`training.svm.label_flip_prob`):
+  akmcs_cover seeds 0, 2, 3, 4 got the field (valid_unchanged 0.61-0.66 to 0.71-0.77 for seeds 2
+  and 4 at the largest score; seed 0's largest, 0.174, is above its whole-range 0.146), but bar2
+  sac@100 seed 8 then certified 12 invalid inputs (0 here) and seed 5 4 (1 here): on bar2 the
+  largest near-boundary score (0.068-0.070) is below the truth's overestimate (0.11-0.15), and the
+  rule's label-noise "errors" were what withheld it. Believing sure labels at any tolerance also
+  failed: three runs at 4.5-5 eps_ref with P <= 0.02 had the wrong label against the truth (the
+  binding limit's noise with the observed ``|y|`` understates a loose run's);
+- the ``ceil((n + 1) 40/41)``-th smallest score instead of the largest (the same coverage claim as a
+  40-run fit at any ``n``): akmcs_cover seed 4 certified 1 invalid input at 0.084 (0 at its largest,
+  0.099), bar10 akmcs_cover seed 0 64 (22 at the largest);
+- letting runs above eps_ref join with their score raised by 2 noise sd of their margin: they are
+  mostly at 5 eps_ref, and the bound went to 0.59-0.65 (akmcs_cover seeds 0-2), above the whole-range one.
 """
 
 from __future__ import annotations

@@ -115,12 +115,21 @@ def _regression_classifier(problem, config, seed, hist, label_svm, critic, cv, s
 
 def _heldout_misclassified(cv, report: dict, F) -> np.ndarray | None:
     """The runs that the shipped classifier's held-out stand-in puts on the other side of their
-    observed label: the chosen regression's K-fold sign for an SVM fitted to it, else the label
-    SVM's K-fold prediction (also for a sampler's own regression, which has no held-out form)."""
+    observed label: the chosen regression's K-fold sign for an SVM fitted to it; for an SVM fitted
+    to a sampler's own regression (``qoi_akmcs``'s Gaussian processes, which have no held-out form)
+    the K-fold sign of ``gp``, the same model (a Gaussian process per QoI with each run's known
+    noise; ours has no ``log`` QoIs and fits its kernel afresh); else the label SVM's K-fold
+    prediction. The label SVM is no stand-in for an SVM fitted to a regression: on the quadrotor
+    akmcs_cover@300 seed 2 it gets 92 of the 205 runs at eps_ref wrong, 21 of all runs where noise
+    flips the observed label with P <= 0.025 (out to held-out |rbar| 0.48); the ``gp`` sign 75 and 3
+    (within 0.035). On 12 akmcs_cover fits of the six problems this changed one field (multimodal seed
+    0, 0.92, the same number as its whole-range bound), so the same decisions (issue 11)."""
     if cv is None:
         return None
     regs = cv.get("regressions", {})
     source = report.get("source")
+    if report.get("kind") == "regression" and source == "sampler" and "gp" in regs:
+        source = "gp"
     valid = (np.nan_to_num(regs[source], nan=-1.0) >= 0 if report.get("kind") == "regression" and source in regs
              else np.asarray(cv["svm_valid"], bool))
     return valid != (np.nan_to_num(F, nan=-1.0) >= 0)
