@@ -9,7 +9,8 @@ from sklearn.svm import SVC
 
 from mavguard.model import EnvelopeModel, SVMParams, load_model, save_model
 from mavguard.selector import Selector
-from training.classifier import RegressionSVMConfig, fit_to_regression, heldout_margin_error, qoi_gp, sensitivity_scale
+from training.classifier import (RegressionSVMConfig, cell_volumes, choose_source, fit_to_regression, heldout_margin_error,
+                                 margin_gp, qoi_gp, sensitivity_scale)
 from training.problems import get_problem
 
 SCALE = np.array([0.05, 0.2, 0.05, 1.0, 0.97, 0.2])
@@ -131,3 +132,63 @@ def test_the_heldout_margin_error_ranks_predictors_as_the_truth_does_despite_the
 def test_regression_sources_are_checked():
     with pytest.raises(ValueError, match="sources"):
         RegressionSVMConfig(sources=("critic", "kriging"))
+    assert RegressionSVMConfig(sources=("gp_margin",)).sources == ("gp_margin",)
+
+
+def _boundary_runs(rng, n_near=200, n_far=12):
+    """Runs as the samplers leave them: most in a band about the boundary ``x0 = 0.5`` of a 2-D
+    box (truth ``f = 0.5 - x0``), a few spread over it (an initial random design)."""
+    near = np.column_stack([rng.uniform(0.4, 0.6, n_near), rng.uniform(-1, 1, n_near)])
+    return np.vstack([near, rng.uniform(-1, 1, (n_far, 2))])
+
+
+def test_a_regression_wrong_far_from_the_runs_loses_to_the_label_svm_once_runs_weigh_their_share_of_the_box():
+    rng = np.random.default_rng(0)
+    x = _boundary_runs(rng)
+    truth = lambda v: 0.5 - v[:, 0]
+    reg = lambda v: np.where(v[:, 0] < -0.2, -1.0, truth(v))  # exact at the boundary, "invalid" on 40 % of the box
+    svm = lambda v: (truth(v) >= 0) ^ (np.abs(truth(v)) < 0.03)  # right far away, wrong in a band about the boundary
+    grid = np.random.default_rng(1).uniform(-1, 1, (20_000, 2))
+    assert np.mean((reg(grid) >= 0) != (truth(grid) >= 0)) > 0.35 > 0.05 > np.mean(svm(grid) != (truth(grid) >= 0))
+    f_obs, w = truth(x), np.ones(len(x))
+    # the rule before: every run counts alike, and the band's runs outvote the few far ones
+    old, _ = choose_source({"gp": reg(x)}, svm(x), f_obs, w, np.ones(len(x)))
+    assert old == "gp"
+    new, report = choose_source({"gp": reg(x)}, svm(x), f_obs, w, cell_volumes(x, np.random.default_rng(2)))
+    assert new is None and report["heldout_svm"] > report["heldout_regression"]
+    # a regression right everywhere still beats the label SVM's band of errors
+    good, report = choose_source({"gp": truth(x)}, svm(x), f_obs, w, cell_volumes(x, np.random.default_rng(2)))
+    assert good == "gp" and report["heldout_regression"] > report["heldout_svm"]
+
+
+def test_cell_volumes_are_each_runs_share_of_the_box():
+    x = np.array([[-0.5, 0.0], [0.5, 0.0]])
+    v = cell_volumes(x, np.random.default_rng(3), n=40_000)
+    assert v.sum() == pytest.approx(1.0) and v == pytest.approx([0.5, 0.5], abs=0.01)
+    x = np.array([[-0.5, 0.0], [0.4, 0.0], [0.6, 0.0]])  # cells split at x0 = -0.05 and 0.5
+    v = cell_volumes(x, np.random.default_rng(3), n=40_000)
+    assert v == pytest.approx([0.475, 0.275, 0.25], abs=0.01)
+
+
+def test_margin_gp_is_not_thrown_by_a_pole_that_ruins_the_qoi_gp():
+    # nonconvex: runs bunched on the boundary, a few uniform, four beside the pole of tan(a2/2 + 2)
+    # (QoI values to -200 there, against ~3 at the limit), as a greedy sampler leaves them
+    p = get_problem("nonconvex")
+    pole = (2 * (1.5 * np.pi - 2.0) - 5.0) / 5.0  # a2 = 2 (3 pi / 2 - 2), on the unit box
+    rng = np.random.default_rng(0)
+    cand = rng.uniform(-1, 1, (4000, 2))
+    near = cand[np.argsort(np.abs(p.true_margin(p.box.from_unit(cand))))[:130]]
+    x = np.vstack([near, rng.uniform(-1, 1, (16, 2)), np.column_stack([rng.uniform(-1, 1, 4), pole + rng.uniform(-0.01, 0.01, 4)])])
+    eps = np.full(len(x), 0.05)
+    q = np.asarray(p.run(p.box.from_unit(x), eps, rng).qois, float)
+    test = rng.uniform(-1, 1, (5000, 2))
+    truth = p.true_valid(p.box.from_unit(test))
+    gp_wrong = np.mean((p.envelope.f_hat(qoi_gp(x, q, eps, seed=0)(test)) >= 0) != truth)
+    f = margin_gp(x, q, eps, p.envelope, seed=0)
+    margin_wrong = np.mean((f(test) >= 0) != truth)
+    assert gp_wrong > 0.2 and margin_wrong < 0.03  # 0.373 and 0.012 measured
+    np.testing.assert_array_equal(margin_gp(x, q, eps, p.envelope, seed=0)(test), f(test))  # seeded
+    # near the boundary the estimate is the margin itself, not its tanh
+    fx = f(near)
+    m = p.true_margin(p.box.from_unit(near))
+    assert np.median(np.abs(fx - m)) < 0.05 and np.all(np.isfinite(fx))

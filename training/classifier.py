@@ -15,11 +15,13 @@ fits one to what the regression knows:
 3. fit the RBF SVM to those labels for each ``gamma`` in ``gammas`` and keep the one that agrees
    best with the regression on a fresh uniform validation set.
 
-Which regression, if any, is to be trusted is decided by the runs: the trainer compares the
-held-out (K-fold) agreement of each regression's sign and of the label SVM with the observed
-labels, each run weighted by how sure its own label is (``1 - 2 P(label wrong)``), fits the SVM to
-the regression that agrees best, and ships the label SVM where every regression does worse
-(nonconvex's ``tan`` poles, where an MLP of the QoI is 80 % off). The regressions (``sources``):
+Which regression, if any, is to be trusted is decided by the runs (`choose_source`): the trainer
+ranks the regressions by their held-out (K-fold) error of ``f_hat``, then compares the best one's
+held-out sign and the label SVM's with the observed labels, each run weighted by how sure its own
+label is (``1 - 2 P(label wrong)``) and by its share of the box (`cell_volumes`: the runs bunch on
+the boundary, and unweighted they cannot see a regression that is wrong far from them), fits the
+SVM to the regression if it agrees as well, and ships the label SVM otherwise (nonconvex's ``tan``
+poles, where an MLP of the QoI is 80 % off). The regressions (``sources``):
 
 - ``critic``: the shipped QoI critic (`training.trainer.qoi_critic`, an MLP with one fixed L2
   penalty, tuned on the quadrotor);
@@ -27,7 +29,12 @@ the regression that agrees best, and ships the label SVM where every regression 
   known variance of a run at its tolerance, its hyper-parameters (ARD length scales, so the
   smoothness per input) by maximum likelihood on those runs. Where the MLP's one penalty smooths
   a QoI away (multimodal's ``sin(5 a1 / 2)``: 17 % misclassified at 150 sac runs, seed 100) the
-  GP's fitted length scales follow it (3.2 %).
+  GP's fitted length scales follow it (3.2 %);
+- ``gp_margin`` (ours): a Gaussian process per limit of the bounded margin ``tanh(m_i / s)``
+  (`margin_gp`). A pole in a QoI (nonconvex's ``tan``) ruins ``gp``'s standardization far from
+  the runs (greedy@150, seeds 0-4: 10-41 % misclassified); the bounded margin is 0.9-1.8 %.
+  Where the QoI is smooth and wiggly ``gp`` is better (multimodal sac@150: 1.8-3.5 % against
+  3.5-5.4 %), and the ranking keeps it there.
 """
 
 from __future__ import annotations
@@ -45,6 +52,7 @@ CLASSIFIERS = ("regression", "paper")
 """``regression``: the SVM fitted to the QoI regression's labels where it beats the label SVM on
 held-out runs (ours, the default); ``paper``: the label-only SVM of Algorithm 1, line 19."""
 DEFAULT_CLASSIFIER = "regression"
+REGRESSION_SOURCES = ("critic", "gp", "gp_margin")
 
 
 @dataclass(frozen=True)
@@ -81,16 +89,17 @@ class RegressionSVMConfig:
     seed 102 it picked gamma 2 (1.77 % misclassified, 1452 support vectors) over 8 (20,000: 1.54 %,
     859); seeds 100-101 and disjoint4's pick the same with either. The regression and the SVM are
     evaluated once more per input, cheap beside the SVM fits."""
-    sources: tuple = ("critic", "gp")
-    """The regressions the SVM may be fitted to, each judged on held-out runs (module docstring);
-    on a tie the earlier wins. ``("critic",)`` is the classifier before ``gp`` was added."""
+    sources: tuple = ("critic", "gp", "gp_margin")
+    """The regressions the SVM may be fitted to (`REGRESSION_SOURCES`), each judged on held-out
+    runs (module docstring); on a tie the earlier wins. ``("critic",)`` is the classifier before
+    ``gp`` was added, ``("critic", "gp")`` the one before ``gp_margin``."""
     gp_restarts: int = 1
     """Extra random starts of `qoi_gp`'s maximum-likelihood fit of each QoI's hyper-parameters."""
 
     def __post_init__(self):
-        unknown = [s for s in self.sources if s not in ("critic", "gp")]
+        unknown = [s for s in self.sources if s not in REGRESSION_SOURCES]
         if unknown:
-            raise ValueError(f"regression sources {unknown} are not 'critic' or 'gp'")
+            raise ValueError(f"regression sources {unknown} are not among {REGRESSION_SOURCES}")
 
 
 @dataclass
@@ -168,12 +177,13 @@ def fit_to_regression(f: Callable[[np.ndarray], np.ndarray], dim: int, rng: np.r
     return best
 
 
-def qoi_kernel(dim: int):
+def qoi_kernel(dim: int, min_length: float = 1e-2):
     """The kernel of a QoI's Gaussian process (here and `training.qoi_sampler`): constant * ARD RBF
-    on the unit box plus a small white term (at most 0.1 of the standardized variance)."""
+    on the unit box (length scales from ``min_length`` to 100) plus a small white term (at most 0.1
+    of the standardized variance)."""
     from sklearn.gaussian_process.kernels import RBF, ConstantKernel, WhiteKernel
 
-    return ConstantKernel(1.0, (1e-3, 1e3)) * RBF(np.ones(dim), (1e-2, 1e2)) + WhiteKernel(1e-4, (1e-8, 1e-1))
+    return ConstantKernel(1.0, (1e-3, 1e3)) * RBF(np.ones(dim), (min_length, 1e2)) + WhiteKernel(1e-4, (1e-8, 1e-1))
 
 
 def qoi_gp(X: np.ndarray, Q: np.ndarray, eps: np.ndarray, seed: int, restarts: int = 1) -> Callable[[np.ndarray], np.ndarray]:
@@ -209,6 +219,73 @@ def qoi_gp(X: np.ndarray, Q: np.ndarray, eps: np.ndarray, seed: int, restarts: i
     return predict
 
 
+
+MARGIN_TANH = 1.0
+"""``s`` of `margin_gp`'s target ``tanh(m / s)`` (margin units). Chosen on nonconvex@150 greedy
+tuning seeds 100-102 (sign of the GP on all runs, misclassified): 0.1 10.6 / 16.5 / 25.8 %,
+0.3 2.3 / 8.6 / 38.4 %, 1 1.2 / 0.9 / 30.3 %, 2 1.0 / 1.2 / 31.0 %, 4 1.7 / 2.8 / 31.5 %
+(seed 102's greedy runs miss a lobe of the region: every classifier is ~30 % off there)."""
+MARGIN_MIN_LENGTH = 0.1
+"""Least length scale of `margin_gp`'s kernel on the unit box. nonconvex's pole leaves a steep
+step in ``tanh(m)`` along ``a2``, and with the runs bunched on the boundary (greedy) maximum
+likelihood can shrink that length scale below the runs' spacing: greedy seed 3 fitted 0.039 and
+drew stripes across the box (10.2 % misclassified). Tuning seeds 100-102 (same measure as
+`MARGIN_TANH`): floor 0.01 1.15 / 0.91 / 30.3 %, 0.05 the same, 0.1 1.15 / 0.85 / 28.1 %,
+0.2 3.1 / 9.6 / 25.0 % (the true step needs ~0.1)."""
+
+
+def margin_gp(X: np.ndarray, Q: np.ndarray, eps: np.ndarray, envelope, seed: int, restarts: int = 1,
+              s: float = MARGIN_TANH, min_length: float = MARGIN_MIN_LENGTH) -> Callable[[np.ndarray], np.ndarray]:
+    """Ours: a Gaussian process per limit of ``tanh(m_i / s)``, ``m_i`` the limit's normalized
+    margin (`mavguard.envelope.Limit.margin`); returns unit inputs -> the estimated ``f_hat``,
+    ``s * artanh(min_i t_i)`` (eq. 3 through the transform, which is monotone: the same sign, and
+    about ``m`` near the boundary).
+
+    Only the sign of ``f_hat`` and its size near 0 matter to a classifier. `qoi_gp` regresses each
+    QoI's value, and a QoI with a pole (nonconvex's ``tan``: values in the thousands beside ones
+    near the limit) inflates the standardization and the fitted noise, so the GP reverts to its
+    mean away from the runs (10-43 % misclassified on greedy's runs). The bounded target keeps
+    the pole a plateau at 1. Each run's noise is the simulator's ``eps |y|`` on the QoI carried
+    through: ``sigma_t = (1 - t^2) eps |y| / (s_i s)``; kernel `qoi_kernel` with ``min_length``.
+    Runs with a non-finite QoI are left out."""
+    from sklearn.exceptions import ConvergenceWarning
+    from sklearn.gaussian_process import GaussianProcessRegressor
+
+    ok = np.all(np.isfinite(Q), axis=1)
+    X, Q, eps = np.asarray(X, float)[ok], np.asarray(Q, float)[ok], np.asarray(eps, float)[ok]
+    if len(X) < 2:
+        raise ValueError(f"a margin regression needs at least 2 runs with finite QoIs, got {len(X)}")
+    M = envelope.margins(Q)
+    gps = []
+    for j, lim in enumerate(envelope.limits):
+        t = np.tanh(M[:, j] / s)
+        sigma_t = (1.0 - t * t) * eps * np.abs(Q[:, envelope.qois.index(lim.qoi)]) / (lim.s * s)
+        mean, sd = float(t.mean()), float(t.std()) if t.std() > 1e-12 else 1.0
+        gp = GaussianProcessRegressor(qoi_kernel(X.shape[1], min_length), alpha=(sigma_t / sd) ** 2 + 1e-8,
+                                      n_restarts_optimizer=restarts, random_state=(int(seed) + j) % (2**32))
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", ConvergenceWarning)  # an irrelevant input's length scale at its bound
+            gps.append((gp.fit(X, (t - mean) / sd), mean, sd))
+
+    def predict(x_unit) -> np.ndarray:
+        x = np.atleast_2d(np.asarray(x_unit, float))
+        t = np.min([gp.predict(x) * sd + mean for gp, mean, sd in gps], axis=0)
+        return s * np.arctanh(np.clip(t, -1.0 + 1e-9, 1.0 - 1e-9))
+
+    return predict
+
+
+def cell_volumes(X: np.ndarray, rng: np.random.Generator, n: int = 20_000) -> np.ndarray:
+    """Each run's share of the unit box: the share of ``n`` uniform inputs nearer to it than to any
+    other run (a Monte Carlo Voronoi cell). Weighting the runs by it makes a held-out statistic
+    one of the whole box rather than of where the sampler put its runs (`heldout_agreement`)."""
+    from scipy.spatial import cKDTree
+
+    X = np.asarray(X, float)
+    nearest = cKDTree(X).query(rng.uniform(-1.0, 1.0, size=(n, X.shape[1])))[1]
+    return np.bincount(nearest, minlength=len(X)) / n
+
+
 MARGIN_CLIP = 0.2
 """``|f_hat|`` beyond which `heldout_margin_error` counts a margin as this far: the sign is settled
 there, and far errors (bar2's margin reaches -4, nonconvex's ``tan`` poles blow up) would swamp the
@@ -230,6 +307,34 @@ def heldout_margin_error(f_pred: np.ndarray, f_obs: np.ndarray, clip: float = MA
     p = np.clip(np.nan_to_num(np.asarray(f_pred, float), nan=-clip), -clip, clip)
     o = np.clip(np.nan_to_num(np.asarray(f_obs, float), nan=-clip), -clip, clip)
     return float(np.mean((p - o) ** 2))
+
+
+def choose_source(regressions: dict, svm_valid: np.ndarray, f_obs: np.ndarray, weight: np.ndarray,
+                  volume: np.ndarray) -> tuple[str | None, dict]:
+    """Which regression the shipped SVM follows, from held-out (K-fold) predictions: the name, or
+    ``None`` for the label SVM, and the numbers that decided.
+
+    ``regressions`` maps each source to its held-out ``f_hat`` at the runs, ``svm_valid`` is the
+    label SVM's held-out label, ``f_obs`` the observed ``f_hat``, ``weight`` how sure each run's
+    label is (``1 - 2 P(label wrong)``) and ``volume`` its share of the box (`cell_volumes`). The
+    regressions are ranked by `heldout_margin_error`; the best is chosen if its sign agrees with
+    the observed labels at least as well as the label SVM's does, each run weighted by
+    ``weight * volume``.
+
+    The volume is ours, and it is what keeps a regression that is wrong far from the runs out: the
+    samplers put most runs near the boundary, so an unweighted agreement is one of the boundary
+    band. nonconvex@150 greedy seed 0: the GP of the QoI agrees with 0.73 of the runs, the label
+    SVM with 0.66, so it shipped the GP (32 % of the box misclassified, the label SVM 2.8 %);
+    weighted by volume, 0.66 against 0.86."""
+    observed = np.nan_to_num(np.asarray(f_obs, float), nan=-1.0) >= 0
+    errors = {name: heldout_margin_error(f, f_obs) for name, f in regressions.items()}
+    best = min(regressions, key=lambda name: errors[name])  # dicts keep the sources' order: a tie goes to the earlier
+    w = np.asarray(weight, float) * np.asarray(volume, float)
+    reg_agree = heldout_agreement(np.nan_to_num(regressions[best], nan=-1.0) >= 0, observed, w)
+    svm_agree = heldout_agreement(svm_valid, observed, w)
+    report = {"heldout_regression": reg_agree, "heldout_svm": svm_agree, "heldout_margin_error": errors, "source": best,
+              "agreement_weight": "flip x cell volume"}
+    return (best if reg_agree >= svm_agree else None), report
 
 
 def heldout_agreement(pred_valid: np.ndarray, observed_valid: np.ndarray, weight: np.ndarray) -> float:

@@ -19,7 +19,7 @@ from mavguard.model import CriticParams, EnvelopeModel
 
 from .algorithm1 import History, TrainConfig, reward_of, run
 from .certification import at_reference, certification_bound
-from .classifier import ScaledSVC, fit_to_regression, heldout_agreement, heldout_margin_error, qoi_gp
+from .classifier import ScaledSVC, cell_volumes, choose_source, fit_to_regression, margin_gp, qoi_gp
 from .executors import RunPool
 from .journal import Journal
 from .problem import Problem, cost_of
@@ -69,11 +69,13 @@ def _regression_classifier(problem, config, seed, hist, label_svm, critic, cv, s
     """`training.classifier`'s SVM fitted to a regression of the QoIs: the sampler's own
     (``sampler_regression``, unit inputs -> ``f_hat``, e.g. ``qoi_akmcs``'s Gaussian processes,
     which know each run's tolerance), else the best of ``config.regression_svm.sources`` (the QoI
-    critic, a Gaussian process per QoI) on the held-out runs, provided its held-out sign agrees with
-    the runs' labels at least as well as the label SVM's held-out prediction does; else the label
-    SVM. The regressions are ranked by their held-out error of ``f_hat`` (`heldout_margin_error`),
-    which, unlike the share of agreeing labels, has the runs' label noise only in a constant
-    offset. Returns the classifier and what decided (for the model's metadata)."""
+    critic, a Gaussian process per QoI, one per limit of its bounded margin) on the held-out runs,
+    provided its held-out sign agrees with the runs' labels at least as well as the label SVM's
+    held-out prediction does, each run weighted by its share of the box; else the label SVM
+    (`training.classifier.choose_source`). The regressions are ranked by their held-out error of
+    ``f_hat`` (`heldout_margin_error`), which, unlike the share of agreeing labels, has the runs'
+    label noise only in a constant offset. Returns the classifier and what decided (for the
+    model's metadata)."""
     report = {"kind": "paper", "requested": "regression"}
     if sampler_regression is not None and not isinstance(label_svm, ConstantClassifier):
         fitted = fit_to_regression(sampler_regression, problem.dim, np.random.default_rng([seed, 13]), config.regression_svm)
@@ -89,19 +91,18 @@ def _regression_classifier(problem, config, seed, hist, label_svm, critic, cv, s
         return label_svm, report
     X, F, E, _ = hist.arrays()
     Q = np.asarray(hist.qois, float)
-    observed = np.nan_to_num(F, nan=-1.0) >= 0
     weight = np.maximum(1.0 - 2.0 * label_flip_prob(problem.envelope, Q, E), 0.0)
-    errors = {name: heldout_margin_error(f_cv, F) for name, f_cv in regs.items()}
-    best = min(regs, key=lambda name: errors[name])  # dicts keep the sources' order: a tie goes to the earlier
-    reg_agree = heldout_agreement(np.nan_to_num(regs[best], nan=-1.0) >= 0, observed, weight)
-    svm_agree = heldout_agreement(cv["svm_valid"], observed, weight)
-    report.update(heldout_regression=reg_agree, heldout_svm=svm_agree, heldout_margin_error=errors, source=best)
-    if reg_agree < svm_agree:
-        report["why"] = "the label SVM agrees better with the held-out runs"
+    volume = cell_volumes(X, np.random.default_rng([seed, 17]))
+    best, decided = choose_source(regs, cv["svm_valid"], F, weight, volume)
+    report.update(decided)
+    if best is None:
+        report["why"] = "the label SVM agrees better with the held-out runs, weighted by their share of the box"
         return label_svm, report
     if best == "gp":
         g = qoi_gp(X, Q, E, seed, config.regression_svm.gp_restarts)
         f = (lambda x: problem.envelope.f_hat(g(x)))
+    elif best == "gp_margin":
+        f = margin_gp(X, Q, E, problem.envelope, seed, config.regression_svm.gp_restarts)
     else:
         f = (lambda x: problem.envelope.f_hat(critic.qois(x)))
     fitted = fit_to_regression(f, problem.dim, np.random.default_rng([seed, 13]), config.regression_svm)
@@ -253,6 +254,9 @@ def _cross_validate(hist: History, problem: Problem, seed: int, config: TrainCon
         if "gp" in regs:
             regs["gp"][test] = problem.envelope.f_hat(qoi_gp(X[train], Q[train], E[train], seed + 1 + k,
                                                              config.regression_svm.gp_restarts)(X[test]))
+        if "gp_margin" in regs:
+            regs["gp_margin"][test] = margin_gp(X[train], Q[train], E[train], problem.envelope, seed + 1 + k,
+                                                config.regression_svm.gp_restarts)(X[test])
         svc = fit_svm(X[train], valid[train], E[train], config.eps_ref, config.svm,
                       p_wrong=None if p_wrong is None else p_wrong[train])
         svm_valid[test] = (svc.decision_function(X[test]) >= 0) if svc is not None else bool(valid[train].all())
