@@ -9,8 +9,8 @@ from sklearn.svm import SVC
 
 from mavguard.model import EnvelopeModel, SVMParams, load_model, save_model
 from mavguard.selector import Selector
-from training.classifier import (RegressionSVMConfig, cell_volumes, choose_source, fit_to_regression, heldout_margin_error,
-                                 margin_gp, qoi_gp, sensitivity_scale)
+from training.classifier import (RegressionSVMConfig, cell_volumes, choose_source, fit_to_regression,
+                                 heldout_margin_error, margin_gp, qoi_gp, sensitivity_scale)
 from training.problems import get_problem
 
 SCALE = np.array([0.05, 0.2, 0.05, 1.0, 0.97, 0.2])
@@ -178,7 +178,8 @@ def test_margin_gp_is_not_thrown_by_a_pole_that_ruins_the_qoi_gp():
     rng = np.random.default_rng(0)
     cand = rng.uniform(-1, 1, (4000, 2))
     near = cand[np.argsort(np.abs(p.true_margin(p.box.from_unit(cand))))[:130]]
-    x = np.vstack([near, rng.uniform(-1, 1, (16, 2)), np.column_stack([rng.uniform(-1, 1, 4), pole + rng.uniform(-0.01, 0.01, 4)])])
+    by_pole = np.column_stack([rng.uniform(-1, 1, 4), pole + rng.uniform(-0.01, 0.01, 4)])
+    x = np.vstack([near, rng.uniform(-1, 1, (16, 2)), by_pole])
     eps = np.full(len(x), 0.05)
     q = np.asarray(p.run(p.box.from_unit(x), eps, rng).qois, float)
     test = rng.uniform(-1, 1, (5000, 2))
