@@ -262,7 +262,7 @@ def _plain_field(fmt, name: str, apply_multiplier: bool):
     return (i, typ, 1 / mul, None) if 0.0 < mul < 1.0 else (i, typ, None, mul)  # its division, its product
 
 
-def _values(m, names: tuple, default=_MISSING) -> list:
+def dataflash_values(m, names: tuple, default=_MISSING) -> list:
     """``[getattr(m, n, default) for n in names]`` of a DataFlash message, the same values by the
     same operations as ``DFMessage.__getattr__`` (which costs a few microseconds a field), from
     the message's elements."""
@@ -323,25 +323,25 @@ def _dataflash(conn, stats):
         stats.by_type[kind] += 1
         t_s = clock(m._timestamp)
         name, scale = time_fields.get(kind) or time_fields.setdefault(kind, _time_field(m))
-        boot_s = _values(m, (name,))[0] * scale if name else math.nan
+        boot_s = dataflash_values(m, (name,))[0] * scale if name else math.nan
         if stats.first_boot_s is None and kind != "MSG" and name:
             stats.first_boot_s = boot_s - t_s
         changed = False
         if kind == "IMU":
-            gx, gy, gz = _values(m, _GYRO)
+            gx, gy, gz = dataflash_values(m, _GYRO)
             gyro = (float(gx), float(gy), float(gz))
             yield t_s, {"mavpackettype": "BODY_RATES", "src_system": sysid, "src_component": compid,
                         "boot_s": boot_s, "p_rad_s": gyro[0], "q_rad_s": gyro[1], "r_rad_s": gyro[2]}
             continue
         if kind == "ATT":
-            roll, pitch, yaw = _values(m, _ANGLES)
+            roll, pitch, yaw = dataflash_values(m, _ANGLES)
             yield t_s, {"mavpackettype": "ATTITUDE", "src_system": sysid, "src_component": compid,
                         "time_boot_ms": int(round(boot_s * 1000.0)), "roll": _wrap(roll), "pitch": _wrap(pitch),
                         "yaw": _wrap(yaw), "rollspeed": gyro[0], "pitchspeed": gyro[1], "yawspeed": gyro[2]}
         elif kind == "RCIN":
             msg = {"mavpackettype": "RC_CHANNELS", "src_system": sysid, "src_component": compid,
                    "time_boot_ms": int(round(boot_s * 1000.0)), "chancount": 14, "rssi": 255}
-            for key, v in zip(_RC_KEYS, _values(m, _RC, 0)):
+            for key, v in zip(_RC_KEYS, dataflash_values(m, _RC, 0)):
                 msg[key] = int(v or 0)
             yield t_s, msg
         elif kind == "MSG":

@@ -93,17 +93,17 @@ def test_no_bound_where_the_classifier_is_wrong_held_out_beyond_where_the_critic
 
 
 def test_an_svm_fitted_to_a_samplers_regression_is_judged_by_the_k_fold_gp_sign():
-    from training.trainer import _heldout_misclassified
+    from training.trainer import heldout_misclassified
 
     F = np.array([0.2, -0.1, 0.05, -0.3])
     cv = {"svm_valid": np.array([False, True, True, False]),
           "regressions": {"gp": np.array([0.1, 0.02, -0.01, -0.2]), "critic": np.array([0.1, -0.1, 0.1, 0.3])}}
     sampler = {"kind": "regression", "source": "sampler"}
-    assert _heldout_misclassified(cv, sampler, F).tolist() == [False, True, True, False]
-    assert _heldout_misclassified(cv, {"kind": "regression", "source": "critic"}, F).tolist() == [False, False, False, True]
-    assert _heldout_misclassified(cv, {"kind": "paper"}, F).tolist() == [True, True, False, False]
+    assert heldout_misclassified(cv, sampler, F).tolist() == [False, True, True, False]
+    assert heldout_misclassified(cv, {"kind": "regression", "source": "critic"}, F).tolist() == [False, False, False, True]
+    assert heldout_misclassified(cv, {"kind": "paper"}, F).tolist() == [True, True, False, False]
     no_gp = {**cv, "regressions": {"critic": cv["regressions"]["critic"]}}
-    assert _heldout_misclassified(no_gp, sampler, F).tolist() == [True, True, False, False]  # the label SVM's
+    assert heldout_misclassified(no_gp, sampler, F).tolist() == [True, True, False, False]  # the label SVM's
 
 
 def test_an_old_model_file_keeps_exactly_its_old_bound(quadrotor_model):
@@ -137,14 +137,14 @@ def test_on_bar2_the_daemon_row_forwards_safe_requests_and_no_invalid_one_with_t
     candidates as they are (the whole-range bound, 0.73, forwards none) and no truly invalid one,
     and the certificate passes no invalid one of 6,000 uniform inputs -- which it does with the
     bound at 0, so the count can fail."""
-    from training.bench import _small_config
+    from training.bench import small_config
     from training.evaluate import table1
     from training.problems import get_problem
     from training.samplers import make_sampler
     from training.trainer import TrainConfig, fit
 
     problem = get_problem("bar2")
-    model = fit(problem, make_sampler("sac"), TrainConfig(budget_runs=80, **_small_config()), seed=0).model
+    model = fit(problem, make_sampler("sac"), TrainConfig(budget_runs=80, **small_config()), seed=0).model
     cert = model.error_stats["certification"]
     t = table1(model, problem, n=300, selector="daemon")
     assert t["error_bound"] == cert["bound"] and t["candidate_bound"] == max(cert["max"], cert["bound"])

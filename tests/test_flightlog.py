@@ -122,12 +122,12 @@ def test_unknown_formats_and_missing_files_are_named_errors(tmp_path):
 
 
 def test_dataflash_fields_read_from_the_elements_are_pymavlinks():
-    """`flightlog._values` gives every field of every message type of the DataFlash log exactly as
+    """`flightlog.dataflash_values` gives every field of every message type of the DataFlash log exactly as
     pymavlink's DFMessage attribute does (value and type), multipliers included (ATT's angles are
     centidegrees), and the default for a field the format lacks."""
     from pymavlink import mavutil
 
-    from mavguard.flightlog import _values
+    from mavguard.flightlog import dataflash_values
 
     conn = mavutil.mavlink_connection(str(BIN))
     seen, fields = {}, 0
@@ -138,9 +138,9 @@ def test_dataflash_fields_read_from_the_elements_are_pymavlinks():
                 continue
             seen[kind] = seen.get(kind, 0) + 1
             names = tuple(m._fieldnames)
-            got, want = _values(m, names), [getattr(m, n) for n in names]
+            got, want = dataflash_values(m, names), [getattr(m, n) for n in names]
             assert [(type(v), repr(v)) for v in got] == [(type(v), repr(v)) for v in want], kind
-            assert _values(m, ("NoSuchField",), 0) == [0]
+            assert dataflash_values(m, ("NoSuchField",), 0) == [0]
             fields += len(names)
     finally:
         conn.close()

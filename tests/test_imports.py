@@ -265,3 +265,47 @@ def test_mavguard_modules_stay_small():
         if n > MAX_LINES.get(path.name, MAX_LINES_ANY):
             too_long[path.name] = n
     assert not too_long, f"modules over their size ({MAX_LINES} or {MAX_LINES_ANY} lines): {too_long}"
+
+
+def _is_private(name: str) -> bool:
+    return name.startswith("_") and not name.startswith("__")
+
+
+def private_reads(source: str) -> list[str]:
+    """Private names a test takes from our packages (issue 10: no test reads a private member of
+    the code under test): ``from mavguard.x import _y``, and any ``_y`` in an attribute chain
+    rooted at a name bound to our code (``loops._y``, ``mavguard.selector._y``, ``Monitor._y``)."""
+    tree = ast.parse(source)
+    ours, found = set(), []
+    for node in ast.walk(tree):
+        if isinstance(node, ast.ImportFrom) and node.level == 0 and (node.module or "").split(".")[0] in GRAPH_PACKAGES:
+            for alias in node.names:
+                if _is_private(alias.name):
+                    found.append(f"{node.module}.{alias.name}")
+                ours.add(alias.asname or alias.name)
+        elif isinstance(node, ast.Import):
+            for alias in node.names:
+                if alias.name.split(".")[0] in GRAPH_PACKAGES:
+                    ours.add(alias.asname or alias.name.split(".")[0])
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Attribute):
+            chain, root = [node.attr], node.value
+            while isinstance(root, ast.Attribute):
+                chain.append(root.attr)
+                root = root.value
+            if isinstance(root, ast.Name) and root.id in ours and any(_is_private(a) for a in chain):
+                found.append(".".join([root.id, *reversed(chain)]))
+    return sorted(set(found))
+
+
+def test_private_read_check_catches_both_forms_and_leaves_public_ones_alone():
+    src = ("from mavguard.flightlog import _values, parse\nfrom mavguard import loops\nimport training.bench as tb\n"
+           "from pymavlink import mavutil\nloops._kernel_unit(1)\ntb.small_config()\nmavutil._private\nx._y\n"
+           "from training.evaluate import table1\ntable1.__doc__\n")
+    assert private_reads(src) == ["loops._kernel_unit", "mavguard.flightlog._values"]
+
+
+def test_no_test_reads_a_private_member_of_our_code():
+    tests = REPO / "tests"
+    found = {str(p.relative_to(REPO)): r for p in sorted(tests.rglob("*.py")) if (r := private_reads(p.read_text()))}
+    assert not found, f"tests reading private members of mavguard/training/sitl_mock: {found}"

@@ -7,11 +7,11 @@ import pytest
 
 from mavguard.config import DaemonConfig
 from mavguard.monitor import Monitor, MonitorSettings
-from training.evaluate import _daemon_selector, table1
+from training.evaluate import daemon_selector, table1
 
 
 def test_the_daemon_row_uses_the_selector_the_daemon_builds_from_its_default_config(quadrotor_model):
-    selector, unit, info = _daemon_selector(quadrotor_model)
+    selector, unit, info = daemon_selector(quadrotor_model)
     daemon = Monitor(quadrotor_model, MonitorSettings.of(DaemonConfig())).selector
     assert not unit and selector.settings == daemon.settings
     assert np.array_equal(selector.controls, daemon.controls) and np.array_equal(selector.anchor, daemon.anchor)

@@ -46,7 +46,9 @@ class Cell:
     """A quick cell (`SMALL`: smaller pool, regression and Table 1) for checking the bench itself."""
 
 
-def _small_config():
+def small_config() -> dict:
+    """`TrainConfig` fields of a quick cell (``--small``): a smaller pool, regression and critic,
+    to check the bench and the trainer's plumbing, not to measure."""
     from .classifier import RegressionSVMConfig
 
     return dict(pool_size=2000, check_size=200, critic_steps=200,
@@ -101,7 +103,7 @@ def run_cell(cell: Cell, models_dir: str | None = None) -> dict:
         mis_reg = None if reg is None else float(np.mean((np.nan_to_num(reg(x_test), nan=-1.0) >= 0) != problem.test_labels))
         curve.append([int(runs), mis, mis_reg])
 
-    extra = _small_config() if cell.small else {}
+    extra = small_config() if cell.small else {}
     res = fit(problem, sampler, TrainConfig(budget_runs=cell.budget, eps_ref=cell.noise, **extra), seed=cell.seed, progress=progress)
     eps = np.asarray(res.history.eps, float)
     mc = np.cumsum(cost_of(eps, cell.noise, "monte_carlo"))

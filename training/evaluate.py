@@ -48,7 +48,7 @@ def table1(model: EnvelopeModel, problem: Problem, n: int = TABLE1_CANDIDATES, c
 
     ``paper``: the paper leaves sigma_alpha open; ours: 0.1 of the half-width of each input
     (``sigma_alpha_unit`` in the normalized space), all input dimensions perturbed as in Section
-    VII.B, ``D = candidates``. ``daemon``: `_daemon_selector` (``candidates`` and
+    VII.B, ``D = candidates``. ``daemon``: `daemon_selector` (``candidates`` and
     ``sigma_alpha_unit`` are not used there: the daemon's own settings apply).
     """
     if selector not in TABLE1_SELECTORS:
@@ -60,7 +60,7 @@ def table1(model: EnvelopeModel, problem: Problem, n: int = TABLE1_CANDIDATES, c
                                     state_perturbations=0, path_points=0, line_candidates=0)
         sel, unit, extra = Selector(_unit_model(model), settings, controls=tuple(range(problem.dim))), True, {}
     else:
-        sel, unit, extra = _daemon_selector(model)
+        sel, unit, extra = daemon_selector(model)
     kinds: Counter = Counter()
     lost: Counter = Counter()  # truly valid candidates the daemon does not forward as they are, by reason
     targets = []
@@ -144,7 +144,7 @@ def lost_reason(sel: Selector, x: np.ndarray, check) -> str:
     return "path"  # the pair rule on the segment from the anchor
 
 
-def _daemon_selector(model: EnvelopeModel) -> tuple[Selector, bool, dict]:
+def daemon_selector(model: EnvelopeModel) -> tuple[Selector, bool, dict]:
     """The daemon's selector for ``model``, whether it works in the unit box, and what to report.
 
     A model of the daemon's own inputs (`mavguard.monitor.INPUTS`: attitude, Euler rates) gets

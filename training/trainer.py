@@ -60,7 +60,7 @@ def fit(problem: Problem, sampler: Sampler, config: TrainConfig = TrainConfig(),
         classifier, report = _regression_classifier(problem, config, seed, hist, loop.classifier, critic, cv,
                                                     getattr(sampler, "regression_of_f_hat", lambda: None)())
     model = _build_model(problem, sampler, config, seed, hist, classifier, critic, loop.cost, cv,
-                         _heldout_misclassified(cv, report, F))
+                         heldout_misclassified(cv, report, F))
     model.meta["classifier"] = report
     return FitResult(model, hist, classifier, loop.runs, loop.cost)
 
@@ -113,7 +113,7 @@ def _regression_classifier(problem, config, seed, hist, label_svm, critic, cv, s
     return fitted, report
 
 
-def _heldout_misclassified(cv, report: dict, F) -> np.ndarray | None:
+def heldout_misclassified(cv, report: dict, F) -> np.ndarray | None:
     """The runs that the shipped classifier's held-out stand-in puts on the other side of their
     observed label: the chosen regression's K-fold sign for an SVM fitted to it; for an SVM fitted
     to a sampler's own regression (``qoi_akmcs``'s Gaussian processes, which have no held-out form)
