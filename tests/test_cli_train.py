@@ -147,11 +147,14 @@ def test_evaluate_json_carries_the_documented_keys_and_agrees_with_fit(runs):
     t1 = doc["table1"]
     for key in ("candidates", "targets"):
         assert isinstance(t1[key], float) and 0.0 <= t1[key] <= 1.0, (key, t1)
+    assert doc["classifier"]["kind"] in ("regression", "paper")  # the model's own record of which SVM it ships
+    assert doc["classifier"]["kind"] == "paper" or doc["classifier"]["source"] in ("critic", "gp", "gp_margin", "sampler")
 
 
 def test_evaluate_human_output_mentions_misclassification_and_table1(runs):
     out = _ok(runs["evaluate"]).stdout
     assert "misclassification" in out and "Table 1" in out and "bar2" in out
+    assert "classifier: " in out and ("regression '" in out or "label-only SVM" in out)
 
 
 # --- errors ------------------------------------------------------------------------------------

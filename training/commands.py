@@ -134,19 +134,30 @@ def cmd_evaluate(args) -> int:
     mis = misclassification(model, problem)
     t1, t1d = table1(model, problem), table1(model, problem, selector="daemon")
     doc = {"model": str(args.model), "problem": problem.name, "sampler": meta.get("sampler"), "seed": meta.get("seed"),
-           "runs": meta.get("runs"), "cost": meta.get("cost"), "misclassification": mis,
+           "runs": meta.get("runs"), "cost": meta.get("cost"), "classifier": meta.get("classifier"), "misclassification": mis,
            "table1": {k: _finite(v) for k, v in t1.items()}, "table1_daemon": {k: _finite(v) for k, v in t1d.items()}}
     if args.json:
         _json_out(doc)
     else:
         print(f"{problem.name} ({meta.get('sampler')}, seed {meta.get('seed')}, {meta.get('runs')} runs, "
               f"cost {meta.get('cost', float('nan')):.1f})")
+        print(f"  classifier: {_classifier_text(meta.get('classifier'))}")
         print(f"  misclassification on the 10,000-input test set: {100 * mis:.2f} %")
         print(f"  Table 1 ({t1['n']} random candidates, D = {t1['D']}): candidates {100 * t1['candidates']:.1f} %, "
               f"targets {100 * t1['targets']:.1f} % ({t1['no_target']} without a target)")
         print(f"  Table 1 with the daemon's selector (its default settings): targets {100 * t1d['targets']:.1f} % "
               f"({t1d['no_target']} without a target)")
     return 0
+
+
+def _classifier_text(report: dict | None) -> str:
+    """What ``meta.classifier`` says: the SVM's kind, the regression it was fitted to, or why not."""
+    if not report:
+        return "not recorded (a model from before the choice was recorded)"
+    if report.get("kind") == "regression":
+        return f"an SVM fitted to the regression '{report.get('source')}'"
+    why = report.get("why")
+    return "the label-only SVM" + (f" ({why})" if why else " (requested)")
 
 
 def _names(spec: str, known, what: str) -> list[str]:
