@@ -32,6 +32,7 @@ from .dispatch import Dispatcher, PendingRun
 from .executors import RunPool
 from .journal import Journal
 from .classifier import RegressionSVMConfig
+from .distill import DistillConfig
 from .pool import CandidatePool
 from .problem import Problem
 from .sac import SACConfig, StatelessSAC
@@ -85,6 +86,9 @@ class Algorithm1Config:
     """The actor's and critic's hyper-parameters (phi, theta: eq. 7, 9, 10)."""
 
 
+SHIPPED_CRITICS = ("qoi", "qoi_distilled", "reward")
+
+
 @dataclass(frozen=True)
 class TrainConfig:
     """What a fit is asked to do: the loop's budget and stopping rule (lines 3-4, 19), the shipped critic."""
@@ -123,7 +127,13 @@ class TrainConfig:
     """The critic the model file carries for the daemon: ``qoi`` (ours: an MLP regression of the
     QoIs, ``rbar = -|f_hat(q)|`` by the known limits; see `training.trainer.qoi_critic`) or
     ``reward`` (the paper's ``Q_theta``: the SAC sampler's own critic, or a post-hoc one for
-    samplers without)."""
+    samplers without) or ``qoi_distilled`` (ours: the same MLP fitted to a Gaussian process's
+    posterior-mean QoIs at many inputs; `training.distill`, where the measurements are). Not the
+    default: on quadrotor sac@300 it halves the critic's true overestimate near the boundary, but
+    the Table 1 daemon row's valid_unchanged went 0.826 -> 0.797 on seed 0 (0.767 -> 0.869 on seed 1),
+    since the certification gate then withholds the near-boundary bound."""
+    distill: DistillConfig = field(default_factory=DistillConfig)
+    """How ``qoi_distilled`` queries its GP and fits the MLP (`training.distill`)."""
 
     regression_svm: RegressionSVMConfig = field(default_factory=RegressionSVMConfig)
     """How the ``regression`` classifier is fitted (`training.classifier`)."""
@@ -135,8 +145,8 @@ class TrainConfig:
     def __post_init__(self):
         if self.classifier not in ("regression", "paper"):
             raise ValueError(f"classifier {self.classifier!r} is not 'regression' or 'paper'")
-        if self.shipped_critic not in ("qoi", "reward"):
-            raise ValueError(f"shipped_critic {self.shipped_critic!r} is not 'qoi' or 'reward'")
+        if self.shipped_critic not in SHIPPED_CRITICS:
+            raise ValueError(f"shipped_critic {self.shipped_critic!r} is not one of {SHIPPED_CRITICS}")
 
 
 #: Algorithm 1 exactly as printed: one actor proposal per run, snapped to the pool (eq. 13), the

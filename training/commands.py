@@ -12,6 +12,7 @@ import numpy as np
 from mavguard.errors import ConfigError
 from mavguard.model import load_model, save_model
 
+from .algorithm1 import SHIPPED_CRITICS
 from .classifier import CLASSIFIERS, DEFAULT_CLASSIFIER
 from .evaluate import misclassification, table1
 from .executors import open_executor
@@ -258,9 +259,10 @@ def add_subcommands(sub) -> None:
     p.add_argument("--noise", type=float, default=0.05, metavar="SIGMA",
                    help="eps_ref: relative QoI noise of a run at the reference tolerance (default 0.05)")
     p.add_argument("--cost-model", default="monte_carlo", choices=COST_MODELS, help="cost of a run vs its tolerance")
-    p.add_argument("--critic", default="qoi", choices=("qoi", "reward"),
+    p.add_argument("--critic", default="qoi", choices=SHIPPED_CRITICS,
                    help="the critic the model file carries for the daemon: qoi (default; an MLP regression of the QoIs with "
-                   "the known limits applied, certifies far more with few runs) or reward (the paper's Q_theta)")
+                   "the known limits applied, certifies far more with few runs), qoi_distilled (the same MLP fitted to a Gaussian "
+                   "process of the QoIs at many inputs) or reward (the paper's Q_theta)")
     p.add_argument("--classifier", default=DEFAULT_CLASSIFIER, choices=CLASSIFIERS,
                    help=f"the SVM the model ships (default {DEFAULT_CLASSIFIER}: fitted to a regression of the QoIs where "
                    "that beats the label SVM on held-out runs; paper: the label-only SVM of Algorithm 1)")

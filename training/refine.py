@@ -152,7 +152,8 @@ def refine(model: EnvelopeModel, problem: Problem, flights: FlightSamples, setti
                           "logs with SET_ATTITUDE_TARGET body rates (type_mask 128) and the vehicle's ATTITUDE")
     sim = sim if sim is not None else simulation_runs(model, problem, settings)
     config = train_config_of(model.meta) if "train_config" in model.meta else TrainConfig(eps_ref=float(model.meta.get("eps_ref", 0.05)))
-    if model.critic is not None and config.shipped_critic != model.critic.output and model.critic.output in ("qoi", "reward"):
+    kind = "qoi" if config.shipped_critic == "qoi_distilled" else config.shipped_critic  # a distilled critic's output is "qoi"
+    if model.critic is not None and kind != model.critic.output and model.critic.output in ("qoi", "reward"):
         config = replace(config, shipped_critic=model.critic.output)
     env = model.envelope
     x_real = model.box.to_unit(flights.a)
@@ -173,7 +174,7 @@ def refine(model: EnvelopeModel, problem: Problem, flights: FlightSamples, setti
     if svc is None:
         svc = ConstantClassifier(1 if valid.all() else -1)
     hist = History(x_unit=list(X), qois=list(Q), f_hat=list(F), eps=list(E))
-    critic = _fit_critic(X, Q, reward_of(F), problem, settings.seed, config)
+    critic = _fit_critic(X, Q, reward_of(F), problem, settings.seed, config, eps=E)
     stats = _error_stats(hist, critic, real, problem, settings.seed, config)
     meta = {k: v for k, v in model.meta.items() if k not in ("path", "misclassification")}
     meta["refined"] = {"from": model.meta.get("path"), "logs": [lg["log"] for lg in flights.logs],

@@ -20,6 +20,7 @@ from mavguard.model import CriticParams, EnvelopeModel
 from .algorithm1 import History, TrainConfig, reward_of, run
 from .certification import at_reference, certification_bound
 from .classifier import ScaledSVC, cell_volumes, choose_source, fit_to_regression, margin_gp, qoi_gp
+from .distill import DistillConfig, distill_data
 from .executors import RunPool
 from .journal import Journal
 from .problem import Problem, cost_of
@@ -48,24 +49,31 @@ def fit(problem: Problem, sampler: Sampler, config: TrainConfig = TrainConfig(),
     if len(hist.x_unit) < 2:  # every run failed, or the budget left one: nothing to fit a model to
         raise SimulatorError(f"only {len(hist.x_unit)} of the budget's {config.budget_runs} runs returned a result: "
                              "a model needs at least 2 (the journal and the warnings say why each run failed)")
-    X, F, _, _ = hist.arrays()
+    X, F, E, _ = hist.arrays()
     sac = getattr(sampler, "sac", None)
+    gp = _runs_gp(hist, seed, config) if config.shipped_critic == "qoi_distilled" else None  # shared with the classifier
     if config.shipped_critic == "reward" and sac is not None:  # the paper's: the SAC's own Q_theta
         critic = CriticParams.from_export(sac.export_critic())
     else:  # samplers without a critic still ship one: the daemon needs rbar(a)
-        critic = _fit_critic(X, np.asarray(hist.qois, float), reward_of(F), problem, seed, config)
+        critic = _fit_critic(X, np.asarray(hist.qois, float), reward_of(F), problem, seed, config, eps=E, gp=gp)
     cv = _cross_validate(hist, problem, seed, config)
     classifier, report = loop.classifier, {"kind": "paper"}
     if config.classifier == "regression":
         classifier, report = _regression_classifier(problem, config, seed, hist, loop.classifier, critic, cv,
-                                                    getattr(sampler, "regression_of_f_hat", lambda: None)())
+                                                    getattr(sampler, "regression_of_f_hat", lambda: None)(), gp)
     model = _build_model(problem, sampler, config, seed, hist, classifier, critic, loop.cost, cv,
                          heldout_misclassified(cv, report, F))
     model.meta["classifier"] = report
     return FitResult(model, hist, classifier, loop.runs, loop.cost)
 
 
-def _regression_classifier(problem, config, seed, hist, label_svm, critic, cv, sampler_regression=None):
+def _runs_gp(hist: History, seed: int, config: TrainConfig):
+    """`qoi_gp` on all runs, as the ``gp`` source fits it (`_regression_classifier`)."""
+    X, _, E, _ = hist.arrays()
+    return qoi_gp(X, np.asarray(hist.qois, float), E, seed, config.regression_svm.gp_restarts)
+
+
+def _regression_classifier(problem, config, seed, hist, label_svm, critic, cv, sampler_regression=None, gp=None):
     """`training.classifier`'s SVM fitted to a regression of the QoIs: the sampler's own
     (``sampler_regression``, unit inputs -> ``f_hat``, e.g. ``qoi_akmcs``'s Gaussian processes,
     which know each run's tolerance), else the best of ``config.regression_svm.sources`` (the QoI
@@ -74,8 +82,8 @@ def _regression_classifier(problem, config, seed, hist, label_svm, critic, cv, s
     held-out prediction does, each run weighted by its share of the box; else the label SVM
     (`training.classifier.choose_source`). The regressions are ranked by their held-out error of
     ``f_hat`` (`heldout_margin_error`), which, unlike the share of agreeing labels, has the runs'
-    label noise only in a constant offset. Returns the classifier and what decided (for the
-    model's metadata)."""
+    label noise only in a constant offset. ``gp``: `_runs_gp` if already fitted. Returns the
+    classifier and what decided (for the model's metadata)."""
     report = {"kind": "paper", "requested": "regression"}
     if sampler_regression is not None and not isinstance(label_svm, ConstantClassifier):
         fitted = fit_to_regression(sampler_regression, problem.dim, np.random.default_rng([seed, 13]), config.regression_svm)
@@ -87,7 +95,7 @@ def _regression_classifier(problem, config, seed, hist, label_svm, critic, cv, s
     if not regs or isinstance(label_svm, ConstantClassifier):
         report["why"] = ("one class seen" if isinstance(label_svm, ConstantClassifier) else
                          "too few runs to judge held out" if cv is None else
-                         "no regression of the QoIs among the sources (the shipped critic regresses the reward)")
+                         "no regression of the QoIs among the sources (the shipped critic regresses the reward or is distilled)")
         return label_svm, report
     X, F, E, _ = hist.arrays()
     Q = np.asarray(hist.qois, float)
@@ -99,7 +107,7 @@ def _regression_classifier(problem, config, seed, hist, label_svm, critic, cv, s
         report["why"] = "the label SVM agrees better with the held-out runs, weighted by their share of the box"
         return label_svm, report
     if best == "gp":
-        g = qoi_gp(X, Q, E, seed, config.regression_svm.gp_restarts)
+        g = gp if gp is not None else _runs_gp(hist, seed, config)
         f = (lambda x: problem.envelope.f_hat(g(x)))
     elif best == "gp_margin":
         f = margin_gp(X, Q, E, problem.envelope, seed, config.regression_svm.gp_restarts)
@@ -136,11 +144,19 @@ def heldout_misclassified(cv, report: dict, F) -> np.ndarray | None:
     return valid != (np.nan_to_num(F, nan=-1.0) >= 0)
 
 
-def _fit_critic(X: np.ndarray, Q: np.ndarray, r: np.ndarray, problem: Problem, seed: int, config: TrainConfig) -> CriticParams:
-    """The shipped critic's recipe, fitted to the runs ``X`` (QoIs ``Q``, rewards ``r``); the
+def _fit_critic(X: np.ndarray, Q: np.ndarray, r: np.ndarray, problem: Problem, seed: int, config: TrainConfig,
+                eps: np.ndarray | None = None, gp=None) -> CriticParams:
+    """The shipped critic's recipe, fitted to the runs ``X`` (QoIs ``Q``, rewards ``r``, tolerances
+    ``eps``: ``qoi_distilled`` needs them for its GP, or the fitted ``gp`` of these runs); the
     K-fold error estimate refits it without each fold."""
     if config.shipped_critic == "qoi":
         return qoi_critic(X, Q, problem.envelope, seed)
+    if config.shipped_critic == "qoi_distilled":
+        if gp is None:
+            if eps is None:
+                raise ValueError("a distilled critic needs the runs' tolerances (eps) for its Gaussian process")
+            gp = qoi_gp(X, Q, eps, seed, config.regression_svm.gp_restarts)
+        return distilled_critic(gp, X, problem.envelope, seed, config.distill)
     return CriticParams.from_export(_posthoc_critic(X, r, problem.dim, seed, config.critic_steps).export_critic())
 
 
@@ -163,7 +179,8 @@ truth (mean / q95 / max reward error): 1e-4 0.055 / 0.145 / 0.36 (it interpolate
 0.020 / 0.065 / 0.24, 3.0 0.064 / 0.23 / 0.54 (it smooths the limits away)."""
 
 
-def qoi_critic(X: np.ndarray, Q: np.ndarray, envelope, seed: int, hidden=QOI_HIDDEN) -> CriticParams:
+def qoi_critic(X: np.ndarray, Q: np.ndarray, envelope, seed: int, hidden=QOI_HIDDEN, alpha: float = QOI_ALPHA,
+               max_iter: int = 2000) -> CriticParams:
     """Ours, beyond the paper: a critic that estimates the QoIs, not the reward.
 
     The paper's critic regresses ``r = -|f_hat|`` directly (eq. 11). That target has a kink on
@@ -174,7 +191,8 @@ def qoi_critic(X: np.ndarray, Q: np.ndarray, envelope, seed: int, hidden=QOI_HID
     known limits applied afterwards (``rbar = -|f_hat(q)|``), learns from the same runs what the
     reward critic cannot. L-BFGS on the full batch: deterministic for a seed, a few seconds.
     Runs whose QoIs are not finite are left out (they have no value to regress). ``envelope``
-    holds the limits.
+    holds the limits; ``alpha`` and ``max_iter`` are the L2 penalty and L-BFGS's iteration cap
+    (`training.distill` fits the same MLP to a GP's noise-free posterior mean).
     """
     from sklearn.exceptions import ConvergenceWarning
     from sklearn.neural_network import MLPRegressor
@@ -186,14 +204,21 @@ def qoi_critic(X: np.ndarray, Q: np.ndarray, envelope, seed: int, hidden=QOI_HID
     mean = Qo.mean(axis=0)
     scale = Qo.std(axis=0)
     scale = np.where(scale > 1e-12, scale, 1.0)
-    reg = MLPRegressor(hidden_layer_sizes=tuple(hidden), activation=QOI_ACTIVATION, solver="lbfgs", alpha=QOI_ALPHA,
-                       max_iter=2000, tol=1e-7, random_state=int(seed) % (2**32))
+    reg = MLPRegressor(hidden_layer_sizes=tuple(hidden), activation=QOI_ACTIVATION, solver="lbfgs", alpha=alpha,
+                       max_iter=max_iter, tol=1e-7, random_state=int(seed) % (2**32))
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", ConvergenceWarning)  # the iteration cap is the budget
         target = (Qo - mean) / scale
         reg.fit(Xo, target[:, 0] if target.shape[1] == 1 else target)  # one QoI: sklearn wants a 1-d target
     layers = [(np.asarray(w, float).T.copy(), np.asarray(b, float).copy()) for w, b in zip(reg.coefs_, reg.intercepts_)]
     return CriticParams([layers], QOI_ACTIVATION, mean, scale, "qoi", envelope)
+
+
+def distilled_critic(gp, X: np.ndarray, envelope, seed: int, config: DistillConfig = DistillConfig()) -> CriticParams:
+    """``qoi_distilled``: `qoi_critic`'s MLP fitted to ``gp``'s posterior-mean QoIs (unit inputs ->
+    QoIs) at `training.distill.distill_data`'s inputs instead of to the runs ``X``' noisy QoIs."""
+    x, q = distill_data(gp, X, envelope, seed, config)
+    return qoi_critic(x, q, envelope, seed, alpha=config.alpha, max_iter=config.max_iter)
 
 
 def _critic_rewards(critic: CriticParams, X: np.ndarray) -> np.ndarray:
@@ -251,18 +276,23 @@ def _cross_validate(hist: History, problem: Problem, seed: int, config: TrainCon
     pred = np.empty(n)
     svm_valid = np.zeros(n, bool)
     sources = tuple(config.regression_svm.sources) if regressions else ()
+    # the critic is a source only where it regresses the QoIs from the runs: a distilled critic is a
+    # lossy copy of the ``gp`` source (quadrotor sac@300 seeds 100-101: it ranked first by a hair and
+    # the SVM fitted to it misclassified 1.18-1.57 % where the one fitted to ``gp`` does 1.03-1.07 %)
     qoi = config.shipped_critic == "qoi"
     regs = {name: np.full(n, np.nan) for name in sources if name != "critic" or qoi}
     for k in range(folds):
         test = perm[k::folds]
         train = np.setdiff1d(perm, test)
-        critic = _fit_critic(X[train], Q[train], r[train], problem, seed + 1 + k, config)
+        gp = None  # the fold's GP, shared by the ``gp`` source and the distilled critic (each fitted without the fold)
+        if "gp" in regs or config.shipped_critic == "qoi_distilled":
+            gp = qoi_gp(X[train], Q[train], E[train], seed + 1 + k, config.regression_svm.gp_restarts)
+        critic = _fit_critic(X[train], Q[train], r[train], problem, seed + 1 + k, config, eps=E[train], gp=gp)
         pred[test] = _critic_rewards(critic, X[test])
         if "critic" in regs:
             regs["critic"][test] = problem.envelope.f_hat(critic.qois(X[test]))
         if "gp" in regs:
-            regs["gp"][test] = problem.envelope.f_hat(qoi_gp(X[train], Q[train], E[train], seed + 1 + k,
-                                                             config.regression_svm.gp_restarts)(X[test]))
+            regs["gp"][test] = problem.envelope.f_hat(gp(X[test]))
         if "gp_margin" in regs:
             regs["gp_margin"][test] = margin_gp(X[train], Q[train], E[train], problem.envelope, seed + 1 + k,
                                                 config.regression_svm.gp_restarts)(X[test])
