@@ -71,3 +71,21 @@ def test_each_fold_critic_is_distilled_from_a_gp_fitted_without_that_fold(monkey
     left_out = [np.array([not np.any(np.all(np.isclose(row, Xt), axis=1)) for row in X]) for Xt in seen]
     assert all(len(Xt) == 16 for Xt in seen)
     assert np.array_equal(np.sum(left_out, axis=0), np.ones(len(X)))  # every run is left out of exactly one GP
+
+
+def test_a_fit_ships_a_distilled_critic_in_the_daemons_format_and_ranks_it_with_no_classifier_source():
+    from training.samplers import make_sampler
+    from training.trainer import fit
+
+    problem = get_problem("bar2")
+    cfg = TrainConfig(budget_runs=30, pool_size=3000, check_size=300, shipped_critic="qoi_distilled",
+                      distill=DistillConfig(pool=3000, near=200, uniform=100))
+    model = fit(problem, make_sampler("random"), cfg, seed=1).model
+    plain = fit(problem, make_sampler("random"), TrainConfig(budget_runs=30, pool_size=3000, check_size=300), seed=1).model
+    assert model.critic.output == "qoi" and model.error_stats["source"] == "3-fold"
+    assert model.meta["train_config"]["shipped_critic"] == "qoi_distilled"
+    errors = model.meta["classifier"].get("heldout_margin_error", {})
+    assert "gp" in errors and "critic" not in errors  # the distilled critic is a copy of gp, not a source
+    assert "critic" in plain.meta["classifier"].get("heldout_margin_error", {})
+    a = problem.box.uniform(5000, np.random.default_rng(2))
+    assert not np.allclose(model.critic_reward(a), plain.critic_reward(a))  # a different critic shipped

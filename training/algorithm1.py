@@ -130,7 +130,7 @@ class TrainConfig:
     samplers without) or ``qoi_distilled`` (ours: the same MLP fitted to a Gaussian process's
     posterior-mean QoIs at many inputs; `training.distill`, where the measurements are). Not the
     default: on quadrotor sac@300 it halves the critic's true overestimate near the boundary, but
-    the Table 1 daemon row's valid_unchanged went 0.826 -> 0.797 on seed 0 (0.767 -> 0.869 on seed 1),
+    the Table 1 daemon row's valid_unchanged went 0.826 -> 0.818 on seed 0 (0.767 -> 0.869 on seed 1),
     since the certification gate then withholds the near-boundary bound."""
     distill: DistillConfig = field(default_factory=DistillConfig)
     """How ``qoi_distilled`` queries its GP and fits the MLP (`training.distill`)."""

@@ -24,23 +24,24 @@ and 0 certified invalid of 20,000 uniform inputs on every row:
 | seed | critic | critic sign misclassified | true over | bound (field / daemon) | valid_unchanged |
 |---|---|---|---|---|---|
 | 100 | qoi | 2.32 % | 0.177 | none / 0.149 | 0.652 |
-| 100 | qoi_distilled | 0.73 % | 0.045 | 0.092 | 0.773 |
+| 100 | qoi_distilled | 0.74 % | 0.047 | 0.096 | 0.765 |
 | 101 | qoi | 1.60 % | 0.121 | none / 0.181 | 0.618 |
 | 101 | qoi_distilled | 0.76 % | 0.065 | none / 0.135 | 0.698 |
 | 0 | qoi | 1.54 % | 0.106 | 0.074 | 0.826 |
-| 0 | qoi_distilled | 0.74 % | 0.037 | none / 0.089 | 0.797 |
+| 0 | qoi_distilled | 0.74 % | 0.034 | none / 0.079 | 0.818 |
 | 1 | qoi | 2.08 % | 0.132 | 0.096 | 0.767 |
-| 1 | qoi_distilled | 1.35 % | 0.062 | 0.056 | 0.869 |
+| 1 | qoi_distilled | 1.28 % | 0.061 | 0.056 | 0.869 |
 
 The critic is far nearer the truth on every seed, but the bound is not set by the truth: its 40
 held-out scores are against noisy observed rewards (noise ~0.05 in ``f`` at eps_ref), and its gate
 (`training.certification`) compares the classifier's held-out sign with the runs' noisy labels. On
 seed 0 all three runs that withheld the field had observed labels that the truth contradicts (the
-GP's sign was right: one at true ``f`` -0.071, observed +0.024, held-out ``rbar`` -0.080). So
-share rose on three seeds of four and fell on seed 0. Tried and not kept: ``alpha`` 1.0 (true over
-0.062-0.110); 3,000 + 1,000 inputs at ``alpha`` 1.0, which on seed 1 wrote a bound of 0.053 under
+GP's sign was right: one at true ``f`` -0.071, observed +0.024, held-out ``rbar`` -0.080 with
+``max_iter`` 2,000). So share rose on three seeds of four and fell on seed 0 (0.826 -> 0.818).
+Tried and not kept: ``alpha`` 1.0 (true over 0.062-0.110); 3,000 + 1,000 inputs at ``alpha`` 1.0,
+which on seed 1 wrote a bound of 0.053 under
 a true overestimate of 0.092 and certified 1 truly invalid input of 20,000 (0.874 unchanged).
-On seed 1 the field's bound (0.056) lies below the critic's true overestimate (0.062), as it does
+On seed 1 the field's bound (0.056) lies below the critic's true overestimate (0.061), as it does
 on main for both seeds (0.074 against 0.106, 0.096 against 0.132): the certificate stays safe there
 only because the SVM is also right.
 """
@@ -67,7 +68,10 @@ class DistillConfig:
     are noise-free, so less than the run-trained critic's 1.0: on quadrotor sac@300 the critic's
     largest true overestimate near the boundary (|f| < 0.05) was, at 1.0 / 0.1, 0.062 / 0.045
     (seed 100), 0.081 / 0.065 (101), 0.110 / 0.037 (0), 0.090 / 0.062 (1)."""
-    max_iter: int = 2000
+    max_iter: int = 600
+    """L-BFGS's iteration cap. 2,000 (the run-trained critic's) on seeds 100 / 101 / 0 / 1: true over
+    0.045 / 0.065 / 0.037 / 0.062, valid_unchanged 0.773 / 0.698 / 0.797 / 0.869; 600: 0.047 /
+    0.065 / 0.034 / 0.061, 0.765 / 0.698 / 0.818 / 0.869, and ~10 s less per fit."""
 
 
 def distill_inputs(gp, envelope, dim: int, rng: np.random.Generator, config: DistillConfig) -> np.ndarray:
