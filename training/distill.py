@@ -71,7 +71,11 @@ class DistillConfig:
     max_iter: int = 600
     """L-BFGS's iteration cap. 2,000 (the run-trained critic's) on seeds 100 / 101 / 0 / 1: true over
     0.045 / 0.065 / 0.037 / 0.062, valid_unchanged 0.773 / 0.698 / 0.797 / 0.869; 600: 0.047 /
-    0.065 / 0.034 / 0.061, 0.765 / 0.698 / 0.818 / 0.869, and ~10 s less per fit."""
+    0.065 / 0.034 / 0.061, 0.765 / 0.698 / 0.818 / 0.869. Not faster: L-BFGS mostly stops on its
+    tolerance first (seed 0's 2,300 points: 3.1-3.2 s at 600, 3.4-4.0 s at 2,000). Each distilled
+    critic costs ~4-5 s (inputs 1-2 s, MLP ~3 s) against the run-trained one's 0.3 s; it is fitted
+    four times (shipped + 3 folds; the GPs are the ``gp`` source's, fitted anyway), so the
+    quadrotor sac@300 fit went from 40.7 / 45.7 / 48.9 / 53.1 s to 66.1 / 66.9 / 68.3 / 70.0 s."""
 
 
 def distill_inputs(gp, envelope, dim: int, rng: np.random.Generator, config: DistillConfig) -> np.ndarray:
