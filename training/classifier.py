@@ -219,7 +219,6 @@ def qoi_gp(X: np.ndarray, Q: np.ndarray, eps: np.ndarray, seed: int, restarts: i
     return predict
 
 
-
 MARGIN_TANH = 1.0
 """``s`` of `margin_gp`'s target ``tanh(m / s)`` (margin units). Chosen on nonconvex@150 greedy
 tuning seeds 100-102 (sign of the GP on all runs, misclassified): 0.1 10.6 / 16.5 / 25.8 %,
