@@ -9,7 +9,7 @@ from sklearn.svm import SVC
 
 from mavguard.model import EnvelopeModel, SVMParams, load_model, save_model
 from mavguard.selector import Selector
-from training.classifier import (RegressionSVMConfig, cell_volumes, choose_source, fit_to_regression,
+from training.classifier import (SPECIALIST_Z, RegressionSVMConfig, cell_volumes, choose_source, fit_to_regression,
                                  heldout_margin_error, margin_gp, qoi_gp, sensitivity_scale)
 from training.problems import get_problem
 
@@ -159,6 +159,25 @@ def test_a_regression_wrong_far_from_the_runs_loses_to_the_label_svm_once_runs_w
     # a regression right everywhere still beats the label SVM's band of errors
     good, report = choose_source({"gp": truth(x)}, svm(x), f_obs, w, cell_volumes(x, np.random.default_rng(2)))
     assert good == "gp" and report["heldout_regression"] > report["heldout_svm"]
+
+
+def test_gp_margin_replaces_gp_only_when_clearly_better_held_out():
+    rng = np.random.default_rng(5)
+    x = _boundary_runs(rng)
+    f_obs = 0.5 - x[:, 0] + rng.normal(0.0, 0.02, len(x))  # observed with each run's noise
+    gp = 0.5 - x[:, 0] + rng.normal(0.0, 0.03, len(x))
+    # gp's errors give or take a little noise: nominally the better of the two, not clearly (z 0.8)
+    near_tie = gp + np.random.default_rng(109).normal(0.0, 0.01, len(x))
+    t = 0.5 - x[:, 0]
+    vol, w, svm = cell_volumes(x, np.random.default_rng(2)), np.ones(len(x)), (t >= 0) ^ (np.abs(t) < 0.05)  # a poor label SVM
+    assert heldout_margin_error(near_tie, f_obs) < heldout_margin_error(gp, f_obs)  # the smaller mean alone would take it
+    best, report = choose_source({"gp": gp, "gp_margin": near_tie}, svm, f_obs, w, vol)
+    assert best == "gp" and 0.0 < report["specialist_z"]["gp_margin"] < SPECIALIST_Z
+    better = 0.5 - x[:, 0] + rng.normal(0.0, 0.005, len(x))  # far nearer the observations, run by run
+    best, report = choose_source({"gp": gp, "gp_margin": better}, svm, f_obs, w, vol)
+    assert best == "gp_margin" and report["specialist_z"]["gp_margin"] > SPECIALIST_Z
+    alone, _ = choose_source({"gp_margin": better}, svm, f_obs, w, vol)  # the only source configured
+    assert alone == "gp_margin"
 
 
 def test_cell_volumes_are_each_runs_share_of_the_box():
