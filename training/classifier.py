@@ -186,6 +186,20 @@ def qoi_kernel(dim: int, min_length: float = 1e-2):
     return ConstantKernel(1.0, (1e-3, 1e3)) * RBF(np.ones(dim), (min_length, 1e2)) + WhiteKernel(1e-4, (1e-8, 1e-1))
 
 
+def _standardized_gp(X: np.ndarray, y: np.ndarray, mean, sd, noise_sd: np.ndarray, kernel, seed: int, restarts: int):
+    """A Gaussian process of ``(y - mean) / sd`` on the runs ``X``, each run's noise known, not
+    fitted (standard deviation ``noise_sd`` in ``y``'s units), its kernel's hyper-parameters by
+    maximum likelihood (`qoi_gp`'s per QoI, `margin_gp`'s per limit)."""
+    from sklearn.exceptions import ConvergenceWarning
+    from sklearn.gaussian_process import GaussianProcessRegressor
+
+    gp = GaussianProcessRegressor(kernel, alpha=(noise_sd / sd) ** 2 + 1e-8, n_restarts_optimizer=restarts,
+                                  random_state=seed % (2**32))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ConvergenceWarning)  # an irrelevant input's length scale at its bound
+        return gp.fit(X, (y - mean) / sd)
+
+
 def qoi_gp(X: np.ndarray, Q: np.ndarray, eps: np.ndarray, seed: int, restarts: int = 1) -> Callable[[np.ndarray], np.ndarray]:
     """A Gaussian process per QoI (constant * ARD RBF + a small white term, on the unit box, QoIs
     standardized) fitted to the runs ``X`` (unit inputs) with QoIs ``Q`` at tolerances ``eps``;
@@ -194,23 +208,14 @@ def qoi_gp(X: np.ndarray, Q: np.ndarray, eps: np.ndarray, seed: int, restarts: i
     Each run's noise is known, not fitted: the simulator's ``(eps * |y|)^2`` (Section VII.A), as
     `training.qoi_sampler` gives it; the white term (at most 0.1 of the standardized variance)
     takes what that model misses. Runs with a non-finite QoI are left out (no value to regress)."""
-    from sklearn.exceptions import ConvergenceWarning
-    from sklearn.gaussian_process import GaussianProcessRegressor
-
     ok = np.all(np.isfinite(Q), axis=1)
     X, Q, eps = np.asarray(X, float)[ok], np.asarray(Q, float)[ok], np.asarray(eps, float)[ok]
     if len(X) < 2:
         raise ValueError(f"a QoI regression needs at least 2 runs with finite QoIs, got {len(X)}")
     mean = Q.mean(axis=0)
     sd = np.where(Q.std(axis=0) > 1e-12, Q.std(axis=0), 1.0)
-    gps = []
-    for j in range(Q.shape[1]):
-        kernel = qoi_kernel(X.shape[1])
-        noise = (eps * np.abs(Q[:, j]) / sd[j]) ** 2 + 1e-8
-        gp = GaussianProcessRegressor(kernel, alpha=noise, n_restarts_optimizer=restarts, random_state=(int(seed) + j) % (2**32))
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", ConvergenceWarning)  # an irrelevant input's length scale at its bound
-            gps.append(gp.fit(X, (Q[:, j] - mean[j]) / sd[j]))
+    gps = [_standardized_gp(X, Q[:, j], mean[j], sd[j], eps * np.abs(Q[:, j]), qoi_kernel(X.shape[1]), int(seed) + j, restarts)
+           for j in range(Q.shape[1])]
 
     def predict(x_unit) -> np.ndarray:
         x = np.atleast_2d(np.asarray(x_unit, float))
@@ -247,9 +252,6 @@ def margin_gp(X: np.ndarray, Q: np.ndarray, eps: np.ndarray, envelope, seed: int
     the pole a plateau at 1. Each run's noise is the simulator's ``eps |y|`` on the QoI carried
     through: ``sigma_t = (1 - t^2) eps |y| / (s_i s)``; kernel `qoi_kernel` with ``min_length``.
     Runs with a non-finite QoI are left out."""
-    from sklearn.exceptions import ConvergenceWarning
-    from sklearn.gaussian_process import GaussianProcessRegressor
-
     ok = np.all(np.isfinite(Q), axis=1)
     X, Q, eps = np.asarray(X, float)[ok], np.asarray(Q, float)[ok], np.asarray(eps, float)[ok]
     if len(X) < 2:
@@ -260,11 +262,8 @@ def margin_gp(X: np.ndarray, Q: np.ndarray, eps: np.ndarray, envelope, seed: int
         t = np.tanh(M[:, j] / s)
         sigma_t = (1.0 - t * t) * eps * np.abs(Q[:, envelope.qois.index(lim.qoi)]) / (lim.s * s)
         mean, sd = float(t.mean()), float(t.std()) if t.std() > 1e-12 else 1.0
-        gp = GaussianProcessRegressor(qoi_kernel(X.shape[1], min_length), alpha=(sigma_t / sd) ** 2 + 1e-8,
-                                      n_restarts_optimizer=restarts, random_state=(int(seed) + j) % (2**32))
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", ConvergenceWarning)  # an irrelevant input's length scale at its bound
-            gps.append((gp.fit(X, (t - mean) / sd), mean, sd))
+        gps.append((_standardized_gp(X, t, mean, sd, sigma_t, qoi_kernel(X.shape[1], min_length), int(seed) + j, restarts),
+                    mean, sd))
 
     def predict(x_unit) -> np.ndarray:
         x = np.atleast_2d(np.asarray(x_unit, float))
