@@ -29,7 +29,7 @@ def bench(tmp_path_factory):
     except Exception:  # the optional package is not installed
         samplers.remove("skactiveml_us")
     argv = ["bench", "--problems", ",".join(PROBLEMS), "--samplers", ",".join(samplers), "--seeds", "2",
-            "--budget", str(BUDGET), "--jobs", "1", "--small", "--out", str(out), "--json"]
+            "--budget", str(BUDGET), "--jobs", "1", "--small", "--out", str(out), "--json", "--no-equal-cost"]
     return out, samplers, argv
 
 
@@ -83,3 +83,41 @@ def test_reduced_bench_outputs_are_complete_consistent_and_resumable(bench, caps
     again = _run(argv, capsys)
     assert (out / "cells.jsonl").read_text().splitlines() == journal
     assert again["cells"] == doc["cells"]
+
+
+@pytest.mark.timeout(900)
+def test_equal_cost_cells_stop_at_the_defaults_cost_and_the_table_says_where_it_is_worse(tmp_path, capsys):
+    argv = ["bench", "--problems", "bar2", "--samplers", f"{DEFAULT_SAMPLER},random,akmcs_cover", "--seeds", "2",
+            "--budget", str(BUDGET), "--jobs", "1", "--small", "--out", str(tmp_path), "--json"]
+    doc = _run(argv, capsys)
+    assert all(c.get("cost_budget") is None and c["runs"] == BUDGET for c in doc["cells"])  # the final-budget cells
+    cost = round(float(np.mean([c["cost_monte_carlo"] for c in doc["cells"] if c["sampler"] == DEFAULT_SAMPLER])), 1)
+    others = ("akmcs_cover", "random", REFERENCE)
+    equal = doc["equal_cost_cells"]
+    assert sorted((c["sampler"], c["seed"]) for c in equal) == sorted((s, k) for s in others for k in (0, 1))
+    for c in equal:
+        assert c["cost_budget"] == cost
+        if c["sampler"] in ("random", REFERENCE):  # every run at sigma0 costs 1: C runs
+            assert c["runs"] == round(cost) and c["cost_monte_carlo"] == pytest.approx(c["runs"])
+        else:  # stopped by the cost budget: the last run took it to C, the one before had not
+            spent = np.cumsum((c["noise"] / np.asarray(c["eps"])) ** 2)
+            assert spent[-1] == pytest.approx(c["cost_monte_carlo"]) and spent[-2] < cost <= spent[-1]
+    mean = {s: np.mean([c["misclassification"] for c in equal if c["sampler"] == s]) for s in others}
+    final = {s: np.mean([c["misclassification"] for c in doc["cells"] if c["sampler"] == s])
+             for s in (DEFAULT_SAMPLER,) + others}
+    rows = {r["sampler"]: r for r in doc["equal_cost"]}
+    assert set(rows) == set(others)
+    summary = (tmp_path / "summary.md").read_text().split(f"## The default (`{DEFAULT_SAMPLER}`) against every other")[1]
+    for s in others:
+        r = rows[s]
+        assert r["equal_cost_misclassification_mean"] == pytest.approx(mean[s])
+        assert r["default_as_good_equal_cost"] == (final[DEFAULT_SAMPLER] <= mean[s])
+        assert r["default_as_good_final"] == (final[DEFAULT_SAMPLER] <= final[s])
+        verdicts = ["yes" if ok else "**no**" for ok in (r["default_as_good_final"], r["default_as_good_equal_cost"])]
+        line = next(x for x in summary.splitlines() if x.startswith(f"| bar2 | 0.05 | {s} | "))
+        assert line.split(" | ")[6] == verdicts[0] and line.rstrip(" |").split(" | ")[-1] == verdicts[1], line
+        assert f"{100 * mean[s]:.2f}" in line
+    journal = (tmp_path / "cells.jsonl").read_text().splitlines()
+    assert len(journal) == len(doc["cells"]) + len(equal)
+    again = _run(argv, capsys)  # resumes: nothing recomputed, the same table
+    assert (tmp_path / "cells.jsonl").read_text().splitlines() == journal and again["equal_cost"] == doc["equal_cost"]

@@ -7,7 +7,9 @@ the paper has it, and the daemon's own selector as ``mavguard run`` loads it by 
 every refit against runs and against the total cost under both cost models (Figs. 8-13 and the cost
 axis they lack), each run's tolerance against its index (Fig. 7) and the critic's error before each
 run (Fig. 14). The sampler ``gp_reference`` is anchors.md's outside reference
-(`training.anchors.gp_random_reference`), measured at the same budgets. Cells are independent, so
+(`training.anchors.gp_random_reference`), measured at the same budgets. Then, unless
+``--no-equal-cost``, every other sampler and the reference again, stopped at the default sampler's
+mean final cost (`training.equal_cost`): the paper's claim is accuracy at lower cost. Cells are independent, so
 they fan out over the fit's executors (``--executor local:N`` or ``dask://HOST:PORT``; ``--jobs N``
 is ``local:N``); each is seeded, so the table does not depend on where or how many run at once.
 
@@ -44,6 +46,9 @@ class Cell:
     noise: float = 0.05
     small: bool = False
     """A quick cell (`SMALL`: smaller pool, regression and Table 1) for checking the bench itself."""
+    cost_budget: float | None = None
+    """An equal-cost cell (`equal_cost_cells`): the fit stops once its total monte_carlo cost reaches
+    this, and ``budget`` only caps its runs."""
 
 
 def small_config() -> dict:
@@ -65,8 +70,10 @@ REFERENCE = "gp_reference"
 
 def cell_key(c) -> tuple:
     """What identifies a cell (a `Cell` or a finished cell's dict) in the journal."""
-    get = (lambda k: c.get(k, False)) if isinstance(c, dict) else (lambda k: getattr(c, k))
-    return (get("problem"), get("sampler"), int(get("seed")), int(get("budget")), float(get("noise")), bool(get("small")))
+    get = (lambda k, d=False: c.get(k, d)) if isinstance(c, dict) else (lambda k, d=None: getattr(c, k))
+    cost = get("cost_budget", None)  # a journal line from before equal-cost cells has none
+    return (get("problem"), get("sampler"), int(get("seed")), int(get("budget")), float(get("noise")), bool(get("small")),
+            None if cost is None else round(float(cost), 6))
 
 
 def run_cell(cell: Cell, models_dir: str | None = None) -> dict:
@@ -83,7 +90,7 @@ def run_cell(cell: Cell, models_dir: str | None = None) -> dict:
 
     problem = get_problem(cell.problem, eps_ref=cell.noise)
     base = {"problem": cell.problem, "sampler": cell.sampler, "seed": cell.seed, "budget": cell.budget, "noise": cell.noise,
-            "small": cell.small}
+            "small": cell.small, "cost_budget": cell.cost_budget}
     t0 = time.perf_counter()
     if cell.sampler == REFERENCE:
         from .anchors import gp_random_reference
@@ -104,7 +111,8 @@ def run_cell(cell: Cell, models_dir: str | None = None) -> dict:
         curve.append([int(runs), mis, mis_reg])
 
     extra = small_config() if cell.small else {}
-    res = fit(problem, sampler, TrainConfig(budget_runs=cell.budget, eps_ref=cell.noise, **extra), seed=cell.seed, progress=progress)
+    config = TrainConfig(budget_runs=cell.budget, budget_cost=cell.cost_budget, eps_ref=cell.noise, **extra)
+    res = fit(problem, sampler, config, seed=cell.seed, progress=progress)
     eps = np.asarray(res.history.eps, float)
     mc = np.cumsum(cost_of(eps, cell.noise, "monte_carlo"))
     it = np.cumsum(cost_of(eps, cell.noise, "iterative"))
@@ -113,8 +121,9 @@ def run_cell(cell: Cell, models_dir: str | None = None) -> dict:
     r_obs = -np.minimum(np.abs(np.nan_to_num(f_hat, nan=5.0)), 5.0)
     critic_err = np.abs(np.asarray(res.history.rbar_before, float) - r_obs)
     n1 = {"n": 200} if cell.small else {}
-    t1, t1d = table1(res.model, problem, **n1), table1(res.model, problem, selector="daemon", **n1)
-    if models_dir is not None and problem.dim == 2:
+    final = cell.cost_budget is None  # an equal-cost cell is there for its misclassification alone
+    t1, t1d = (table1(res.model, problem, **n1), table1(res.model, problem, selector="daemon", **n1)) if final else (None, None)
+    if models_dir is not None and problem.dim == 2 and final:
         save_model(res.model, Path(models_dir) / f"{cell.problem}-{cell.sampler}-{cell.seed}-{cell.budget}.mgm")
     x = problem.box.from_unit(np.asarray(res.history.x_unit))
     return {**base, "runs": res.runs, "cost": res.cost, "cost_monte_carlo": res.model.meta["cost_monte_carlo"],
@@ -123,7 +132,7 @@ def run_cell(cell: Cell, models_dir: str | None = None) -> dict:
             "classifier": res.model.meta.get("classifier", {}).get("kind"),
             "support_vectors": int(len(res.model.svm.support_vectors)),
             "median_abs_margin_last50": float(np.median(np.abs(problem.true_margin(x[-50:])))),
-            "table1": _finite(t1), "table1_daemon": _finite(t1d),
+            "table1": t1 and _finite(t1), "table1_daemon": t1d and _finite(t1d),
             "curve": curve, "eps": eps.tolist(), "x": x.tolist() if problem.dim == 2 else None,
             "critic_err": [None if not np.isfinite(e) else float(e) for e in critic_err],
             "seconds": time.perf_counter() - t0}
@@ -133,7 +142,7 @@ def _finite(d: dict) -> dict:
     return {k: (None if isinstance(v, float) and not np.isfinite(v) else v) for k, v in d.items()}
 
 
-def _mean_sd(v) -> tuple[float | None, float | None]:
+def mean_sd(v) -> tuple[float | None, float | None]:
     v = np.asarray([x for x in v if x is not None], float)
     if v.size == 0:
         return None, None
@@ -157,32 +166,32 @@ def summarize(cells: list[dict]) -> list[dict]:
     """Mean and standard deviation over the seeds of each (problem, sampler, sigma0)."""
     rows = []
     keys = sorted({(c["problem"], c["sampler"], c["noise"]) for c in cells})
-    greedy = {(k[0], k[2]): _mean_sd([c["misclassification"] for c in cells if (c["problem"], c["sampler"], c["noise"]) == (k[0], "greedy", k[2])])[0]
+    greedy = {(k[0], k[2]): mean_sd([c["misclassification"] for c in cells if (c["problem"], c["sampler"], c["noise"]) == (k[0], "greedy", k[2])])[0]
               for k in keys}
     for prob, smp, noise in keys:
         cs = [c for c in cells if (c["problem"], c["sampler"], c["noise"]) == (prob, smp, noise)]
-        mis_m, mis_sd = _mean_sd([c["misclassification"] for c in cs])
+        mis_m, mis_sd = mean_sd([c["misclassification"] for c in cs])
         row = {"problem": prob, "sampler": smp, "noise": noise, "seeds": len(cs), "budget": cs[0]["budget"],
                "runs": float(np.mean([c["runs"] for c in cs])),
                "misclassification_mean": mis_m, "misclassification_sd": mis_sd,
-               "cost_monte_carlo_mean": _mean_sd([c["cost_monte_carlo"] for c in cs])[0],
-               "cost_iterative_mean": _mean_sd([c["cost_iterative"] for c in cs])[0],
-               "support_vectors_mean": _mean_sd([c.get("support_vectors") for c in cs])[0]}
+               "cost_monte_carlo_mean": mean_sd([c["cost_monte_carlo"] for c in cs])[0],
+               "cost_iterative_mean": mean_sd([c["cost_iterative"] for c in cs])[0],
+               "support_vectors_mean": mean_sd([c.get("support_vectors") for c in cs])[0]}
         for key in TABLE1_KEYS.values():  # a cell from before the daemon's row has none of it
             t1 = [c[key] for c in cs if c.get(key)]
-            row[f"{key}_candidates"] = _mean_sd([t["candidates"] for t in t1])[0]
-            row[f"{key}_targets"] = _mean_sd([t["targets"] for t in t1])[0]
-            row[f"{key}_no_target"] = _mean_sd([t["no_target"] / t["n"] for t in t1])[0]
-            row[f"{key}_valid_unchanged"] = _mean_sd([t.get("valid_unchanged") for t in t1])[0]
+            row[f"{key}_candidates"] = mean_sd([t["candidates"] for t in t1])[0]
+            row[f"{key}_targets"] = mean_sd([t["targets"] for t in t1])[0]
+            row[f"{key}_no_target"] = mean_sd([t["no_target"] / t["n"] for t in t1])[0]
+            row[f"{key}_valid_unchanged"] = mean_sd([t.get("valid_unchanged") for t in t1])[0]
         t1 = [c["table1_daemon"] for c in cs if c.get("table1_daemon")]
-        row["table1_daemon_error_bound"] = _mean_sd([t.get("error_bound") for t in t1])[0]
-        row["table1_daemon_boundary_overestimate"] = _mean_sd([(t.get("boundary_overestimate") or {}).get("max") for t in t1])[0]
+        row["table1_daemon_error_bound"] = mean_sd([t.get("error_bound") for t in t1])[0]
+        row["table1_daemon_boundary_overestimate"] = mean_sd([(t.get("boundary_overestimate") or {}).get("max") for t in t1])[0]
         uni = [t["certified_uniform"] for t in t1 if t.get("certified_uniform")]  # cells from before it have none
         row["table1_daemon_certified_invalid"] = (f"{sum(u['certified_invalid'] for u in uni)}/{sum(u['n'] for u in uni)}"
                                                   if uni else None)
         g = greedy.get((prob, noise))
         reach = [cost_to_reach(c, g) for c in cs] if g is not None and smp != REFERENCE else []
-        row["cost_to_greedy_final"] = (_mean_sd(reach)[0] if reach and all(r is not None for r in reach) else None)
+        row["cost_to_greedy_final"] = (mean_sd(reach)[0] if reach and all(r is not None for r in reach) else None)
         rows.append(row)
     return rows
 
@@ -237,14 +246,17 @@ def summary_markdown(summary: list[dict], default_sampler: str) -> str:
     return "\n".join(out) + "\n"
 
 
-SCALARS = ("problem", "sampler", "seed", "budget", "noise", "runs", "cost", "cost_monte_carlo", "cost_iterative",
-           "misclassification", "classifier", "support_vectors", "seconds")
+SCALARS = ("problem", "sampler", "seed", "budget", "cost_budget", "noise", "runs", "cost", "cost_monte_carlo",
+           "cost_iterative", "misclassification", "classifier", "support_vectors", "seconds")
 
 
 def write_outputs(out: Path, cells: list[dict], default_sampler: str) -> dict:
+    """cells.csv (every cell), and from the final-budget cells curves.csv, cells.json, summary.md and
+    the PNGs; the equal-cost cells (`training.equal_cost`) go to cells.json's ``equal_cost_cells``."""
     from . import bench_plots
 
     out.mkdir(parents=True, exist_ok=True)
+    final = [c for c in cells if c.get("cost_budget") is None]
     with open(out / "cells.csv", "w", newline="") as f:
         t1_cols = [f"{key}_{v}" for key in TABLE1_KEYS.values() for v in ("candidates", "targets", "no_target")]
         w = csv.DictWriter(f, fieldnames=list(SCALARS) + t1_cols)
@@ -257,16 +269,17 @@ def write_outputs(out: Path, cells: list[dict], default_sampler: str) -> dict:
         w = csv.writer(f)
         w.writerow(["problem", "sampler", "seed", "noise", "runs", "cost_monte_carlo", "cost_iterative",
                     "misclassification_loop_svm", "misclassification_regression"])
-        for c in cells:
+        for c in final:
             for row in c["curve"]:
                 w.writerow([c["problem"], c["sampler"], c["seed"], c["noise"], *row[:4], row[4] if len(row) > 4 else ""])
-    summary = summarize(cells)
+    summary = summarize(final)
     table1, table1_daemon = ([{"problem": c["problem"], "sampler": c["sampler"], "seed": c["seed"], "noise": c["noise"], **c[key]}
-                              for c in cells if c.get(key)] for key in TABLE1_KEYS.values())
-    doc = {"default_sampler": default_sampler, "cells": cells, "summary": summary, "table1": table1,
-           "table1_daemon": table1_daemon, "fault_detection": []}
+                              for c in final if c.get(key)] for key in TABLE1_KEYS.values())
+    doc = {"default_sampler": default_sampler, "cells": final, "summary": summary, "table1": table1,
+           "table1_daemon": table1_daemon, "fault_detection": [],
+           "equal_cost_cells": [c for c in cells if c.get("cost_budget") is not None]}
     (out / "cells.json").write_text(json.dumps(doc, indent=2, allow_nan=False))
-    (out / "summary.md").write_text(summary_markdown(summary, default_sampler) + bench_plots.write_all(out, cells))
+    (out / "summary.md").write_text(summary_markdown(summary, default_sampler) + bench_plots.write_all(out, final))
     return doc
 
 

@@ -170,7 +170,7 @@ def _names(spec: str, known, what: str) -> list[str]:
 
 
 def cmd_bench(args) -> int:
-    from . import bench
+    from . import bench, equal_cost
     from .problems import BUILTIN
 
     problems = _names(args.problems, BUILTIN, "problems")
@@ -194,9 +194,17 @@ def cmd_bench(args) -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     (out / "models").mkdir(exist_ok=True)
-    results = bench.run_bench(cells, executor, progress=(not args.json) and sys.stderr.isatty(), journal=out / "cells.jsonl",
-                              models_dir=out / "models")
+    bar = (not args.json) and sys.stderr.isatty()
+    results = bench.run_bench(cells, executor, progress=bar, journal=out / "cells.jsonl", models_dir=out / "models")
+    if args.equal_cost:  # then every other sampler again, stopped at the default's cost
+        results += bench.run_bench(equal_cost.equal_cost_cells(results, DEFAULT_SAMPLER), executor, progress=bar,
+                                   journal=out / "cells.jsonl")
     doc = bench.write_outputs(out, results, DEFAULT_SAMPLER)
+    doc["equal_cost"] = equal_cost.compare(results, DEFAULT_SAMPLER) if args.equal_cost else []
+    (out / "cells.json").write_text(json.dumps(doc, indent=2, allow_nan=False))
+    if args.equal_cost:
+        with open(out / "summary.md", "a", encoding="utf-8") as fh:
+            fh.write(equal_cost.markdown(doc["equal_cost"], DEFAULT_SAMPLER))
     if args.fig15_model:  # Fig. 15 beside a chi-square detector (training/fig15.py)
         from . import fig15
 
@@ -303,7 +311,8 @@ def add_subcommands(sub) -> None:
 
     p = sub.add_parser("bench", help="every sampler on every problem over seeds: misclassification, runs and cost per cell",
                        description="Fit each (problem, sampler, seed) cell and evaluate it against the noise-free truth. "
-                       "Writes cells.csv, cells.json and summary.md to --out.")
+                       "Then every other sampler once more, stopped at the default sampler's mean final cost (monte_carlo), for the "
+                       "equal-cost comparison. Writes cells.csv, cells.json and summary.md to --out.")
     p.add_argument("--problems", default="bar2,quadrotor", help="comma list or all (default bar2,quadrotor)")
     p.add_argument("--samplers", default="all", help="comma list or all (default all)")
     p.add_argument("--seeds", type=int, default=10, help="seeds 0..N-1 of each cell (default 10)")
@@ -315,6 +324,9 @@ def add_subcommands(sub) -> None:
                    help="quick cells (smaller pool, regression and Table 1) to check the bench itself, not to measure")
     p.add_argument("--no-reference", dest="reference", action="store_false",
                    help="leave out gp_reference (anchors.md's GP regression of each QoI on a random design)")
+    p.add_argument("--no-equal-cost", dest="equal_cost", action="store_false",
+                   help="leave out the equal-cost comparison (every other sampler fitted again, stopped at the default "
+                   "sampler's mean final monte_carlo cost; it about doubles the bench)")
     p.add_argument("--jobs", type=int, default=None, help="fits at once in local worker processes (default: one per core); "
                    "the same as --executor local:N")
     p.add_argument("--executor", default=None, metavar="local:N|dask://HOST:PORT",
