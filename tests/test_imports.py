@@ -298,6 +298,47 @@ def private_reads(source: str) -> list[str]:
     return sorted(set(found))
 
 
+def private_names_of_our_code() -> set[str]:
+    """Every private name our packages define: functions, classes, and attributes assigned on
+    ``self`` or ``cls`` (``self._lo = ...``)."""
+    names = set()
+    for pkg in GRAPH_PACKAGES:
+        for path in (REPO / pkg).rglob("*.py"):
+            for node in ast.walk(ast.parse(path.read_text())):
+                if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef, ast.ClassDef)) and _is_private(node.name):
+                    names.add(node.name)
+                elif (isinstance(node, ast.Attribute) and isinstance(node.ctx, ast.Store) and isinstance(node.value, ast.Name)
+                      and node.value.id in ("self", "cls") and _is_private(node.attr)):
+                    names.add(node.attr)
+    return names
+
+
+def instance_private_reads(source: str, ours: set[str]) -> list[str]:
+    """``x._y`` where ``x`` is any object and ``_y`` a private name our code defines: what
+    `private_reads` cannot see, a private attribute read on an instance (``sampler._n0``). By name,
+    so a third-party private that shares one of our names would be caught too; none does today."""
+    found = []
+    for node in ast.walk(ast.parse(source)):
+        if isinstance(node, ast.Attribute) and isinstance(node.ctx, ast.Load) and node.attr in ours:
+            found.append(f"{ast.unparse(node.value)}.{node.attr}")
+    return sorted(set(found))
+
+
+def test_instance_private_read_check_finds_our_names_only():
+    ours = {"_n0", "_lo"}
+    src = "s._n0\nsel.box._lo\nlog._timestamp\nclf._gamma\nx.n0\n"
+    assert instance_private_reads(src, ours) == ["s._n0", "sel.box._lo"]
+    assert {"_standardized_gp", "_sobol"} <= private_names_of_our_code()  # a function and a self attribute
+
+
+def test_no_test_reads_a_private_attribute_of_our_objects():
+    ours = private_names_of_our_code()
+    tests = REPO / "tests"
+    found = {str(p.relative_to(REPO)): r for p in sorted(tests.rglob("*.py"))
+             if (r := instance_private_reads(p.read_text(), ours))}
+    assert not found, f"tests reading private attributes of our objects: {found}"
+
+
 def test_private_read_check_catches_both_forms_and_leaves_public_ones_alone():
     src = ("from mavguard.flightlog import _values, parse\nfrom mavguard import loops\nimport training.bench as tb\n"
            "from pymavlink import mavutil\nloops._kernel_unit(1)\ntb.small_config()\nmavutil._private\nx._y\n"

@@ -21,10 +21,10 @@ def _loop(problem_name: str, log_positive: bool, runs: int = 20, seed: int = 0):
 
 def test_an_all_positive_qoi_is_regressed_in_log_and_mapped_back_to_its_units():
     problem, s = _loop("bar2", True)
-    assert s._log.tolist() == [True]
+    assert s.log_space_.tolist() == [True]
     x = np.random.default_rng(5).uniform(-1.0, 1.0, size=(500, 2))
     q_true = problem.truth(problem.box.from_unit(x))[:, 0]
-    mq, sq = s._qois(x, True)
+    mq, sq = s.qoi_posterior(x, True)
     assert np.all(mq[:, 0] > 0)  # exp of the log-space mean: never a non-positive displacement
     assert 0.8 < np.median(mq[:, 0] / q_true) < 1.25  # in u's units (log u is negative here)
     assert np.corrcoef(mq[:, 0], q_true)[0, 1] > 0.9
@@ -37,7 +37,7 @@ def test_an_all_positive_qoi_is_regressed_in_log_and_mapped_back_to_its_units():
 def test_a_sign_changing_qoi_fits_exactly_as_without_the_option(name):
     _, on = _loop(name, True)
     _, off = _loop(name, False)
-    assert not on._log.any()
+    assert not on.log_space_.any()
     np.testing.assert_array_equal(on.X_, off.X_)
     np.testing.assert_array_equal(on.eps_, off.eps_)
     x = np.random.default_rng(6).uniform(-1.0, 1.0, size=(200, on.X_.shape[1]))
@@ -70,10 +70,10 @@ def test_cover_runs_the_sobol_design_first_then_one_sobol_run_in_every_explore_e
     s, res, seen = _cover_loop()
     c = s.config
     n0 = max(c.initial_design, round(c.initial_fraction * 40))  # at least the uniform design's 10
-    assert s._n0 == n0
+    assert s.design_runs == n0
     x = np.asarray(res.history.x_unit)
     eps = np.asarray(res.history.eps)
-    sobol = 2.0 * qmc.Sobol(2, scramble=True, seed=np.random.default_rng([s._seed, 1])).random(16) - 1.0
+    sobol = 2.0 * qmc.Sobol(2, scramble=True, seed=np.random.default_rng([s.seed, 1])).random(16) - 1.0
     explore = list(range(n0)) + [i for i in range(n0, 40) if (i - n0) % c.explore_every == c.explore_every - 1]
     assert len(explore) == n0 + (40 - n0) // c.explore_every
     # each snapped to its nearest pool point (eq. 13): 20,000 points in [-1, 1]^2 are ~0.014 apart
@@ -92,7 +92,7 @@ def test_cover_keeps_a_batch_apart_from_the_runs_in_flight():
     picks = s.propose_batch(4, ctx, pending)
     assert picks.shape == (4, 2)
     r = pending_radius(30, 2)
-    u_picks = [j for j in range(4) if (ctx.runs + 3 + j - s._n0) % s.config.explore_every != s.config.explore_every - 1]
+    u_picks = [j for j in range(4) if (ctx.runs + 3 + j - s.design_runs) % s.config.explore_every != s.config.explore_every - 1]
     for j in u_picks:
         others = np.vstack([pending, picks[:j]])
         assert np.min(np.linalg.norm(others - picks[j], axis=1)) >= r

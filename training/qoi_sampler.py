@@ -110,12 +110,13 @@ class QoIAKMCSSampler(Sampler):
         self.eps_ = np.empty(0)
         self.gps_ = None
         self._at_hyperfit = 0
-        self._seed = int(ctx.rng.integers(2**31))
+        self.seed = int(ctx.rng.integers(2**31))  # of the Sobol sequence and the processes' optimizer
         self._envelope = None
         c = self.config
         budget = getattr(ctx, "budget_runs", None)
-        self._n0 = max(c.initial_design, int(round(c.initial_fraction * budget)) if budget else 0)
-        self._sobol = (qmc.Sobol(ctx.dim, scramble=True, seed=np.random.default_rng([self._seed, 1]))
+        # runs in the space-filling design before the first fit
+        self.design_runs = max(c.initial_design, int(round(c.initial_fraction * budget)) if budget else 0)
+        self._sobol = (qmc.Sobol(ctx.dim, scramble=True, seed=np.random.default_rng([self.seed, 1]))
                        if c.initial_fraction > 0 or c.explore_every > 0 else None)
 
     # ------------------------------------------------------------------ the regression
@@ -124,8 +125,8 @@ class QoIAKMCSSampler(Sampler):
         ok = np.all(np.isfinite(Q), axis=1)
         X, Q, eps = self.X_[ok], Q[ok], self.eps_[ok]
         log = np.array([self.config.log_positive and bool(np.all(Q[:, j] > 0)) for j in range(Q.shape[1])])
-        fresh = self.gps_ is None or not np.array_equal(log, self._log)  # a QoI's space changed: new kernel
-        self._log = log
+        fresh = self.gps_ is None or not np.array_equal(log, self.log_space_)  # a QoI's space changed: new kernel
+        self.log_space_ = log  # per QoI: regressed as log q (`QoIAKMCSConfig.log_positive`)
         Y = np.where(log, np.log(np.where(log, Q, 1.0)), Q)
         self._mean, self._sd = Y.mean(axis=0), np.where(Y.std(axis=0) > 1e-12, Y.std(axis=0), 1.0)
         hyper = fresh or len(self.X_) - self._at_hyperfit >= self.config.refit_every
@@ -135,7 +136,7 @@ class QoIAKMCSSampler(Sampler):
             noise = ((eps if log[j] else eps * np.abs(Q[:, j])) / self._sd[j]) ** 2 + 1e-8
             if hyper:
                 kernel = self.gps_[j].kernel_ if not fresh else qoi_kernel(X.shape[1])
-                gp = GaussianProcessRegressor(kernel, alpha=noise, n_restarts_optimizer=0, random_state=self._seed + j)
+                gp = GaussianProcessRegressor(kernel, alpha=noise, n_restarts_optimizer=0, random_state=self.seed + j)
             else:
                 gp = GaussianProcessRegressor(self.gps_[j].kernel_, alpha=noise, optimizer=None)
             with warnings.catch_warnings():
@@ -148,7 +149,7 @@ class QoIAKMCSSampler(Sampler):
     def margin_posterior(self, x_unit) -> tuple[np.ndarray, np.ndarray]:
         """Mean and standard deviation of the binding (least-mean) limit's margin at each input."""
         env = self._envelope
-        mq, sq = self._qois(x_unit, True)
+        mq, sq = self.qoi_posterior(x_unit, True)
         margins = env.margins(mq)  # (n, n_limits)
         idx = np.asarray(env._index)
         scale = np.array([lim.s for lim in env.limits])
@@ -163,9 +164,9 @@ class QoIAKMCSSampler(Sampler):
 
     def regression(self, x_unit) -> np.ndarray:
         """The posterior mean of ``f_hat`` (the least margin of the mean QoIs) at unit inputs."""
-        return self._envelope.f_hat(self._qois(x_unit, False)[0])
+        return self._envelope.f_hat(self.qoi_posterior(x_unit, False)[0])
 
-    def _qois(self, x_unit, with_sd: bool):
+    def qoi_posterior(self, x_unit, with_sd: bool):
         """Posterior mean (and sd, else ``None``) of every QoI at unit inputs, back in the QoI's units."""
         mus, sds = [], []
         for j, gp in enumerate(self.gps_):
@@ -174,7 +175,7 @@ class QoIAKMCSSampler(Sampler):
             else:
                 m, s = gp.predict(x_unit), 0.0
             m, s = m * self._sd[j] + self._mean[j], s * self._sd[j]
-            if self._log[j]:
+            if self.log_space_[j]:
                 m = np.exp(m)
                 s = m * s  # delta method
             mus.append(m)
@@ -213,7 +214,8 @@ class QoIAKMCSSampler(Sampler):
         first = ctx.runs + len(pending)
         for j in range(n):
             i = first + j
-            explore = i < self._n0 or self.gps_ is None or (c.explore_every > 0 and (i - self._n0) % c.explore_every == c.explore_every - 1)
+            after = i - self.design_runs
+            explore = after < 0 or self.gps_ is None or (c.explore_every > 0 and after % c.explore_every == c.explore_every - 1)
             if explore:
                 with warnings.catch_warnings():
                     warnings.simplefilter("ignore", UserWarning)  # balance properties need 2^m points; a prefix is fine
@@ -251,12 +253,12 @@ class QoIAKMCSSampler(Sampler):
         self.X_ = np.vstack([self.X_, np.asarray(x_unit, float)])
         self.Q_ = np.asarray(q, float) if self.Q_ is None else np.vstack([self.Q_, q])
         self.eps_ = np.concatenate([self.eps_, np.asarray(eps, float)])
-        if self.config.sequential and len(self.X_) >= self._n0:
+        if self.config.sequential and len(self.X_) >= self.design_runs:
             self._fit()
 
     def end_round(self, ctx) -> None:
-        fitted = self.config.sequential and self.gps_ is not None and len(self.X_) >= self._n0
-        if len(self.X_) >= self._n0 and not fitted:
+        fitted = self.config.sequential and self.gps_ is not None and len(self.X_) >= self.design_runs
+        if len(self.X_) >= self.design_runs and not fitted:
             self._fit()
 
 
