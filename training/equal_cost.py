@@ -28,12 +28,14 @@ def _group(cells: list[dict], problem: str, sampler: str, noise: float) -> list[
     return [c for c in cells if (c["problem"], c["sampler"], c["noise"]) == (problem, sampler, noise)]
 
 
-def _cases(finals: list[dict], default: str):
-    """Each (problem, sigma0) the default ran at, its cells, cost C and the other samplers run there."""
+def _cases(cells: list[dict], default: str):
+    """Each (problem, sigma0) the default ran at: its final-budget cells, their mean cost C and the
+    other samplers run there (at their final budget, at equal cost or both)."""
+    finals = _final(cells)
     for problem, noise in sorted({(c["problem"], c["noise"]) for c in finals if c["sampler"] == default}):
         mine = _group(finals, problem, default, noise)
         cost = round(float(np.mean([c["cost_monte_carlo"] for c in mine])), 1)
-        others = sorted({c["sampler"] for c in finals if (c["problem"], c["noise"]) == (problem, noise)} - {default})
+        others = sorted({c["sampler"] for c in cells if (c["problem"], c["noise"]) == (problem, noise)} - {default})
         yield problem, noise, mine, cost, others
 
 
@@ -60,7 +62,7 @@ def compare(cells: list[dict], default: str) -> list[dict]:
     good at each (``None`` where that cell was not run)."""
     finals, equal = _final(cells), [c for c in cells if c.get("cost_budget") is not None]
     rows = []
-    for problem, noise, mine, cost, others in _cases(finals, default):
+    for problem, noise, mine, cost, others in _cases(cells, default):
         d_m, d_sd = mean_sd([c["misclassification"] for c in mine])
         for smp in others:
             f = _group(finals, problem, smp, noise)
@@ -76,7 +78,7 @@ def compare(cells: list[dict], default: str) -> list[dict]:
                          "equal_cost_misclassification_sd": e_sd,
                          "equal_cost_runs_mean": mean_sd([c["runs"] for c in e])[0],
                          "equal_cost_cost_monte_carlo_mean": mean_sd([c["cost_monte_carlo"] for c in e])[0],
-                         "default_as_good_final": d_m <= f_m,
+                         "default_as_good_final": None if f_m is None else d_m <= f_m,
                          "default_as_good_equal_cost": None if e_m is None else d_m <= e_m})
     return rows
 
