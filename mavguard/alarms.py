@@ -20,18 +20,17 @@ ALWAYS = ("info", "link")
 
 class LogInfo(dict):
     """Record fields some of which are kept as computed and formatted (rounded) only when the
-    record is made: ``formats`` maps those keys to the function that formats a value. The setpoint
-    filter's: its decision is sent before it is logged, and rounding a dozen numbers was a tenth
-    of its work. A copy keeps the formats; `record_fields` gives the fields as logged."""
+    record is made: a subclass's ``formats`` maps those keys to the function that formats a value
+    (a class attribute, so that dict's own constructor builds one: a Python ``__init__`` doubled
+    its cost). The setpoint filter's (`setpoint_filter.FilterLog`): its decision is sent before it
+    is logged, and rounding a dozen numbers was a tenth of its work. A copy keeps the class;
+    `record_fields` gives the fields as logged."""
 
-    __slots__ = ("formats",)
-
-    def __init__(self, formats: dict, *args, **kwargs):
-        super().__init__(*args, **kwargs)
-        self.formats = formats
+    __slots__ = ()
+    formats: dict = {}
 
     def copy(self) -> LogInfo:
-        return LogInfo(self.formats, self)
+        return type(self)(self)
 
 
 def record_fields(info: dict) -> dict:
@@ -42,7 +41,7 @@ def record_fields(info: dict) -> dict:
     return info
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)  # not frozen: a frozen __init__ costs ~1 us more, on the setpoint's path
 class Event:
     """Something a policy wants the operator to know; ``force`` sends it while disarmed too."""
 
@@ -53,7 +52,7 @@ class Event:
     force: bool = False
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)  # not frozen: a frozen __init__ costs ~1 us more, on the setpoint's path
 class Alarm:
     """An event for the operator. ``send`` is False when disarmed or held back by the rate limit
     (it is still logged); ``held_back`` counts earlier alarms of this kind that were not sent."""

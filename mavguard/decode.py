@@ -158,7 +158,7 @@ def decode_sticks(msg, rc: RcConfig) -> Sticks | None:
     return Sticks(*out)
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)  # not frozen: a frozen __init__ costs ~1 us more, on the setpoint's path
 class Setpoint:
     """One SET_ATTITUDE_TARGET. ``requested_rad_s`` are the body rates as sent (possibly not
     numbers); ``ignored`` the rates ``type_mask`` tells the vehicle to ignore; ``fields`` the

@@ -87,7 +87,7 @@ class SelectorSettings:
                 raise ValueError(f"{name} must be >= 0")
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)  # not frozen: a frozen __init__ costs ~1 us more, on the setpoint's path
 class Check:
     """How one input fares: the fast path of the filter."""
 
@@ -102,7 +102,7 @@ class Check:
     certified: bool
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)  # not frozen: a frozen __init__ costs ~1 us more, on the setpoint's path
 class Selection:
     """The selector's answer. ``a`` is ``None`` when no candidate could be certified."""
 

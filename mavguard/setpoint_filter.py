@@ -29,11 +29,11 @@ from .kinematics import body_to_euler_rates, euler_rates_to_body
 from .selector import Selector, SelectorSettings
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)  # not frozen: a frozen __init__ costs ~1 us more, on the setpoint's path
 class Decision:
     """What to do with one offboard setpoint. ``setpoint`` holds the fields to send for
     ``replace`` and ``fallback``; ``forward`` sends the original message unchanged. ``info``
-    holds the log's fields; the filter's is a `LogInfo` (numbers as computed, rounded by `record`)."""
+    holds the log's fields; the filter's is a `FilterLog` (numbers as computed, rounded by `record`)."""
 
     action: str
     reason: str
@@ -49,7 +49,7 @@ class Decision:
         return out
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)  # not frozen: a frozen __init__ costs ~1 us more, on the setpoint's path
 class Command:
     """The body rates the filter last let through (forwarded, replaced, or zero for a fallback)."""
 
@@ -183,7 +183,14 @@ LOG_FORMATS = {
     "attitude_age_s": lambda v: round(v, 4),
     "change_rad_s": lambda v: round(v, 5),
 }
-"""How the decision log rounds the filter's numbers (`LogInfo`: when the record is made)."""
+"""How the decision log rounds the filter's numbers (`FilterLog`: when the record is made)."""
+
+
+class FilterLog(LogInfo):
+    """A decision's log fields, rounded by `LOG_FORMATS` when the record is made."""
+
+    __slots__ = ()
+    formats = LOG_FORMATS
 
 
 def _allowed(patterns: list[str], sender: tuple[int, int]) -> bool:
@@ -229,7 +236,7 @@ class SetpointFilter:
     def decide(self, sp: Setpoint, state, mismatch: str | None) -> list:
         s, t_s = self.settings, sp.t_s
         self.counters["setpoints"] += 1
-        info = LogInfo(LOG_FORMATS, sender=f"{sp.sender[0]}:{sp.sender[1]}", request=sp.requested_rad_s)
+        info = FilterLog(sender=f"{sp.sender[0]}:{sp.sender[1]}", request=sp.requested_rad_s)
         if not _allowed(s.allow_senders, sp.sender):
             return self._unchecked("sender", sp, state, info)
         if mismatch is not None:
@@ -317,8 +324,9 @@ class SetpointFilter:
 
     def _remember(self, rates, sp: Setpoint):
         self._let_through(Command(np.asarray(rates, float), sp.t_s))
-        if sp.thrust is not None:
-            self.last_thrust = sp.thrust
+        thrust = sp.thrust
+        if thrust is not None:
+            self.last_thrust = thrust
 
     def _unchecked(self, reason, sp: Setpoint, state, info):
         self.counters["unchecked"] += 1
