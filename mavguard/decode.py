@@ -79,7 +79,7 @@ def decode_heartbeat(msg) -> Heartbeat:
                      int(_get(msg, "custom_mode", 0)), bool(int(_get(msg, "base_mode", 0)) & MAV_MODE_FLAG_SAFETY_ARMED))
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)  # not frozen: a frozen __init__ costs ~1 us more, on the ATTITUDE's path
 class Attitude:
     """One ATTITUDE sample: received at ``t_s`` (our clock), sent at ``vehicle_t_s`` (the vehicle's
     time since boot); ``dt_s`` since the previous sample on the vehicle's clock (None for the first)."""

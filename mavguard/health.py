@@ -47,7 +47,7 @@ INSIDE_AGAIN_MARGIN = 0.05
 """Margin that ends an excursion (so one hovering at the boundary warns once)."""
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)  # not frozen: a frozen __init__ costs ~1 us more, on the ATTITUDE's path
 class VehicleState:
     """The latest ATTITUDE sample, decoded and evaluated (the evaluated half NaN until finished)."""
 
@@ -67,7 +67,7 @@ class VehicleState:
     fault_cutoff: float = math.nan
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)  # not frozen: a frozen __init__ costs ~1 us more, on the ATTITUDE's path
 class PendingSample:
     """What `Health.finish` needs of a sample, as it was when the sample came."""
 
