@@ -86,12 +86,16 @@ class TrackingCheck:
         self.threshold = chi2_quantile(1.0 - settings.tracking_alpha, n)
         self.detector = FaultDetector(self.threshold, settings, floor=self.threshold, k_sigma=settings.sensor_k_sigma,
                                       alarm_while_calibrating=False)
-        self._z2: deque[np.ndarray] = deque(maxlen=n)
+        self._z2 = np.empty((2 * n, 3))
+        """The window's standardized squares, each row stored twice (at ``i`` and ``i + n``) so that
+        the last ``n``, oldest first, are one contiguous slice: summed as the stacked rows would be."""
+        self._count = 0
+        self._next = 0
         self.gain = GainCheck(settings) if settings.gain_check else None
         """The rate loop's gain fitted over the same intervals (`GainCheck`), reset with this check."""
 
     def reset(self) -> None:
-        self._z2.clear()
+        self._count = self._next = 0
         if self.gain is not None:
             self.gain.reset()
 
@@ -107,10 +111,12 @@ class TrackingCheck:
         s = self.settings
         var = (s.gyro_noise_rad_s ** 2 * (1.0 + (1.0 - alpha) ** 2) + (s.rate_tau_uncertainty * alpha * np.abs(d0 - w0)) ** 2
                + (alpha * (np.abs(d1 - d0) if demand_span is None else np.asarray(demand_span, float))) ** 2)
-        self._z2.append(res * res / var)
-        if len(self._z2) < self._z2.maxlen:
+        n, i = self._z2.shape[0] // 2, self._next
+        self._z2[i] = self._z2[i + n] = res * res / var
+        self._next, self._count = (i + 1) % n, min(self._count + 1, n)
+        if self._count < n:
             return math.nan, None, None
-        total = np.sum(self._z2, axis=0)
+        total = np.sum(self._z2[self._next:self._next + n], axis=0)
         axis = int(np.argmax(total))
         stat = float(total[axis])
         return stat, AXES[axis], self.detector.update(stat)
