@@ -169,25 +169,32 @@ class GainCheck:
 
     def update(self, dt_s, demand_before, rates_before, rates_now, demand_span=None) -> GainFit:
         """``demand_span`` per axis (default none)."""
-        alpha = -np.expm1(-dt_s / self.tau_s)
-        d0, w0, w1 = np.asarray(demand_before, float), np.asarray(rates_before, float), np.asarray(rates_now, float)
+        # per axis on Python floats: the same IEEE operations, in numpy's order, as on 3-vectors (whose
+        # per-call cost was most of this check's); exp(-dt / tau) - 1 by numpy's expm1 as before
+        alpha = (-np.expm1(-dt_s / self.tau_s)).tolist()
+        d0, w0 = np.asarray(demand_before, float).tolist(), np.asarray(rates_before, float).tolist()
+        w1 = np.asarray(rates_now, float).tolist()
         before, self._before = self._before, w0
         if before is None:  # no instrument yet
             return NO_FIT
-        u, y, z = (d0 - w0) * alpha, w1 - w0, d0 - before
-        span = np.zeros(3) if demand_span is None else np.asarray(demand_span, float)
-        var = self.settings.gyro_noise_rad_s ** 2 * (1.0 + (1.0 - alpha) ** 2) + (alpha * span) ** 2
-        if np.any(np.abs(y) > (np.abs(d0 - w0) + span) * alpha / self.settings.gain_min + JUMP_SIGMAS * np.sqrt(var)):
-            # a step no loop up to 1 / gain_min times the model's could make: the gyro jumped (a bias's
-            # onset or end: the other checks' to see), and a fit across it would read a low gain
-            self._count = self._next = 0
-            return NO_FIT
-        k = 1.0 / var
+        span = [0.0, 0.0, 0.0] if demand_span is None else np.asarray(demand_span, float).tolist()
+        noise2, gain_min = self.settings.gyro_noise_rad_s ** 2, self.settings.gain_min
+        rows = [], [], [], [], [], [], []
+        for a, d, w, w_next, b, sp in zip(alpha, d0, w0, w1, before, span):
+            u, y, z = (d - w) * a, w_next - w, d - b
+            one_minus, a_span = 1.0 - a, a * sp
+            var = noise2 * (1.0 + one_minus * one_minus) + a_span * a_span  # numpy's ** 2 squares as x * x
+            if abs(y) > (abs(d - w) + sp) * a / gain_min + JUMP_SIGMAS * math.sqrt(var):
+                # a step no loop up to 1 / gain_min times the model's could make: the gyro jumped (a
+                # bias's onset or end: the other checks' to see), and a fit across it would read a low gain
+                self._count = self._next = 0
+                return NO_FIT
+            k = 1.0 / var
+            kz = k * z
+            for row, term in zip(rows, (k, kz, k * u, k * y, kz * z, kz * u, kz * y)):  # the weighted sums' terms
+                row.append(term)
         n, i = self._terms.shape[0] // 2, self._next
-        row = self._terms[i]
-        row[0], row[1], row[2], row[3] = k, k * z, k * u, k * y  # the weighted sums' terms
-        row[4], row[5], row[6] = row[1] * z, row[1] * u, row[1] * y
-        self._terms[i + n] = row
+        self._terms[i] = self._terms[i + n] = rows
         self._next, self._count = (i + 1) % n, min(self._count + 1, n)
         if self._count < n:
             return NO_FIT
