@@ -104,15 +104,21 @@ class TrackingCheck:
         return self._update(dt_s, demand_before, demand_now, rates_before, rates_now, demand_span) + (fit,)
 
     def _update(self, dt_s, demand_before, demand_now, rates_before, rates_now, demand_span):
-        alpha = -np.expm1(-dt_s / self.tau_s)
-        d0, d1 = np.asarray(demand_before, float), np.asarray(demand_now, float)
-        w0, w1 = np.asarray(rates_before, float), np.asarray(rates_now, float)
-        res = w1 - (w0 + (d0 - w0) * alpha)
+        # per axis on Python floats, numpy's operations in its order (``** 2`` is ``x * x``), as `GainCheck`
+        alpha = (-np.expm1(-dt_s / self.tau_s)).tolist()
+        d0, d1 = np.asarray(demand_before, float).tolist(), np.asarray(demand_now, float).tolist()
+        w0, w1 = np.asarray(rates_before, float).tolist(), np.asarray(rates_now, float).tolist()
+        span = None if demand_span is None else np.asarray(demand_span, float).tolist()
         s = self.settings
-        var = (s.gyro_noise_rad_s ** 2 * (1.0 + (1.0 - alpha) ** 2) + (s.rate_tau_uncertainty * alpha * np.abs(d0 - w0)) ** 2
-               + (alpha * (np.abs(d1 - d0) if demand_span is None else np.asarray(demand_span, float))) ** 2)
+        noise2, tau_unc, z2 = s.gyro_noise_rad_s ** 2, s.rate_tau_uncertainty, []
+        for j, a in enumerate(alpha):
+            res = w1[j] - (w0[j] + (d0[j] - w0[j]) * a)
+            one_minus, lag = 1.0 - a, tau_unc * a * abs(d0[j] - w0[j])
+            moved = a * (abs(d1[j] - d0[j]) if span is None else span[j])
+            var = noise2 * (1.0 + one_minus * one_minus) + lag * lag + moved * moved
+            z2.append(res * res / var)
         n, i = self._z2.shape[0] // 2, self._next
-        self._z2[i] = self._z2[i + n] = res * res / var
+        self._z2[i] = self._z2[i + n] = z2
         self._next, self._count = (i + 1) % n, min(self._count + 1, n)
         if self._count < n:
             return math.nan, None, None
