@@ -204,10 +204,36 @@ class GainCheck:
         self._next, self._count = (i + 1) % n, min(self._count + 1, n)
         if self._count < n:
             return NO_FIT
-        sk, sz, su, sy, szz, szu, szy = self._terms[self._next:self._next + n].sum(axis=0)
-        szz, szu, szy = szz - sz * sz / sk, szu - sz * su / sk, szy - sz * sy / sk  # centred
-        with np.errstate(divide="ignore", invalid="ignore"):
-            self.gain = szy / szu
-            stat = np.where(szz > 0, (self.settings.gain_min * szu - szy) * np.sign(szu) / np.sqrt(szz), -np.inf)
-        axis = int(np.argmax(stat))
-        return GainFit(float(stat[axis]), AXES[axis], self.detector.update(float(stat[axis])), float(self.gain[axis]))
+        gains, stats = [], []
+        for sk, sz, su, sy, szz, szu, szy in zip(*self._terms[self._next:self._next + n].sum(axis=0).tolist()):
+            szz, szu, szy = szz - sz * sz / sk, szu - sz * su / sk, szy - sz * sy / sk  # centred
+            gains.append(_divide(szy, szu))
+            stats.append((gain_min * szu - szy) * _sign(szu) / math.sqrt(szz) if szz > 0 else -math.inf)
+        self.gain = np.array(gains)
+        axis = _argmax(stats)
+        return GainFit(stats[axis], AXES[axis], self.detector.update(stats[axis]), gains[axis])
+
+
+def _divide(num: float, den: float) -> float:
+    """``num / den`` as numpy divides floats: a zero divisor gives a signed inf, or NaN for 0 / 0 and NaN / 0."""
+    if den:
+        return num / den
+    if num != num or num == 0.0:
+        return math.nan
+    return math.copysign(math.inf, num) * math.copysign(1.0, den)
+
+
+def _sign(x: float) -> float:
+    """``np.sign``: -1, 0 (for either zero) or 1, NaN for NaN."""
+    return 1.0 if x > 0.0 else -1.0 if x < 0.0 else 0.0 if x == 0.0 else math.nan
+
+
+def _argmax(values) -> int:
+    """``np.argmax`` of a few floats: the first largest, or the first NaN."""
+    best = 0
+    for i, v in enumerate(values):
+        if v != v:
+            return i
+        if v > values[best]:
+            best = i
+    return best
