@@ -91,12 +91,44 @@ def expected_size(envelope, critic_scale: float, q_expected: np.ndarray, dq: np.
     return float(expected[0]), dr[0]
 
 
+def expected_sizes(envelope, critic_scales, q_expected: np.ndarray, dq: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """`expected_size` of ``n`` rows at once (``n`` scales as floats, ``(n, 3)`` QoIs and deviations):
+    elementwise and within-row operations only, so each row's result is the one it gets alone.
+    A live sample's one row on Python floats (numpy's operations in its order: a third of the cost
+    of the arrays'), a replay's batch on arrays (`_expected_sizes_of_arrays`, the same bits)."""
+    if len(critic_scales) > FLOAT_ROWS:
+        return _expected_sizes_of_arrays(envelope, critic_scales, q_expected, dq)
+    q = np.asarray(q_expected, float).reshape(-1, 3).tolist()
+    dq = np.asarray(dq, float).reshape(-1, 3).tolist()
+    rows = []
+    for qq, dd in zip(q, dq):
+        rows.append(qq)
+        for j in range(3):  # row 1 + 2 j: QoI j plus its deviation; row 2 + 2 j: minus
+            up, down = list(qq), list(qq)
+            up[j] += dd[j]
+            down[j] -= dd[j]
+            rows += (up, down)
+    r = reward_of_qois(envelope, np.array(rows, float).reshape(-1, 3)).tolist()
+    expected, drs = [], []
+    for i, s in enumerate(critic_scales):
+        r0, dr = r[7 * i], []
+        for j in range(3):
+            up, down = abs(r[7 * i + 1 + 2 * j] - r0), abs(r[7 * i + 2 + 2 * j] - r0)
+            dr.append(down if down > up else up)  # max(up, down) as Python's max takes it (the first unless the second is larger)
+        # the scales squared by libm's pow as before (numpy squares by x * x: at times a bit apart); the
+        # squares of dr as numpy's (x * x), summed left to right as numpy sums three
+        expected.append(math.sqrt(float(s) ** 2 + (dr[0] * dr[0] + dr[1] * dr[1] + dr[2] * dr[2])))
+        drs.append(dr)
+    return np.array(expected, float), np.array(drs, float).reshape(-1, 3)
+
+
+FLOAT_ROWS = 2
+"""`expected_sizes` takes up to this many rows on floats (a live sample has one), more on arrays."""
 _UP, _DOWN, _QOI = np.array([1, 3, 5]), np.array([2, 4, 6]), np.array([0, 1, 2])
 
 
-def expected_sizes(envelope, critic_scales, q_expected: np.ndarray, dq: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """`expected_size` of ``n`` rows at once (``n`` scales as floats, ``(n, 3)`` QoIs and deviations):
-    elementwise and within-row operations only, so each row's result is the one it gets alone."""
+def _expected_sizes_of_arrays(envelope, critic_scales, q_expected: np.ndarray, dq: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """`expected_sizes` on arrays: the many rows of a replay's batch."""
     q = np.asarray(q_expected, float).reshape(-1, 3)
     n = len(q)
     rows = np.empty((n, 7, 3))
