@@ -200,7 +200,8 @@ class GainCheck:
             for row, term in zip(rows, (k, kz, k * u, k * y, kz * z, kz * u, kz * y)):  # the weighted sums' terms
                 row.append(term)
         n, i = self._terms.shape[0] // 2, self._next
-        self._terms[i] = self._terms[i + n] = rows
+        self._terms[i] = rows
+        self._terms[i + n] = self._terms[i]
         self._next, self._count = (i + 1) % n, min(self._count + 1, n)
         if self._count < n:
             return NO_FIT
