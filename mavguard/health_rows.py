@@ -22,6 +22,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .consistency import first_argmax
 from .errors import SingularAttitudeError
 from .kinematics import body_to_euler_rates
 from .residual import QOI_NAMES, expected_sizes, qois_of_inputs
@@ -120,7 +121,7 @@ def evaluate(model, settings, critic_error, steps: list[Step], prev_q_a, window:
     expected, _ = expected_sizes(model.envelope, scales, np.array(q_as), np.array(dqs))
     for i, e, x, q_a, dq in zip(keep, err, expected.tolist(), q_as, dqs):
         p, qois = steps[i].pending, steps[i].qois
-        axis = QOI_NAMES[_argmax([_ratio(abs(float(qois[j]) - q_a[j]), dq[j]) for j in range(3)])]
+        axis = QOI_NAMES[first_argmax([_ratio(abs(float(qois[j]) - q_a[j]), dq[j]) for j in range(3)])]
         res = None
         if window and (p.flown_command or not p.commanded):
             # as the tracking check: not the sticks (RC_CHANNELS come at a few Hz, the vehicle moves
@@ -141,14 +142,3 @@ def _inside(box, row) -> bool:
     """``box.contains`` of one row of floats, on floats: its unit coordinates (`unit_coordinates`,
     ``2 (a - lo) / span - 1``) in the same operations, each within [-1, 1]."""
     return all(abs(2.0 * (v - lo) / (hi - lo) - 1.0) <= 1.0 for v, lo, hi in zip(row, box.lower, box.upper))
-
-
-def _argmax(values) -> int:
-    """``np.argmax`` of a few floats: the first largest, or the first NaN."""
-    best = 0
-    for i, v in enumerate(values):
-        if v != v:
-            return i
-        if v > values[best]:
-            best = i
-    return best

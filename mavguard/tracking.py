@@ -33,7 +33,7 @@ from typing import NamedTuple
 import numpy as np
 
 from .config import DetectorConfig
-from .consistency import chi2_quantile
+from .consistency import chi2_quantile, first_argmax
 from .detector import FaultDetector
 
 AXES = ("roll", "pitch", "yaw")
@@ -211,7 +211,7 @@ class GainCheck:
             gains.append(_divide(szy, szu))
             stats.append((gain_min * szu - szy) * _sign(szu) / math.sqrt(szz) if szz > 0 else -math.inf)
         self.gain = np.array(gains)
-        axis = _argmax(stats)
+        axis = first_argmax(stats)
         return GainFit(stats[axis], AXES[axis], self.detector.update(stats[axis]), gains[axis])
 
 
@@ -227,14 +227,3 @@ def _divide(num: float, den: float) -> float:
 def _sign(x: float) -> float:
     """``np.sign``: -1, 0 (for either zero) or 1, NaN for NaN."""
     return 1.0 if x > 0.0 else -1.0 if x < 0.0 else 0.0 if x == 0.0 else math.nan
-
-
-def _argmax(values) -> int:
-    """``np.argmax`` of a few floats: the first largest, or the first NaN."""
-    best = 0
-    for i, v in enumerate(values):
-        if v != v:
-            return i
-        if v > values[best]:
-            best = i
-    return best
