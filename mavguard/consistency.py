@@ -217,9 +217,8 @@ class GyroAttitudeCheck:
             values = (nu[:, None, :] @ np.linalg.solve(cov, nu[:, :, None]))[:, 0, 0].tolist()
         except np.linalg.LinAlgError:  # one singular: each on its own, as alone
             values = [_quadratic(c, v) for c, v in zip(cov, nu)]
-        # the axis of the largest |nu_j| / sqrt(cov_jj), on floats (numpy's argmax: the first largest, or a NaN)
-        axes = [first_argmax([_abs_ratio(v, c) for v, c in zip(row, d)])
-                for row, d in zip(nu.tolist(), np.diagonal(cov, axis1=1, axis2=2).tolist())]
+        z = nu / np.sqrt(np.diagonal(cov, axis1=1, axis2=2))
+        axes = np.argmax(np.abs(z), axis=1).tolist()
         out, k = [], 0
         for pairs in samples:
             if pairs is None:
@@ -239,14 +238,6 @@ def _quadratic(cov, nu):
         return float(nu @ np.linalg.solve(cov, nu))
     except np.linalg.LinAlgError:
         return None
-
-
-def _abs_ratio(nu: float, var: float) -> float:
-    """``|nu / sqrt(var)|`` as numpy divides (a zero divisor gives inf, or NaN for 0 / 0; a negative ``var`` NaN)."""
-    sd = math.sqrt(var) if var >= 0.0 else math.nan
-    if sd:
-        return abs(nu / sd)
-    return math.inf if abs(nu) > 0 else math.nan
 
 
 def first_argmax(values) -> int:
