@@ -3,6 +3,8 @@ with seeded gyro noise (the model `sitl_mock`'s vehicle flies)."""
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 
@@ -88,3 +90,75 @@ def test_a_gyro_step_restarts_the_fit_instead_of_reading_a_slow_loop():
         read = now
     assert np.isnan(fits[1025].stat)  # the step itself: not fitted
     assert not any(f.event for f in fits)
+
+
+def _vector_gain_fit(settings, window, dt_s, d0, w_before, w0, w1, span):
+    """GainCheck's statistic and gain on 3-vectors, the formulas as numpy once computed them (its class
+    docstring); ``window`` the last terms (a list, oldest first), or None after a jump. Test reference."""
+    alpha = -np.expm1(-dt_s / np.asarray(settings.rate_time_constants_s, float))
+    u, y, z = (d0 - w0) * alpha, w1 - w0, d0 - w_before
+    var = settings.gyro_noise_rad_s ** 2 * (1.0 + (1.0 - alpha) ** 2) + (alpha * span) ** 2
+    if np.any(np.abs(y) > (np.abs(d0 - w0) + span) * alpha / settings.gain_min + 6.0 * np.sqrt(var)):
+        return None
+    k = 1.0 / var
+    window.append(np.array([k, k * z, k * u, k * y, k * z * z, k * z * u, k * z * y]))
+    del window[:-settings.gain_window]
+    if len(window) < settings.gain_window:
+        return math.nan, math.nan
+    sk, sz, su, sy, szz, szu, szy = np.sum(window, axis=0)
+    szz, szu, szy = szz - sz * sz / sk, szu - sz * su / sk, szy - sz * sy / sk
+    with np.errstate(divide="ignore", invalid="ignore"):
+        gain = szy / szu
+        stat = np.where(szz > 0, (settings.gain_min * szu - szy) * np.sign(szu) / np.sqrt(szz), -np.inf)
+    axis = int(np.argmax(stat))
+    return float(stat[axis]), float(gain[axis])
+
+
+def test_the_fit_on_floats_is_the_vector_formulas_bit_for_bit_over_a_seeded_flight():
+    # GainCheck does its per-axis arithmetic on floats (the live path's cost); this pins it to the
+    # same formulas on arrays: every statistic and gain identical, jumps and restarts included
+    settings, rng = DetectorConfig(), np.random.default_rng(12)
+    check, window = GainCheck(settings), []
+    d, w_before, w = rng.normal(0, 0.5, 3), rng.normal(0, 0.3, 3), rng.normal(0, 0.3, 3)
+    fits = 0
+    for i in range(5000):
+        span = np.zeros(3) if i % 3 else np.abs(rng.normal(0, 0.05, 3))
+        w_next = w + (d - w) * 0.15 + rng.normal(0, 0.5 if rng.random() < 0.01 else 0.005, 3)
+        got = check.update(DT, d, w, w_next, None if i % 3 else span)
+        if i:
+            want = _vector_gain_fit(settings, window, DT, d, w_before, w, w_next, span)
+            if want is None:
+                window = []
+                assert math.isnan(got.stat)
+            else:
+                assert (got.stat, got.gain) == want or (math.isnan(got.stat) and math.isnan(want[0]))
+                fits += math.isfinite(got.stat)
+        w_before, w = w, w_next
+        d = d + rng.normal(0, 0.2, 3) * (rng.random() < 0.1)
+    assert fits > 1000
+
+
+def test_the_tracking_statistic_on_floats_is_the_vector_formula_bit_for_bit_over_a_seeded_flight():
+    # TrackingCheck's standardized squares, per axis on floats, against the module docstring's
+    # formula on arrays, summed down the window as numpy stacks and sums them
+    settings, rng = DetectorConfig(), np.random.default_rng(13)
+    check, squares, n = TrackingCheck(settings), [], settings.tracking_window
+    tau = np.asarray(settings.rate_time_constants_s, float)
+    d, w = rng.normal(0, 0.5, 3), rng.normal(0, 0.3, 3)
+    for i in range(3000):
+        d_now = d + rng.normal(0, 0.2, 3) * (rng.random() < 0.2)
+        w_next = w + (d - w) * 0.15 + rng.normal(0, 0.05 if rng.random() < 0.05 else 0.005, 3)
+        span = None if i % 2 else np.abs(rng.normal(0, 0.05, 3))
+        stat, axis, _, _ = check.update(DT, d, d_now, w, w_next, span)
+        alpha = -np.expm1(-DT / tau)
+        res = w_next - (w + (d - w) * alpha)
+        var = (settings.gyro_noise_rad_s ** 2 * (1.0 + (1.0 - alpha) ** 2)
+               + (settings.rate_tau_uncertainty * alpha * np.abs(d - w)) ** 2
+               + (alpha * (np.abs(d_now - d) if span is None else span)) ** 2)
+        squares = (squares + [res * res / var])[-n:]
+        if len(squares) < n:
+            assert math.isnan(stat)
+        else:
+            total = np.sum(squares, axis=0)
+            assert (stat, axis) == (float(total.max()), ("roll", "pitch", "yaw")[int(np.argmax(total))])
+        d, w = d_now, w_next
