@@ -185,7 +185,7 @@ class GainCheck:
             return NO_FIT
         span = [0.0, 0.0, 0.0] if demand_span is None else np.asarray(demand_span, float).tolist()
         noise2, gain_min = self.settings.gyro_noise_rad_s ** 2, self.settings.gain_min
-        rows = [], [], [], [], [], [], []
+        terms = []  # per axis, the weighted sums' terms
         for a, d, w, w_next, b, sp in zip(alpha, d0, w0, w1, before, span):
             u, y, z = (d - w) * a, w_next - w, d - b
             one_minus, a_span = 1.0 - a, a * sp
@@ -197,10 +197,9 @@ class GainCheck:
                 return NO_FIT
             k = 1.0 / var
             kz = k * z
-            for row, term in zip(rows, (k, kz, k * u, k * y, kz * z, kz * u, kz * y)):  # the weighted sums' terms
-                row.append(term)
+            terms.append((k, kz, k * u, k * y, kz * z, kz * u, kz * y))
         n, i = self._terms.shape[0] // 2, self._next
-        self._terms[i] = rows
+        self._terms[i] = list(zip(*terms))  # rows: term, columns: axis
         self._terms[i + n] = self._terms[i]
         self._next, self._count = (i + 1) % n, min(self._count + 1, n)
         if self._count < n:
