@@ -240,6 +240,17 @@ def _quadratic(cov, nu):
         return None
 
 
+def first_argmax(values) -> int:
+    """``np.argmax`` of a few floats: the first largest, or the first NaN (the checks' axes, on floats)."""
+    best = 0
+    for i, v in enumerate(values):
+        if v != v:
+            return i
+        if v > values[best]:
+            best = i
+    return best
+
+
 class FrozenCheck:
     """``update(values)`` with the six readings ``[roll, pitch, yaw, p, q, r]`` → (channel, event):
     ``"raised"`` when one has repeated exactly ``frozen_samples`` times in a row, ``"cleared"``

@@ -33,7 +33,7 @@ from typing import NamedTuple
 import numpy as np
 
 from .config import DetectorConfig
-from .consistency import chi2_quantile
+from .consistency import chi2_quantile, first_argmax
 from .detector import FaultDetector
 
 AXES = ("roll", "pitch", "yaw")
@@ -86,12 +86,16 @@ class TrackingCheck:
         self.threshold = chi2_quantile(1.0 - settings.tracking_alpha, n)
         self.detector = FaultDetector(self.threshold, settings, floor=self.threshold, k_sigma=settings.sensor_k_sigma,
                                       alarm_while_calibrating=False)
-        self._z2: deque[np.ndarray] = deque(maxlen=n)
+        self._z2 = np.empty((2 * n, 3))
+        """The window's standardized squares, each row stored twice (at ``i`` and ``i + n``) so that
+        the last ``n``, oldest first, are one contiguous slice: summed as the stacked rows would be."""
+        self._count = 0
+        self._next = 0
         self.gain = GainCheck(settings) if settings.gain_check else None
         """The rate loop's gain fitted over the same intervals (`GainCheck`), reset with this check."""
 
     def reset(self) -> None:
-        self._z2.clear()
+        self._count = self._next = 0
         if self.gain is not None:
             self.gain.reset()
 
@@ -100,17 +104,25 @@ class TrackingCheck:
         return self._update(dt_s, demand_before, demand_now, rates_before, rates_now, demand_span) + (fit,)
 
     def _update(self, dt_s, demand_before, demand_now, rates_before, rates_now, demand_span):
-        alpha = -np.expm1(-dt_s / self.tau_s)
-        d0, d1 = np.asarray(demand_before, float), np.asarray(demand_now, float)
-        w0, w1 = np.asarray(rates_before, float), np.asarray(rates_now, float)
-        res = w1 - (w0 + (d0 - w0) * alpha)
+        # per axis on Python floats, numpy's operations in its order (``** 2`` is ``x * x``), as `GainCheck`
+        alpha = (-np.expm1(-dt_s / self.tau_s)).tolist()
+        d0, d1 = np.asarray(demand_before, float).tolist(), np.asarray(demand_now, float).tolist()
+        w0, w1 = np.asarray(rates_before, float).tolist(), np.asarray(rates_now, float).tolist()
+        span = None if demand_span is None else np.asarray(demand_span, float).tolist()
         s = self.settings
-        var = (s.gyro_noise_rad_s ** 2 * (1.0 + (1.0 - alpha) ** 2) + (s.rate_tau_uncertainty * alpha * np.abs(d0 - w0)) ** 2
-               + (alpha * (np.abs(d1 - d0) if demand_span is None else np.asarray(demand_span, float))) ** 2)
-        self._z2.append(res * res / var)
-        if len(self._z2) < self._z2.maxlen:
+        noise2, tau_unc, z2 = s.gyro_noise_rad_s ** 2, s.rate_tau_uncertainty, []
+        for j, a in enumerate(alpha):
+            res = w1[j] - (w0[j] + (d0[j] - w0[j]) * a)
+            one_minus, lag = 1.0 - a, tau_unc * a * abs(d0[j] - w0[j])
+            moved = a * (abs(d1[j] - d0[j]) if span is None else span[j])
+            var = noise2 * (1.0 + one_minus * one_minus) + lag * lag + moved * moved
+            z2.append(res * res / var)
+        n, i = self._z2.shape[0] // 2, self._next
+        self._z2[i] = self._z2[i + n] = z2
+        self._next, self._count = (i + 1) % n, min(self._count + 1, n)
+        if self._count < n:
             return math.nan, None, None
-        total = np.sum(self._z2, axis=0)
+        total = np.sum(self._z2[self._next:self._next + n], axis=0)
         axis = int(np.argmax(total))
         stat = float(total[axis])
         return stat, AXES[axis], self.detector.update(stat)
@@ -163,32 +175,54 @@ class GainCheck:
 
     def update(self, dt_s, demand_before, rates_before, rates_now, demand_span=None) -> GainFit:
         """``demand_span`` per axis (default none)."""
-        alpha = -np.expm1(-dt_s / self.tau_s)
-        d0, w0, w1 = np.asarray(demand_before, float), np.asarray(rates_before, float), np.asarray(rates_now, float)
+        # per axis on Python floats: the same IEEE operations, in numpy's order, as on 3-vectors (whose
+        # per-call cost was most of this check's); exp(-dt / tau) - 1 by numpy's expm1 as before
+        alpha = (-np.expm1(-dt_s / self.tau_s)).tolist()
+        d0, w0 = np.asarray(demand_before, float).tolist(), np.asarray(rates_before, float).tolist()
+        w1 = np.asarray(rates_now, float).tolist()
         before, self._before = self._before, w0
         if before is None:  # no instrument yet
             return NO_FIT
-        u, y, z = (d0 - w0) * alpha, w1 - w0, d0 - before
-        span = np.zeros(3) if demand_span is None else np.asarray(demand_span, float)
-        var = self.settings.gyro_noise_rad_s ** 2 * (1.0 + (1.0 - alpha) ** 2) + (alpha * span) ** 2
-        if np.any(np.abs(y) > (np.abs(d0 - w0) + span) * alpha / self.settings.gain_min + JUMP_SIGMAS * np.sqrt(var)):
-            # a step no loop up to 1 / gain_min times the model's could make: the gyro jumped (a bias's
-            # onset or end: the other checks' to see), and a fit across it would read a low gain
-            self._count = self._next = 0
-            return NO_FIT
-        k = 1.0 / var
+        span = [0.0, 0.0, 0.0] if demand_span is None else np.asarray(demand_span, float).tolist()
+        noise2, gain_min = self.settings.gyro_noise_rad_s ** 2, self.settings.gain_min
+        terms = []  # per axis, the weighted sums' terms
+        for a, d, w, w_next, b, sp in zip(alpha, d0, w0, w1, before, span):
+            u, y, z = (d - w) * a, w_next - w, d - b
+            one_minus, a_span = 1.0 - a, a * sp
+            var = noise2 * (1.0 + one_minus * one_minus) + a_span * a_span  # numpy's ** 2 squares as x * x
+            if abs(y) > (abs(d - w) + sp) * a / gain_min + JUMP_SIGMAS * math.sqrt(var):
+                # a step no loop up to 1 / gain_min times the model's could make: the gyro jumped (a
+                # bias's onset or end: the other checks' to see), and a fit across it would read a low gain
+                self._count = self._next = 0
+                return NO_FIT
+            k = 1.0 / var
+            kz = k * z
+            terms.append((k, kz, k * u, k * y, kz * z, kz * u, kz * y))
         n, i = self._terms.shape[0] // 2, self._next
-        row = self._terms[i]
-        row[0], row[1], row[2], row[3] = k, k * z, k * u, k * y  # the weighted sums' terms
-        row[4], row[5], row[6] = row[1] * z, row[1] * u, row[1] * y
-        self._terms[i + n] = row
+        self._terms[i] = list(zip(*terms))  # rows: term, columns: axis
+        self._terms[i + n] = self._terms[i]
         self._next, self._count = (i + 1) % n, min(self._count + 1, n)
         if self._count < n:
             return NO_FIT
-        sk, sz, su, sy, szz, szu, szy = self._terms[self._next:self._next + n].sum(axis=0)
-        szz, szu, szy = szz - sz * sz / sk, szu - sz * su / sk, szy - sz * sy / sk  # centred
-        with np.errstate(divide="ignore", invalid="ignore"):
-            self.gain = szy / szu
-            stat = np.where(szz > 0, (self.settings.gain_min * szu - szy) * np.sign(szu) / np.sqrt(szz), -np.inf)
-        axis = int(np.argmax(stat))
-        return GainFit(float(stat[axis]), AXES[axis], self.detector.update(float(stat[axis])), float(self.gain[axis]))
+        gains, stats = [], []
+        for sk, sz, su, sy, szz, szu, szy in zip(*self._terms[self._next:self._next + n].sum(axis=0).tolist()):
+            szz, szu, szy = szz - sz * sz / sk, szu - sz * su / sk, szy - sz * sy / sk  # centred
+            gains.append(_divide(szy, szu))
+            stats.append((gain_min * szu - szy) * _sign(szu) / math.sqrt(szz) if szz > 0 else -math.inf)
+        self.gain = np.array(gains)
+        axis = first_argmax(stats)
+        return GainFit(stats[axis], AXES[axis], self.detector.update(stats[axis]), gains[axis])
+
+
+def _divide(num: float, den: float) -> float:
+    """``num / den`` as numpy divides floats: a zero divisor gives a signed inf, or NaN for 0 / 0 and NaN / 0."""
+    if den:
+        return num / den
+    if num != num or num == 0.0:
+        return math.nan
+    return math.copysign(math.inf, num) * math.copysign(1.0, den)
+
+
+def _sign(x: float) -> float:
+    """``np.sign``: -1, 0 (for either zero) or 1, NaN for NaN."""
+    return 1.0 if x > 0.0 else -1.0 if x < 0.0 else 0.0 if x == 0.0 else math.nan
