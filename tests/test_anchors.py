@@ -7,7 +7,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from training.algorithm1 import Context, TrainConfig
+from training.algorithm1 import Context, TrainConfig, run
 from training.anchors import (
     AnchorError,
     BasudharMissoumSampler,
@@ -165,7 +165,7 @@ def test_every_anchor_runs_through_the_trainer_and_never_reuses_a_point(name, ba
 
 def test_the_trainer_stops_when_basudhar_missoum_converges(bar2):
     sampler = BasudharMissoumSampler()
-    result = fit(bar2, sampler, TrainConfig(budget_runs=200, pool_size=3000, critic_steps=40), seed=1)
+    result = run(bar2, sampler, TrainConfig(budget_runs=200, pool_size=3000), seed=1)  # the loop `fit` runs first
     assert result.runs < 200 and sampler.converged
     assert sampler.kinds_.count("mm") >= 2 and sampler.kinds_.count("al") >= 1  # a full cycle first
     assert len(sampler.r_history_) == len([k for k in sampler.kinds_ if k != "init"])  # one rate per adaptive sample
@@ -180,9 +180,9 @@ def test_anchors_are_registered_with_the_trainer_samplers():
 
 
 def test_a_refit_with_the_same_seed_proposes_the_same_runs(bar2):
-    cfg = TrainConfig(budget_runs=20, pool_size=2000, critic_steps=10)
-    a = fit(bar2, BasudharMissoumSampler(), cfg, seed=3).history.x_unit
-    b = fit(bar2, BasudharMissoumSampler(), cfg, seed=3).history.x_unit
+    cfg = TrainConfig(budget_runs=20, pool_size=2000)
+    a = run(bar2, BasudharMissoumSampler(), cfg, seed=3).history.x_unit  # the loop `fit` runs first: its runs
+    b = run(bar2, BasudharMissoumSampler(), cfg, seed=3).history.x_unit
     np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
 
 

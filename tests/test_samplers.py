@@ -15,13 +15,13 @@ from training.algorithm1 import (
     SACSampler,
     TrainConfig,
     adaptive_tolerance,
+    run,
 )
 from training.baselines import GreedySampler, RandomSampler
 from training.pool import CandidatePool
 from training.problems import get_problem
 from training.samplers import SAMPLERS as REGISTRY
 from training.samplers import make_sampler, missing_dependency
-from training.trainer import fit
 
 EPS_REF = 0.05
 
@@ -247,7 +247,8 @@ SMALL_POOL = 30  # fewer points than runs: every fit refills its pool at least o
 def bar2_fits():
     problem = get_problem("bar2", eps_ref=EPS_REF)
     config = TrainConfig(budget_runs=BUDGET, eps_ref=EPS_REF, pool_size=SMALL_POOL, check_size=200, critic_steps=100)
-    return {name: fit(problem, make_sampler(name), config, seed=0) for name in SAMPLERS}
+    # the loop alone (`training.algorithm1.run`, what `fit` runs first): these tests read only its runs
+    return {name: run(problem, make_sampler(name), config, seed=0) for name in SAMPLERS}
 
 
 @pytest.mark.parametrize("name", SAMPLERS)

@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from mavguard.model import EnvelopeModel
+from training.algorithm1 import run
 from training.evaluate import misclassification, table1
 from training.problems import get_problem
 from training.samplers import make_sampler
@@ -87,10 +88,12 @@ def test_fit_spends_exactly_the_run_budget_and_reports_its_cost(fits):
 @pytest.mark.parametrize("name, budget", [("bar2", 100), ("quadrotor", 300)])
 def test_sac_last_runs_lie_nearer_the_boundary_than_random_runs(name, budget):
     problem = get_problem(name)
-    config = TrainConfig(budget_runs=budget, critic_steps=50)  # critic_steps: post-hoc critic only
+    config = TrainConfig(budget_runs=budget)
     median = {}
     for sampler in ("random", "sac"):
-        res = fit(problem, make_sampler(sampler), config, seed=0)
+        # the loop alone: its runs are what is judged; `fit` (the same loop, then the shipped critic, the
+        # cross-validation and the regression sources) would add minutes of fits nothing here reads
+        res = run(problem, make_sampler(sampler), config, seed=0)
         x = np.asarray(res.history.x_unit)
         margin = np.abs(problem.true_margin(problem.box.from_unit(x)))  # noise-free |f_hat|
         median[sampler] = float(np.median(margin[-50:]))
@@ -198,8 +201,8 @@ def test_predict_agrees_with_the_sign_of_decision_function(bar2, fits, sampler):
 
 def test_fit_stops_once_the_check_set_stops_changing_class():
     problem = get_problem("bar2")
-    config = TrainConfig(budget_runs=2000, converge_tol=0.01, converge_patience=3, critic_steps=50)
-    res = fit(problem, make_sampler("greedy"), config, seed=0)
+    config = TrainConfig(budget_runs=2000, converge_tol=0.01, converge_patience=3)
+    res = run(problem, make_sampler("greedy"), config, seed=0)  # the loop `fit` runs first: it decides when to stop
     changed = [c for _, _, c in res.history.refits]
     assert res.runs < 2000
     assert all(c <= 0.01 for c in changed[-3:]) and not all(c <= 0.01 for c in changed[-4:])
