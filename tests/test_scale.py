@@ -30,7 +30,9 @@ from training.problem_spec import load_problem
 from training.problems import get_problem
 from training.samplers import SAMPLERS, make_sampler
 
-pytestmark = pytest.mark.realtime  # run timeouts, hangs and killed workers, by the wall clock
+#: The tests judged by the wall clock (a run timeout, a hang, a driver killed mid-fit) are marked
+#: `realtime` one by one; the rest (seeded loops, journals, commands) run in the parallel part.
+realtime = pytest.mark.realtime
 
 SIM = r'''
 """Test simulator: a 2-segment bar; behaviour.json says what call number k does."""
@@ -168,6 +170,7 @@ def _fit_json(capsys, argv) -> dict:
     return json.loads(capsys.readouterr().out)
 
 
+@realtime  # a run that hangs past its command's 1 s timeout
 def test_runs_that_raise_or_hang_are_retried_and_the_hopeless_one_is_recorded(tmp_path, capsys):
     folder = tmp_path / "sim"
     behaviour = {"1": "raise", "3": "hang", "hang_s": 30, "always_fail_at_E1": 9.0}
@@ -265,6 +268,7 @@ def _kill_when(journal: Path, lines: int, proc: subprocess.Popen, limit_s: float
     pytest.fail("the journal did not grow")
 
 
+@realtime  # the driver is killed once the journal has 7 runs, each run 0.2 s
 @pytest.mark.slow
 @pytest.mark.integration
 @pytest.mark.parametrize("executor, batch", [(None, 1), ("local:2", 3)])
