@@ -189,7 +189,7 @@ def test_errors_exit_non_zero_with_one_line_on_stderr_and_no_traceback(workdir, 
 
 def test_bench_json_cells_and_files(workdir, capsys, monkeypatch):
     argv = ["bench", "--problems", "bar2", "--samplers", "random,greedy", "--seeds", "2", "--budget", "20",
-            "--jobs", "1", "--out", "bench", "--json", "--no-reference"]
+            "--jobs", "1", "--small", "--out", "bench", "--json", "--no-reference"]  # checks the outputs, not the fits
     result = _run_in_process(argv, workdir, capsys, monkeypatch)
     assert result.returncode == 0, result.stderr
     doc = json.loads(result.stdout)
