@@ -29,7 +29,9 @@ from sitl_mock import (RealtimeServer, Scenario, Simulation, TruthWriter, open_l
                        parse_connection, read_truth)
 from sitl_mock.cli import main
 
-pytestmark = pytest.mark.realtime  # real-time vehicles, MAVProxy and pymavlink peers
+#: Real-time vehicles, MAVProxy and pymavlink peers are `realtime`, each test marked; the lockstep
+#: runs (virtual clock) and the command line run in the parallel part.
+realtime = pytest.mark.realtime
 
 REPO = Path(__file__).resolve().parents[1]
 SCENARIOS = REPO / "config" / "scenarios"
@@ -102,6 +104,7 @@ sensors: {gyro_noise_rad_s: 0.005, attitude_noise_rad: 0.002}
 """
 
 
+@realtime
 @pytest.mark.integration
 @pytest.mark.slow
 def test_pymavlink_client_arms_flies_rates_and_sees_the_timeout_level_it(tmp_path):
@@ -217,6 +220,7 @@ faults:
 """
 
 
+@realtime
 @pytest.mark.integration
 def test_ardupilot_flavour_over_udpin(tmp_path):
     truth = tmp_path / "truth.jsonl"
@@ -262,6 +266,7 @@ def test_ardupilot_flavour_over_udpin(tmp_path):
     assert records[-1]["reason"] == "signal"
 
 
+@realtime
 @pytest.mark.integration
 def test_tcpin_serves_one_client(tmp_path):
     proc = start_sim("--connect", "tcpin:127.0.0.1:0", "--duration", 60)
@@ -279,6 +284,7 @@ def test_tcpin_serves_one_client(tmp_path):
     assert code == 0 and "Traceback" not in err
 
 
+@realtime
 @pytest.mark.integration
 def test_realtime_server_in_a_thread_stops_through_its_shutdown_seam(tmp_path):
     truth = TruthWriter(tmp_path / "truth.jsonl", wall_clock=time.time)
@@ -426,6 +432,7 @@ def mavproxy_path():
     return str(here) if here.exists() else shutil.which("mavproxy.py")
 
 
+@realtime
 @pytest.mark.integration
 @pytest.mark.slow
 @pytest.mark.skipif(mavproxy_path() is None, reason="mavproxy.py is not installed")
