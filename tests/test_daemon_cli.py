@@ -15,7 +15,7 @@ from mavguard.cli import main
 
 PACKAGE = Path(mavguard.__file__).parent
 
-pytestmark = [pytest.mark.integration, pytest.mark.realtime]
+pytestmark = pytest.mark.integration  # the bench alone is realtime: it times the daemon on a real-time link
 
 
 def _run(args, timeout=60):
@@ -75,6 +75,7 @@ def test_replay_without_its_model_says_which_file(capsys):
     assert "m.mgm" in capsys.readouterr().err
 
 
+@pytest.mark.realtime
 @pytest.mark.slow
 def test_bench_json_carries_the_contract_keys(quadrotor_model_file):
     rc, out, err = _run(["bench", "--model", str(quadrotor_model_file), "--json", "--requests", "200"], timeout=240)
