@@ -70,13 +70,21 @@ def build_quadrotor_model(path, seed: int = 0, n_near: int = 1000, n_uniform: in
 MODEL_BUILDER_VERSION = 3
 
 
-#: The test files of make test's parallel part that take half a minute or more, longest first (their
-#: totals on a loaded 2-core machine, Dec 2026): pytest-xdist hands whole files to its workers in this
-#: order, the next to whichever worker is nearly done (`make test`), so the short files that follow fill
-#: in at the end, and no long file left to the end keeps one worker busy while the other idles.
-LONGEST_FIRST = ("test_trainer.py", "test_cli_train.py", "test_model_file.py", "test_refine.py", "test_bench.py",
-                 "test_sac.py", "test_replay.py", "test_scale.py", "test_distill.py", "test_cli_problems.py",
-                 "test_daemon_lockstep.py", "test_detection_flights.py", "test_selector.py", "test_anchors.py")
+#: The test files of make test's parallel part that take a quarter of a minute or more, longest first
+#: (their spans on one worker at load ~2 on 2 cores, Dec 2026: test_trainer 102 s, test_bench 85 s,
+#: test_refine 50 s ... test_distill 12 s): pytest-xdist hands whole files to its workers in this order,
+#: the next to whichever worker is nearly done (`make test`), so the short files that follow fill in at
+#: the end and no long file left to the end keeps one worker busy while the other idles.
+LONGEST_FIRST = ("test_trainer.py", "test_bench.py", "test_refine.py", "test_cli_train.py", "test_scale.py",
+                 "test_model_file.py", "test_replay.py", "test_cli_problems.py", "test_daemon_lockstep.py",
+                 "test_selector.py", "test_sac.py", "test_anchors.py", "test_detection_flights.py", "test_distill.py")
+
+
+def pytest_configure(config):
+    # pytest-xdist >= 3.6 queues files by their number of tests unless told not to, which would put
+    # the many small parametrized files first and a long file of few tests (test_bench.py) last
+    if hasattr(config.option, "loadscopereorder"):
+        config.option.loadscopereorder = False
 
 
 def pytest_collection_modifyitems(config, items):
