@@ -53,8 +53,13 @@ act = cfg.get(str(k), "ok")
 if act == "raise":
     sys.exit("a transient failure")
 if act == "hang":
+    with open(os.path.join(here, "hang_started"), "w") as f:
+        f.write(repr(time.time()))
     time.sleep(cfg["hang_s"])
 if act == "kill_worker":
+    started = os.path.join(here, "hang_started")
+    if "kill_after_hang_s" in cfg and os.path.exists(started):  # not before the hung run's timeout is due
+        time.sleep(max(0.0, float(open(started).read()) + cfg["kill_after_hang_s"] - time.time()))
     os.kill(os.getppid(), signal.SIGKILL)
     time.sleep(5)
 if e1 >= cfg.get("always_fail_at_E1", 99.0):

@@ -80,10 +80,11 @@ def test_through_dask_a_killed_worker_is_rerun_and_a_hopeless_run_recorded(clust
 
 def test_on_a_process_pool_a_raise_a_hang_and_a_killed_worker_are_retried(tmp_path, capsys):
     folder = tmp_path / "sim"
-    # the kill comes well after the hang's timeout (2 s): every call takes 0.3 s and the other worker
-    # reaches call 14 only after about 3 s, so the hung run's timeout is seen before the pool breaks
-    yaml = write_sim(folder, {"1": "raise", "3": "hang", "hang_s": 6, "14": "kill_worker", "sleep_s": 0.3,
-                              "always_fail_at_E1": 9.0})
+    # the kill waits until 4 s after the hang began, well after its timeout (2 s), so the hung run's
+    # timeout is seen before the pool breaks however fast the other worker reaches call 14 (counting
+    # calls alone, at 0.3 s a call, it got there 2.1 s in on a quiet machine, and the test flaked)
+    yaml = write_sim(folder, {"1": "raise", "3": "hang", "hang_s": 6, "14": "kill_worker", "kill_after_hang_s": 4.0,
+                              "sleep_s": 0.3, "always_fail_at_E1": 9.0})
     doc = _fit(capsys, ["fit", "--problem", str(yaml), "--executor", "local:2", "--sampler", "random", "--budget", "20",
                         "--seed", "4", "--retries", "2", "--run-timeout", "2", "--out", str(tmp_path / "m.mgm")])
     failed = doc["failed_runs"]
