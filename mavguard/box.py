@@ -67,6 +67,12 @@ class InputBox:
         x = np.atleast_2d(self.to_unit(a))
         return np.all(np.abs(x) <= 1.0 + tol, axis=-1)
 
+    def contains_row(self, row) -> bool:
+        """`contains` of one input given as Python floats, on floats (a live health sample's row:
+        a fresh array and numpy's calls cost more than the arithmetic); the same operations, so the
+        same answer."""
+        return all(abs(unit_coordinates(v, lo, hi - lo)) <= 1.0 for v, lo, hi in zip(row, self.lower, self.upper))
+
     def uniform(self, n: int, rng: np.random.Generator) -> np.ndarray:
         """``n`` uniform physical inputs, shape ``(n, dim)``."""
         return self.from_unit(rng.uniform(-1.0, 1.0, size=(n, self.dim)))

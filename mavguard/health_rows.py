@@ -79,7 +79,7 @@ def evaluate(model, settings, critic_error, steps: list[Step], prev_q_a, window:
     if not rows:
         return margins, judged, prev_q_a
     a = np.array(a_rows, float)
-    inside = [_inside(model.box, row) for row in a_rows]
+    inside = [model.box.contains_row(row) for row in a_rows]
     keep, kept = [], []
     for k, (i, ok) in enumerate(zip(rows, inside)):
         if ok:
@@ -136,9 +136,3 @@ def _ratio(num: float, den: float) -> float:
     if den:
         return num / den
     return math.inf if num > 0 else math.nan
-
-
-def _inside(box, row) -> bool:
-    """``box.contains`` of one row of floats, on floats: its unit coordinates (`unit_coordinates`,
-    ``2 (a - lo) / span - 1``) in the same operations, each within [-1, 1]."""
-    return all(abs(2.0 * (v - lo) / (hi - lo) - 1.0) <= 1.0 for v, lo, hi in zip(row, box.lower, box.upper))
