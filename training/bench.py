@@ -70,8 +70,8 @@ REFERENCE = "gp_reference"
 
 def cell_key(c) -> tuple:
     """What identifies a cell (a `Cell` or a finished cell's dict) in the journal."""
-    get = (lambda k, d=False: c.get(k, d)) if isinstance(c, dict) else (lambda k, d=None: getattr(c, k))
-    cost = get("cost_budget", None)  # a journal line from before equal-cost cells has none
+    get = (lambda k: c.get(k, False)) if isinstance(c, dict) else (lambda k: getattr(c, k))
+    cost = c.get("cost_budget") if isinstance(c, dict) else c.cost_budget  # a journal line from before has none
     return (get("problem"), get("sampler"), int(get("seed")), int(get("budget")), float(get("noise")), bool(get("small")),
             None if cost is None else round(float(cost), 6))
 
@@ -250,9 +250,12 @@ SCALARS = ("problem", "sampler", "seed", "budget", "cost_budget", "noise", "runs
            "cost_iterative", "misclassification", "classifier", "support_vectors", "seconds")
 
 
-def write_outputs(out: Path, cells: list[dict], default_sampler: str) -> dict:
+def write_outputs(out: Path, cells: list[dict], default_sampler: str, sections: dict | None = None,
+                  appendix: str = "") -> dict:
     """cells.csv (every cell), and from the final-budget cells curves.csv, cells.json, summary.md and
-    the PNGs; the equal-cost cells (`training.equal_cost`) go to cells.json's ``equal_cost_cells``."""
+    the PNGs; the equal-cost cells (`training.equal_cost`) go to cells.json's ``equal_cost_cells``.
+    ``sections`` are more keys of cells.json (the equal-cost rows, Fig. 15's), ``appendix`` their
+    text at the end of summary.md."""
     from . import bench_plots
 
     out.mkdir(parents=True, exist_ok=True)
@@ -277,9 +280,9 @@ def write_outputs(out: Path, cells: list[dict], default_sampler: str) -> dict:
                               for c in final if c.get(key)] for key in TABLE1_KEYS.values())
     doc = {"default_sampler": default_sampler, "cells": final, "summary": summary, "table1": table1,
            "table1_daemon": table1_daemon, "fault_detection": [],
-           "equal_cost_cells": [c for c in cells if c.get("cost_budget") is not None]}
+           "equal_cost_cells": [c for c in cells if c.get("cost_budget") is not None], **(sections or {})}
     (out / "cells.json").write_text(json.dumps(doc, indent=2, allow_nan=False))
-    (out / "summary.md").write_text(summary_markdown(summary, default_sampler) + bench_plots.write_all(out, final))
+    (out / "summary.md").write_text(summary_markdown(summary, default_sampler) + bench_plots.write_all(out, final) + appendix)
     return doc
 
 

@@ -199,19 +199,14 @@ def cmd_bench(args) -> int:
     if args.equal_cost:  # then every other sampler again, stopped at the default's cost
         results += bench.run_bench(equal_cost.equal_cost_cells(results, DEFAULT_SAMPLER), executor, progress=bar,
                                    journal=out / "cells.jsonl")
-    doc = bench.write_outputs(out, results, DEFAULT_SAMPLER)
-    doc["equal_cost"] = equal_cost.compare(results, DEFAULT_SAMPLER) if args.equal_cost else []
-    (out / "cells.json").write_text(json.dumps(doc, indent=2, allow_nan=False))
-    if args.equal_cost:
-        with open(out / "summary.md", "a", encoding="utf-8") as fh:
-            fh.write(equal_cost.markdown(doc["equal_cost"], DEFAULT_SAMPLER))
+    rows = equal_cost.compare(results, DEFAULT_SAMPLER) if args.equal_cost else []
+    sections, appendix = {"equal_cost": rows}, (equal_cost.markdown(rows, DEFAULT_SAMPLER) if args.equal_cost else "")
     if args.fig15_model:  # Fig. 15 beside a chi-square detector (training/fig15.py)
         from . import fig15
 
-        doc["fault_detection"], table = fig15.bench_section(args.fig15_model, args.fig15_seeds)
-        (out / "cells.json").write_text(json.dumps(doc, indent=1))
-        with open(out / "summary.md", "a", encoding="utf-8") as fh:
-            fh.write("\n" + table)
+        sections["fault_detection"], table = fig15.bench_section(args.fig15_model, args.fig15_seeds)
+        appendix += "\n" + table
+    doc = bench.write_outputs(out, results, DEFAULT_SAMPLER, sections, appendix)
     if args.json:
         _json_out(doc)
     else:
