@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from training.bench import REFERENCE
+from training.problem import cost_of
 from training.cli import main
 from training.samplers import DEFAULT_SAMPLER, SAMPLERS
 
@@ -100,7 +101,7 @@ def test_equal_cost_cells_stop_at_the_defaults_cost_and_the_table_says_where_it_
         if c["sampler"] in ("random", REFERENCE):  # every run at sigma0 costs 1: C runs
             assert c["runs"] == round(cost) and c["cost_monte_carlo"] == pytest.approx(c["runs"])
         else:  # stopped by the cost budget: the last run took it to C, the one before had not
-            spent = np.cumsum((c["noise"] / np.asarray(c["eps"])) ** 2)
+            spent = np.cumsum(cost_of(np.asarray(c["eps"]), c["noise"], "monte_carlo"))
             assert spent[-1] == pytest.approx(c["cost_monte_carlo"]) and spent[-2] < cost <= spent[-1]
     mean = {s: np.mean([c["misclassification"] for c in equal if c["sampler"] == s]) for s in others}
     final = {s: np.mean([c["misclassification"] for c in doc["cells"] if c["sampler"] == s])
