@@ -16,62 +16,8 @@ from .box import InputBox
 from .envelope import Envelope, Limit
 from .errors import ModelFileError
 from .model_file import decode, encode
+from .svm_model import SVMIntersection, SVMParams  # noqa: F401  (SVMParams: imported from here too)
 
-
-
-@dataclass
-class SVMParams:
-    """An RBF SVM in the normalized input space:
-    ``s(x) = sum_i c_i exp(-gamma |scale * (x - sv_i)|^2) + b`` (``scale`` per input dimension,
-    ones unless the classifier learned which inputs matter; an ARD kernel, still a product over
-    dimensions).
-
-    ``s >= 0`` means valid (label +1).
-    """
-
-    support_vectors: np.ndarray
-    dual_coef: np.ndarray
-    intercept: float
-    gamma: float
-    scale: np.ndarray | None = None
-    """Per-dimension factor applied to the inputs and the support vectors (``None``: ones)."""
-
-    def __post_init__(self):
-        dim = np.asarray(self.support_vectors).shape[1]
-        self.scale = np.ones(dim) if self.scale is None else np.asarray(self.scale, float).reshape(-1)
-        if self.scale.shape != (dim,) or not np.all(np.isfinite(self.scale) & (self.scale > 0)):
-            raise ValueError(f"SVM scale must be {dim} positive numbers, got {self.scale.tolist()}")
-
-    @property
-    def isotropic(self) -> bool:
-        return bool(np.all(self.scale == 1.0))
-
-    def decision(self, x_unit) -> np.ndarray:
-        x = np.atleast_2d(np.asarray(x_unit, float))
-        sv = self.support_vectors
-        if not self.isotropic:
-            x, sv = x * self.scale, sv * self.scale
-        # |x - sv|^2 = |x|^2 + |sv|^2 - 2 x.sv, clipped at 0 against round-off; in place, the same
-        # operations in the same order (replay evaluates thousands of rows against every support vector)
-        d2 = (x * x).sum(1)[:, None] + (sv * sv).sum(1)[None, :]
-        d2 -= 2.0 * x @ sv.T
-        np.maximum(d2, 0.0, out=d2)
-        d2 *= -self.gamma
-        return np.exp(d2, out=d2) @ self.dual_coef + self.intercept
-
-    @classmethod
-    def from_sklearn(cls, svc, scale=None) -> "SVMParams":
-        """From a fitted binary ``sklearn.svm.SVC`` with an RBF kernel and classes ``[-1, +1]``;
-        ``scale``: the per-dimension factor the SVC's inputs were multiplied by (its support
-        vectors are stored unscaled)."""
-        classes = list(svc.classes_)
-        if classes != [-1, 1]:
-            raise ValueError(f"expected classes [-1, 1] (invalid, valid), got {classes}")
-        gamma = float(svc._gamma)
-        sv = np.array(svc.support_vectors_, float)
-        if scale is not None:
-            sv = sv / np.asarray(scale, float)
-        return cls(sv, np.array(svc.dual_coef_[0], float), float(svc.intercept_[0]), gamma, scale)
 
 
 @dataclass

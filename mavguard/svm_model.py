@@ -1,0 +1,102 @@
+"""The classifier a model file ships: an RBF SVM, or the intersection of one SVM per QoI.
+
+The paper's classifier is one SVM over the inputs (Algorithm 1, line 19). The envelope is an
+intersection (eq. 3: ``f_hat = min_i m_i``, valid where every limit holds), and one SVM must draw
+its corners and edges with its kernel: on the quadrotor, whose six limits are a slab in each of
+``p``, ``phi_dot`` and ``theta_dot``, an SVM fitted to a QoI regression's labels disagrees with the
+regression's own sign on about 1 % of the box, half of the model's error. An SVM per QoI fits one
+smooth boundary each and the minimum draws the corners exactly (`SVMIntersection`, ours; the
+trainer chooses it, `training.classifier`). Both are plain numpy, as the daemon needs.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass
+class SVMParams:
+    """An RBF SVM in the normalized input space:
+    ``s(x) = sum_i c_i exp(-gamma |scale * (x - sv_i)|^2) + b`` (``scale`` per input dimension,
+    ones unless the classifier learned which inputs matter; an ARD kernel, still a product over
+    dimensions).
+
+    ``s >= 0`` means valid (label +1).
+    """
+
+    support_vectors: np.ndarray
+    dual_coef: np.ndarray
+    intercept: float
+    gamma: float
+    scale: np.ndarray | None = None
+    """Per-dimension factor applied to the inputs and the support vectors (``None``: ones)."""
+
+    def __post_init__(self):
+        dim = np.asarray(self.support_vectors).shape[1]
+        self.scale = np.ones(dim) if self.scale is None else np.asarray(self.scale, float).reshape(-1)
+        if self.scale.shape != (dim,) or not np.all(np.isfinite(self.scale) & (self.scale > 0)):
+            raise ValueError(f"SVM scale must be {dim} positive numbers, got {self.scale.tolist()}")
+
+    @property
+    def isotropic(self) -> bool:
+        return bool(np.all(self.scale == 1.0))
+
+    def decision(self, x_unit) -> np.ndarray:
+        x = np.atleast_2d(np.asarray(x_unit, float))
+        sv = self.support_vectors
+        if not self.isotropic:
+            x, sv = x * self.scale, sv * self.scale
+        # |x - sv|^2 = |x|^2 + |sv|^2 - 2 x.sv, clipped at 0 against round-off; in place, the same
+        # operations in the same order (replay evaluates thousands of rows against every support vector)
+        d2 = (x * x).sum(1)[:, None] + (sv * sv).sum(1)[None, :]
+        d2 -= 2.0 * x @ sv.T
+        np.maximum(d2, 0.0, out=d2)
+        d2 *= -self.gamma
+        return np.exp(d2, out=d2) @ self.dual_coef + self.intercept
+
+    @classmethod
+    def from_sklearn(cls, svc, scale=None) -> "SVMParams":
+        """From a fitted binary ``sklearn.svm.SVC`` with an RBF kernel and classes ``[-1, +1]``;
+        ``scale``: the per-dimension factor the SVC's inputs were multiplied by (its support
+        vectors are stored unscaled)."""
+        classes = list(svc.classes_)
+        if classes != [-1, 1]:
+            raise ValueError(f"expected classes [-1, 1] (invalid, valid), got {classes}")
+        gamma = float(svc._gamma)
+        sv = np.array(svc.support_vectors_, float)
+        if scale is not None:
+            sv = sv / np.asarray(scale, float)
+        return cls(sv, np.array(svc.dual_coef_[0], float), float(svc.intercept_[0]), gamma, scale)
+
+
+
+@dataclass
+class SVMIntersection:
+    """Ours: valid where every part is, ``s(x) = min_k s_k(x)`` over SVMs ``s_k`` (`SVMParams`),
+    each fitted to the limits of one QoI (``qois[k]``; the trainer's choice, `training.classifier`).
+
+    ``s >= 0`` exactly where every ``s_k >= 0``; the size of ``s`` is the least part's, each in its
+    own SVM's units (the selector ranks by it, it certifies by the sign and the critic)."""
+
+    parts: tuple
+    qois: tuple
+    """The QoI whose limits each part learned (for a reader of the model file)."""
+
+    def __post_init__(self):
+        self.parts, self.qois = tuple(self.parts), tuple(str(q) for q in self.qois)
+        if len(self.parts) < 2 or len(self.qois) != len(self.parts):
+            raise ValueError(f"an SVM intersection needs two or more parts, each with its QoI; got {len(self.parts)} "
+                             f"parts and {len(self.qois)} QoIs")
+        dims = {np.asarray(p.support_vectors).shape[1] for p in self.parts}
+        if len(dims) != 1:
+            raise ValueError(f"the parts' support vectors have {sorted(dims)} dimensions: they must share one input box")
+
+    @property
+    def support_vectors(self) -> np.ndarray:
+        """Every part's support vectors, part after part (their count is the daemon's cost)."""
+        return np.vstack([p.support_vectors for p in self.parts])
+
+    def decision(self, x_unit) -> np.ndarray:
+        return np.min([p.decision(x_unit) for p in self.parts], axis=0)
