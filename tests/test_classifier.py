@@ -9,8 +9,10 @@ from sklearn.svm import SVC
 
 from mavguard.model import EnvelopeModel, SVMParams, load_model, save_model
 from mavguard.selector import Selector
-from training.classifier import (SPECIALIST_Z, RegressionSVMConfig, cell_volumes, choose_source, fit_to_regression,
-                                 heldout_margin_error, margin_gp, qoi_gp, sensitivity_scale)
+from mavguard.svm_model import SVMIntersection
+from training.classifier import (SPECIALIST_Z, IntersectionSVC, RegressionSVMConfig, ScaledSVC, cell_volumes, choose_source,
+                                 fit_intersection, fit_to_regression, heldout_margin_error, margin_gp, qoi_gp, qoi_groups,
+                                 sensitivity_scale)
 from training.problems import get_problem
 
 SCALE = np.array([0.05, 0.2, 0.05, 1.0, 0.97, 0.2])
@@ -95,6 +97,58 @@ def test_fit_to_regression_follows_a_regression_with_a_pole_without_flooring_the
     assert len(fitted.svc.support_vectors_) < 250
     test = np.random.default_rng(5).uniform(-1, 1, (20_000, 2))
     assert np.mean((fitted.decision_function(test) >= 0) == (f(test) >= 0)) > 0.997  # 0.9990 measured
+
+
+def test_one_svm_per_qoi_draws_the_corners_where_the_quadrotors_limits_meet():
+    # the noise-free margins as the "regression": six limits, a slab in each of p, phi_dot and
+    # theta_dot. One SVM of f_hat rounds off where two slabs meet; one per QoI, and their minimum,
+    # does not (seeds 4 and 6: one SVM 1.80 / 1.86 % of 20,000 inputs wrong with 382 / 367 support
+    # vectors, the intersection 0.18 / 0.21 % with 266 / 247)
+    p = get_problem("quadrotor")
+
+    def margins(x):
+        return p.envelope.margins(p.truth(p.box.from_unit(x)))
+
+    cfg = RegressionSVMConfig(pool=30_000, near=1500, uniform=500, gammas=(2.0, 8.0), validation=3000)
+    test = np.random.default_rng(5).uniform(-1, 1, (20_000, 6))
+    truth = margins(test).min(axis=1) >= 0
+    assert qoi_groups(p.envelope) == [("p", [0, 1]), ("phi_dot", [2, 3]), ("theta_dot", [4, 5])]
+    one = fit_to_regression(lambda x: margins(x).min(axis=1), 6, np.random.default_rng(4), cfg)
+    both = fit_intersection(margins, qoi_groups(p.envelope), 6, np.random.default_rng(4), cfg)
+    assert isinstance(both, IntersectionSVC) and both.qois == ("p", "phi_dot", "theta_dot")
+    wrong_one = np.mean((one.decision_function(test) >= 0) != truth)
+    wrong_both = np.mean((both.decision_function(test) >= 0) != truth)
+    assert wrong_both < 0.005 and wrong_both < wrong_one / 3
+    assert both.agreement > 0.99
+    # valid exactly where every part is, and so is what the model file carries
+    parts = np.array([part.decision_function(test) for part in both.parts])
+    np.testing.assert_array_equal(both.decision_function(test), parts.min(axis=0))
+    shipped = both.params()
+    assert isinstance(shipped, SVMIntersection) and shipped.qois == both.qois
+    np.testing.assert_allclose(shipped.decision(test), both.decision_function(test), rtol=0, atol=1e-9)
+    assert len(shipped.support_vectors) == sum(len(part.svc.support_) for part in both.parts)
+
+
+def test_a_qoi_whose_limits_hold_everywhere_gives_no_part():
+    # theta_dot's limits moved outside the box: every input meets them, so its SVM would have one
+    # class; what is left is p and phi_dot, and with phi_dot's gone too the one SVM of p alone
+    p = get_problem("quadrotor")
+
+    def margins_with(wide):
+        def margins(x):
+            m = p.envelope.margins(p.truth(p.box.from_unit(x)))
+            m[:, wide] = 1.0
+            return m
+        return margins
+
+    cfg = RegressionSVMConfig(pool=10_000, near=600, uniform=300, gammas=(8.0,), validation=1000)
+    groups = qoi_groups(p.envelope)
+    two = fit_intersection(margins_with([4, 5]), groups, 6, np.random.default_rng(7), cfg)
+    assert isinstance(two, IntersectionSVC) and two.qois == ("p", "phi_dot")
+    alone = fit_intersection(margins_with([2, 3, 4, 5]), groups, 6, np.random.default_rng(7), cfg)
+    assert isinstance(alone, ScaledSVC)
+    everywhere = fit_intersection(lambda x: np.ones((len(x), 6)), groups, 6, np.random.default_rng(7), cfg)
+    assert everywhere is None  # one class: nothing to fit
 
 
 def test_qoi_gp_follows_a_wiggly_qoi_from_noisy_runs_given_their_noise():

@@ -13,7 +13,13 @@ fits one to what the regression knows:
    quadrotor's yaw and roll angle do not enter its limits, and an isotropic kernel spends its
    support vectors on them: 4.5 % where the scaled one reaches 1.3-1.6 %);
 3. fit the RBF SVM to those labels for each ``gamma`` in ``gammas`` and keep the one that agrees
-   best with the regression on a fresh uniform validation set.
+   best with the regression on a fresh uniform validation set;
+4. (ours) where the limits bound two or more QoIs (the quadrotor's ``p``, ``phi_dot``,
+   ``theta_dot``), do 1-3 for each QoI's limits alone and ship the intersection
+   (`fit_intersection`, `mavguard.svm_model.SVMIntersection`): each SVM draws one smooth
+   boundary, and their minimum draws the corners where limits meet, which one SVM rounds off
+   (quadrotor: the regression's own sign 0.5-0.8 % misclassified, one SVM 1.2-1.4 %, the
+   intersection 0.6-0.8 %; `RegressionSVMConfig.per_qoi`).
 
 Which regression, if any, is to be trusted is decided by the runs (`choose_source`): the trainer
 ranks the regressions by their held-out (K-fold) error of ``f_hat``, then compares the best one's
@@ -46,7 +52,7 @@ from typing import Callable
 import numpy as np
 from sklearn.svm import SVC
 
-from mavguard.model import SVMParams
+from mavguard.svm_model import SVMIntersection, SVMParams
 
 CLASSIFIERS = ("regression", "paper")
 """``regression``: the SVM fitted to the QoI regression's labels where it beats the label SVM on
@@ -93,6 +99,13 @@ class RegressionSVMConfig:
     """The regressions the SVM may be fitted to (`REGRESSION_SOURCES`), each judged on held-out
     runs (module docstring); on a tie the earlier wins. ``("critic",)`` is the classifier before
     ``gp`` was added, ``("critic", "gp")`` the one before ``gp_margin``."""
+    per_qoi: bool = True
+    """Ours: with limits on two or more QoIs, one SVM per QoI and their minimum (`fit_intersection`),
+    not one SVM of ``f_hat``. Random quadrotor designs of 300 runs at sigma0, seeds 0-2, fitted to
+    the GP of the QoIs (its own sign: 0.78 / 0.52 / 0.59 % misclassified): one SVM 1.37 / 1.24 /
+    1.41 % (812-1000 support vectors), one per QoI 0.80 / 0.56 / 0.58 % (572-640); without the
+    narrowing of each part's near points to where the other limits may hold, 0.76 / 0.57 / 0.60 %
+    with 738-855. The one SVM's errors sit where two limits meet and on ``p``'s curved limit."""
     gp_restarts: int = 1
     """Extra random starts of `qoi_gp`'s maximum-likelihood fit of each QoI's hyper-parameters."""
 
@@ -137,6 +150,36 @@ class ScaledSVC:
     def params(self) -> SVMParams:
         return SVMParams.from_sklearn(self.svc, self.scale)  # support vectors: ``support_vectors_``
 
+    def report(self) -> dict:
+        """What the model's metadata says of it (`training.trainer`)."""
+        return {"gamma": float(self.svc.gamma), "scale": [float(v) for v in self.scale], "agreement_with_regression": self.agreement}
+
+
+@dataclass
+class IntersectionSVC:
+    """Ours: one `ScaledSVC` per QoI, valid where every one is (`fit_intersection`); ships as
+    `mavguard.svm_model.SVMIntersection`."""
+
+    parts: list
+    qois: tuple
+    agreement: float = float("nan")
+    """Share of the validation inputs on which it agrees with the regression (every limit)."""
+
+    def decision_function(self, x_unit) -> np.ndarray:
+        return np.min([p.decision_function(x_unit) for p in self.parts], axis=0)
+
+    def predict(self, x_unit) -> np.ndarray:
+        return np.where(self.decision_function(x_unit) >= 0, 1, -1)
+
+    def params(self) -> SVMIntersection:
+        return SVMIntersection([p.params() for p in self.parts], self.qois)
+
+    def report(self) -> dict:
+        """What the model's metadata says of it (`training.trainer`)."""
+        return {"parts": [{"qoi": q, "gamma": float(p.svc.gamma), "scale": [float(v) for v in p.scale],
+                           "agreement_with_regression": p.agreement, "support_vectors": int(len(p.svc.support_))}
+                          for q, p in zip(self.qois, self.parts)], "agreement_with_regression": self.agreement}
+
 
 def sensitivity_scale(f: Callable[[np.ndarray], np.ndarray], x_near: np.ndarray, floor: float, h: float = 1e-3) -> np.ndarray:
     """Per-dimension kernel scale: RMS of the central difference ``d f / d x_d`` at ``x_near``,
@@ -159,22 +202,69 @@ def fit_to_regression(f: Callable[[np.ndarray], np.ndarray], dim: int, rng: np.r
     """The SVM fitted to the labels of ``f`` (unit inputs -> estimated ``f_hat``), or ``None`` when
     the regression sees one class only (nothing to fit)."""
     pool = rng.uniform(-1.0, 1.0, size=(config.pool, dim))
-    fp = np.nan_to_num(f(pool), nan=-1.0)
-    near = pool[np.abs(fp) < config.band][: config.near]
+    val = rng.uniform(-1.0, 1.0, size=(config.validation, dim))
+    return _fit_boundary(f, np.nan_to_num(f(pool), nan=-1.0), pool, val, np.nan_to_num(f(val), nan=-1.0) >= 0, config)
+
+
+def _fit_boundary(f, fp: np.ndarray, pool: np.ndarray, val: np.ndarray, valid_val: np.ndarray, config: RegressionSVMConfig,
+                  keep: np.ndarray | None = None) -> ScaledSVC | None:
+    """Steps 1-3 of the module docstring for one boundary: ``f`` (unit inputs -> its margin) is
+    ``fp`` on ``pool`` and valid on ``val`` where ``valid_val``; ``keep`` narrows the near points
+    to a part of the pool (`fit_intersection`). ``None`` when the labels hold one class."""
+    sel = np.abs(fp) < config.band if keep is None else (np.abs(fp) < config.band) & keep
+    near = pool[sel][: config.near]
     x = np.vstack([near, pool[-config.uniform:]])
-    y = np.where(np.concatenate([fp[np.abs(fp) < config.band][: config.near], fp[-config.uniform:]]) >= 0, 1, -1)
+    y = np.where(np.concatenate([fp[sel][: config.near], fp[-config.uniform:]]) >= 0, 1, -1)
     if len(np.unique(y)) < 2:
         return None
     scale = sensitivity_scale(f, near if len(near) >= 10 else x, config.scale_floor)
-    val = rng.uniform(-1.0, 1.0, size=(config.validation, dim))
-    y_val = np.nan_to_num(f(val), nan=-1.0) >= 0
     best = None
     for gamma in config.gammas:
         svc = SVC(kernel="rbf", C=config.C, gamma=gamma, cache_size=500).fit(x * scale, y)
-        agree = float(np.mean((svc.decision_function(val * scale) >= 0) == y_val))
+        agree = float(np.mean((svc.decision_function(val * scale) >= 0) == valid_val))
         if best is None or agree > best.agreement:
             best = ScaledSVC(svc, scale, agree)
     return best
+
+
+def qoi_groups(envelope) -> list[tuple[str, list[int]]]:
+    """Each constrained QoI with the indices of its limits (``envelope.limits``), in the QoIs' order:
+    the parts of `fit_intersection`."""
+    return [(q, idx) for q in envelope.qois if (idx := [k for k, lim in enumerate(envelope.limits) if lim.qoi == q])]
+
+
+def fit_intersection(margins: Callable[[np.ndarray], np.ndarray], groups, dim: int, rng: np.random.Generator,
+                     config: RegressionSVMConfig = RegressionSVMConfig()) -> ScaledSVC | IntersectionSVC | None:
+    """Ours: one SVM per QoI, each fitted (`_fit_boundary`) to the sign of the least margin of that
+    QoI's limits, ``margins`` being unit inputs -> the regression's margin of every limit, ``(n,
+    n_limits)``, and ``groups`` `qoi_groups`'s; the classifier is their minimum (eq. 3). A part's
+    near points are those where the other QoIs' limits may still hold (least other margin above
+    ``-band``): elsewhere the others decide, and its support vectors would be spent on nothing.
+
+    A QoI whose limits hold on the whole pool gives no part; with one part left that SVM is
+    returned alone, with none (every limit holds everywhere, or one fails everywhere) ``None``. The
+    pool, the validation inputs and the random stream are `fit_to_regression`'s."""
+    pool = rng.uniform(-1.0, 1.0, size=(config.pool, dim))
+    val = rng.uniform(-1.0, 1.0, size=(config.validation, dim))
+    mp, mv = np.nan_to_num(margins(pool), nan=-1.0), np.nan_to_num(margins(val), nan=-1.0)
+    if not np.any(mp.min(1) >= 0) or np.all(mp.min(1) >= 0):
+        return None
+    parts, qois = [], []
+    for qoi, ks in groups:
+        others = np.delete(mp, ks, axis=1)
+        keep = others.min(1) > -config.band if others.shape[1] else None
+        part = _fit_boundary(lambda x, ks=ks: np.nan_to_num(margins(x), nan=-1.0)[:, ks].min(1), mp[:, ks].min(1), pool, val,
+                             mv[:, ks].min(1) >= 0, config, keep)
+        if part is not None:
+            parts.append(part)
+            qois.append(qoi)
+    if not parts:
+        return None
+    if len(parts) == 1:
+        return parts[0]
+    fitted = IntersectionSVC(parts, tuple(qois))
+    fitted.agreement = float(np.mean((fitted.decision_function(val) >= 0) == (mv.min(1) >= 0)))
+    return fitted
 
 
 def qoi_kernel(dim: int, min_length: float = 1e-2):
@@ -239,7 +329,8 @@ drew stripes across the box (10.2 % misclassified). Tuning seeds 100-102 (same m
 
 
 def margin_gp(X: np.ndarray, Q: np.ndarray, eps: np.ndarray, envelope, seed: int, restarts: int = 1,
-              s: float = MARGIN_TANH, min_length: float = MARGIN_MIN_LENGTH) -> Callable[[np.ndarray], np.ndarray]:
+              s: float = MARGIN_TANH, min_length: float = MARGIN_MIN_LENGTH,
+              per_limit: bool = False) -> Callable[[np.ndarray], np.ndarray]:
     """Ours: a Gaussian process per limit of ``tanh(m_i / s)``, ``m_i`` the limit's normalized
     margin (`mavguard.envelope.Limit.margin`); returns unit inputs -> the estimated ``f_hat``,
     ``s * artanh(min_i t_i)`` (eq. 3 through the transform, which is monotone: the same sign, and
@@ -251,7 +342,8 @@ def margin_gp(X: np.ndarray, Q: np.ndarray, eps: np.ndarray, envelope, seed: int
     mean away from the runs (10-43 % misclassified on greedy's runs). The bounded target keeps
     the pole a plateau at 1. Each run's noise is the simulator's ``eps |y|`` on the QoI carried
     through: ``sigma_t = (1 - t^2) eps |y| / (s_i s)``; kernel `qoi_kernel` with ``min_length``.
-    Runs with a non-finite QoI are left out."""
+    Runs with a non-finite QoI are left out. ``per_limit``: the estimated margin of each limit,
+    ``s * artanh(t_i)``, shape ``(n, n_limits)``, instead of their minimum."""
     ok = np.all(np.isfinite(Q), axis=1)
     X, Q, eps = np.asarray(X, float)[ok], np.asarray(Q, float)[ok], np.asarray(eps, float)[ok]
     if len(X) < 2:
@@ -267,8 +359,8 @@ def margin_gp(X: np.ndarray, Q: np.ndarray, eps: np.ndarray, envelope, seed: int
 
     def predict(x_unit) -> np.ndarray:
         x = np.atleast_2d(np.asarray(x_unit, float))
-        t = np.min([gp.predict(x) * sd + mean for gp, mean, sd in gps], axis=0)
-        return s * np.arctanh(np.clip(t, -1.0 + 1e-9, 1.0 - 1e-9))
+        t = np.stack([gp.predict(x) * sd + mean for gp, mean, sd in gps], axis=1)
+        return s * np.arctanh(np.clip(t if per_limit else t.min(axis=1), -1.0 + 1e-9, 1.0 - 1e-9))
 
     return predict
 

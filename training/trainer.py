@@ -19,7 +19,8 @@ from mavguard.model import CriticParams, EnvelopeModel
 
 from .algorithm1 import History, TrainConfig, reward_of, run
 from .certification import at_reference, certification_bound
-from .classifier import ScaledSVC, cell_volumes, choose_source, fit_to_regression, margin_gp, qoi_gp
+from .classifier import (IntersectionSVC, ScaledSVC, cell_volumes, choose_source, fit_intersection, fit_to_regression,
+                         margin_gp, qoi_gp, qoi_groups)
 from .distill import DistillConfig, distill_data
 from .executors import RunPool
 from .journal import Journal
@@ -82,14 +83,15 @@ def _regression_classifier(problem, config, seed, hist, label_svm, critic, cv, s
     held-out prediction does, each run weighted by its share of the box; else the label SVM
     (`training.classifier.choose_source`). The regressions are ranked by their held-out error of
     ``f_hat`` (`heldout_margin_error`), which, unlike the share of agreeing labels, has the runs'
-    label noise only in a constant offset. ``gp``: `_runs_gp` if already fitted. Returns the
+    label noise only in a constant offset. With limits on two or more QoIs the regression's
+    margins are fitted one QoI at a time and the intersection ships (`fit_intersection`,
+    ``config.regression_svm.per_qoi``). ``gp``: `_runs_gp` if already fitted. Returns the
     classifier and what decided (for the model's metadata)."""
     report = {"kind": "paper", "requested": "regression"}
     if sampler_regression is not None and not isinstance(label_svm, ConstantClassifier):
         fitted = fit_to_regression(sampler_regression, problem.dim, np.random.default_rng([seed, 13]), config.regression_svm)
         if fitted is not None:
-            report.update(kind="regression", source="sampler", gamma=float(fitted.svc.gamma),
-                          scale=[float(v) for v in fitted.scale], agreement_with_regression=fitted.agreement)
+            report.update(kind="regression", source="sampler", **fitted.report())
             return fitted, report
     regs = {} if cv is None else cv.get("regressions", {})
     if not regs or isinstance(label_svm, ConstantClassifier):
@@ -106,19 +108,23 @@ def _regression_classifier(problem, config, seed, hist, label_svm, critic, cv, s
     if best is None:
         report["why"] = "the label SVM agrees better with the held-out runs, weighted by their share of the box"
         return label_svm, report
+    env = problem.envelope
     if best == "gp":
         g = gp if gp is not None else _runs_gp(hist, seed, config)
-        f = (lambda x: problem.envelope.f_hat(g(x)))
+        margins = (lambda x: env.margins(g(x)))
     elif best == "gp_margin":
-        f = margin_gp(X, Q, E, problem.envelope, seed, config.regression_svm.gp_restarts)
+        margins = margin_gp(X, Q, E, env, seed, config.regression_svm.gp_restarts, per_limit=True)
     else:
-        f = (lambda x: problem.envelope.f_hat(critic.qois(x)))
-    fitted = fit_to_regression(f, problem.dim, np.random.default_rng([seed, 13]), config.regression_svm)
+        margins = (lambda x: env.margins(critic.qois(x)))
+    rng, groups = np.random.default_rng([seed, 13]), qoi_groups(env)
+    if config.regression_svm.per_qoi and len(groups) > 1:
+        fitted = fit_intersection(margins, groups, problem.dim, rng, config.regression_svm)
+    else:
+        fitted = fit_to_regression(lambda x: margins(x).min(axis=-1), problem.dim, rng, config.regression_svm)
     if fitted is None:
         report["why"] = "the regression sees one class only"
         return label_svm, report
-    report.update(kind="regression", gamma=float(fitted.svc.gamma), scale=[float(v) for v in fitted.scale],
-                  agreement_with_regression=fitted.agreement)
+    report.update(kind="regression", **fitted.report())
     return fitted, report
 
 
@@ -353,7 +359,7 @@ def _build_model(problem, sampler, config, seed, hist, classifier, critic, total
         "cancelled_runs": [_plain_run(r) for r in hist.cancelled],
         "replayed_runs": int(hist.replayed),
     }
-    svm = classifier.params() if isinstance(classifier, ScaledSVC) else svm_params(classifier, X, F >= 0)
+    svm = classifier.params() if isinstance(classifier, (ScaledSVC, IntersectionSVC)) else svm_params(classifier, X, F >= 0)
     return EnvelopeModel(problem.box, problem.envelope, svm, critic, stats, meta)
 
 
