@@ -1,8 +1,8 @@
 """A trained envelope — SVM, critic, error statistics, and what produced them — and its file.
 
-The file's format (version 2, a safetensors file with mavguard's metadata and a checksum) is in
-`mavguard.model_file`; loading executes nothing from the file and needs neither torch nor
-scikit-learn. Inference is plain numpy, so the daemon's hot path never enters torch.
+The file's format (a safetensors file with mavguard's metadata and a checksum; version 2 with one
+SVM, 3 with an SVM intersection) is in `mavguard.model_file`; loading executes nothing from the
+file and needs neither torch nor scikit-learn. Inference is plain numpy, so the daemon's hot path never enters torch.
 """
 
 from __future__ import annotations
@@ -17,6 +17,7 @@ from .envelope import Envelope, Limit
 from .errors import ModelFileError
 from .model_file import decode, encode
 from .svm_model import SVMIntersection, SVMParams  # noqa: F401  (SVMParams: imported from here too)
+from .svm_model import check_svm_shapes, format_version_of, svm_from_parts, svm_to_parts
 
 
 
@@ -162,7 +163,8 @@ class EnvelopeModel:
 
     box: InputBox
     envelope: Envelope
-    svm: SVMParams
+    svm: SVMParams | SVMIntersection
+    """The classifier: one SVM, or the minimum of one per QoI (`mavguard.svm_model`)."""
     critic: CriticParams | None
     error_stats: dict = field(default_factory=dict)
     """Critic error statistics for eq. 16–17: ``mean_weighted_err``, ``sigma_err``, ``r_err_max``, ``n``."""
@@ -177,7 +179,8 @@ class EnvelopeModel:
             self.critic.envelope = self.envelope
 
     def decision_function(self, a) -> np.ndarray:
-        """SVM decision value of physical inputs ``a`` ``(n, dim)``: ``>= 0`` is valid."""
+        """SVM decision value of physical inputs ``a`` ``(n, dim)`` (an intersection's: the least part's):
+        ``>= 0`` is valid."""
         return self.svm.decision(self.box.to_unit(a))
 
     def predict_valid(self, a) -> np.ndarray:
@@ -196,10 +199,16 @@ class EnvelopeModel:
         return self.critic.reward_rows(self.box.to_unit(a))
 
     # ------------------------------------------------------------------ the file's contents
+    @property
+    def format_version(self) -> int:
+        """The model file version that holds this model: 2 with one SVM, 3 with an SVM intersection."""
+        return format_version_of(self.svm)
+
     def to_parts(self) -> tuple[dict, dict]:
-        """``(header, arrays)``: the JSON-able description and the float64 arrays of the model.
+        """``(header, arrays)``: the JSON-able description and the float64 arrays of the model
+        (the SVM's as `mavguard.svm_model.svm_to_parts` lays them out, version `format_version`).
         ``meta["path"]`` (where a loaded model came from) is not part of it."""
-        arrays = {"svm.support_vectors": self.svm.support_vectors, "svm.dual_coef": self.svm.dual_coef}
+        svm_header, arrays = svm_to_parts(self.svm)
         if self.critic is not None:
             for k, layers in enumerate(self.critic.critics):
                 for i, (w, b) in enumerate(layers):
@@ -208,8 +217,7 @@ class EnvelopeModel:
         header = {
             "box": self.box.as_dict(),
             "envelope": self.envelope.as_dict(),
-            "svm": {"intercept": self.svm.intercept, "gamma": self.svm.gamma,
-                    **({} if self.svm.isotropic else {"scale": _plain(self.svm.scale)})},
+            "svm": svm_header,
             "critic": None if self.critic is None else {
                 "twins": len(self.critic.critics),
                 "layers": len(self.critic.critics[0]),
@@ -227,8 +235,7 @@ class EnvelopeModel:
     def from_parts(cls, header: dict, arrays: dict, path="model") -> "EnvelopeModel":
         """The model that `to_parts` described; ``ModelFileError`` naming ``path`` if they do not fit."""
         try:
-            svm = SVMParams(arrays["svm.support_vectors"], arrays["svm.dual_coef"], float(header["svm"]["intercept"]),
-                            float(header["svm"]["gamma"]), header["svm"].get("scale"))
+            svm = svm_from_parts(header["svm"], arrays)
             critic = None
             if header["critic"] is not None:
                 c = header["critic"]
@@ -266,10 +273,10 @@ class EnvelopeModel:
 
 def _check_shapes(model: EnvelopeModel) -> None:
     """``ValueError`` unless the arrays chain: support vectors ``(n, dim)`` with ``n`` dual
-    coefficients, and each critic layer's ``W (out, in)``, ``b (out,)`` feeding the next from ``dim``."""
-    dim, sv, coef = model.box.dim, model.svm.support_vectors, model.svm.dual_coef
-    if sv.ndim != 2 or sv.shape[1] != dim or coef.shape != (sv.shape[0],):
-        raise ValueError(f"support vectors {sv.shape} and dual coefficients {coef.shape} do not fit {dim} inputs")
+    coefficients (of every part of an intersection), and each critic layer's ``W (out, in)``, ``b
+    (out,)`` feeding the next from ``dim``."""
+    dim = model.box.dim
+    check_svm_shapes(model.svm, dim)
     for twin in [] if model.critic is None else model.critic.critics:
         width = dim
         for i, (w, b) in enumerate(twin):
@@ -299,7 +306,7 @@ def _limits_text(keys) -> str:
 def save_model(model: EnvelopeModel, path) -> Path:
     """Write ``model`` to ``path`` (atomically: a partial file never replaces a good one)."""
     path = Path(path)
-    data = encode(*model.to_parts())
+    data = encode(*model.to_parts(), version=model.format_version)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.name + ".part")
     tmp.write_bytes(data)

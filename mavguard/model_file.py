@@ -1,6 +1,6 @@
 """The model file's bytes (what `mavguard.model.save_model` writes and `load_model` reads).
 
-Format version 2 is a safetensors file (the documented format, written and read here by hand: it
+Format versions 2 and 3 are a safetensors file (the documented format, written and read here by hand: it
 is a few lines of struct and JSON, so the daemon's install needs no package for it; any
 safetensors reader opens the file)::
 
@@ -10,12 +10,20 @@ The header maps each array's name to ``{"dtype": "F64", "shape": [...], "data_of
 (float64, little-endian, C order; sorted by name and laid out back to back in that order) and holds
 mavguard's metadata in ``__metadata__``, whose values safetensors restricts to strings:
 
-- ``format``: ``"mavguard-model"``; ``format_version``: ``"2"``;
+- ``format``: ``"mavguard-model"``; ``format_version``: ``"2"`` or ``"3"``;
 - ``model``: one JSON document: the input box, the envelope (QoIs and limits), the SVM's intercept
-  and gamma, the critic's shape, activation, output kind and output scaling, the error statistics,
-  and ``meta`` (problem and its YAML path for a user problem, sampler, seed, runs, cost, training
-  config);
+  and gamma (and its per-dimension ``scale`` where it is not all ones), the critic's shape,
+  activation, output kind and output scaling, the error statistics, and ``meta`` (problem and its
+  YAML path for a user problem, sampler, seed, runs, cost, training config);
 - ``sha256``: hex SHA-256 of the header's canonical JSON without this entry, then the tensor data.
+
+The two versions differ only in the classifier. Version 2 holds one SVM: the arrays
+``svm.support_vectors`` and ``svm.dual_coef``, and ``"svm": {"intercept", "gamma", "scale"?}`` in
+``model``. Version 3 holds an SVM intersection (`mavguard.svm_model.SVMIntersection`, one SVM per
+QoI): ``"svm": {"parts": [{"qoi", "intercept", "gamma", "scale"?}, ...]}`` and the arrays
+``svm.K.support_vectors``, ``svm.K.dual_coef`` of each part ``K = 0, 1, ...``. A model with one
+SVM is always written as version 2 (a reader of version 2 alone refuses version 3 by its number),
+and a file whose classifier is not its version's is refused.
 
 The header must be byte for byte the canonical JSON (sorted keys, no spaces, ASCII) of what it
 holds, so every changed byte is refused: by the checksum, or as a header not as written. Loading
@@ -37,10 +45,15 @@ from .errors import ModelFileError
 
 FORMAT = "mavguard-model"
 FORMAT_VERSION = 2
+"""The version of a model with one SVM (and what `mavguard-train convert` writes)."""
+FORMAT_VERSIONS = (2, 3)
+"""The versions this mavguard reads and writes: 3 holds an SVM intersection (module docstring)."""
 V1_MAGIC = b"MVGMODEL"
 """How a version-1 file starts (magic, u16 version, JSON header, torch payload, SHA-256)."""
 CONVERT_HINT = "convert it with `mavguard-train convert OLD NEW` (on a machine with `pip install 'mavguard[train]'`)"
 _MAX_HEADER = 100_000_000  # safetensors' own limit
+_READS = "versions " + " and ".join(str(v) for v in FORMAT_VERSIONS)
+_HOLDS = {2: "one SVM", 3: "an SVM intersection"}
 
 
 def _canonical(header: dict) -> bytes:
@@ -57,9 +70,11 @@ def _digest(header: dict, data: bytes) -> str:
     return hashlib.sha256(_canonical({**header, "__metadata__": meta}) + data).hexdigest()
 
 
-def encode(description: dict, arrays: dict) -> bytes:
-    """The file holding ``arrays`` (name → float64 array) and ``description`` (a JSON-able dict).
-    The same contents give the same bytes."""
+def encode(description: dict, arrays: dict, version: int = FORMAT_VERSION) -> bytes:
+    """The file of format ``version`` holding ``arrays`` (name → float64 array) and ``description``
+    (a JSON-able dict). The same contents give the same bytes."""
+    if version not in FORMAT_VERSIONS:
+        raise ValueError(f"model format version {version} is not one of {FORMAT_VERSIONS}")
     header, chunks, offset = {}, [], 0
     for name in sorted(arrays):
         a = np.ascontiguousarray(arrays[name], dtype="<f8")
@@ -67,7 +82,7 @@ def encode(description: dict, arrays: dict) -> bytes:
         chunks.append(a.tobytes())
         offset += a.nbytes
     data = b"".join(chunks)
-    header["__metadata__"] = {"format": FORMAT, "format_version": str(FORMAT_VERSION),
+    header["__metadata__"] = {"format": FORMAT, "format_version": str(version),
                               "model": json.dumps(description, sort_keys=True, allow_nan=False)}
     header["__metadata__"]["sha256"] = _digest(header, data)
     text = _padded(_canonical(header))
@@ -75,15 +90,15 @@ def encode(description: dict, arrays: dict) -> bytes:
 
 
 def decode(data: bytes, path="model") -> tuple[dict, dict]:
-    """``(description, arrays)`` of a version-2 file, checked (module docstring); ``ModelFileError``
-    naming ``path`` for anything else."""
+    """``(description, arrays)`` of a version-2 or version-3 file, checked (module docstring);
+    ``ModelFileError`` naming ``path`` for anything else."""
     not_model = "not a mavguard model file (train one with `mavguard-train fit ... --out MODEL`)"
     if data.startswith(V1_MAGIC):
         version = struct.unpack_from("<H", data, len(V1_MAGIC))[0] if len(data) >= len(V1_MAGIC) + 2 else 1
         if version == 1:
-            raise ModelFileError(path, f"model format version 1 (a torch payload); this mavguard reads version "
-                                       f"{FORMAT_VERSION}: {CONVERT_HINT}")
-        raise ModelFileError(path, f"model format version {version}; this mavguard reads version {FORMAT_VERSION}")
+            raise ModelFileError(path, f"model format version 1 (a torch payload); this mavguard reads {_READS}: "
+                                       f"{CONVERT_HINT}")
+        raise ModelFileError(path, f"model format version {version}; this mavguard reads {_READS}")
     if len(data) < 9:
         raise ModelFileError(path, f"{not_model}, or truncated: {len(data)} bytes")
     (n,) = struct.unpack_from("<Q", data)
@@ -99,9 +114,10 @@ def decode(data: bytes, path="model") -> tuple[dict, dict]:
     meta = header.get("__metadata__") if isinstance(header, dict) else None
     if not isinstance(meta, dict) or meta.get("format") != FORMAT:
         raise ModelFileError(path, f"{not_model}: a safetensors file without mavguard's metadata")
-    if meta.get("format_version") != str(FORMAT_VERSION):
-        raise ModelFileError(path, f"model format version {meta.get('format_version')}; this mavguard reads version "
-                                   f"{FORMAT_VERSION}: use a matching mavguard or retrain")
+    version = meta.get("format_version")
+    if version not in [str(v) for v in FORMAT_VERSIONS]:
+        raise ModelFileError(path, f"model format version {version}; this mavguard reads {_READS}: use a matching "
+                                   f"mavguard or retrain")
     try:
         canonical = _padded(_canonical(header))
     except ValueError:  # NaN or infinity in the header
@@ -123,6 +139,11 @@ def decode(data: bytes, path="model") -> tuple[dict, dict]:
         raise ModelFileError(path, f"inconsistent contents: the model metadata is not JSON ({exc})") from None
     if not isinstance(description, dict):
         raise ModelFileError(path, "inconsistent contents: the model metadata is not a JSON object")
+    svm = description.get("svm")
+    holds = 3 if isinstance(svm, dict) and "parts" in svm else 2
+    if version != str(holds):
+        raise ModelFileError(path, f"model format version {version}; but it holds {_HOLDS[holds]}, which version "
+                                   f"{holds} holds: the file was altered or written wrongly")
     return description, arrays
 
 

@@ -100,3 +100,54 @@ class SVMIntersection:
 
     def decision(self, x_unit) -> np.ndarray:
         return np.min([p.decision(x_unit) for p in self.parts], axis=0)
+
+
+# ---------------------------------------------------------------------- in the model file
+# (`mavguard.model.EnvelopeModel.to_parts` / `from_parts`; the format is `mavguard.model_file`'s)
+
+def format_version_of(svm) -> int:
+    """The model file version that carries ``svm``: 2 for one SVM, 3 for an intersection."""
+    return 3 if isinstance(svm, SVMIntersection) else 2
+
+
+def svm_to_parts(svm) -> tuple[dict, dict]:
+    """``(header, arrays)`` of the classifier: one SVM as version 2 wrote it (``svm.support_vectors``,
+    ``svm.dual_coef``; intercept, gamma and a non-isotropic scale in the header), an intersection as
+    ``{"parts": [{"qoi", "intercept", "gamma", "scale"?}, ...]}`` with ``svm.K.*`` per part ``K``."""
+    if not isinstance(svm, SVMIntersection):
+        return _header(svm), {"svm.support_vectors": svm.support_vectors, "svm.dual_coef": svm.dual_coef}
+    arrays = {}
+    for k, part in enumerate(svm.parts):
+        arrays[f"svm.{k}.support_vectors"], arrays[f"svm.{k}.dual_coef"] = part.support_vectors, part.dual_coef
+    return {"parts": [{"qoi": q, **_header(p)} for p, q in zip(svm.parts, svm.qois)]}, arrays
+
+
+def svm_from_parts(header: dict, arrays: dict):
+    """The classifier `svm_to_parts` described (``KeyError``, ``ValueError``, ``TypeError`` if not)."""
+    if "parts" not in header:
+        return _params(header, arrays, "svm")
+    parts = header["parts"]
+    if not isinstance(parts, list):
+        raise TypeError(f"the SVM's parts are a {type(parts).__name__}, not a list")
+    return SVMIntersection([_params(p, arrays, f"svm.{k}") for k, p in enumerate(parts)], [p["qoi"] for p in parts])
+
+
+def check_svm_shapes(svm, dim: int) -> None:
+    """``ValueError`` unless every SVM (the one, or each part) has support vectors ``(n, dim)``
+    and ``n`` dual coefficients."""
+    for k, part in enumerate(svm.parts if isinstance(svm, SVMIntersection) else (svm,)):
+        sv, coef = part.support_vectors, part.dual_coef
+        if sv.ndim != 2 or sv.shape[1] != dim or coef.shape != (sv.shape[0],):
+            which = f"part {k}: " if isinstance(svm, SVMIntersection) else ""
+            raise ValueError(f"{which}support vectors {sv.shape} and dual coefficients {coef.shape} do not fit "
+                             f"{dim} inputs")
+
+
+def _header(svm: SVMParams) -> dict:
+    return {"intercept": svm.intercept, "gamma": svm.gamma,
+            **({} if svm.isotropic else {"scale": [float(v) for v in svm.scale]})}
+
+
+def _params(header: dict, arrays: dict, prefix: str) -> SVMParams:
+    return SVMParams(arrays[f"{prefix}.support_vectors"], arrays[f"{prefix}.dual_coef"], float(header["intercept"]),
+                     float(header["gamma"]), header.get("scale"))
