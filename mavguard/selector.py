@@ -36,7 +36,7 @@ import numpy as np
 from . import loops
 from .box import unit_coordinates
 from .certificate import PathCertificate, PathMinima, estimate_lipschitz  # estimate_lipschitz: public here too
-from .svm_kernel import DEC_GUARD, FactoredKernel, JudgedStates
+from .svm_kernel import DEC_GUARD, JudgedStates, factored_kernel
 
 MODES = ("minimax", "paper")
 
@@ -126,12 +126,14 @@ class Selector:
 
     ``controls`` are the input dimensions a setpoint may change (the rates); the others are the
     measured state. ``anchor`` gives the controllable values of the fallback input, assumed
-    valid at every state (zero rates for the quadrotor). Its parts: ``kernel`` (`FactoredKernel`),
-    ``judged`` (`JudgedStates`), ``certificate`` (`PathCertificate`)."""
+    valid at every state (zero rates for the quadrotor). Its parts: ``kernel`` (`factored_kernel`
+    of the model's classifier: a `FactoredKernel`, or a `FactoredIntersection` for an SVM
+    intersection, whose decision is its least part's), ``judged`` (`JudgedStates`),
+    ``certificate`` (`PathCertificate`)."""
 
     def __init__(self, model, settings: SelectorSettings = SelectorSettings(), controls=(3, 4, 5), anchor=None):
         self.model, self.settings, s = model, settings, settings
-        self.kernel = FactoredKernel(model.svm, model.box, controls)  # checks the controls
+        self.kernel = factored_kernel(model.svm, model.box, controls)  # checks the controls
         self.controls, self.states, self._s = self.kernel.controls, self.kernel.states, self.kernel.state_index
         self.anchor = np.zeros(self.controls.size) if anchor is None else np.asarray(anchor, float)
         self.judged = JudgedStates(self.kernel, s.sigma_state, s.state_perturbations, s.seed)
@@ -200,7 +202,7 @@ class Selector:
         lo_c, hi_c = (kernel.lo_c, kernel.hi_c) if control_bounds is None else (
             np.maximum(kernel.lo_c, control_bounds[0]), np.minimum(kernel.hi_c, control_bounds[1]))
         self.judged.weights(a[self._s])  # every candidate is judged at the states its request is checked at
-        dec32 = kernel.search32(cand, self.judged.w32)  # (candidate, state) decisions less the intercept
+        dec32 = kernel.search32(cand, self.judged.w32)  # (candidate, state) decisions less kernel.intercept
         worst, dist, order, rest, first = loops.rank(dec32, kernel.intercept, cand, self._cidx, lo_c, hi_c)
         paths = PathMinima(self.certificate, cand, first, self._bound, s.max_path_checks)
         pick = self._first_certified(cand, order, paths)

@@ -8,6 +8,11 @@ Decisions come in float64 (equal to the model's own up to rounding, `DEC_GUARD`)
 and for a confirmed pick, and in float32 for the search's many candidates (half the time and
 memory; the pick is confirmed in float64). The large operations (the matmuls and exponentials)
 are numpy; the small ones are compiled loops (`mavguard.loops`).
+
+An SVM intersection (`mavguard.svm_model.SVMIntersection`, ours) is factored part by part
+(`FactoredIntersection`): its decision is the least part's, and its state half is the parts'
+halves stacked, so `JudgedStates` and the selector use either kernel alike. `factored_kernel`
+builds the one the model's classifier needs.
 """
 
 from __future__ import annotations
@@ -15,6 +20,7 @@ from __future__ import annotations
 import numpy as np
 
 from . import loops
+from .svm_model import SVMIntersection
 
 DEC_GUARD = 1e-9
 """What a factored decision must reach to count as valid: it rounds differently from the model's
@@ -111,6 +117,71 @@ class FactoredKernel:
         return np.exp(e, out=e) @ w32
 
 
+class FactoredIntersection:
+    """The decision function of an SVM intersection (`SVMIntersection`) factored as `FactoredKernel`
+    factors one SVM, with its interface: one `FactoredKernel` per part (``parts``), each
+    decision the least part's (ours, as the intersection is).
+
+    The state half ``w`` is the parts' halves stacked along the support-vector axis, part after
+    part (``rows[k]`` slices part ``k``'s), so `JudgedStates` holds it as it holds one SVM's.
+    `search32` returns the decisions *with* each part's intercept (added in float32 before the
+    minimum: the parts' intercepts differ), and ``intercept`` is 0.0, so a caller that adds
+    ``intercept`` to `search32` (`loops.rank`) gets the decision either way."""
+
+    intercept = 0.0
+    """What to add to `search32` (its parts' intercepts are in it already)."""
+
+    def __init__(self, svm: SVMIntersection, box, controls):
+        self.parts = [FactoredKernel(part, box, controls) for part in svm.parts]
+        first = self.parts[0]
+        # the same box and controls for every part: the same split and the same unit coordinates
+        self.controls, self.states, self.state_index = first.controls, first.states, first.state_index
+        self.lo_c, self.hi_c, self.scale_c = first.lo_c, first.hi_c, first.scale_c
+        self.lo_s, self.hi_s, self.scale_s = first.lo_s, first.hi_s, first.scale_s
+        ends = np.cumsum([0] + [p.dual_coef.size for p in self.parts])
+        self.rows = [slice(int(b), int(e)) for b, e in zip(ends[:-1], ends[1:])]
+        """Part ``k``'s rows of the stacked state half."""
+        self._intercepts32 = [np.float32(p.intercept) for p in self.parts]
+
+    def state_unit(self, x) -> np.ndarray:
+        """`FactoredKernel.state_unit` (the parts share the box)."""
+        return self.parts[0].state_unit(x)
+
+    def state_weights(self, states_unit) -> np.ndarray:
+        """Every part's `FactoredKernel.state_weights`, stacked, ``(sum of n_sv, n_rows)``."""
+        return np.vstack([p.state_weights(states_unit) for p in self.parts])
+
+    def decisions(self, controls_unit, states_unit) -> np.ndarray:
+        """The least part's `FactoredKernel.decisions`, ``(n_c, n_s)``."""
+        return np.min([p.decisions(controls_unit, states_unit) for p in self.parts], axis=0)
+
+    def decisions64(self, a, w) -> np.ndarray:
+        """The least part's `FactoredKernel.decisions64`, each on its rows of the stacked ``w``."""
+        out = self.parts[0].decisions64(a, w[self.rows[0]])
+        for p, rows in zip(self.parts[1:], self.rows[1:]):
+            np.minimum(out, p.decisions64(a, w[rows]), out=out)
+        return out
+
+    def search32(self, cand, w32) -> np.ndarray:
+        """Float32 decisions *with* the intercepts (the least part's `FactoredKernel.search32` plus
+        its intercept), ``(n_cand, n_rows)``; add ``intercept`` (0.0) as to one SVM's."""
+        out = self.parts[0].search32(cand, w32[self.rows[0]])
+        out += self._intercepts32[0]
+        for p, rows, b in zip(self.parts[1:], self.rows[1:], self._intercepts32[1:]):
+            dec = p.search32(cand, w32[rows])
+            dec += b
+            np.minimum(out, dec, out=out)
+        return out
+
+
+def factored_kernel(svm, box, controls):
+    """The factored decision function of a model's classifier: `FactoredKernel` for one SVM
+    (`SVMParams`, exactly as ever), `FactoredIntersection` for an `SVMIntersection`."""
+    if isinstance(svm, SVMIntersection):
+        return FactoredIntersection(svm, box, controls)
+    return FactoredKernel(svm, box, controls)
+
+
 class JudgedStates:
     """The states an input at a measured state is judged at, and the kernel's state half there.
 
@@ -120,7 +191,8 @@ class JudgedStates:
     selection share it, and the selector's ``prepare`` computes it when the ATTITUDE comes.
     """
 
-    def __init__(self, kernel: FactoredKernel, sigma_state: float, perturbations: int, seed: int):
+    def __init__(self, kernel: FactoredKernel | FactoredIntersection, sigma_state: float, perturbations: int,
+                 seed: int):
         self.kernel, self.sigma_state, self.perturbations = kernel, sigma_state, perturbations
         n_s = kernel.states.size
         self._cross = None if sigma_state <= 0 or n_s == 0 else sigma_state * np.vstack([np.eye(n_s), -np.eye(n_s)])
