@@ -13,7 +13,9 @@ never changes its model in flight. ``refine(model, problem, flights)``:
 3. refits the classifier by the trainer's recipe (`training.svm.fit_svm`, each run weighted by the
    chance that its label is wrong: a simulation run by its tolerance, a real one by its measured
    noise) and the critic by the shipped critic's (`training.trainer`), and recomputes the
-   detector's error statistics from held-out (K-fold) errors as the trainer does;
+   detector's error statistics from held-out (K-fold) errors as the trainer does. The refit is one
+   label SVM whatever the model shipped: a model with an SVM intersection (one SVM per QoI,
+   `mavguard.svm_model.SVMIntersection`) is refined into a model with one SVM;
 4. summarizes the change: the share of the box whose class changed (and of the flown region), the
    error statistics before and after, the old and new critic's error on the flight data.
 """
@@ -28,7 +30,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from mavguard.errors import ConfigError
-from mavguard.model import EnvelopeModel
+from mavguard.model import EnvelopeModel, SVMIntersection
 
 from .algorithm1 import History, TrainConfig, reward_of
 from .flightdata import FlightDataSettings, FlightSamples, check_quadrotor
@@ -112,8 +114,7 @@ def simulation_runs(model: EnvelopeModel, problem: Problem, settings: RefineSett
         config = train_config_of(meta)
         result = fit(problem, make_sampler(name), config, seed=int(meta["seed"]))
         X, _, E, _ = result.history.arrays()
-        same = bool(np.isclose(result.model.svm.intercept, model.svm.intercept, rtol=1e-9, atol=1e-12)
-                    and result.model.svm.support_vectors.shape == model.svm.support_vectors.shape)
+        same = _same_svm(result.model.svm, model.svm)
         if not same:
             warnings.warn(f"re-running the model's fit ({name}, seed {meta['seed']}) did not give its SVM back: the "
                           "refined model starts from a different simulation training set", RefineWarning, stacklevel=2)
@@ -189,6 +190,16 @@ def refine(model: EnvelopeModel, problem: Problem, flights: FlightSamples, setti
                     "reproduced": sim.reproduced,
                     "flight_valid_share": round(float(np.mean(valid[real])), 4)})
     return RefineResult(new, summary)
+
+
+def _same_svm(a, b) -> bool:
+    """Whether the re-run fit's classifier ``a`` is the model's ``b``: the same kind (one SVM or an
+    intersection), and every SVM of it the same intercept and number of support vectors."""
+    parts_a = a.parts if isinstance(a, SVMIntersection) else (a,)
+    parts_b = b.parts if isinstance(b, SVMIntersection) else (b,)
+    return type(a) is type(b) and len(parts_a) == len(parts_b) and all(
+        bool(np.isclose(p.intercept, q.intercept, rtol=1e-9, atol=1e-12)) and p.support_vectors.shape == q.support_vectors.shape
+        for p, q in zip(parts_a, parts_b))
 
 
 def _error_stats(hist: History, critic, real: np.ndarray, problem: Problem, seed: int, config: TrainConfig) -> dict:
