@@ -1,7 +1,7 @@
 """The model file's bytes (what `mavguard.model.save_model` writes and `load_model` reads).
 
-Format versions 2 and 3 are a safetensors file (the documented format, written and read here by hand: it
-is a few lines of struct and JSON, so the daemon's install needs no package for it; any
+Format versions 2 and 3 are a safetensors file (the documented format, written and read here by
+hand: it is a few lines of struct and JSON, so the daemon's install needs no package for it; any
 safetensors reader opens the file)::
 
     u64 little-endian N | N bytes of JSON header, space-padded to a multiple of 8 | tensor data

@@ -126,10 +126,8 @@ class Selector:
 
     ``controls`` are the input dimensions a setpoint may change (the rates); the others are the
     measured state. ``anchor`` gives the controllable values of the fallback input, assumed
-    valid at every state (zero rates for the quadrotor). Its parts: ``kernel`` (`factored_kernel`
-    of the model's classifier: a `FactoredKernel`, or a `FactoredIntersection` for an SVM
-    intersection, whose decision is its least part's), ``judged`` (`JudgedStates`),
-    ``certificate`` (`PathCertificate`)."""
+    valid at every state (zero rates for the quadrotor). Its parts: ``kernel`` (`factored_kernel`'s: one
+    SVM's or an intersection's), ``judged`` (`JudgedStates`), ``certificate`` (`PathCertificate`)."""
 
     def __init__(self, model, settings: SelectorSettings = SelectorSettings(), controls=(3, 4, 5), anchor=None):
         self.model, self.settings, s = model, settings, settings
