@@ -2,7 +2,8 @@
 
 The file's format (a safetensors file with mavguard's metadata and a checksum; version 2 with one
 SVM, 3 with an SVM intersection) is in `mavguard.model_file`; loading executes nothing from the
-file and needs neither torch nor scikit-learn. Inference is plain numpy, so the daemon's hot path never enters torch.
+file and needs neither torch nor scikit-learn. Inference is plain numpy, so the daemon's hot path
+never enters torch.
 """
 
 from __future__ import annotations

@@ -198,8 +198,8 @@ def _same_svm(a, b) -> bool:
     parts_a = a.parts if isinstance(a, SVMIntersection) else (a,)
     parts_b = b.parts if isinstance(b, SVMIntersection) else (b,)
     return type(a) is type(b) and len(parts_a) == len(parts_b) and all(
-        bool(np.isclose(p.intercept, q.intercept, rtol=1e-9, atol=1e-12)) and p.support_vectors.shape == q.support_vectors.shape
-        for p, q in zip(parts_a, parts_b))
+        bool(np.isclose(p.intercept, q.intercept, rtol=1e-9, atol=1e-12))
+        and p.support_vectors.shape == q.support_vectors.shape for p, q in zip(parts_a, parts_b))
 
 
 def _error_stats(hist: History, critic, real: np.ndarray, problem: Problem, seed: int, config: TrainConfig) -> dict:
