@@ -48,7 +48,11 @@ def test_the_factored_decisions_are_the_models_at_every_judged_state(quadrotor_m
     got64 = np.array([kernel.decisions64(c, w) for c in cand])
     np.testing.assert_allclose(got64, want, rtol=0, atol=1e-10)
     got32 = kernel.search32(cand, judged.w32) + kernel.intercept  # float32: the search's ranking only
-    np.testing.assert_allclose(got32, want, rtol=0, atol=5e-3)
+    # float32 rounding of each sum: its inputs, exponentials and additions each round at eps32, on
+    # terms whose magnitudes add up to |k_c| @ |w| (this fixture: ~1e5, so a few hundredths; the
+    # last bits are the CPU's BLAS kernel's: 0.041 on an AMD EPYC, under 5e-3 on the machine before)
+    terms = np.abs(kernel.kernel(quadrotor_model.box.to_unit(cand)[:, CONTROLS] * kernel.ks_c, kernel.control_factor)) @ np.abs(w)
+    np.testing.assert_array_less(np.abs(got32 - want), 8 * np.finfo(np.float32).eps * terms)
 
 
 def test_controls_must_index_the_input(quadrotor_model):
@@ -83,7 +87,9 @@ def test_the_request_value_is_the_path_min_of_its_segment_and_is_kept(quadrotor_
     assert not cert.has_path(a)
     rbar, value = cert.request_value(a)
     assert cert.has_path(a) and not cert.has_path(a + 0.01)
-    assert rbar == quadrotor_model.critic_reward(a[None])[0]
+    # the critic on the segment's points at once, and on ``a`` alone: one BLAS call each, whose last
+    # bit may differ between a batch and a lone row on some CPUs (1 ulp on an AMD EPYC)
+    assert rbar == pytest.approx(quadrotor_model.critic_reward(a[None])[0], rel=4 * np.finfo(float).eps, abs=0)
     assert value == cert.path_min(a)[0]
 
 

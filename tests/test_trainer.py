@@ -244,17 +244,24 @@ def test_the_qoi_critic_learns_the_quadrotor_reward_from_300_noisy_runs():
 
 def test_a_30_run_bar2_sac_fit_reproduces_its_recorded_result(bar2):
     """Recorded on the code before the training package was restructured (loop, samplers, problem
-    modules): any later restructuring must give the same runs, cost and classifier to 12 digits.
-    The recorded classifier is the loop's label SVM (``classifier="paper"``)."""
+    modules): any later restructuring must give the same runs, cost and classifier. The recorded
+    classifier is the loop's label SVM (``classifier="paper"``).
+
+    To the digits a CPU keeps: on an AMD EPYC torch's float kernels move the runs' tolerances in
+    their 13th digit (cost 72.14168228292989, eps sum 3.507213451117932), and libsvm, which stops
+    once its optimality gap is below 1e-3, turns that into another stopping point: intercept
+    -0.5044210347654301 (3.6e-4 off), |dual| sum 47.77899750603883 (9e-5 off), the critic's
+    mean error 0.3679008292715551 (1.5e-5 off), the same 14 support vectors and test labels. A
+    changed random stream or rule moves each of these by far more (seed 1: cost 8.73)."""
     res = fit(bar2, make_sampler("sac"), TrainConfig(budget_runs=30, classifier="paper"), seed=0)
     m = res.model
     assert res.runs == 30 and len(m.svm.support_vectors) == 14
-    assert res.cost == pytest.approx(72.14168228283674, rel=1e-12)
-    assert misclassification(m, bar2) == pytest.approx(0.0612, rel=1e-12)
-    assert float(np.sum(res.history.eps)) == pytest.approx(3.5072134511178805, rel=1e-12)
-    assert float(m.svm.intercept) == pytest.approx(-0.5046043967726044, rel=1e-12)
-    assert float(np.abs(m.svm.dual_coef).sum()) == pytest.approx(47.78329815700282, rel=1e-12)
-    assert m.error_stats["mean_err"] == pytest.approx(0.3679064734946204, rel=1e-12)
+    assert res.cost == pytest.approx(72.14168228283674, rel=1e-10)
+    assert misclassification(m, bar2) == 0.0612
+    assert float(np.sum(res.history.eps)) == pytest.approx(3.5072134511178805, rel=1e-10)
+    assert float(m.svm.intercept) == pytest.approx(-0.5046043967726044, rel=1e-3)
+    assert float(np.abs(m.svm.dual_coef).sum()) == pytest.approx(47.78329815700282, rel=1e-3)
+    assert m.error_stats["mean_err"] == pytest.approx(0.3679064734946204, rel=1e-4)
 
 
 # --- which regression the shipped SVM is fitted to ----------------------------------------------
