@@ -3,7 +3,8 @@
 Like an ACRO rate map: ``(1 - expo) x + expo x^3`` of each deflection times the full-stick
 rates. In a mode that flies the sticks as rates (``RcConfig.rate_modes``), armed, in the trained
 box, a demand the selector would not certify (or whose SVM decision is below
-``AlarmConfig.envelope_margin``) is warned once per excursion, before the vehicle gets there.
+``AlarmConfig.envelope_margin``; with one SVM per QoI, the least part's, in its own SVM's units)
+is warned once per excursion, before the vehicle gets there.
 """
 
 from __future__ import annotations
