@@ -71,7 +71,6 @@ class SVMParams:
         return cls(sv, np.array(svc.dual_coef_[0], float), float(svc.intercept_[0]), gamma, scale)
 
 
-
 @dataclass
 class SVMIntersection:
     """Ours: valid where every part is, ``s(x) = min_k s_k(x)`` over SVMs ``s_k`` (`SVMParams`),
