@@ -285,3 +285,32 @@ def test_the_shipped_svm_follows_the_regression_that_is_better_held_out():
     assert errors["gp"] < min(errors["critic"], errors["gp_margin"])
     assert rep["kind"] == "regression" and rep["source"] == "gp"
     assert misclassification(both.model, p) < misclassification(critic_only.model, p)
+
+
+# --- one SVM per QoI --------------------------------------------------------------------------
+
+
+@pytest.mark.slow
+def test_a_quadrotor_fit_ships_one_svm_per_qoi_and_its_file_and_evaluate_say_so(tmp_path):
+    import subprocess
+    import sys
+
+    from mavguard.model import SVMIntersection, load_model, save_model
+    from training.bench import small_config
+
+    problem = get_problem("quadrotor")
+    res = fit(problem, make_sampler("random"), TrainConfig(budget_runs=120, **small_config()), seed=0)
+    svm, report = res.model.svm, res.model.meta["classifier"]
+    assert report["kind"] == "regression", report
+    assert isinstance(svm, SVMIntersection) and svm.qois == ("p", "phi_dot", "theta_dot")
+    assert [part["qoi"] for part in report["parts"]] == list(svm.qois)
+    assert sum(part["support_vectors"] for part in report["parts"]) == len(svm.support_vectors)
+    x = problem.box.uniform(2000, np.random.default_rng(3))
+    np.testing.assert_array_equal(res.model.predict_valid(x), np.all([
+        p.decision(problem.box.to_unit(x)) >= 0 for p in svm.parts], axis=0))  # valid where every part is
+    path = save_model(res.model, tmp_path / "quadrotor.mgm")
+    np.testing.assert_array_equal(load_model(path).decision_function(x), res.model.decision_function(x))
+    out = subprocess.run([sys.executable, "-m", "training.cli", "evaluate", str(path)], capture_output=True, text=True,
+                         timeout=300)
+    assert out.returncode == 0, out.stderr
+    assert "one SVM per QoI" in out.stdout and "p " in out.stdout and "theta_dot " in out.stdout
