@@ -21,7 +21,6 @@ from .svm_model import SVMIntersection, SVMParams  # noqa: F401  (SVMParams: imp
 from .svm_model import check_svm_shapes, format_version_of, svm_from_parts, svm_to_parts
 
 
-
 @dataclass
 class CriticParams:
     """The critic: MLPs on the normalized input.
