@@ -215,7 +215,8 @@ def test_a_regression_wrong_far_from_the_runs_loses_to_the_label_svm_once_runs_w
     assert good == "gp" and report["heldout_regression"] > report["heldout_svm"]
 
 
-def test_gp_margin_replaces_gp_only_when_clearly_better_held_out():
+@pytest.mark.parametrize("specialist", ["gp_margin", "critic"])
+def test_a_specialist_replaces_gp_only_when_clearly_better_held_out(specialist):
     rng = np.random.default_rng(5)
     x = _boundary_runs(rng)
     f_obs = 0.5 - x[:, 0] + rng.normal(0.0, 0.02, len(x))  # observed with each run's noise
@@ -225,13 +226,13 @@ def test_gp_margin_replaces_gp_only_when_clearly_better_held_out():
     t = 0.5 - x[:, 0]
     vol, w, svm = cell_volumes(x, np.random.default_rng(2)), np.ones(len(x)), (t >= 0) ^ (np.abs(t) < 0.05)  # a poor label SVM
     assert heldout_margin_error(near_tie, f_obs) < heldout_margin_error(gp, f_obs)  # the smaller mean alone would take it
-    best, report = choose_source({"gp": gp, "gp_margin": near_tie}, svm, f_obs, w, vol)
-    assert best == "gp" and 0.0 < report["specialist_z"]["gp_margin"] < SPECIALIST_Z
+    best, report = choose_source({specialist: near_tie, "gp": gp}, svm, f_obs, w, vol)  # the sources' order
+    assert best == "gp" and 0.0 < report["specialist_z"][specialist] < SPECIALIST_Z
     better = 0.5 - x[:, 0] + rng.normal(0.0, 0.005, len(x))  # far nearer the observations, run by run
-    best, report = choose_source({"gp": gp, "gp_margin": better}, svm, f_obs, w, vol)
-    assert best == "gp_margin" and report["specialist_z"]["gp_margin"] > SPECIALIST_Z
-    alone, _ = choose_source({"gp_margin": better}, svm, f_obs, w, vol)  # the only source configured
-    assert alone == "gp_margin"
+    best, report = choose_source({specialist: better, "gp": gp}, svm, f_obs, w, vol)
+    assert best == specialist and report["specialist_z"][specialist] > SPECIALIST_Z
+    alone, _ = choose_source({specialist: better}, svm, f_obs, w, vol)  # the only source configured
+    assert alone == specialist
 
 
 def test_cell_volumes_are_each_runs_share_of_the_box():
