@@ -177,8 +177,7 @@ class IntersectionSVC:
 
     def report(self) -> dict:
         """What the model's metadata says of it (`training.trainer`)."""
-        return {"parts": [{"qoi": q, "gamma": float(p.svc.gamma), "scale": [float(v) for v in p.scale],
-                           "agreement_with_regression": p.agreement, "support_vectors": int(len(p.svc.support_))}
+        return {"parts": [{"qoi": q, **p.report(), "support_vectors": int(len(p.svc.support_))}
                           for q, p in zip(self.qois, self.parts)], "agreement_with_regression": self.agreement}
 
 
@@ -242,9 +241,11 @@ def fit_intersection(margins: Callable[[np.ndarray], np.ndarray], groups, dim: i
     near points are those where the other QoIs' limits may still hold (least other margin above
     ``-band``): elsewhere the others decide, and its support vectors would be spent on nothing.
 
-    A QoI whose limits hold on the whole pool gives no part; with one part left that SVM is
-    returned alone, with none (every limit holds everywhere, or one fails everywhere) ``None``. The
-    pool, the validation inputs and the random stream are `fit_to_regression`'s."""
+    A QoI whose labels hold one class on the points its SVM would be fitted to (its limits hold
+    there, or fail only where another QoI's fail by more than ``band``) gives no part; with one part
+    left that SVM is returned alone, with none (every limit holds everywhere, or one fails
+    everywhere) ``None``. The pool, the validation inputs and the random stream are
+    `fit_to_regression`'s."""
     pool = rng.uniform(-1.0, 1.0, size=(config.pool, dim))
     val = rng.uniform(-1.0, 1.0, size=(config.validation, dim))
     mp, mv = np.nan_to_num(margins(pool), nan=-1.0), np.nan_to_num(margins(val), nan=-1.0)
