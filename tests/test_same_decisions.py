@@ -1,7 +1,7 @@
 """The same decisions on the same inputs: the seeded reference streams of
 ``tests/golden_decisions.py`` (the selector's 16,000 requests, a lockstep flight's decision log)
-give the recorded records: every choice exactly, every number up to the last bits a CPU's own BLAS
-kernels give it (`_first_difference`). A restructuring must leave them as they are; a change meant to
+give the recorded records: the lockstep log exactly; the selector's every choice exactly and its
+numbers up to the last bits a CPU's own BLAS kernels give them (`_same_record`). A restructuring must leave them as they are; a change meant to
 change decisions re-records them (``python tests/golden_decisions.py --write``) and says so."""
 
 from __future__ import annotations
@@ -49,19 +49,18 @@ def _same_record(g: dict, w: dict, f32_tol: float) -> bool:
     return True
 
 
-def _first_difference(got, want, f32_tol=0.0):
-    """Record by record: everything as recorded, up to the CPU's last bits (`LAST_DIGIT`, and
-    ``f32_tol`` in the float32 fields)."""
+def _first_difference(got, want, same=lambda g, w: g == w):
+    """Record by record: ``same(got, want)`` for each (exactly equal unless told otherwise)."""
     assert len(got) == len(want), f"{len(got)} records, the reference has {len(want)}"
     for i, (g, w) in enumerate(zip(got, want)):
-        assert _same_record(g, w, f32_tol), f"record {i} differs:\n got  {g}\n want {w}"
+        assert same(g, w), f"record {i} differs:\n got  {g}\n want {w}"
 
 
 def test_the_selector_decides_the_seeded_requests_as_recorded(golden_model):
     want = golden.read(golden.GOLDEN / "selector.jsonl.gz")
     assert sum(not r["certified"] and r["kind"] != "none" for r in want) > 5000  # the search is exercised
     f32_tol = FLOAT32_REL * float(np.abs(golden_model.svm.dual_coef).sum())  # 0.243 for the committed model
-    _first_difference(golden.selector_records(golden_model), want, f32_tol)
+    _first_difference(golden.selector_records(golden_model), want, lambda g, w: _same_record(g, w, f32_tol))
 
 
 @pytest.mark.integration
