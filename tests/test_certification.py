@@ -15,9 +15,9 @@ from mavguard.model import load_model
 from mavguard.monitor import Monitor, MonitorSettings
 from mavguard.setpoint_filter import error_bound_of, filter_bounds
 from training.certification import CERT_GATE_COVERAGE, CERT_MIN_RUNS, certification_bound
+from golden_decisions import MODEL as GOLDEN_MODEL  # the committed fixture, wherever pytest runs from
 
 EPS_REF = 0.05
-GOLDEN_MODEL = "tests/data/golden/quadrotor-fixture.mgm"
 
 
 def _runs(n_near=50, n_far=40, n_noisy=60, seed=0):

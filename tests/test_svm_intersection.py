@@ -20,8 +20,8 @@ from mavguard.monitor import Decision, Monitor
 from mavguard.selector import Selector, SelectorSettings
 from mavguard.svm_kernel import DEC_GUARD, FactoredIntersection, FactoredKernel
 from training.problems import get_problem
+from golden_decisions import MODEL as GOLDEN_MODEL  # the committed fixture, wherever pytest runs from
 
-GOLDEN_MODEL = "tests/data/golden/quadrotor-fixture.mgm"
 P_SCALE = np.array([0.3, 1.0, 0.3, 1.0, 0.3, 1.0])
 """The ``p`` part's kernel scale (``p = phi_dot - psi_dot sin(theta)``: no roll, no yaw angle), so a
 part with an ARD kernel is among them."""
