@@ -215,7 +215,7 @@ def test_a_regression_wrong_far_from_the_runs_loses_to_the_label_svm_once_runs_w
     assert good == "gp" and report["heldout_regression"] > report["heldout_svm"]
 
 
-@pytest.mark.parametrize("specialist", ["gp_margin", "critic"])
+@pytest.mark.parametrize("specialist", ["gp_margin", "critic", "gp_additive"])
 def test_a_specialist_replaces_gp_only_when_clearly_better_held_out(specialist):
     rng = np.random.default_rng(5)
     x = _boundary_runs(rng)

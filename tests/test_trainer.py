@@ -281,8 +281,8 @@ def test_the_shipped_svm_follows_the_regression_that_is_better_held_out():
     np.testing.assert_array_equal(np.asarray(both.history.x_unit), np.asarray(critic_only.history.x_unit))  # the same runs
     rep, old = both.model.meta["classifier"], critic_only.model.meta["classifier"]
     errors = rep["heldout_margin_error"]
-    assert set(errors) == {"critic", "gp", "gp_margin"} and set(old["heldout_margin_error"]) == {"critic"}
-    assert errors["gp"] < min(errors["critic"], errors["gp_margin"])
+    assert set(errors) == {"critic", "gp", "gp_margin", "gp_additive"} and set(old["heldout_margin_error"]) == {"critic"}
+    assert errors["gp"] < min(errors["critic"], errors["gp_margin"], errors["gp_additive"])  # a product: not a sum of curves
     assert rep["kind"] == "regression" and rep["source"] == "gp"
     assert misclassification(both.model, p) < misclassification(critic_only.model, p)
 

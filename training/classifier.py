@@ -41,7 +41,10 @@ poles, where an MLP of the QoI is 80 % off). The regressions (``sources``):
   (`margin_gp`). A pole in a QoI (nonconvex's ``tan``) ruins ``gp``'s standardization far from
   the runs (greedy@150, seeds 0-4: 10-41 % misclassified); the bounded margin is 0.9-1.8 %.
   Where the QoI is smooth and wiggly ``gp`` is better (multimodal sac@150: 1.8-3.5 % against
-  3.5-5.4 %), and the ranking keeps it there.
+  3.5-5.4 %), and the ranking keeps it there;
+- ``gp_additive`` (ours): `qoi_gp` with `training.gp_kernels.additive_kernel`, the QoI as a sum of
+  one-input effects. Where it is one (bar10's ``sum(l_i / E_i)``) the ARD RBF of ``gp`` learns a
+  ten-dimensional surface from a few hundred runs; the sum learns ten curves. A specialist too.
 """
 
 from __future__ import annotations
@@ -55,11 +58,13 @@ from sklearn.svm import SVC
 
 from mavguard.svm_model import SVMIntersection, SVMParams
 
+from .gp_kernels import additive_kernel, qoi_kernel
+
 CLASSIFIERS = ("regression", "paper")
 """``regression``: the SVM fitted to the QoI regression's labels where it beats the label SVM on
 held-out runs (ours, the default); ``paper``: the label-only SVM of Algorithm 1, line 19."""
 DEFAULT_CLASSIFIER = "regression"
-REGRESSION_SOURCES = ("critic", "gp", "gp_margin")
+REGRESSION_SOURCES = ("critic", "gp", "gp_margin", "gp_additive")
 
 
 @dataclass(frozen=True)
@@ -84,9 +89,13 @@ class RegressionSVMConfig:
     """``|f_hat|`` below which a pool point counts as near the boundary."""
     near: int = 6000
     uniform: int = 2000
-    gammas: tuple = (2.0, 8.0, 32.0)
-    """RBF widths tried (in the scaled unit box); quadrotor@300 random runs, 6000 + 2000 points,
-    C 1e3: gamma 1 2.8 %, 4 1.7 %, 8 1.3 %, 16 1.6 %, 32 1.6 % misclassified."""
+    gammas: tuple = (2.0, 8.0, 32.0, 0.5, 0.125)
+    """RBF widths tried (in the scaled unit box), the one that agrees best with the regression on
+    ``validation`` kept (a tie to the earlier); quadrotor@300 random runs, 6000 + 2000 points,
+    C 1e3: gamma 1 2.8 %, 4 1.7 %, 8 1.3 %, 16 1.6 %, 32 1.6 % misclassified. The wide two come
+    last, for the ten inputs of bar10, where points lie farther apart: sac@300 seed 0 fitted to
+    ``gp_additive`` (its own sign 3.51 %), gamma 2 12.45 % (6,574 support vectors), 0.5 5.93 %,
+    0.15 4.82 %, 0.1 5.03 %, 0.05 5.04 % (2,171-3,065); C 1e4 or 1e5 no better."""
     C: float = 1e3
     scale_floor: float = 0.05
     """Least kernel scale of a dimension (relative to the most sensitive one)."""
@@ -96,10 +105,11 @@ class RegressionSVMConfig:
     seed 102 it picked gamma 2 (1.77 % misclassified, 1452 support vectors) over 8 (20,000: 1.54 %,
     859); seeds 100-101 and disjoint4's pick the same with either. The regression and the SVM are
     evaluated once more per input, cheap beside the SVM fits."""
-    sources: tuple = ("critic", "gp", "gp_margin")
+    sources: tuple = ("critic", "gp", "gp_margin", "gp_additive")
     """The regressions the SVM may be fitted to (`REGRESSION_SOURCES`), each judged on held-out
     runs (module docstring); on a tie the earlier wins. ``("critic",)`` is the classifier before
-    ``gp`` was added, ``("critic", "gp")`` the one before ``gp_margin``."""
+    ``gp`` was added, ``("critic", "gp")`` the one before ``gp_margin``, ``("critic", "gp",
+    "gp_margin")`` the one before ``gp_additive``."""
     per_qoi: bool = True
     """Ours: with limits on two or more QoIs, one SVM per QoI and their minimum (`fit_intersection`),
     not one SVM of ``f_hat``. Random quadrotor designs of 300 runs at sigma0, seeds 0-2, fitted to
@@ -269,15 +279,6 @@ def fit_intersection(margins: Callable[[np.ndarray], np.ndarray], groups, dim: i
     return fitted
 
 
-def qoi_kernel(dim: int, min_length: float = 1e-2):
-    """The kernel of a QoI's Gaussian process (here and `training.qoi_sampler`): constant * ARD RBF
-    on the unit box (length scales from ``min_length`` to 100) plus a small white term (at most 0.1
-    of the standardized variance)."""
-    from sklearn.gaussian_process.kernels import RBF, ConstantKernel, WhiteKernel
-
-    return ConstantKernel(1.0, (1e-3, 1e3)) * RBF(np.ones(dim), (min_length, 1e2)) + WhiteKernel(1e-4, (1e-8, 1e-1))
-
-
 def _standardized_gp(X: np.ndarray, y: np.ndarray, mean, sd, noise_sd: np.ndarray, kernel, seed: int, restarts: int):
     """A Gaussian process of ``(y - mean) / sd`` on the runs ``X``, each run's noise known, not
     fitted (standard deviation ``noise_sd`` in ``y``'s units), its kernel's hyper-parameters by
@@ -292,10 +293,12 @@ def _standardized_gp(X: np.ndarray, y: np.ndarray, mean, sd, noise_sd: np.ndarra
         return gp.fit(X, (y - mean) / sd)
 
 
-def qoi_gp(X: np.ndarray, Q: np.ndarray, eps: np.ndarray, seed: int, restarts: int = 1) -> Callable[[np.ndarray], np.ndarray]:
-    """A Gaussian process per QoI (constant * ARD RBF + a small white term, on the unit box, QoIs
-    standardized) fitted to the runs ``X`` (unit inputs) with QoIs ``Q`` at tolerances ``eps``;
-    returns the posterior mean of the QoIs at unit inputs, shape ``(n, n_qoi)``.
+def qoi_gp(X: np.ndarray, Q: np.ndarray, eps: np.ndarray, seed: int, restarts: int = 1,
+           kernel: Callable = qoi_kernel) -> Callable[[np.ndarray], np.ndarray]:
+    """A Gaussian process per QoI (``kernel(dim)``, `training.gp_kernels`: by default constant *
+    ARD RBF + a small white term, on the unit box, QoIs standardized) fitted to the runs ``X``
+    (unit inputs) with QoIs ``Q`` at tolerances ``eps``; returns the posterior mean of the QoIs at
+    unit inputs, shape ``(n, n_qoi)``.
 
     Each run's noise is known, not fitted: the simulator's ``(eps * |y|)^2`` (Section VII.A), as
     `training.qoi_sampler` gives it; the white term (at most 0.1 of the standardized variance)
@@ -306,7 +309,7 @@ def qoi_gp(X: np.ndarray, Q: np.ndarray, eps: np.ndarray, seed: int, restarts: i
         raise ValueError(f"a QoI regression needs at least 2 runs with finite QoIs, got {len(X)}")
     mean = Q.mean(axis=0)
     sd = np.where(Q.std(axis=0) > 1e-12, Q.std(axis=0), 1.0)
-    gps = [_standardized_gp(X, Q[:, j], mean[j], sd[j], eps * np.abs(Q[:, j]), qoi_kernel(X.shape[1]), int(seed) + j, restarts)
+    gps = [_standardized_gp(X, Q[:, j], mean[j], sd[j], eps * np.abs(Q[:, j]), kernel(X.shape[1]), int(seed) + j, restarts)
            for j in range(Q.shape[1])]
 
     def predict(x_unit) -> np.ndarray:
@@ -406,7 +409,7 @@ def margin_sq_errors(f_pred: np.ndarray, f_obs: np.ndarray, clip: float = MARGIN
     return (p - o) ** 2
 
 
-SPECIALIST_SOURCES = ("critic", "gp_margin")
+SPECIALIST_SOURCES = ("critic", "gp_margin", "gp_additive")
 """Sources that replace the best of the others (``gp``) only when clearly better held out
 (`choose_source`). ``critic`` joined ``gp_margin`` here after a near tie on a reported seed:
 quadrotor sac@300 seed 3 ranked the MLP first (held-out error 0.00753 against ``gp``'s 0.00770,
@@ -414,7 +417,9 @@ z 0.60) and shipped 1.63 % misclassified, where ``gp`` ships 0.51 %; bar10 sac@3
 against 0.01593, z 0.02) shipped 18.9 %, where the rule ships the label SVM at 13.2 %. Checked on
 every reported seed of the six problems (sac, their bench budgets): those two are the only fits
 whose choice changes (bar10 seed 4, z 1.05, shipped the label SVM either way); on every other fit
-``gp`` already ranked first, the critic at z -0.2 to -10.8."""
+``gp`` already ranked first, the critic at z -0.2 to -10.8. ``gp_additive`` is a model of a
+special form (`training.gp_kernels`), so it joined as one. Each specialist, in the sources' order,
+must be clearly better than the pick so far."""
 SPECIALIST_Z = 2.0
 """How clearly: the paired difference of the runs' squared margin errors, best other minus the
 specialist, must exceed this many of its standard errors. ``gp_margin`` is there for a QoI with a
@@ -452,7 +457,7 @@ def choose_source(regressions: dict, svm_valid: np.ndarray, f_obs: np.ndarray, w
     general = [name for name in regressions if name not in SPECIALIST_SOURCES] or list(regressions)
     best = min(general, key=lambda name: errors[name])  # dicts keep the sources' order: a tie goes to the earlier
     z = {}
-    for name in regressions:
+    for name in regressions:  # each specialist, in the sources' order, against the pick so far
         if name in general:
             continue
         diff = margin_sq_errors(regressions[best], f_obs) - margin_sq_errors(regressions[name], f_obs)

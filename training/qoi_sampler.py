@@ -37,7 +37,7 @@ from sklearn.exceptions import ConvergenceWarning
 from scipy.stats import qmc
 from sklearn.gaussian_process import GaussianProcessRegressor
 
-from .classifier import qoi_kernel
+from .gp_kernels import qoi_kernel
 from .sampler import Sampler, far_from, pending_radius
 
 

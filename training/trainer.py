@@ -22,6 +22,7 @@ from .certification import at_reference, certification_bound
 from .classifier import (IntersectionSVC, ScaledSVC, cell_volumes, choose_source, fit_intersection, fit_to_regression,
                          margin_gp, qoi_gp, qoi_groups)
 from .distill import DistillConfig, distill_data
+from .gp_kernels import additive_kernel
 from .executors import RunPool
 from .journal import Journal
 from .problem import Problem, cost_of
@@ -74,6 +75,11 @@ def _runs_gp(hist: History, seed: int, config: TrainConfig):
     return qoi_gp(X, np.asarray(hist.qois, float), E, seed, config.regression_svm.gp_restarts)
 
 
+def _additive_gp(X, Q, E, seed: int, config: TrainConfig):
+    """`qoi_gp` with the additive kernel, as the ``gp_additive`` source fits it."""
+    return qoi_gp(X, Q, E, seed, config.regression_svm.gp_restarts, kernel=additive_kernel)
+
+
 def _regression_classifier(problem, config, seed, hist, label_svm, critic, cv, sampler_regression=None, gp=None):
     """`training.classifier`'s SVM fitted to a regression of the QoIs: the sampler's own
     (``sampler_regression``, unit inputs -> ``f_hat``, e.g. ``qoi_akmcs``'s Gaussian processes,
@@ -114,6 +120,9 @@ def _regression_classifier(problem, config, seed, hist, label_svm, critic, cv, s
         margins = (lambda x: env.margins(g(x)))
     elif best == "gp_margin":
         margins = margin_gp(X, Q, E, env, seed, config.regression_svm.gp_restarts, per_limit=True)
+    elif best == "gp_additive":
+        g = _additive_gp(X, Q, E, seed, config)
+        margins = (lambda x: env.margins(g(x)))
     else:
         margins = (lambda x: env.margins(critic.qois(x)))
     rng, groups = np.random.default_rng([seed, 13]), qoi_groups(env)
@@ -299,6 +308,8 @@ def _cross_validate(hist: History, problem: Problem, seed: int, config: TrainCon
             regs["critic"][test] = problem.envelope.f_hat(critic.qois(X[test]))
         if "gp" in regs:
             regs["gp"][test] = problem.envelope.f_hat(gp(X[test]))
+        if "gp_additive" in regs:
+            regs["gp_additive"][test] = problem.envelope.f_hat(_additive_gp(X[train], Q[train], E[train], seed + 1 + k, config)(X[test]))
         if "gp_margin" in regs:
             regs["gp_margin"][test] = margin_gp(X[train], Q[train], E[train], problem.envelope, seed + 1 + k,
                                                 config.regression_svm.gp_restarts)(X[test])

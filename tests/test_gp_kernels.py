@@ -1,0 +1,73 @@
+"""The additive kernel of the ``gp_additive`` regression (training.gp_kernels)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from sklearn.base import clone
+
+from training.classifier import qoi_gp
+from training.gp_kernels import AdditiveRBF, additive_kernel, qoi_kernel
+from training.problems import get_problem
+
+
+def _kernel(fixed: str | None = None) -> AdditiveRBF:
+    bounds = {"amplitude_bounds": "fixed"} if fixed == "amplitude" else {"length_scale_bounds": "fixed"} if fixed == "length" else {}
+    return AdditiveRBF(np.array([0.5, 1.5, 0.2]), np.array([0.3, 1.0, 2.5]), **bounds)
+
+
+def test_the_kernel_is_a_sum_of_one_input_rbfs():
+    rng = np.random.default_rng(0)
+    x, y = rng.uniform(-1, 1, (7, 3)), rng.uniform(-1, 1, (5, 3))
+    k = _kernel()
+    a, length = np.array([0.5, 1.5, 0.2]), np.array([0.3, 1.0, 2.5])
+    by_hand = sum(a[i] * np.exp(-0.5 * ((x[:, i, None] - y[None, :, i]) / length[i]) ** 2) for i in range(3))
+    np.testing.assert_allclose(k(x, y), by_hand, rtol=1e-12)
+    np.testing.assert_allclose(k(x), k(x, x), rtol=1e-12)
+    np.testing.assert_allclose(k.diag(x), np.diag(k(x)), rtol=1e-12)
+    assert np.linalg.eigvalsh(k(rng.uniform(-1, 1, (40, 3)))).min() > -1e-10  # a covariance
+
+
+@pytest.mark.parametrize("fixed", [None, "amplitude", "length"])
+def test_the_gradient_is_the_derivative_in_log_theta(fixed):
+    x = np.random.default_rng(1).uniform(-1, 1, (9, 3))
+    k = _kernel(fixed)
+    K, grad = k(x, eval_gradient=True)
+    assert grad.shape == (9, 9, len(k.theta)) == (9, 9, 3 if fixed else 6)
+    h = 1e-6
+    for j in range(len(k.theta)):
+        step = np.zeros(len(k.theta))
+        step[j] = h
+        numeric = (k.clone_with_theta(k.theta + step)(x) - k.clone_with_theta(k.theta - step)(x)) / (2 * h)
+        np.testing.assert_allclose(grad[:, :, j], numeric, rtol=1e-5, atol=1e-9)
+    with pytest.raises(ValueError, match="Y is None"):
+        k(x, x, eval_gradient=True)
+
+
+def test_scikit_learn_clones_it_and_round_trips_its_hyper_parameters():
+    k = additive_kernel(4)
+    c = clone(k)
+    np.testing.assert_array_equal(c.theta, k.theta)
+    assert len(k.theta) == 4 + 4 + 1  # an amplitude and a length scale per input, and the white term
+    moved = k.clone_with_theta(k.theta + 0.25)
+    np.testing.assert_allclose(moved.theta, k.theta + 0.25)
+    x = np.random.default_rng(2).uniform(-1, 1, (6, 4))
+    assert not np.allclose(moved(x), k(x))
+
+
+def test_an_additive_qoi_is_learned_from_fewer_runs_than_the_ard_rbf_needs():
+    # bar10's u = sum(l_i / E_i): ten one-input curves; on 150 random runs at sigma0 the ARD RBF
+    # takes much of what it misses for noise
+    p = get_problem("bar10")
+    rng = np.random.default_rng(3)
+    x = rng.uniform(-1, 1, (150, 10))
+    eps = np.full(150, 0.05)
+    q = np.asarray(p.run(p.box.from_unit(x), eps, rng).qois, float)
+    test = p.box.to_unit(p.test_set)
+
+    def misclassified(kernel):
+        g = qoi_gp(x, q, eps, seed=0, kernel=kernel)
+        return float(np.mean((p.envelope.f_hat(g(test)) >= 0) != p.test_labels))
+
+    ard, additive = misclassified(qoi_kernel), misclassified(additive_kernel)
+    assert additive < 0.6 * ard, (additive, ard)
