@@ -419,7 +419,10 @@ every reported seed of the six problems (sac, their bench budgets): those two ar
 whose choice changes (bar10 seed 4, z 1.05, shipped the label SVM either way); on every other fit
 ``gp`` already ranked first, the critic at z -0.2 to -10.8. ``gp_additive`` is a model of a
 special form (`training.gp_kernels`), so it joined as one. Each specialist, in the sources' order,
-must be clearly better than the pick so far."""
+must be clearly better than the pick so far. On the same 60 fits it ships on all ten bar10 seeds
+(z 7.2-10.7; held-out error 0.0034-0.0055 against ``gp``'s 0.0091-0.0159; 13.06 -> 4.96 %
+misclassified) and on bar2 seed 4 (z 2.21; 0.35 -> 0.46 %); nowhere else (nonconvex z -0.8 to
+1.6, the others below 0)."""
 SPECIALIST_Z = 2.0
 """How clearly: the paired difference of the runs' squared margin errors, best other minus the
 specialist, must exceed this many of its standard errors. ``gp_margin`` is there for a QoI with a
