@@ -22,8 +22,8 @@ from .certification import at_reference, certification_bound
 from .classifier import (IntersectionSVC, ScaledSVC, cell_volumes, choose_source, fit_intersection, fit_to_regression,
                          margin_gp, qoi_gp, qoi_groups)
 from .distill import DistillConfig, distill_data
-from .gp_kernels import additive_kernel
 from .executors import RunPool
+from .gp_kernels import additive_kernel
 from .journal import Journal
 from .problem import Problem, cost_of
 from .sac import SACConfig, StatelessSAC
@@ -84,9 +84,9 @@ def _regression_classifier(problem, config, seed, hist, label_svm, critic, cv, s
     """`training.classifier`'s SVM fitted to a regression of the QoIs: the sampler's own
     (``sampler_regression``, unit inputs -> ``f_hat``, e.g. ``qoi_akmcs``'s Gaussian processes,
     which know each run's tolerance), else the best of ``config.regression_svm.sources`` (the QoI
-    critic, a Gaussian process per QoI, one per limit of its bounded margin) on the held-out runs,
-    provided its held-out sign agrees with the runs' labels at least as well as the label SVM's
-    held-out prediction does, each run weighted by its share of the box; else the label SVM
+    critic, a Gaussian process per QoI, one per limit of its bounded margin, an additive one per
+    QoI) on the held-out runs, provided its held-out sign agrees with the runs' labels at least as
+    well as the label SVM's held-out prediction does, each run weighted by its share of the box; else the label SVM
     (`training.classifier.choose_source`). The regressions are ranked by their held-out error of
     ``f_hat`` (`heldout_margin_error`), which, unlike the share of agreeing labels, has the runs'
     label noise only in a constant offset. With limits on two or more QoIs the regression's
@@ -115,14 +115,11 @@ def _regression_classifier(problem, config, seed, hist, label_svm, critic, cv, s
         report["why"] = "the label SVM agrees better with the held-out runs, weighted by their share of the box"
         return label_svm, report
     env = problem.envelope
-    if best == "gp":
-        g = gp if gp is not None else _runs_gp(hist, seed, config)
+    if best in ("gp", "gp_additive"):
+        g = (gp if gp is not None else _runs_gp(hist, seed, config)) if best == "gp" else _additive_gp(X, Q, E, seed, config)
         margins = (lambda x: env.margins(g(x)))
     elif best == "gp_margin":
         margins = margin_gp(X, Q, E, env, seed, config.regression_svm.gp_restarts, per_limit=True)
-    elif best == "gp_additive":
-        g = _additive_gp(X, Q, E, seed, config)
-        margins = (lambda x: env.margins(g(x)))
     else:
         margins = (lambda x: env.margins(critic.qois(x)))
     rng, groups = np.random.default_rng([seed, 13]), qoi_groups(env)
