@@ -267,3 +267,18 @@ def test_margin_gp_is_not_thrown_by_a_pole_that_ruins_the_qoi_gp():
     fx = f(near)
     m = p.true_margin(p.box.from_unit(near))
     assert np.median(np.abs(fx - m)) < 0.05 and np.all(np.isfinite(fx))
+
+
+def test_wider_kernels_are_tried_only_where_the_usual_widths_do_not_follow_the_regression():
+    small = dict(pool=10_000, near=600, uniform=300, gammas=(8.0,), wide_gammas=(0.1,), validation=1000)
+    flat = lambda x: x.mean(axis=1)  # a flat boundary across ten inputs: points lie far apart for gamma 8
+    never = fit_to_regression(flat, 10, np.random.default_rng(4), RegressionSVMConfig(**small, wide_below=0.0))
+    wide = fit_to_regression(flat, 10, np.random.default_rng(4), RegressionSVMConfig(**small))
+    assert never.svc.gamma == 8.0 and never.agreement < 0.99
+    assert wide.svc.gamma == 0.1 and wide.agreement > never.agreement
+    slab = lambda x: 0.5 - np.abs(x[:, 0])  # two inputs, the usual width follows it: the wide one is not fitted
+    unfit = {**small, "wide_gammas": (-1.0,)}  # scikit-learn refuses a negative gamma, so fitting it would raise
+    usual = fit_to_regression(slab, 2, np.random.default_rng(4), RegressionSVMConfig(**unfit))
+    assert usual.svc.gamma == 8.0 and usual.agreement >= 0.99
+    with pytest.raises(ValueError, match="gamma"):
+        fit_to_regression(flat, 10, np.random.default_rng(4), RegressionSVMConfig(**unfit))

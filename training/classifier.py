@@ -89,13 +89,21 @@ class RegressionSVMConfig:
     """``|f_hat|`` below which a pool point counts as near the boundary."""
     near: int = 6000
     uniform: int = 2000
-    gammas: tuple = (2.0, 8.0, 32.0, 0.5, 0.125)
+    gammas: tuple = (2.0, 8.0, 32.0)
     """RBF widths tried (in the scaled unit box), the one that agrees best with the regression on
     ``validation`` kept (a tie to the earlier); quadrotor@300 random runs, 6000 + 2000 points,
-    C 1e3: gamma 1 2.8 %, 4 1.7 %, 8 1.3 %, 16 1.6 %, 32 1.6 % misclassified. The wide two come
-    last, for the ten inputs of bar10, where points lie farther apart: sac@300 seed 0 fitted to
-    ``gp_additive`` (its own sign 3.51 %), gamma 2 12.45 % (6,574 support vectors), 0.5 5.93 %,
-    0.15 4.82 %, 0.1 5.03 %, 0.05 5.04 % (2,171-3,065); C 1e4 or 1e5 no better."""
+    C 1e3: gamma 1 2.8 %, 4 1.7 %, 8 1.3 %, 16 1.6 %, 32 1.6 % misclassified."""
+    wide_gammas: tuple = (0.5, 0.125)
+    """Wider widths, tried only when the best of ``gammas`` agrees with the regression on less
+    than ``wide_below`` of ``validation``: in ten inputs (bar10) the points lie far apart for
+    ``gammas``' kernels. bar10 sac@300 seed 0 fitted to ``gp_additive`` (its own sign 3.51 %):
+    gamma 2 12.45 % misclassified (6,574 support vectors, agreement 0.879), 0.5 5.93 %, 0.15
+    4.82 % (0.958), 0.1 5.03 %, 0.05 5.04 % (2,171-3,065 SVs); C 1e4 or 1e5 no better."""
+    wide_below: float = 0.99
+    """Tried on every QoI's part, 0.5 out-validated ``gammas`` on some quadrotor parts by a hair
+    (seed 0's ``phi_dot``: 323 support vectors against 210, the same 0.63 % misclassified) and
+    cost the daemon support vectors for nothing; there the best of ``gammas`` agrees on 0.994-0.9998
+    of ``validation`` (sac@300 seeds 0, 1, 4, every part), bar10's on 0.88. Chosen after seeing that."""
     C: float = 1e3
     scale_floor: float = 0.05
     """Least kernel scale of a dimension (relative to the most sensitive one)."""
@@ -229,7 +237,9 @@ def _fit_boundary(f, fp: np.ndarray, pool: np.ndarray, val: np.ndarray, valid_va
         return None
     scale = sensitivity_scale(f, near if len(near) >= 10 else x, config.scale_floor)
     best = None
-    for gamma in config.gammas:
+    for i, gamma in enumerate(config.gammas + config.wide_gammas):
+        if i >= len(config.gammas) and best is not None and best.agreement >= config.wide_below:
+            break  # the usual widths follow the regression: a wider one would only cost support vectors
         svc = SVC(kernel="rbf", C=config.C, gamma=gamma, cache_size=500).fit(x * scale, y)
         agree = float(np.mean((svc.decision_function(val * scale) >= 0) == valid_val))
         if best is None or agree > best.agreement:
