@@ -58,7 +58,7 @@ from sklearn.svm import SVC
 
 from mavguard.svm_model import SVMIntersection, SVMParams
 
-from .gp_kernels import additive_kernel, qoi_kernel
+from .gp_kernels import qoi_kernel
 
 CLASSIFIERS = ("regression", "paper")
 """``regression``: the SVM fitted to the QoI regression's labels where it beats the label SVM on

@@ -81,5 +81,5 @@ class AdditiveRBF(StationaryKernelMixin, Kernel):
         return np.full(len(X), float(self._per_input(X.shape[1])[0].sum()))
 
     def __repr__(self):
-        a, length = self._per_input(np.size(self.length_scale) if np.size(self.length_scale) > 1 else np.size(self.amplitude))
+        a, length = self._per_input(max(np.size(self.amplitude), np.size(self.length_scale)))
         return f"AdditiveRBF(amplitude={np.round(a, 3).tolist()}, length_scale={np.round(length, 3).tolist()})"

@@ -23,7 +23,7 @@ from .classifier import (IntersectionSVC, ScaledSVC, cell_volumes, choose_source
                          margin_gp, qoi_gp, qoi_groups)
 from .distill import DistillConfig, distill_data
 from .executors import RunPool
-from .gp_kernels import additive_kernel
+from .gp_kernels import additive_kernel, qoi_kernel
 from .journal import Journal
 from .problem import Problem, cost_of
 from .sac import SACConfig, StatelessSAC
@@ -69,15 +69,15 @@ def fit(problem: Problem, sampler: Sampler, config: TrainConfig = TrainConfig(),
     return FitResult(model, hist, classifier, loop.runs, loop.cost)
 
 
-def _runs_gp(hist: History, seed: int, config: TrainConfig):
-    """`qoi_gp` on all runs, as the ``gp`` source fits it (`_regression_classifier`)."""
+GP_SOURCE_KERNELS = {"gp": qoi_kernel, "gp_additive": additive_kernel}
+"""The kernel of each regression source that is `qoi_gp` (`training.gp_kernels`)."""
+
+
+def _runs_gp(hist: History, seed: int, config: TrainConfig, kernel=qoi_kernel):
+    """`qoi_gp` on all runs, as the ``gp`` source (``kernel`` `qoi_kernel`) and the ``gp_additive``
+    one (`additive_kernel`) fit it (`_regression_classifier`)."""
     X, _, E, _ = hist.arrays()
-    return qoi_gp(X, np.asarray(hist.qois, float), E, seed, config.regression_svm.gp_restarts)
-
-
-def _additive_gp(X, Q, E, seed: int, config: TrainConfig):
-    """`qoi_gp` with the additive kernel, as the ``gp_additive`` source fits it."""
-    return qoi_gp(X, Q, E, seed, config.regression_svm.gp_restarts, kernel=additive_kernel)
+    return qoi_gp(X, np.asarray(hist.qois, float), E, seed, config.regression_svm.gp_restarts, kernel=kernel)
 
 
 def _regression_classifier(problem, config, seed, hist, label_svm, critic, cv, sampler_regression=None, gp=None):
@@ -115,8 +115,8 @@ def _regression_classifier(problem, config, seed, hist, label_svm, critic, cv, s
         report["why"] = "the label SVM agrees better with the held-out runs, weighted by their share of the box"
         return label_svm, report
     env = problem.envelope
-    if best in ("gp", "gp_additive"):
-        g = (gp if gp is not None else _runs_gp(hist, seed, config)) if best == "gp" else _additive_gp(X, Q, E, seed, config)
+    if best in GP_SOURCE_KERNELS:
+        g = gp if best == "gp" and gp is not None else _runs_gp(hist, seed, config, GP_SOURCE_KERNELS[best])
         margins = (lambda x: env.margins(g(x)))
     elif best == "gp_margin":
         margins = margin_gp(X, Q, E, env, seed, config.regression_svm.gp_restarts, per_limit=True)
@@ -306,7 +306,8 @@ def _cross_validate(hist: History, problem: Problem, seed: int, config: TrainCon
         if "gp" in regs:
             regs["gp"][test] = problem.envelope.f_hat(gp(X[test]))
         if "gp_additive" in regs:
-            regs["gp_additive"][test] = problem.envelope.f_hat(_additive_gp(X[train], Q[train], E[train], seed + 1 + k, config)(X[test]))
+            regs["gp_additive"][test] = problem.envelope.f_hat(qoi_gp(X[train], Q[train], E[train], seed + 1 + k,
+                                                                      config.regression_svm.gp_restarts, kernel=additive_kernel)(X[test]))
         if "gp_margin" in regs:
             regs["gp_margin"][test] = margin_gp(X[train], Q[train], E[train], problem.envelope, seed + 1 + k,
                                                 config.regression_svm.gp_restarts)(X[test])
