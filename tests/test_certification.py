@@ -92,18 +92,15 @@ def test_no_bound_where_the_classifier_is_wrong_held_out_beyond_where_the_critic
     assert certification_bound(r, held, eps, EPS_REF, wrong) is None
 
 
-def test_an_svm_fitted_to_a_samplers_regression_is_judged_by_the_k_fold_gp_sign():
+def test_an_svm_fitted_to_a_regression_is_judged_by_that_regressions_k_fold_sign():
     from training.trainer import heldout_misclassified
 
     F = np.array([0.2, -0.1, 0.05, -0.3])
     cv = {"svm_valid": np.array([False, True, True, False]),
           "regressions": {"gp": np.array([0.1, 0.02, -0.01, -0.2]), "critic": np.array([0.1, -0.1, 0.1, 0.3])}}
-    sampler = {"kind": "regression", "source": "sampler"}
-    assert heldout_misclassified(cv, sampler, F).tolist() == [False, True, True, False]
+    assert heldout_misclassified(cv, {"kind": "regression", "source": "gp"}, F).tolist() == [False, True, True, False]
     assert heldout_misclassified(cv, {"kind": "regression", "source": "critic"}, F).tolist() == [False, False, False, True]
-    assert heldout_misclassified(cv, {"kind": "paper"}, F).tolist() == [True, True, False, False]
-    no_gp = {**cv, "regressions": {"critic": cv["regressions"]["critic"]}}
-    assert heldout_misclassified(no_gp, sampler, F).tolist() == [True, True, False, False]  # the label SVM's
+    assert heldout_misclassified(cv, {"kind": "paper"}, F).tolist() == [True, True, False, False]  # the label SVM's
 
 
 def test_an_old_model_file_keeps_exactly_its_old_bound(quadrotor_model):

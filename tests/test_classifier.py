@@ -11,8 +11,8 @@ from mavguard.model import EnvelopeModel, SVMParams, load_model, save_model
 from mavguard.selector import Selector
 from mavguard.svm_model import SVMIntersection
 from training.classifier import (SPECIALIST_Z, IntersectionSVC, RegressionSVMConfig, ScaledSVC, cell_volumes, choose_source,
-                                 fit_intersection, fit_to_regression, heldout_margin_error, margin_gp, qoi_gp, qoi_groups,
-                                 sensitivity_scale)
+                                 fit_intersection, fit_to_regression, heldout_margin_error, margin_gp, positive_qois, qoi_gp,
+                                 qoi_groups, sensitivity_scale)
 from training.problems import get_problem
 
 SCALE = np.array([0.05, 0.2, 0.05, 1.0, 0.97, 0.2])
@@ -168,6 +168,29 @@ def test_qoi_gp_follows_a_wiggly_qoi_from_noisy_runs_given_their_noise():
     q_nan = q.copy()
     q_nan[:3] = np.nan  # runs without a value are left out, not regressed
     assert np.all(np.isfinite(qoi_gp(x, q_nan, eps, seed=0)(test)))
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_a_positive_qoi_regressed_in_log_is_nearer_the_truth_than_regressed_as_it_is(seed):
+    # bar2's u = l1/E1 + l2/E2 > 0, steep near small E; a run's noise eps |u| is the same eps in log u
+    p = get_problem("bar2")
+    rng = np.random.default_rng(seed)
+    x = rng.uniform(-1, 1, (60, 2))
+    eps = np.where(rng.uniform(size=60) < 0.5, 0.05, 0.25)
+    q = np.asarray(p.run(p.box.from_unit(x), eps, rng).qois, float)
+    test = rng.uniform(-1, 1, (4000, 2))
+    truth = p.truth(p.box.from_unit(test)).reshape(len(test), -1)
+    assert positive_qois(q).tolist() == [True]
+
+    def rel_rms(log):
+        return float(np.sqrt(np.mean(((qoi_gp(x, q, eps, seed=0, log=log)(test) - truth) / truth) ** 2)))
+
+    plain, in_log = rel_rms(None), rel_rms(positive_qois(q))
+    print(f"bar2, 60 runs, seed {seed}: relative rms error {plain:.4f} as it is, {in_log:.4f} in log")
+    assert in_log < 0.85 * plain  # measured 0.59-0.79 over these four seeds
+    with pytest.raises(ValueError, match="non-positive"):
+        qoi_gp(x, -q, eps, seed=0, log=[True])
+    assert positive_qois(np.array([[1.0, -1.0], [np.nan, 2.0], [3.0, 4.0]])).tolist() == [True, False]
 
 
 def test_the_heldout_margin_error_ranks_predictors_as_the_truth_does_despite_the_label_noise():

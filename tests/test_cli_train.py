@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 
 from mavguard.model import load_model
+from training.classifier import REGRESSION_SOURCES
 from training.samplers import DEFAULT_SAMPLER
 
 pytestmark = pytest.mark.integration
@@ -148,7 +149,7 @@ def test_evaluate_json_carries_the_documented_keys_and_agrees_with_fit(runs):
     for key in ("candidates", "targets"):
         assert isinstance(t1[key], float) and 0.0 <= t1[key] <= 1.0, (key, t1)
     assert doc["classifier"]["kind"] in ("regression", "paper")  # the model's own record of which SVM it ships
-    assert doc["classifier"]["kind"] == "paper" or doc["classifier"]["source"] in ("critic", "gp", "gp_margin", "sampler")
+    assert doc["classifier"]["kind"] == "paper" or doc["classifier"]["source"] in REGRESSION_SOURCES
 
 
 def test_evaluate_human_output_mentions_misclassification_and_table1(runs):

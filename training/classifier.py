@@ -44,7 +44,13 @@ poles, where an MLP of the QoI is 80 % off). The regressions (``sources``):
   3.5-5.4 %), and the ranking keeps it there;
 - ``gp_additive`` (ours): `qoi_gp` with `training.gp_kernels.additive_kernel`, the QoI as a sum of
   one-input effects. Where it is one (bar10's ``sum(l_i / E_i)``) the ARD RBF of ``gp`` learns a
-  ten-dimensional surface from a few hundred runs; the sum learns ten curves. A specialist too.
+  ten-dimensional surface from a few hundred runs; the sum learns ten curves. A specialist too;
+- ``gp_log`` (ours): `qoi_gp` of ``log q`` for each QoI whose runs are all positive (the bars'),
+  as `training.qoi_sampler` regresses it; the same as ``gp`` where no QoI is, and then not fitted.
+  Not a specialist: it is ``gp`` with the noise model the simulator has (``eps |q|`` is ``eps`` in
+  ``log q``), and the two are ranked as equals. akmcs_cover bar2@100 seeds 0-9: 0.88 / 0.73 / 1.05 %
+  (seeds 0-2) with ``gp`` alone, 0.64 % mean with it (it ranks first on 7 of 10); forced on seeds
+  0-2, 0.81 / 0.64 / 0.35 %. As a specialist it ships on none of seeds 0-2 (z -0.4 to 1.8).
 """
 
 from __future__ import annotations
@@ -64,7 +70,7 @@ CLASSIFIERS = ("regression", "paper")
 """``regression``: the SVM fitted to the QoI regression's labels where it beats the label SVM on
 held-out runs (ours, the default); ``paper``: the label-only SVM of Algorithm 1, line 19."""
 DEFAULT_CLASSIFIER = "regression"
-REGRESSION_SOURCES = ("critic", "gp", "gp_margin", "gp_additive")
+REGRESSION_SOURCES = ("critic", "gp", "gp_margin", "gp_additive", "gp_log")
 
 
 @dataclass(frozen=True)
@@ -113,11 +119,11 @@ class RegressionSVMConfig:
     seed 102 it picked gamma 2 (1.77 % misclassified, 1452 support vectors) over 8 (20,000: 1.54 %,
     859); seeds 100-101 and disjoint4's pick the same with either. The regression and the SVM are
     evaluated once more per input, cheap beside the SVM fits."""
-    sources: tuple = ("critic", "gp", "gp_margin", "gp_additive")
+    sources: tuple = ("critic", "gp", "gp_margin", "gp_additive", "gp_log")
     """The regressions the SVM may be fitted to (`REGRESSION_SOURCES`), each judged on held-out
     runs (module docstring); on a tie the earlier wins. ``("critic",)`` is the classifier before
     ``gp`` was added, ``("critic", "gp")`` the one before ``gp_margin``, ``("critic", "gp",
-    "gp_margin")`` the one before ``gp_additive``."""
+    "gp_margin")`` the one before ``gp_additive``, and without ``gp_log`` the one before that."""
     per_qoi: bool = True
     """Ours: with limits on two or more QoIs, one SVM per QoI and their minimum (`fit_intersection`),
     not one SVM of ``f_hat``. Random quadrotor designs of 300 runs at sigma0, seeds 0-2, fitted to
@@ -304,7 +310,7 @@ def _standardized_gp(X: np.ndarray, y: np.ndarray, mean, sd, noise_sd: np.ndarra
 
 
 def qoi_gp(X: np.ndarray, Q: np.ndarray, eps: np.ndarray, seed: int, restarts: int = 1,
-           kernel: Callable = qoi_kernel) -> Callable[[np.ndarray], np.ndarray]:
+           kernel: Callable = qoi_kernel, log: np.ndarray | None = None) -> Callable[[np.ndarray], np.ndarray]:
     """A Gaussian process per QoI (``kernel(dim)``, `training.gp_kernels`: by default constant *
     ARD RBF + a small white term, on the unit box, QoIs standardized) fitted to the runs ``X``
     (unit inputs) with QoIs ``Q`` at tolerances ``eps``; returns the posterior mean of the QoIs at
@@ -312,21 +318,41 @@ def qoi_gp(X: np.ndarray, Q: np.ndarray, eps: np.ndarray, seed: int, restarts: i
 
     Each run's noise is known, not fitted: the simulator's ``(eps * |y|)^2`` (Section VII.A), as
     `training.qoi_sampler` gives it; the white term (at most 0.1 of the standardized variance)
-    takes what that model misses. Runs with a non-finite QoI are left out (no value to regress)."""
+    takes what that model misses. Runs with a non-finite QoI are left out (no value to regress).
+
+    ``log`` (per QoI, optional): regress ``log q`` for those QoIs, whose runs must all be positive
+    (`positive_qois`), and map the mean back by ``exp``. A run's relative noise ``eps |q|`` is then
+    the same ``eps`` in ``log q`` at every input, and a QoI steep where it is small (the bar's
+    ``sum(l_i / E_i)`` near small ``E``) nearer the stationary process the kernel assumes: the
+    ``gp_log`` source, as `training.qoi_sampler` regresses it."""
     ok = np.all(np.isfinite(Q), axis=1)
     X, Q, eps = np.asarray(X, float)[ok], np.asarray(Q, float)[ok], np.asarray(eps, float)[ok]
     if len(X) < 2:
         raise ValueError(f"a QoI regression needs at least 2 runs with finite QoIs, got {len(X)}")
-    mean = Q.mean(axis=0)
-    sd = np.where(Q.std(axis=0) > 1e-12, Q.std(axis=0), 1.0)
-    gps = [_standardized_gp(X, Q[:, j], mean[j], sd[j], eps * np.abs(Q[:, j]), kernel(X.shape[1]), int(seed) + j, restarts)
+    log = np.zeros(Q.shape[1], bool) if log is None else np.asarray(log, bool)
+    if np.any(Q[:, log] <= 0):
+        raise ValueError("a QoI regressed in log has a non-positive run")
+    Y = np.where(log, np.log(np.where(log, Q, 1.0)), Q)
+    noise = np.where(log, eps[:, None], eps[:, None] * np.abs(Q))
+    mean = Y.mean(axis=0)
+    sd = np.where(Y.std(axis=0) > 1e-12, Y.std(axis=0), 1.0)
+    gps = [_standardized_gp(X, Y[:, j], mean[j], sd[j], noise[:, j], kernel(X.shape[1]), int(seed) + j, restarts)
            for j in range(Q.shape[1])]
 
     def predict(x_unit) -> np.ndarray:
         x = np.atleast_2d(np.asarray(x_unit, float))
-        return np.stack([gp.predict(x) * sd[j] + mean[j] for j, gp in enumerate(gps)], axis=1)
+        y = np.stack([gp.predict(x) * sd[j] + mean[j] for j, gp in enumerate(gps)], axis=1)
+        return np.where(log, np.exp(np.where(log, y, 0.0)), y)
 
     return predict
+
+
+def positive_qois(Q: np.ndarray) -> np.ndarray:
+    """Per QoI: every run with finite QoIs has it positive (the QoIs the ``gp_log`` source regresses
+    in log; `qoi_gp`'s ``log``)."""
+    Q = np.asarray(Q, float)
+    Q = Q[np.all(np.isfinite(Q), axis=1)]
+    return np.all(Q > 0, axis=0) & (len(Q) > 0)
 
 
 MARGIN_TANH = 1.0

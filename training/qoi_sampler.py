@@ -19,7 +19,11 @@ regression's own uncertainty there (a run much more precise than what is known a
 
 The hyper-parameters are refit by maximum likelihood every ``refit_every`` runs (warm-started);
 between, only the Cholesky factor is updated. ``regression(x_unit)`` is the posterior mean of
-``f_hat``, which the trainer may fit the shipped SVM to (`training.classifier`).
+``f_hat``; the bench draws its sign's misclassification against the runs. The shipped SVM is not
+fitted to it: the trainer ranks its own regressions of these runs, held out, as for every sampler
+(`training.trainer`; its ``gp_log`` source is this model, refitted). Shipped directly, it cost the
+quadrotor the per-QoI intersection (akmcs_cover@300 seeds 0-2: 1.57 / 1.20 / 1.29 % against
+0.63 / 0.40 / 0.88 % ranked), and bar10 the additive GP.
 
 ``akmcs_cover`` (`COVER_CONFIG`, ours) also covers the box: a scrambled Sobol design of a fifth of
 the run budget first, then every fifth run from the same sequence, the processes conditioned on
@@ -159,7 +163,7 @@ class QoIAKMCSSampler(Sampler):
         return margins[rows, j], sig[rows, j]
 
     def regression_of_f_hat(self):
-        """`regression` once the processes are fitted, else ``None`` (for the trainer's classifier)."""
+        """`regression` once the processes are fitted, else ``None`` (the bench's curve of its sign)."""
         return None if self.gps_ is None else self.regression
 
     def regression(self, x_unit) -> np.ndarray:

@@ -20,7 +20,7 @@ from mavguard.model import CriticParams, EnvelopeModel
 from .algorithm1 import History, TrainConfig, reward_of, run
 from .certification import at_reference, certification_bound
 from .classifier import (IntersectionSVC, ScaledSVC, cell_volumes, choose_source, fit_intersection, fit_to_regression,
-                         margin_gp, qoi_gp, qoi_groups)
+                         margin_gp, positive_qois, qoi_gp, qoi_groups)
 from .distill import DistillConfig, distill_data
 from .executors import RunPool
 from .gp_kernels import additive_kernel, qoi_kernel
@@ -61,31 +61,37 @@ def fit(problem: Problem, sampler: Sampler, config: TrainConfig = TrainConfig(),
     cv = _cross_validate(hist, problem, seed, config)
     classifier, report = loop.classifier, {"kind": "paper"}
     if config.classifier == "regression":
-        classifier, report = _regression_classifier(problem, config, seed, hist, loop.classifier, critic, cv,
-                                                    getattr(sampler, "regression_of_f_hat", lambda: None)(), gp)
+        classifier, report = _regression_classifier(problem, config, seed, hist, loop.classifier, critic, cv, gp)
     model = _build_model(problem, sampler, config, seed, hist, classifier, critic, loop.cost, cv,
                          heldout_misclassified(cv, report, F))
     model.meta["classifier"] = report
     return FitResult(model, hist, classifier, loop.runs, loop.cost)
 
 
-GP_SOURCE_KERNELS = {"gp": qoi_kernel, "gp_additive": additive_kernel}
-"""The kernel of each regression source that is `qoi_gp` (`training.gp_kernels`)."""
+GP_SOURCES = {"gp": (qoi_kernel, False), "gp_additive": (additive_kernel, False), "gp_log": (qoi_kernel, True)}
+"""Each regression source that is `qoi_gp`: its kernel (`training.gp_kernels`), and whether it
+regresses the QoIs whose runs are all positive in log (`positive_qois`)."""
 
 
-def _runs_gp(hist: History, seed: int, config: TrainConfig, kernel=qoi_kernel):
-    """`qoi_gp` on all runs, as the ``gp`` source (``kernel`` `qoi_kernel`) and the ``gp_additive``
-    one (`additive_kernel`) fit it (`_regression_classifier`)."""
+def _gp_source(name: str, X, Q, E, seed: int, config: TrainConfig, log=None):
+    """`qoi_gp` of source ``name`` (`GP_SOURCES`) on the runs ``X, Q, E``; ``log``: which QoIs it
+    regresses in log, if it does (by default those positive on these runs)."""
+    kernel, in_log = GP_SOURCES[name]
+    log = (positive_qois(Q) if log is None else log) if in_log else None
+    return qoi_gp(X, Q, E, seed, config.regression_svm.gp_restarts, kernel=kernel, log=log)
+
+
+def _runs_gp(hist: History, seed: int, config: TrainConfig, name: str = "gp"):
+    """`_gp_source` on all runs (the ``gp`` source by default; `_regression_classifier`)."""
     X, _, E, _ = hist.arrays()
-    return qoi_gp(X, np.asarray(hist.qois, float), E, seed, config.regression_svm.gp_restarts, kernel=kernel)
+    return _gp_source(name, X, np.asarray(hist.qois, float), E, seed, config)
 
 
-def _regression_classifier(problem, config, seed, hist, label_svm, critic, cv, sampler_regression=None, gp=None):
-    """`training.classifier`'s SVM fitted to a regression of the QoIs: the sampler's own
-    (``sampler_regression``, unit inputs -> ``f_hat``, e.g. ``qoi_akmcs``'s Gaussian processes,
-    which know each run's tolerance), else the best of ``config.regression_svm.sources`` (the QoI
-    critic, a Gaussian process per QoI, one per limit of its bounded margin, an additive one per
-    QoI) on the held-out runs, provided its held-out sign agrees with the runs' labels at least as
+def _regression_classifier(problem, config, seed, hist, label_svm, critic, cv, gp=None):
+    """`training.classifier`'s SVM fitted to a regression of the QoIs: the best of
+    ``config.regression_svm.sources`` (the QoI critic, a Gaussian process per QoI, one per limit of
+    its bounded margin, an additive one per QoI, one of the positive QoIs' logs) on the held-out
+    runs, for every sampler, provided its held-out sign agrees with the runs' labels at least as
     well as the label SVM's held-out prediction does, each run weighted by its share of the box; else the label SVM
     (`training.classifier.choose_source`). The regressions are ranked by their held-out error of
     ``f_hat`` (`heldout_margin_error`), which, unlike the share of agreeing labels, has the runs'
@@ -94,11 +100,6 @@ def _regression_classifier(problem, config, seed, hist, label_svm, critic, cv, s
     ``config.regression_svm.per_qoi``). ``gp``: `_runs_gp` if already fitted. Returns the
     classifier and what decided (for the model's metadata)."""
     report = {"kind": "paper", "requested": "regression"}
-    if sampler_regression is not None and not isinstance(label_svm, ConstantClassifier):
-        fitted = fit_to_regression(sampler_regression, problem.dim, np.random.default_rng([seed, 13]), config.regression_svm)
-        if fitted is not None:
-            report.update(kind="regression", source="sampler", **fitted.report())
-            return fitted, report
     regs = {} if cv is None else cv.get("regressions", {})
     if not regs or isinstance(label_svm, ConstantClassifier):
         report["why"] = ("one class seen" if isinstance(label_svm, ConstantClassifier) else
@@ -115,8 +116,8 @@ def _regression_classifier(problem, config, seed, hist, label_svm, critic, cv, s
         report["why"] = "the label SVM agrees better with the held-out runs, weighted by their share of the box"
         return label_svm, report
     env = problem.envelope
-    if best in GP_SOURCE_KERNELS:
-        g = gp if best == "gp" and gp is not None else _runs_gp(hist, seed, config, GP_SOURCE_KERNELS[best])
+    if best in GP_SOURCES:
+        g = gp if best == "gp" and gp is not None else _runs_gp(hist, seed, config, best)
         margins = (lambda x: env.margins(g(x)))
     elif best == "gp_margin":
         margins = margin_gp(X, Q, E, env, seed, config.regression_svm.gp_restarts, per_limit=True)
@@ -136,21 +137,12 @@ def _regression_classifier(problem, config, seed, hist, label_svm, critic, cv, s
 
 def heldout_misclassified(cv, report: dict, F) -> np.ndarray | None:
     """The runs that the shipped classifier's held-out stand-in puts on the other side of their
-    observed label: the chosen regression's K-fold sign for an SVM fitted to it; for an SVM fitted
-    to a sampler's own regression (``qoi_akmcs``'s Gaussian processes, which have no held-out form)
-    the K-fold sign of ``gp``, the same model (a Gaussian process per QoI with each run's known
-    noise; ours has no ``log`` QoIs and fits its kernel afresh); else the label SVM's K-fold
-    prediction. The label SVM is no stand-in for an SVM fitted to a regression: on the quadrotor
-    akmcs_cover@300 seed 2 it gets 92 of the 205 runs at eps_ref wrong, 21 of all runs where noise
-    flips the observed label with P <= 0.025 (out to held-out |rbar| 0.48); the ``gp`` sign 75 and 3
-    (within 0.035). On 12 akmcs_cover fits of the six problems this changed one field (multimodal seed
-    0, 0.92, the same number as its whole-range bound), so the same decisions (issue 11)."""
+    observed label: the chosen regression's K-fold sign for an SVM fitted to it, else the label
+    SVM's K-fold prediction."""
     if cv is None:
         return None
     regs = cv.get("regressions", {})
     source = report.get("source")
-    if report.get("kind") == "regression" and source == "sampler" and "gp" in regs:
-        source = "gp"
     valid = (np.nan_to_num(regs[source], nan=-1.0) >= 0 if report.get("kind") == "regression" and source in regs
              else np.asarray(cv["svm_valid"], bool))
     return valid != (np.nan_to_num(F, nan=-1.0) >= 0)
@@ -293,6 +285,9 @@ def _cross_validate(hist: History, problem: Problem, seed: int, config: TrainCon
     # the SVM fitted to it misclassified 1.18-1.57 % where the one fitted to ``gp`` does 1.03-1.07 %)
     qoi = config.shipped_critic == "qoi"
     regs = {name: np.full(n, np.nan) for name in sources if name != "critic" or qoi}
+    positive = positive_qois(Q)  # ``gp_log``'s QoIs, from all runs (each fold's runs are positive there too)
+    if not positive.any():
+        regs.pop("gp_log", None)  # it would be ``gp`` again
     for k in range(folds):
         test = perm[k::folds]
         train = np.setdiff1d(perm, test)
@@ -305,9 +300,9 @@ def _cross_validate(hist: History, problem: Problem, seed: int, config: TrainCon
             regs["critic"][test] = problem.envelope.f_hat(critic.qois(X[test]))
         if "gp" in regs:
             regs["gp"][test] = problem.envelope.f_hat(gp(X[test]))
-        if "gp_additive" in regs:
-            regs["gp_additive"][test] = problem.envelope.f_hat(qoi_gp(X[train], Q[train], E[train], seed + 1 + k,
-                                                                      config.regression_svm.gp_restarts, kernel=additive_kernel)(X[test]))
+        for name in [s for s in regs if s in GP_SOURCES and s != "gp"]:
+            g = _gp_source(name, X[train], Q[train], E[train], seed + 1 + k, config, log=positive)
+            regs[name][test] = problem.envelope.f_hat(g(X[test]))
         if "gp_margin" in regs:
             regs["gp_margin"][test] = margin_gp(X[train], Q[train], E[train], problem.envelope, seed + 1 + k,
                                                 config.regression_svm.gp_restarts)(X[test])
