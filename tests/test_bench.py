@@ -19,6 +19,7 @@ pytestmark = pytest.mark.integration
 
 PROBLEMS = ("bar2", "multimodal")
 BUDGET = 16
+ADAPTIVE = next(s for s in ("sac", "akmcs_cover") if s != DEFAULT_SAMPLER)  # another adaptive sampler: a cost budget stops it
 
 
 @pytest.fixture(scope="module")
@@ -88,12 +89,12 @@ def test_reduced_bench_outputs_are_complete_consistent_and_resumable(bench, caps
 
 @pytest.mark.timeout(900)
 def test_equal_cost_cells_stop_at_the_defaults_cost_and_the_table_says_where_it_is_worse(tmp_path, capsys):
-    argv = ["bench", "--problems", "bar2", "--samplers", f"{DEFAULT_SAMPLER},random,akmcs_cover", "--seeds", "2",
+    argv = ["bench", "--problems", "bar2", "--samplers", f"{DEFAULT_SAMPLER},random,{ADAPTIVE}", "--seeds", "2",
             "--budget", str(BUDGET), "--jobs", "1", "--small", "--out", str(tmp_path), "--json"]
     doc = _run(argv, capsys)
     assert all(c.get("cost_budget") is None and c["runs"] == BUDGET for c in doc["cells"])  # the final-budget cells
     cost = round(float(np.mean([c["cost_monte_carlo"] for c in doc["cells"] if c["sampler"] == DEFAULT_SAMPLER])), 1)
-    others = ("akmcs_cover", "random", REFERENCE)
+    others = (ADAPTIVE, "random", REFERENCE)
     equal = doc["equal_cost_cells"]
     assert sorted((c["sampler"], c["seed"]) for c in equal) == sorted((s, k) for s in others for k in (0, 1))
     for c in equal:
@@ -122,3 +123,21 @@ def test_equal_cost_cells_stop_at_the_defaults_cost_and_the_table_says_where_it_
     assert len(journal) == len(doc["cells"]) + len(equal)
     again = _run(argv, capsys)  # resumes: nothing recomputed, the same table
     assert (tmp_path / "cells.jsonl").read_text().splitlines() == journal and again["equal_cost"] == doc["equal_cost"]
+
+
+def test_equal_cost_cells_give_each_sampler_a_run_budget_that_the_cost_budget_stops():
+    from training.equal_cost import equal_cost_cells
+
+    def cell(sampler, seed, cost):
+        return {"problem": "bar2", "sampler": sampler, "seed": seed, "budget": 100, "noise": 0.05, "runs": 100,
+                "cost_monte_carlo": cost, "small": False}
+
+    cells = ([cell("akmcs_cover", s, c) for s, c in ((0, 60.0), (1, 70.0))]  # the default: C = 65
+             + [cell("random", s, 100.0) for s in (0, 1)] + [cell(REFERENCE, s, 100.0) for s in (0, 1)]
+             + [cell("sac", s, c) for s, c in ((0, 500.0), (1, 600.0))] + [cell("greedy_ac", s, 50.0) for s in (0, 1)])
+    runs = {(c.sampler, c.seed): c.budget for c in equal_cost_cells(cells, "akmcs_cover")}
+    assert {c.cost_budget for c in equal_cost_cells(cells, "akmcs_cover")} == {65.0}
+    assert runs[("random", 0)] == runs[(REFERENCE, 1)] == 65  # every run costs 1: C runs
+    assert runs[("sac", 0)] == runs[("sac", 1)] == 100  # dearer than C: its own budget, the cost stops it
+    assert runs[("greedy_ac", 0)] == 130  # cheaper: the runs C buys at its mean cost
+    assert ("akmcs_cover", 0) not in runs

@@ -264,12 +264,13 @@ def cmd_refine(args) -> int:
 
 
 def add_subcommands(sub) -> None:
-    p = sub.add_parser("fit", help="train an envelope model (Algorithm 1 or a baseline sampler) and write the model file",
+    p = sub.add_parser("fit", help="train an envelope model (AK-MCS with a cover, Algorithm 1 or a baseline sampler) and write the model file",
                        description="Train an envelope model and write the model file. Built-in problems: "
                        "bar2, bar10, nonconvex, multimodal, disjoint2, disjoint4, quadrotor; or PROBLEM.yaml.")
     p.add_argument("--problem", required=True, help="built-in problem name or a PROBLEM.yaml")
     p.add_argument("--sampler", default=DEFAULT_SAMPLER, choices=sorted(SAMPLERS),
-                   help=f"how inputs are chosen (default {DEFAULT_SAMPLER}: Algorithm 1)")
+                   help=f"how inputs are chosen (default {DEFAULT_SAMPLER}: AK-MCS's U over a GP per QoI, with a "
+                   "space-filling share and the adaptive tolerance; sac: Algorithm 1)")
     p.add_argument("--budget", type=int, required=True, metavar="RUNS", help="number of simulation runs")
     p.add_argument("--budget-cost", type=float, default=None, metavar="COST", help="also stop once the total cost reaches this")
     p.add_argument("--converge", type=float, default=0.0, metavar="SHARE",

@@ -8,7 +8,9 @@ rule asks. So, besides each sampler at the problem's run budget, the bench fits 
 
 Such a cell's run budget is the one at which the sampler's own mean cost would be ``C`` (``C`` runs
 for one that runs everything at sigma0), so that a sampler that plans a share of its run budget
-(AK-MCS's cover design) plans for what it is given; the cost budget then stops it at ``C``. Its
+(AK-MCS's cover design) plans for what it is given; the cost budget then stops it at ``C``. An
+adaptive sampler whose mean cost is above ``C`` keeps its own run budget, and the cost budget alone
+stops it. Its
 shipped model is measured like any other cell's: the curves of a final-budget cell are the loop's
 label SVM, not what the trainer ships, so they cannot stand in for it.
 """
@@ -50,7 +52,11 @@ def equal_cost_cells(cells: list[dict], default: str) -> list[Cell]:
             theirs = {c["seed"]: c for c in _group(finals, problem, smp, noise)}
             own = float(np.mean([c["cost_monte_carlo"] for c in theirs.values()]))
             budget = next(iter(theirs.values()))["budget"]
-            runs = max(2, int(round(budget * cost / own)))  # REFERENCE and random: own == budget, so C runs
+            fixed = all(abs(c["cost_monte_carlo"] - c["runs"]) < 1e-9 for c in theirs.values())  # every run at sigma0
+            # REFERENCE and random: own == budget, so C runs. An adaptive sampler dearer than the
+            # default keeps its final run budget: its first runs (before its critic or regression)
+            # are cheaper than its mean, so a run count from the mean can stop it short of C.
+            runs = max(2, int(round(budget * cost / own))) if fixed or own <= cost else budget
             out += [Cell(problem, smp, s, runs, noise, bool(theirs[s].get("small")), cost_budget=cost)
                     for s in seeds if s in theirs]
     return out

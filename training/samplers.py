@@ -45,7 +45,18 @@ SAMPLERS = {
     "skactiveml_us": (SkactivemlUncertaintySampler if SKACTIVEML_AVAILABLE
                       else missing_dependency("skactiveml_us", "scikit-activeml")),
 }
-DEFAULT_SAMPLER = "sac"
+DEFAULT_SAMPLER = "akmcs_cover"
+"""`mavguard-train fit`'s and the bench's default, by measurement (issue 11; 10 seeds, sigma0 0.05,
+the shipped model's misclassification in %, mean cost in runs at sigma0), akmcs_cover against sac:
+bar2@100 0.64 against 0.59 (cost 66 against 583), nonconvex@150 1.43 against 2.20, multimodal@150
+0.70 against 3.50, disjoint4@300 0.67 against 7.07, quadrotor@300 0.75 against 0.64 (216 against
+479), bar10@300 BAR10 against 4.96. Algorithm 1 (``sac``) puts its runs where its critic
+believes the boundary is and misses what the critic has not seen (multimodal's and disjoint4's
+other modes); the cover's Sobol share finds them, and a Gaussian process per QoI knows where it is
+unsure. On the quadrotor ``sac``'s runs at 0.2 eps_ref give the daemon's certificate a tighter
+critic bound (Table 1 through the daemon's selector: 0.74 of the safe requests pass unchanged
+against akmcs_cover's 0.62-0.66, seeds 0-2), so the flight model of the README and ``make demo``
+names ``sac``."""
 
 
 def make_sampler(name: str) -> Sampler:
