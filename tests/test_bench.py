@@ -139,5 +139,8 @@ def test_equal_cost_cells_give_each_sampler_a_run_budget_that_the_cost_budget_st
     assert {c.cost_budget for c in equal_cost_cells(cells, "akmcs_cover")} == {65.0}
     assert runs[("random", 0)] == runs[(REFERENCE, 1)] == 65  # every run costs 1: C runs
     assert runs[("sac", 0)] == runs[("sac", 1)] == 100  # dearer than C: its own budget, the cost stops it
-    assert runs[("greedy_ac", 0)] == 130  # cheaper: the runs C buys at its mean cost
+    assert runs[("greedy_ac", 0)] == 130  # cheaper: the runs C buys at its mean cost a run
+    cells[-1] = cell("greedy_ac", 1, 40.0)  # each seed its own
+    runs = {(c.sampler, c.seed): c.budget for c in equal_cost_cells(cells, "akmcs_cover")}
+    assert (runs[("greedy_ac", 0)], runs[("greedy_ac", 1)]) == (130, 163)
     assert ("akmcs_cover", 0) not in runs

@@ -6,11 +6,10 @@ rule asks. So, besides each sampler at the problem's run budget, the bench fits 
 (and `gp_reference`) once more, seed for seed, stopped at the default's mean final cost ``C`` under
 ``monte_carlo`` (`equal_cost_cells`), and `compare` sets the two beside the default's own cells.
 
-Such a cell's run budget is the one at which the sampler's own mean cost would be ``C`` (``C`` runs
-for one that runs everything at sigma0), so that a sampler that plans a share of its run budget
-(AK-MCS's cover design) plans for what it is given; the cost budget then stops it at ``C``. An
-adaptive sampler whose mean cost is above ``C`` keeps its own run budget, and the cost budget alone
-stops it. Its
+Such a cell's run budget is the one at which the sampler's cost on that seed would be ``C`` at its
+mean cost a run (``C`` runs for one that runs everything at sigma0), and for an adaptive sampler no
+less than its own final budget, so that a sampler that plans a share of its run budget (AK-MCS's
+cover design) plans for about what it is given; the cost budget then stops it at ``C``. Its
 shipped model is measured like any other cell's: the curves of a final-budget cell are the loop's
 label SVM, not what the trainer ships, so they cannot stand in for it.
 """
@@ -50,15 +49,17 @@ def equal_cost_cells(cells: list[dict], default: str) -> list[Cell]:
         seeds = sorted(c["seed"] for c in mine)
         for smp in others:
             theirs = {c["seed"]: c for c in _group(finals, problem, smp, noise)}
-            own = float(np.mean([c["cost_monte_carlo"] for c in theirs.values()]))
             budget = next(iter(theirs.values()))["budget"]
             fixed = all(abs(c["cost_monte_carlo"] - c["runs"]) < 1e-9 for c in theirs.values())  # every run at sigma0
-            # REFERENCE and random: own == budget, so C runs. An adaptive sampler dearer than the
-            # default keeps its final run budget: its first runs (before its critic or regression)
-            # are cheaper than its mean, so a run count from the mean can stop it short of C.
-            runs = max(2, int(round(budget * cost / own))) if fixed or own <= cost else budget
-            out += [Cell(problem, smp, s, runs, noise, bool(theirs[s].get("small")), cost_budget=cost)
-                    for s in seeds if s in theirs]
+            for s in seeds:
+                if s not in theirs:
+                    continue
+                own = theirs[s]["cost_monte_carlo"]  # this seed's: the seeds' costs spread
+                # REFERENCE and random: C runs. An adaptive sampler: the runs C buys at this seed's
+                # mean cost a run, but never fewer than its final budget: its first runs (before its
+                # critic or regression) cost less than its mean, so fewer can stop it short of C.
+                runs = max(2, int(round(cost))) if fixed else max(budget, int(np.ceil(budget * cost / own)))
+                out.append(Cell(problem, smp, s, runs, noise, bool(theirs[s].get("small")), cost_budget=cost))
     return out
 
 

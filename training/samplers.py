@@ -47,16 +47,17 @@ SAMPLERS = {
 }
 DEFAULT_SAMPLER = "akmcs_cover"
 """`mavguard-train fit`'s and the bench's default, by measurement (issue 11; 10 seeds, sigma0 0.05,
-the shipped model's misclassification in %, mean cost in runs at sigma0), akmcs_cover against sac:
-bar2@100 0.64 against 0.59 (cost 66 against 583), nonconvex@150 1.43 against 2.20, multimodal@150
-0.70 against 3.50, disjoint4@300 0.67 against 7.07, quadrotor@300 0.75 against 0.64 (216 against
-479), bar10@300 BAR10 against 4.96. Algorithm 1 (``sac``) puts its runs where its critic
-believes the boundary is and misses what the critic has not seen (multimodal's and disjoint4's
-other modes); the cover's Sobol share finds them, and a Gaussian process per QoI knows where it is
-unsure. On the quadrotor ``sac``'s runs at 0.2 eps_ref give the daemon's certificate a tighter
-critic bound (Table 1 through the daemon's selector: 0.74 of the safe requests pass unchanged
-against akmcs_cover's 0.62-0.66, seeds 0-2), so the flight model of the README and ``make demo``
-names ``sac``."""
+the shipped model's misclassification in %), akmcs_cover against sac: bar2@100 0.64 against 0.59,
+nonconvex@150 1.43 against 2.20, multimodal@150 0.70 against 3.50, disjoint4@300 0.67 against
+7.07, quadrotor@300 0.75 against 0.64, bar10@300 6.49 against 4.96. Its mean cost, in runs at
+sigma0: bar2 66 against 583, quadrotor 216 against 479, bar10 192 against about 1,200 (sac seeds
+0-1). Algorithm 1 (``sac``) puts its runs where its critic believes the boundary is and misses
+what the critic has not seen (multimodal's and disjoint4's other modes); the cover's Sobol share
+finds them, and a Gaussian process per QoI knows where it is unsure. On the quadrotor ``sac`` is
+better, and its runs at 0.2 eps_ref give the daemon's certificate a tighter critic bound (Table 1
+through the daemon's selector: 0.74 of the safe requests pass unchanged, 10 seeds, against
+akmcs_cover's 0.62-0.66 on seeds 0-2), so the flight model of the README and ``make demo`` names
+``sac``."""
 
 
 def make_sampler(name: str) -> Sampler:
