@@ -48,9 +48,10 @@ poles, where an MLP of the QoI is 80 % off). The regressions (``sources``):
 - ``gp_log`` (ours): `qoi_gp` of ``log q`` for each QoI whose runs are all positive (the bars'),
   as `training.qoi_sampler` regresses it; the same as ``gp`` where no QoI is, and then not fitted.
   Not a specialist: it is ``gp`` with the noise model the simulator has (``eps |q|`` is ``eps`` in
-  ``log q``), and the two are ranked as equals. akmcs_cover bar2@100 seeds 0-9: 0.88 / 0.73 / 1.05 %
-  (seeds 0-2) with ``gp`` alone, 0.64 % mean with it (it ranks first on 7 of 10); forced on seeds
-  0-2, 0.81 / 0.64 / 0.35 %. As a specialist it ships on none of seeds 0-2 (z -0.4 to 1.8).
+  ``log q``), and the two are ranked as equals. akmcs_cover bar2@100: with ``gp`` alone 0.88 / 0.73
+  / 1.05 % on seeds 0-2, with ``gp_log`` forced 0.81 / 0.64 / 0.35 %, ranked as an equal 0.64 %
+  over seeds 0-9 (first on 7 of 10); as a specialist it shipped on none of seeds 0-2 (z -0.4 to
+  1.8). sac bar2@100, seeds 0-9: 0.63 -> 0.59 % (first on 8 of 10).
 """
 
 from __future__ import annotations
