@@ -55,9 +55,8 @@ sigma0: bar2 66 against 583, quadrotor 216 against 479, bar10 192 against about 
 what the critic has not seen (multimodal's and disjoint4's other modes); the cover's Sobol share
 finds them, and a Gaussian process per QoI knows where it is unsure. On the quadrotor ``sac`` is
 better, and its runs at 0.2 eps_ref give the daemon's certificate a tighter critic bound (Table 1
-through the daemon's selector: 0.74 of the safe requests pass unchanged, 10 seeds, against
-akmcs_cover's 0.62-0.66 on seeds 0-2), so the flight model of the README and ``make demo`` names
-``sac``."""
+through the daemon's selector, seeds 0-2: bound 0.150 against 0.159, 0.68 of the safe requests
+pass unchanged against 0.63), so the flight model of the README and ``make demo`` names ``sac``."""
 
 
 def make_sampler(name: str) -> Sampler:
