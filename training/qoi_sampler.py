@@ -41,6 +41,7 @@ from sklearn.exceptions import ConvergenceWarning
 from scipy.stats import qmc
 from sklearn.gaussian_process import GaussianProcessRegressor
 
+from .classifier import positive_qois
 from .gp_kernels import qoi_kernel
 from .sampler import Sampler, far_from, pending_radius
 
@@ -128,7 +129,7 @@ class QoIAKMCSSampler(Sampler):
         Q = self.Q_
         ok = np.all(np.isfinite(Q), axis=1)
         X, Q, eps = self.X_[ok], Q[ok], self.eps_[ok]
-        log = np.array([self.config.log_positive and bool(np.all(Q[:, j] > 0)) for j in range(Q.shape[1])])
+        log = positive_qois(Q) & self.config.log_positive
         fresh = self.gps_ is None or not np.array_equal(log, self.log_space_)  # a QoI's space changed: new kernel
         self.log_space_ = log  # per QoI: regressed as log q (`QoIAKMCSConfig.log_positive`)
         Y = np.where(log, np.log(np.where(log, Q, 1.0)), Q)

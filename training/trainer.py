@@ -73,18 +73,18 @@ GP_SOURCES = {"gp": (qoi_kernel, False), "gp_additive": (additive_kernel, False)
 regresses the QoIs whose runs are all positive in log (`positive_qois`)."""
 
 
-def _gp_source(name: str, X, Q, E, seed: int, config: TrainConfig, log=None):
-    """`qoi_gp` of source ``name`` (`GP_SOURCES`) on the runs ``X, Q, E``; ``log``: which QoIs it
-    regresses in log, if it does (by default those positive on these runs)."""
+def _gp_source(name: str, X, Q, E, seed: int, config: TrainConfig, positive: np.ndarray):
+    """`qoi_gp` of source ``name`` (`GP_SOURCES`) on the runs ``X, Q, E``; ``positive``: the QoIs
+    positive on all runs (`positive_qois`), which a source in log regresses as ``log q``."""
     kernel, in_log = GP_SOURCES[name]
-    log = (positive_qois(Q) if log is None else log) if in_log else None
-    return qoi_gp(X, Q, E, seed, config.regression_svm.gp_restarts, kernel=kernel, log=log)
+    return qoi_gp(X, Q, E, seed, config.regression_svm.gp_restarts, kernel=kernel, log=positive if in_log else None)
 
 
 def _runs_gp(hist: History, seed: int, config: TrainConfig, name: str = "gp"):
     """`_gp_source` on all runs (the ``gp`` source by default; `_regression_classifier`)."""
     X, _, E, _ = hist.arrays()
-    return _gp_source(name, X, np.asarray(hist.qois, float), E, seed, config)
+    Q = np.asarray(hist.qois, float)
+    return _gp_source(name, X, Q, E, seed, config, positive_qois(Q))
 
 
 def _regression_classifier(problem, config, seed, hist, label_svm, critic, cv, gp=None):
@@ -301,7 +301,7 @@ def _cross_validate(hist: History, problem: Problem, seed: int, config: TrainCon
         if "gp" in regs:
             regs["gp"][test] = problem.envelope.f_hat(gp(X[test]))
         for name in [s for s in regs if s in GP_SOURCES and s != "gp"]:
-            g = _gp_source(name, X[train], Q[train], E[train], seed + 1 + k, config, log=positive)
+            g = _gp_source(name, X[train], Q[train], E[train], seed + 1 + k, config, positive)
             regs[name][test] = problem.envelope.f_hat(g(X[test]))
         if "gp_margin" in regs:
             regs["gp_margin"][test] = margin_gp(X[train], Q[train], E[train], problem.envelope, seed + 1 + k,
