@@ -65,7 +65,7 @@ detector:                         # Fault detection (Section V.B, eq. 16–17).
   nis_alpha: 1.0e-07              # chi-square tail probability of the NIS cutoff (per sample and window, no fault) (1e-15 .. 0.1)
   nis_time_resolution_s: 0.0005   # timestamp resolution (half of time_boot_ms' 1 ms) (0.0 .. 0.1)
   tracking_check: true            # also check that the vehicle follows the offboard body rates (gyro one sample ahead of a rate-loop model)
-  rate_time_constants_s: [0.05, 0.05, 0.1]  # the vehicle's rate-loop time constant per axis (roll, pitch, yaw), for the tracking check (0.001 .. 5.0)
+  rate_time_constants_s: [0.05, 0.05, 0.1]  # the vehicle's rate-loop time constant per axis (roll, pitch, yaw), for the tracking check and for how long the window check allows for a command flown briefly (0.001 .. 5.0)
   rate_tau_uncertainty: 0.3       # how well those time constants are known (a share of the lag's step) (0.0 .. 10.0)
   command_latency_s: 0.02         # how late a command may take effect at the vehicle, and a sample reach us, beyond the link's quickest: the tracking check counts every command let through from this long before an interval as possibly in force, and does not judge a sample that came later than this (0.0 .. 1.0)
   tracking_window: 10             # samples whose standardized squares the tracking check sums (chi-square dof) (1 .. 1000)

@@ -269,7 +269,8 @@ class DetectorConfig(Checked):
     nis_time_resolution_s: float = option(0.0005, lo=0.0, hi=0.1, doc="timestamp resolution (half of time_boot_ms' 1 ms)")
     tracking_check: bool = option(True, doc="also check that the vehicle follows the offboard body rates (gyro one sample ahead of a rate-loop model)")
     rate_time_constants_s: list[float] = option(factory=lambda: [0.05, 0.05, 0.1], lo=0.001, hi=5.0,
-                                                doc="the vehicle's rate-loop time constant per axis (roll, pitch, yaw), for the tracking check")
+                                                doc="the vehicle's rate-loop time constant per axis (roll, pitch, yaw), for the tracking check "
+                                                    "and for how long the window check allows for a command flown briefly")
     rate_tau_uncertainty: float = option(0.3, lo=0.0, hi=10.0, doc="how well those time constants are known (a share of the lag's step)")
     command_latency_s: float = option(0.02, lo=0.0, hi=1.0,
                                       doc="how late a command may take effect at the vehicle, and a sample reach us, beyond the link's quickest: the tracking "

@@ -80,6 +80,9 @@ class PendingSample:
     """The demand is an offboard body-rate command the vehicle flies (not a fallback, not the sticks)."""
     demand_span_rad_s: np.ndarray | None = None
     """Per axis, how far apart the commands that may have been in force since the previous sample lie."""
+    remembered_span_rad_s: np.ndarray | None = None
+    """Per axis, the largest of the recent intervals' spans, each decayed as the rate loop forgets it
+    (`Health.sample`): how far the body rates may still be off a model that saw only the latest command."""
     in_step: bool = True
     """The sample came on time with no fallback in force, and so did those of the last
     ``settle_after_late_s``: what the vehicle flew is what we let through."""
@@ -132,6 +135,7 @@ class Health:
         self._prev_q_a: list | None = None
         self.demand_rad_s = np.zeros(3)
         """The demanded body rates low-passed with ``tracking_time_constant_s`` (what the vehicle should fly)."""
+        self._remembered_span: list[float] | None = None
         self._outside_n = 0
         self._outside = False
 
@@ -167,6 +171,9 @@ class Health:
         span, flown = None, flown and in_step
         if flown:
             span, flown = self._command_span(recent_commands, self._measured_t_s - latency, att.t_s)
+        remembered = self._remember(span, att.dt_s) if flown else None
+        if not flown:
+            self._remembered_span = None  # the window check does not judge this sample, and starts again
         self._measured_t_s = att.t_s - delay  # when it was measured, on our clock
         if att.dt_s is not None and att.dt_s > 0:
             tau = self.settings.tracking_time_constant_s
@@ -175,7 +182,23 @@ class Health:
         nan3 = np.full(3, math.nan)
         state = VehicleState(att.t_s, att.vehicle_t_s, angles, body, nan3, nan3, nan3, math.nan, math.nan, in_box, armed)
         return state, PendingSample(state, att.dt_s, commanded, self.demand_rad_s, np.asarray(demand, float), flown, span,
-                                    in_step)
+                                    remembered, in_step)
+
+    def _remember(self, span, dt_s) -> np.ndarray | None:
+        """The span of this interval's commands beside the earlier intervals', each decayed by
+        ``exp(-t / tau)`` per axis (``rate_time_constants_s``), the largest kept. A command in force
+        for part of an interval moves the body rates by up to its distance from the latest command
+        times ``1 - exp(-t_in_force / tau)``, and the rate loop forgets that as ``exp(-t / tau)``:
+        a model that low-passes only the latest command (``demand_rad_s``) is off by that long after
+        the interval's span leaves the ``command_latency_s`` look-back. On our clock the time in
+        force is not known (the daemon itself may be late with the next command: a replacement
+        flown 6 ms before the stream's next setpoint, under load), so the whole span is kept."""
+        now = [0.0, 0.0, 0.0] if span is None else [abs(float(v)) for v in span]
+        before = self._remembered_span
+        if before is not None and dt_s:
+            now = [max(v, b * math.exp(-dt_s / tau)) for v, b, tau in zip(now, before, self.settings.rate_time_constants_s)]
+        self._remembered_span = now
+        return np.array(now)
 
     @staticmethod
     def _command_span(commands, from_t_s, to_t_s) -> tuple[np.ndarray | None, bool]:

@@ -126,7 +126,7 @@ def evaluate(model, settings, critic_error, steps: list[Step], prev_q_a, window:
         if window and (p.flown_command or not p.commanded):
             # as the tracking check: not the sticks (RC_CHANNELS come at a few Hz, the vehicle moves
             # before the demand is seen) nor a fallback's attitude setpoint
-            res = standardized_residuals(qois, q_a, dq, p.demand_span_rad_s, p.state.angles_rad[1], tu)
+            res = standardized_residuals(qois, q_a, dq, p.remembered_span_rad_s, p.state.angles_rad[1], tu)
         judged[i] = (JUDGED, e / x, axis, res)
     return margins, judged, prev_q_a
 

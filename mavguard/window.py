@@ -114,9 +114,10 @@ def window_threshold(n: int, alpha: float, differences: bool) -> float:
 
 
 def standardized_residuals(qois, q_a, dq, demand_span_rad_s, pitch_rad: float, tracking_uncertainty: float) -> list[float]:
-    """``e = (q - q(a)) / dq``, with ``dq`` widened as the tracking check's: every command that may
-    have been flown since the previous sample (a sender faster than ATTITUDE, a late link) adds its
-    span (body rates, per axis; in QoI units bounded through the kinematics) times ``tracking_uncertainty``."""
+    """``e = (q - q(a)) / dq``, with ``dq`` widened by the span of the commands that may have been
+    flown (a sender faster than ATTITUDE, a late link, a late replacement), as the rate loop still
+    remembers it (`mavguard.health.Health._remember`: body rates, per axis; in QoI units bounded
+    through the kinematics), times ``tracking_uncertainty``."""
     sp = [0.0, 0.0, 0.0] if demand_span_rad_s is None else [abs(float(v)) for v in demand_span_rad_s]
     tan = abs(math.tan(pitch_rad))
     q_span = (sp[0], sp[0] + (sp[1] + sp[2]) * tan, sp[1] + sp[2])

@@ -10,10 +10,13 @@ simulator's clock, so every number here is exact and independent of the machine'
 
 from __future__ import annotations
 
+import math
+
 import pytest
 
 from training.detection_bench import trial
 from training.flights import acro_scenario, fly, hard_requests, offboard_scenario
+from training.quiet_flight import hook
 
 pytestmark = [pytest.mark.slow]
 
@@ -35,6 +38,47 @@ def test_acro_flips_and_loops_without_a_fault_raise_no_fault_and_say_where_they_
     assert singular and all("not judged" in a.text for a in singular)  # the pitch loops pass ±90°
     rolls = [r["true"]["roll_rad"] for r in flight.truth if r["kind"] == "state"]
     assert max(rolls) > 3.0 and min(rolls) < -3.0  # the flips went through ±pi
+
+
+class LateStream:
+    """The live test's scripted moment: a gentle stream at 50 Hz and, at 7.001 s (after the
+    calibration), a request the filter replaces by a fast roll; the stream's next setpoint comes
+    ``late_ms`` after it, inside one ATTITUDE interval, so the vehicle flies the replacement that
+    long (a daemon late with its next decision under load). Called every physics tick (1 kHz)."""
+
+    def __init__(self, late_ms: int, t0_ms: int):
+        self.t0_ms, self.t1_ms = t0_ms, t0_ms + late_ms
+
+    def __call__(self, t_s, angles_rad):
+        ms = round(t_s * 1000)
+        if ms == self.t0_ms:
+            return (3.8, 0.0, 0.3)
+        if ms == self.t1_ms or (ms % 20 == 0 and ms >= 1000):
+            return (0.15 * math.sin(2 * math.pi * t_s / 4), 0.1 * math.cos(2 * math.pi * t_s / 4), 0.0)
+        return None
+
+
+@pytest.mark.parametrize("late_ms,t0_ms", [(6, 7001), (6, 7003), (3, 7005)])
+def test_a_replacement_flown_a_few_ms_before_the_stream_goes_on_raises_no_fault(quadrotor_model, late_ms, t0_ms):
+    """The rates remember a command in force for a few ms for a few rate-loop time constants
+    (``Health._remember``); before, the window check alarmed 60 ms later (chi2 258-292 > 78 at
+    6 ms late, 82 at 3 ms), as the live test did once in ten CI runs."""
+    from dataclasses import replace
+
+    from mavguard.config import DetectorConfig
+    from mavguard.monitor import MonitorSettings
+
+    peaks = []
+    settings = MonitorSettings(detector=replace(DetectorConfig(), calibration_inputs=250))  # the live test's
+    flight = fly(offboard_scenario(7.5, seed=3), quadrotor_model, settings, requests=LateStream(late_ms, t0_ms), rate_hz=1000.0,
+                 watch=lambda monitor: peaks.extend(hook(monitor)))
+    assert flight.decisions["replace"] == 1
+    flown = [r for r in flight.truth if r["kind"] == "setpoint" and abs(r["t_s"] - t0_ms / 1000) < 1e-9]
+    assert len(flown) == 1 and flown[0]["p_rad_s"] > 1.0  # the vehicle flew the fast replacement
+    window = next(p for p in peaks if p.name == "critic window")
+    assert window.judged > 200  # calibrated by 7 s, and judging through the moment
+    assert [a.text for a in flight.critical()] == []
+    assert window.ratio < 0.5, window.record()
 
 
 CASES = [  # (kind, size, flying, the first alarm's text has all the words of one of)
