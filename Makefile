@@ -25,11 +25,11 @@ venv: $(STAMP)
 # are built once; one BLAS/OpenMP thread each, as two workers with two threads each on two cores
 # wait on each other's spinning threads. Then the `realtime` tests (live flights, MAVProxy, run
 # timeouts) alone, so that no other test competes with them for the CPU. Both parts always run;
-# either failing fails.
+# either failing fails. Each lists its 15 slowest tests, so a CI log shows where the time goes.
 test: $(STAMP)
 	OMP_NUM_THREADS=1 MKL_NUM_THREADS=1 OPENBLAS_NUM_THREADS=1 \
-	$(BIN)/python -m pytest -q -n auto --dist loadfile -m "not realtime"; a=$$?; \
-	$(BIN)/python -m pytest -q -m realtime; b=$$?; \
+	$(BIN)/python -m pytest -q --durations=15 -n auto --dist loadfile -m "not realtime"; a=$$?; \
+	$(BIN)/python -m pytest -q --durations=15 -m realtime; b=$$?; \
 	test $$a -eq 0 && test $$b -eq 0
 
 demo: $(STAMP)
