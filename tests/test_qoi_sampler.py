@@ -47,14 +47,13 @@ def test_a_sign_changing_qoi_fits_exactly_as_without_the_option(name):
 # --- akmcs_cover: qoi_akmcs with a space-filling share -------------------------------------------
 
 
-def _cover_loop(runs: int = 40, seed: int = 0, batch: int = 1):
+def _cover_loop(runs: int = 40, seed: int = 0, batch: int = 1, base=None):
     from training.qoi_sampler import QoIAKMCSCoverSampler
 
     problem = get_problem("bar2", eps_ref=0.05)
-    sampler = QoIAKMCSCoverSampler()
     seen = []
 
-    class Spy(QoIAKMCSCoverSampler):  # records how many runs each process was conditioned on at each run
+    class Spy(base or QoIAKMCSCoverSampler):  # records how many runs each process was conditioned on at each run
         def observe(self, x_unit, reward, eps, ctx):
             super().observe(x_unit, reward, eps, ctx)
             seen.append(None if self.gps_ is None else len(self.gps_[0].X_train_))
@@ -109,3 +108,16 @@ def test_cover_caps_the_sigma_floor_of_the_tolerance_at_sigma_cap_eps_ref():
     capped = (c.sigma_factor * sig > c.sigma_cap * 0.05) & (c.d_t * np.abs(mu) < c.sigma_cap * 0.05)
     assert capped.any()  # inputs where the uncapped floor would be looser: there the cap decides
     np.testing.assert_allclose(eps[capped], max(lo, c.sigma_cap * 0.05))
+
+
+def test_akmcs_fixed_is_the_cover_with_every_run_at_eps_ref():
+    from training.qoi_sampler import QoIAKMCSFixedSampler
+
+    cover, cover_res, _ = _cover_loop(runs=30)
+    fixed, res, _ = _cover_loop(runs=30, base=QoIAKMCSFixedSampler)
+    assert fixed.name == "akmcs_fixed" and fixed.design_runs == cover.design_runs
+    eps = np.asarray(res.history.eps)
+    np.testing.assert_array_equal(eps, np.full(30, 0.05))  # no run looser than sigma0: its cost is its run count
+    assert len(np.unique(cover_res.history.eps)) > 1  # where the cover's tolerance adapts
+    n0 = fixed.design_runs  # the same Sobol design first
+    np.testing.assert_array_equal(np.asarray(res.history.x_unit)[:n0], np.asarray(cover_res.history.x_unit)[:n0])

@@ -284,7 +284,7 @@ def test_adaptive_fits_keep_tolerances_in_bounds_and_follow_eq_12(bar2_fits, nam
 
 def test_the_registry_names_every_sampler_and_builds_each_afresh():
     assert set(REGISTRY) == {"random", "greedy", "greedy_ac", "sac", "sac_paper", "basudhar_missoum",
-                             "gp_straddle", "skactiveml_us", "qoi_akmcs", "akmcs_cover"}
+                             "gp_straddle", "skactiveml_us", "qoi_akmcs", "akmcs_cover", "akmcs_fixed"}
     for name in REGISTRY:
         a, b = make_sampler(name), make_sampler(name)
         assert a.name == name and a is not b

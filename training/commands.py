@@ -270,7 +270,8 @@ def add_subcommands(sub) -> None:
     p.add_argument("--problem", required=True, help="built-in problem name or a PROBLEM.yaml")
     p.add_argument("--sampler", default=DEFAULT_SAMPLER, choices=sorted(SAMPLERS),
                    help=f"how inputs are chosen (default {DEFAULT_SAMPLER}: AK-MCS's U over a GP per QoI, with a "
-                   "space-filling share and the adaptive tolerance; sac: Algorithm 1)")
+                   "space-filling share and the adaptive tolerance; akmcs_fixed: the same with every run at sigma0, "
+                   "better where a looser run costs no less, --cost-model iterative; sac: Algorithm 1)")
     p.add_argument("--budget", type=int, required=True, metavar="RUNS", help="number of simulation runs")
     p.add_argument("--budget-cost", type=float, default=None, metavar="COST", help="also stop once the total cost reaches this")
     p.add_argument("--converge", type=float, default=0.0, metavar="SHARE",

@@ -29,12 +29,16 @@ quadrotor the per-QoI intersection (akmcs_cover@300 seeds 0-2: 1.57 / 1.20 / 1.2
 the run budget first, then every fifth run from the same sequence, the processes conditioned on
 every run, and the tolerance's sigma floor halved and capped at ``2 eps_ref``. AK-MCS has none of
 these: it scores a fixed Monte Carlo population with one Kriging model refitted after each point.
+
+``akmcs_fixed`` (`FIXED_CONFIG`) is ``akmcs_cover`` with every run at ``eps_ref``: for a simulator
+whose looser runs cost no less (the ``iterative`` cost model), where the adaptive tolerance only
+loses accuracy.
 """
 
 from __future__ import annotations
 
 import warnings
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from sklearn.exceptions import ConvergenceWarning
@@ -286,4 +290,27 @@ class QoIAKMCSCoverSampler(QoIAKMCSSampler):
     name = "akmcs_cover"
 
     def __init__(self, config: QoIAKMCSConfig = COVER_CONFIG):
+        super().__init__(config)
+
+
+#: ``akmcs_fixed``: ``akmcs_cover`` with no adaptive tolerance, every run at ``eps_ref``
+#: (``eps_max_factor`` 1 = ``eps_min_factor``). Measured on seeds 0-9, sigma0 0.05, the
+#: shipped model's mean misclassification in %, against ``akmcs_cover`` on the same seeds: bar2@100
+#: 0.68 against 0.64, nonconvex@150 1.52 against 1.43 (seed 1 6.26: the label SVM shipped on a
+#: near tie of the held-out agreement, 0.946 against the regression's 0.941), multimodal@150 0.40
+#: against 0.70, disjoint4@300 0.54 against 0.67, quadrotor@300 0.49 against 0.75, bar10@300 5.25
+#: against 6.49. Under ``monte_carlo`` its cost is its run count, 1.4-3.0x ``akmcs_cover``'s (66 on
+#: bar2, 71 nonconvex, 82 multimodal, 100 disjoint4, 192 bar10, 216 quadrotor), so there the adaptive
+#: one buys more runs for the same cost. Under ``iterative`` (`training.problem.cost_of`) a looser run
+#: costs one all the same, the two cost their run counts, and this one is the more accurate on four
+#: of the six problems.
+FIXED_CONFIG = replace(COVER_CONFIG, eps_max_factor=1.0)
+
+
+class QoIAKMCSFixedSampler(QoIAKMCSCoverSampler):
+    """``akmcs_cover`` with every run at ``eps_ref`` (`FIXED_CONFIG`)."""
+
+    name = "akmcs_fixed"
+
+    def __init__(self, config: QoIAKMCSConfig = FIXED_CONFIG):
         super().__init__(config)

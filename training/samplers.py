@@ -2,7 +2,7 @@
 
     random, greedy                              `training.baselines`
     sac, sac_paper, greedy_ac                   `training.algorithm1`
-    qoi_akmcs, akmcs_cover                      `training.qoi_sampler`
+    qoi_akmcs, akmcs_cover, akmcs_fixed         `training.qoi_sampler`
     basudhar_missoum, gp_straddle, skactiveml_us  `training.anchors`
 
 Each of those modules imports only the base (`training.sampler`), never this one or each other's
@@ -18,7 +18,7 @@ from mavguard.errors import ConfigError
 from .algorithm1 import GreedyACSampler, PaperSACSampler, SACSampler
 from .anchors import SKACTIVEML_AVAILABLE, BasudharMissoumSampler, GPStraddleSampler, SkactivemlUncertaintySampler
 from .baselines import GreedySampler, RandomSampler
-from .qoi_sampler import QoIAKMCSCoverSampler, QoIAKMCSSampler
+from .qoi_sampler import QoIAKMCSCoverSampler, QoIAKMCSFixedSampler, QoIAKMCSSampler
 from .sampler import Sampler
 
 
@@ -40,6 +40,7 @@ SAMPLERS = {
     "sac_paper": PaperSACSampler,
     "qoi_akmcs": QoIAKMCSSampler,
     "akmcs_cover": QoIAKMCSCoverSampler,
+    "akmcs_fixed": QoIAKMCSFixedSampler,
     "basudhar_missoum": BasudharMissoumSampler,
     "gp_straddle": GPStraddleSampler,
     "skactiveml_us": (SkactivemlUncertaintySampler if SKACTIVEML_AVAILABLE
