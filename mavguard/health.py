@@ -82,7 +82,7 @@ class PendingSample:
     """Per axis, how far apart the commands that may have been in force since the previous sample lie."""
     remembered_span_rad_s: np.ndarray | None = None
     """Per axis, the largest of the recent intervals' spans, each decayed as the rate loop forgets it
-    (`Health.sample`): how far the body rates may still be off a model that saw only the latest command."""
+    (`Health._remember`; None where not flown): how far the body rates may still be off a model that saw only the latest command."""
     in_step: bool = True
     """The sample came on time with no fallback in force, and so did those of the last
     ``settle_after_late_s``: what the vehicle flew is what we let through."""
@@ -184,7 +184,7 @@ class Health:
         return state, PendingSample(state, att.dt_s, commanded, self.demand_rad_s, np.asarray(demand, float), flown, span,
                                     remembered, in_step)
 
-    def _remember(self, span, dt_s) -> np.ndarray | None:
+    def _remember(self, span, dt_s) -> np.ndarray:
         """The span of this interval's commands beside the earlier intervals', each decayed by
         ``exp(-t / tau)`` per axis (``rate_time_constants_s``), the largest kept. A command in force
         for part of an interval moves the body rates by up to its distance from the latest command
