@@ -150,11 +150,17 @@ def daemon_selector(model: EnvelopeModel) -> tuple[Selector, bool, dict]:
     A model of the daemon's own inputs (`mavguard.monitor.INPUTS`: attitude, Euler rates) gets
     exactly the `Selector` that `SetpointFilter` builds from `DaemonConfig().filter` (controls the
     rates, anchor zero rates, state perturbations of the attitude, path certificate). Every other
-    problem has no measured state and no input known to be valid everywhere (the daemon's
-    fallback), so ours: every dimension is a control, in the unit box, with the daemon's settings
-    less what needs an anchor (``path_points = 0``: Theorem 2 at the point; no line candidates) and
-    ``sigma_alpha`` of 0.1 in the unit box (the daemon's 0.1 rad/s is in its physical units). The
-    edge look-ahead needs the measured rates and is not part of Table 1.
+    problem has no measured state and no input known to be valid (the daemon's fallback), so ours:
+    every dimension is a control, in the unit box, with the daemon's settings and ``sigma_alpha``
+    of 0.1 in the unit box (the daemon's 0.1 rad/s is in its physical units), the anchor
+    `safest_input` and ``path_points = 0`` (Theorem 2 at the point). The anchor is only where the
+    line candidates lead: each is certified by its own ``|rbar|``, not by a path from the anchor
+    (which a request in another of multimodal's islands could not have), so nothing is assumed
+    valid. Without it a request deep in the invalid region has nowhere to go: akmcs_cover seed 0
+    left 472 (bar2), 514 (nonconvex), 837 (multimodal), 658 (disjoint4) and 930 (bar10) of the
+    1,000 candidates without a target; with it, none on bar2, nonconvex, multimodal or disjoint4
+    (seeds 0-1), and the targets that are truly invalid did not grow in number (nonconvex: 20 and
+    26, as before). The edge look-ahead needs the measured rates and is not part of Table 1.
     """
     config = DaemonConfig().filter
     bound, strict, _ = filter_bounds(model, config)
@@ -162,9 +168,29 @@ def daemon_selector(model: EnvelopeModel) -> tuple[Selector, bool, dict]:
     info = {"error_bound": bound, "candidate_bound": strict}
     if tuple(model.box.names) == INPUTS:
         return Selector(model, settings), False, {**info, "anchor": "zero rates", "path_points": settings.path_points}
-    settings = dataclasses.replace(settings, path_points=0, line_candidates=0, sigma_alpha=0.1)
     unit = _unit_model(model)
-    return Selector(unit, settings, controls=tuple(range(model.box.dim))), True, {**info, "anchor": None, "path_points": 0}
+    anchor = safest_input(unit)
+    settings = dataclasses.replace(settings, path_points=0, sigma_alpha=0.1,
+                                   line_candidates=settings.line_candidates if anchor is not None else 0)
+    return (Selector(unit, settings, controls=tuple(range(model.box.dim)), anchor=anchor), True,
+            {**info, "anchor": None if anchor is None else f"safest of {SAFEST_POOL:,}", "path_points": 0})
+
+
+SAFEST_POOL = 4096
+"""Seeded uniform inputs among which `safest_input` looks."""
+
+
+def safest_input(model: EnvelopeModel, n: int = SAFEST_POOL, seed: int = TABLE1_SEED) -> np.ndarray | None:
+    """Of ``n`` seeded uniform inputs the SVM calls valid, the one the critic puts farthest from
+    the boundary (eq. 15's ``argmax |rbar|``); ``None`` without a critic or a valid input."""
+    if model.critic is None:
+        return None
+    a = model.box.uniform(n, np.random.default_rng([seed, 3]))
+    valid = model.decision_function(a) >= DEC_GUARD
+    if not valid.any():
+        return None
+    a = a[valid]
+    return a[int(np.argmax(np.abs(model.critic_reward(a))))]
 
 
 def _unit_model(model: EnvelopeModel) -> EnvelopeModel:
