@@ -131,7 +131,8 @@ class TrainConfig:
     posterior-mean QoIs at many inputs; `training.distill`, where the measurements are). Not the
     default: on quadrotor sac@300 it halves the critic's true overestimate near the boundary, but
     the Table 1 daemon row's valid_unchanged went 0.826 -> 0.818 on seed 0 (0.767 -> 0.869 on seed 1),
-    since the certification gate then withholds the near-boundary bound."""
+    since the certification gate then withholds the near-boundary bound. With akmcs_cover it lowers
+    the bound on five of the six problems (the README has the numbers), at 25-30 s a fit."""
     distill: DistillConfig = field(default_factory=DistillConfig)
     """How ``qoi_distilled`` queries its GP and fits the MLP (`training.distill`)."""
 

@@ -158,9 +158,10 @@ def daemon_selector(model: EnvelopeModel) -> tuple[Selector, bool, dict]:
     (which a request in another of multimodal's islands could not have), so nothing is assumed
     valid. Without it a request deep in the invalid region has nowhere to go: akmcs_cover seed 0
     left 472 (bar2), 514 (nonconvex), 837 (multimodal), 658 (disjoint4) and 930 (bar10) of the
-    1,000 candidates without a target; with it, none on bar2, nonconvex, multimodal or disjoint4
-    (seeds 0-1), and the targets that are truly invalid did not grow in number (nonconvex: 20 and
-    26, as before). The edge look-ahead needs the measured rates and is not part of Table 1.
+    1,000 candidates without a target; with it, none on any of them (seeds 0-1 of bar2,
+    nonconvex and multimodal, seed 0 of disjoint4 and bar10), and the targets that are truly
+    invalid did not grow in number (nonconvex seed 0: 20, as before; bar10: 1). The edge
+    look-ahead needs the measured rates and is not part of Table 1.
     """
     config = DaemonConfig().filter
     bound, strict, _ = filter_bounds(model, config)
