@@ -159,9 +159,11 @@ def daemon_selector(model: EnvelopeModel) -> tuple[Selector, bool, dict]:
     valid. Without it a request deep in the invalid region has nowhere to go: akmcs_cover seed 0
     left 472 (bar2), 514 (nonconvex), 837 (multimodal), 658 (disjoint4) and 930 (bar10) of the
     1,000 candidates without a target; with it, none on any of them (seeds 0-1 of bar2,
-    nonconvex and multimodal, seed 0 of disjoint4 and bar10), and the targets that are truly
-    invalid did not grow in number (nonconvex seed 0: 20, as before; bar10: 1). The edge
-    look-ahead needs the measured rates and is not part of Table 1.
+    nonconvex and multimodal, seed 0 of disjoint4 and bar10). More targets are more chances for the
+    certificate to be wrong: the truly invalid ones stayed at 0 (bar2, disjoint4, multimodal seed
+    0), 20 and 26 (nonconvex) and 1 (bar10), and went 0 -> 6 on multimodal seed 1, whose
+    certificate passes 11 of 20,000 uniform inputs that are truly invalid (``certified_uniform``,
+    which no anchor changes). The edge look-ahead needs the measured rates and is not part of Table 1.
     """
     config = DaemonConfig().filter
     bound, strict, _ = filter_bounds(model, config)
