@@ -156,6 +156,7 @@ def test_evaluate_human_output_mentions_misclassification_and_table1(runs):
     out = _ok(runs["evaluate"]).stdout
     assert "misclassification" in out and "Table 1" in out and "bar2" in out
     assert "classifier: " in out and ("regression '" in out or "label-only SVM" in out)
+    assert "of the truly valid candidates pass unchanged (critic bound " in out
 
 
 # --- errors ------------------------------------------------------------------------------------

@@ -147,7 +147,8 @@ def cmd_evaluate(args) -> int:
         print(f"  Table 1 ({t1['n']} random candidates, D = {t1['D']}): candidates {100 * t1['candidates']:.1f} %, "
               f"targets {100 * t1['targets']:.1f} % ({t1['no_target']} without a target)")
         print(f"  Table 1 with the daemon's selector (its default settings): targets {100 * t1d['targets']:.1f} % "
-              f"({t1d['no_target']} without a target)")
+              f"({t1d['no_target']} without a target); {100 * t1d['valid_unchanged']:.0f} % of the truly valid "
+              f"candidates pass unchanged (critic bound {t1d['error_bound']:.3f})")
     return 0
 
 
