@@ -8,6 +8,8 @@ run builds the same model.
 
 from __future__ import annotations
 
+import itertools
+import os
 import socket
 import tempfile
 import warnings
@@ -151,17 +153,60 @@ def quadrotor_problem():
     return get_problem("quadrotor")
 
 
-def free_udp_port() -> int:
-    """A UDP port on 127.0.0.1 that nothing is bound to right now."""
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+def _ephemeral_range() -> tuple[int, int] | None:
+    """The kernel's range for ports bound to 0 (Linux), or None where it cannot be read."""
+    try:
+        lo, hi = (int(v) for v in Path("/proc/sys/net/ipv4/ip_local_port_range").read_text().split())
+    except (OSError, ValueError):
+        return None
+    return lo, hi
+
+
+def _port_slice() -> range | None:
+    """The ports this test process hands out: below the kernel's ephemeral range, so that no
+    socket bound to port 0 (a daemon's udpout link, a peer's sender) can be given one between the
+    test choosing it and the daemon binding it, which "Address already in use" once failed a rig
+    (a port from bind(0), closed, then the same daemon's udpout link got it); one slice per
+    pytest-xdist worker, so two workers never hand out the same port. None: bind(0) as before."""
+    eph = _ephemeral_range()
+    lo, hi = 10_000, (eph[0] if eph else 0)
+    if hi - lo < 2_000:
+        return None
+    worker = os.environ.get("PYTEST_XDIST_WORKER", "gw0")
+    n = max(int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1")), 1)
+    k = int(worker[2:]) if worker[2:].isdigit() else 0
+    width = (hi - lo) // n
+    return range(lo + k * width, lo + (k + 1) * width)
+
+
+_PORTS = _port_slice()
+_next_port = itertools.count()
+
+
+def _free_port(kind: int) -> int:
+    """A loopback port of socket type ``kind`` that nothing is bound to right now: the next of
+    `_port_slice` that binds (each handed out once per pass over the slice), else bind(0)'s."""
+    for _ in range(len(_PORTS) if _PORTS else 0):
+        port = _PORTS[next(_next_port) % len(_PORTS)]
+        with socket.socket(socket.AF_INET, kind) as s:
+            try:
+                s.bind(("127.0.0.1", port))
+            except OSError:
+                continue
+        return port
+    with socket.socket(socket.AF_INET, kind) as s:
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
+
+
+def free_udp_port() -> int:
+    """A UDP port on 127.0.0.1 that nothing is bound to right now (`_free_port`)."""
+    return _free_port(socket.SOCK_DGRAM)
 
 
 def free_tcp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+    """A TCP port on 127.0.0.1 that nothing is bound to right now (`_free_port`)."""
+    return _free_port(socket.SOCK_STREAM)
 
 
 @pytest.fixture

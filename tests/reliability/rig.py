@@ -37,7 +37,12 @@ class Rig:
         self.monitor = Monitor(model, MonitorSettings.of(config))
         self.daemon = Daemon(self.monitor, config, f"udpout:127.0.0.1:{p_master}", [f"udpin:127.0.0.1:{p_out}"],
                              decision_log=self.log_path)
-        self.daemon.open()
+        try:
+            self.daemon.open()
+        except Exception:  # the peers' sockets would otherwise outlive the rig, and warn in the next test
+            self.vehicle.close()
+            self.client.close()
+            raise
         self.open = True
         self.k = 0
         self.last_heartbeat_s = None
