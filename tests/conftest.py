@@ -153,23 +153,21 @@ def quadrotor_problem():
     return get_problem("quadrotor")
 
 
-def _ephemeral_range() -> tuple[int, int] | None:
-    """The kernel's range for ports bound to 0 (Linux), or None where it cannot be read."""
+def _ephemeral_low() -> int | None:
+    """The lowest port the kernel hands a socket bound to 0 (Linux), or None where it cannot be read."""
     try:
-        lo, hi = (int(v) for v in Path("/proc/sys/net/ipv4/ip_local_port_range").read_text().split())
-    except (OSError, ValueError):
+        return int(Path("/proc/sys/net/ipv4/ip_local_port_range").read_text().split()[0])
+    except (OSError, ValueError, IndexError):
         return None
-    return lo, hi
 
 
 def _port_slice() -> range | None:
     """The ports this test process hands out: below the kernel's ephemeral range, so that no
     socket bound to port 0 (a daemon's udpout link, a peer's sender) can be given one between the
-    test choosing it and the daemon binding it, which "Address already in use" once failed a rig
-    (a port from bind(0), closed, then the same daemon's udpout link got it); one slice per
-    pytest-xdist worker, so two workers never hand out the same port. None: bind(0) as before."""
-    eph = _ephemeral_range()
-    lo, hi = 10_000, (eph[0] if eph else 0)
+    test choosing it and the daemon binding it, as once failed a rig with "Address already in
+    use" when the ports came from bind(0) and were closed; one slice per pytest-xdist worker, so
+    two workers never hand out the same port. None: bind(0) as before."""
+    lo, hi = 10_000, _ephemeral_low() or 0
     if hi - lo < 2_000:
         return None
     worker = os.environ.get("PYTEST_XDIST_WORKER", "gw0")
