@@ -34,6 +34,7 @@ SCENARIO = ROOT / "examples" / "demo_scenario.yaml"
 FLIGHT_S = 24.0
 
 import mavguard  # noqa: E402,F401  (MAVLink 2 before pymavlink)
+from mavguard.ports import free_port  # noqa: E402
 from pymavlink.dialects.v20 import ardupilotmega as mavlink  # noqa: E402
 
 
@@ -41,12 +42,6 @@ def _tool(name: str) -> list[str]:
     exe = BIN / name
     return [str(exe)] if exe.exists() else [sys.executable, "-m", {"mavguard": "mavguard.cli", "mavguard-sim": "sitl_mock",
                                                                    "mavguard-train": "training.cli"}[name]]
-
-
-def _port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def train() -> None:
@@ -234,7 +229,7 @@ def main() -> int:
     truth, log = OUT / "truth.jsonl", OUT / "decisions.jsonl"
     for f in (truth, log):
         f.unlink(missing_ok=True)
-    p_sim, p_out = _port(), _port()
+    p_sim, p_out = free_port(), free_port()
     env = dict(os.environ, OPENBLAS_NUM_THREADS="1", OMP_NUM_THREADS="1")
     sim = subprocess.Popen(_tool("mavguard-sim") + ["--connect", f"udpin:127.0.0.1:{p_sim}", "--scenario", str(SCENARIO),
                                                    "--truth", str(truth)], env=env, stderr=subprocess.DEVNULL)

@@ -28,6 +28,7 @@ import numpy as np
 
 from .config import DaemonConfig
 from .monitor import Monitor, MonitorSettings
+from .ports import free_port
 
 
 def _pct(samples_s) -> dict:
@@ -100,12 +101,6 @@ def detector_latency(model, config, n: int, seed: int):
 
 # ---------------------------------------------------------------------- end to end over UDP
 
-def _free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 def _proxy(args: list[str]) -> subprocess.Popen:
     env = dict(os.environ, OPENBLAS_NUM_THREADS="1", OMP_NUM_THREADS="1")
     return subprocess.Popen([sys.executable, "-m", "mavguard.serve", *args], env=env,
@@ -117,7 +112,7 @@ def end_to_end(mode: str, model_path: str, config_path: str | None, requests: np
     import mavguard  # noqa: F401  (MAVLink 2)
     from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-    p_master, p_out = _free_port(), _free_port()
+    p_master, p_out = free_port(), free_port()
     veh = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     veh.bind(("127.0.0.1", p_master))
     off = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)

@@ -35,17 +35,12 @@ from pathlib import Path
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from .frames import MALFORMED, FrameSource, mavlink1
+from .ports import free_port
 from .signing import initial_timestamp, setup
 
 KEY = "mavguard-stress-key"
 ATTACKS = ("unsigned", "bad_signature", "replayed", "old_timestamp", "tampered_link_id", "mavlink1", "not_allowed")
 HB = (2, 12, 129, 6 << 16, 4)  # quadrotor, PX4, armed, OFFBOARD, active
-
-
-def free_port(kind=socket.SOCK_DGRAM) -> int:
-    with socket.socket(socket.AF_INET, kind) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 class Peer:

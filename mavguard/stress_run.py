@@ -17,7 +17,8 @@ import time
 from pathlib import Path
 
 from . import stress
-from .stress import Daemon, Pair, Peer, free_port, setpoint_message
+from .ports import free_port
+from .stress import Daemon, Pair, Peer, setpoint_message
 
 HELD_SCENARIO = """\
 name: stress_held_roll

@@ -8,7 +8,6 @@ run builds the same model.
 
 from __future__ import annotations
 
-import itertools
 import os
 import socket
 import tempfile
@@ -19,6 +18,8 @@ import numpy as np
 import pytest
 from filelock import FileLock
 from hypothesis import settings
+
+from mavguard.ports import PortPicker, below_ephemeral
 
 # the same examples on every run: a property test that fails must fail again, not flake
 settings.register_profile("mavguard", derandomize=True, deadline=None, print_blob=True)
@@ -153,58 +154,20 @@ def quadrotor_problem():
     return get_problem("quadrotor")
 
 
-def _ephemeral_low() -> int | None:
-    """The lowest port the kernel hands a socket bound to 0 (Linux), or None where it cannot be read."""
-    try:
-        return int(Path("/proc/sys/net/ipv4/ip_local_port_range").read_text().split()[0])
-    except (OSError, ValueError, IndexError):
-        return None
-
-
-def _port_slice() -> range | None:
-    """The ports this test process hands out: below the kernel's ephemeral range, so that no
-    socket bound to port 0 (a daemon's udpout link, a peer's sender) can be given one between the
-    test choosing it and the daemon binding it, as once failed a rig with "Address already in
-    use" when the ports came from bind(0) and were closed; one slice per pytest-xdist worker, so
-    two workers never hand out the same port. None: bind(0) as before."""
-    lo, hi = 10_000, _ephemeral_low() or 0
-    if hi - lo < 2_000:
-        return None
-    worker = os.environ.get("PYTEST_XDIST_WORKER", "gw0")
-    n = max(int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1")), 1)
-    k = int(worker[2:]) if worker[2:].isdigit() else 0
-    width = (hi - lo) // n
-    return range(lo + k * width, lo + (k + 1) * width)
-
-
-_PORTS = _port_slice()
-_next_port = itertools.count()
-
-
-def _free_port(kind: int) -> int:
-    """A loopback port of socket type ``kind`` that nothing is bound to right now: the next of
-    `_port_slice` that binds (each handed out once per pass over the slice), else bind(0)'s."""
-    for _ in range(len(_PORTS) if _PORTS else 0):
-        port = _PORTS[next(_next_port) % len(_PORTS)]
-        with socket.socket(socket.AF_INET, kind) as s:
-            try:
-                s.bind(("127.0.0.1", port))
-            except OSError:
-                continue
-        return port
-    with socket.socket(socket.AF_INET, kind) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+# The tests' ports come from below the kernel's ephemeral range (`mavguard.ports`), one slice per
+# pytest-xdist worker, so two workers never hand out the same port.
+_PORTS = PortPicker(below_ephemeral(int(os.environ.get("PYTEST_XDIST_WORKER", "gw0")[2:] or 0),
+                                    int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1"))))
 
 
 def free_udp_port() -> int:
-    """A UDP port on 127.0.0.1 that nothing is bound to right now (`_free_port`)."""
-    return _free_port(socket.SOCK_DGRAM)
+    """A UDP port on 127.0.0.1 that nothing is bound to right now (`mavguard.ports.PortPicker`)."""
+    return _PORTS.free(socket.SOCK_DGRAM)
 
 
 def free_tcp_port() -> int:
-    """A TCP port on 127.0.0.1 that nothing is bound to right now (`_free_port`)."""
-    return _free_port(socket.SOCK_STREAM)
+    """A TCP port on 127.0.0.1 that nothing is bound to right now (`mavguard.ports.PortPicker`)."""
+    return _PORTS.free(socket.SOCK_STREAM)
 
 
 @pytest.fixture
