@@ -4,6 +4,8 @@ fit is the one without the option."""
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -47,7 +49,7 @@ def test_a_sign_changing_qoi_fits_exactly_as_without_the_option(name):
 # --- akmcs_cover: qoi_akmcs with a space-filling share -------------------------------------------
 
 
-def _cover_loop(runs: int = 40, seed: int = 0, batch: int = 1, base=None):
+def _cover_loop(runs: int = 40, seed: int = 0, batch: int = 1, base=None, config=None):
     from training.qoi_sampler import QoIAKMCSCoverSampler
 
     problem = get_problem("bar2", eps_ref=0.05)
@@ -58,7 +60,7 @@ def _cover_loop(runs: int = 40, seed: int = 0, batch: int = 1, base=None):
             super().observe(x_unit, reward, eps, ctx)
             seen.append(None if self.gps_ is None else len(self.gps_[0].X_train_))
 
-    sampler = Spy()
+    sampler = Spy() if config is None else Spy(config)
     res = run(problem, sampler, TrainConfig(budget_runs=runs, eps_ref=0.05, pool_size=20_000, check_size=200, batch=batch), seed)
     return sampler, res, seen
 
@@ -98,7 +100,12 @@ def test_cover_keeps_a_batch_apart_from_the_runs_in_flight():
 
 
 def test_cover_caps_the_sigma_floor_of_the_tolerance_at_sigma_cap_eps_ref():
-    s, res, _ = _cover_loop(runs=20)
+    from training.qoi_sampler import COVER_CONFIG
+
+    # the cap binds only below eps_max: with the default's loosest run at 2 eps_ref, the cap's 2
+    # eps_ref binds nowhere, so the cap is checked with a loosest run of 5 eps_ref
+    assert COVER_CONFIG.eps_max_factor <= COVER_CONFIG.sigma_cap
+    s, res, _ = _cover_loop(runs=20, config=replace(COVER_CONFIG, eps_max_factor=5.0))
     c, ctx = s.config, s.ctx
     x = np.random.default_rng(7).uniform(-1.0, 1.0, size=(2000, 2))
     mu, sig = s.margin_posterior(x)

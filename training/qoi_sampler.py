@@ -27,8 +27,9 @@ quadrotor the per-QoI intersection (akmcs_cover@300 seeds 0-2: 1.57 / 1.20 / 1.2
 
 ``akmcs_cover`` (`COVER_CONFIG`, ours) also covers the box: a scrambled Sobol design of a fifth of
 the run budget first, then every fifth run from the same sequence, the processes conditioned on
-every run, and the tolerance's sigma floor halved and capped at ``2 eps_ref``. AK-MCS has none of
-these: it scores a fixed Monte Carlo population with one Kriging model refitted after each point.
+every run, the tolerance's sigma floor halved and capped at ``2 eps_ref``, and no run looser than
+``2 eps_ref``. AK-MCS has none of these: it scores a fixed Monte Carlo population with one Kriging
+model refitted after each point.
 
 ``akmcs_fixed`` (`FIXED_CONFIG`) is ``akmcs_cover`` with every run at ``eps_ref``: for a simulator
 whose looser runs cost no less (the ``iterative`` cost model), where the adaptive tolerance only
@@ -279,8 +280,18 @@ class QoIAKMCSSampler(Sampler):
 #: 0.63, disjoint4 1.09 at about 1.5-3x the (small) cost; with the floor capped at 2 eps_ref as well
 #: multimodal 0.59, disjoint4 0.68 (cost 52 -> 101 of 300). bar2, quadrotor, nonconvex and bar10 were
 #: not tuned beyond sigma_factor 1. Without the cap, seeds 0-9: multimodal seed 9 ran every run at
-#: eps_max (3.95 %, cost 7.5).
-COVER_CONFIG = QoIAKMCSConfig(initial_fraction=0.2, explore_every=5, sequential=True, sigma_factor=0.5, sigma_cap=2.0)
+#: eps_max (3.95 %, cost 7.5). Its loosest tolerance is 2 eps_ref, not 5: looser runs are cheaper
+#: but their noise costs the regression more than the runs they buy. Seeds 0-9 (% against 5):
+#: bar2@100 0.60 against 0.64, nonconvex@150 1.27 against 1.43 (seed 5 4.06 -> 1.49),
+#: multimodal@150 0.57 against 0.70, disjoint4@300 0.61 against 0.67, quadrotor@300 0.58 against
+#: 0.75, bar10@300 5.71 against 6.49, at 1.1-1.3x the monte_carlo cost (quadrotor 231 against 216);
+#: with 5 and the runs uncapped, stopped at 2's cost, the quadrotor's seeds 0 and 1 ended at 0.78 and
+#: 1.24 % (449 and 447 runs) against 2's 0.42 and 0.70 %. With the loosest at 2, the cap on the
+#: sigma floor (2 eps_ref) binds nowhere; it is kept for a looser ``eps_max_factor``. Tuning seeds
+#: 100-102, 2 against 5 and 1: bar10 5.62 / 6.02 / 5.36, quadrotor 0.51 / 0.72 / 0.40, nonconvex
+#: 1.02 / 0.95 / 1.15.
+COVER_CONFIG = QoIAKMCSConfig(initial_fraction=0.2, explore_every=5, sequential=True, sigma_factor=0.5, sigma_cap=2.0,
+                              eps_max_factor=2.0)
 
 
 class QoIAKMCSCoverSampler(QoIAKMCSSampler):
@@ -296,11 +307,11 @@ class QoIAKMCSCoverSampler(QoIAKMCSSampler):
 #: ``akmcs_fixed``: ``akmcs_cover`` with no adaptive tolerance, every run at ``eps_ref``
 #: (``eps_max_factor`` 1 = ``eps_min_factor``). Measured on seeds 0-9, sigma0 0.05, the
 #: shipped model's mean misclassification in %, against ``akmcs_cover`` on the same seeds: bar2@100
-#: 0.68 against 0.64, nonconvex@150 1.52 against 1.43 (seed 1 6.26: the label SVM shipped on a
+#: 0.68 against 0.60, nonconvex@150 1.52 against 1.27 (seed 1 6.26: the label SVM shipped on a
 #: near tie of the held-out agreement, 0.946 against the regression's 0.941), multimodal@150 0.40
-#: against 0.70, disjoint4@300 0.54 against 0.67, quadrotor@300 0.49 against 0.75, bar10@300 5.25
-#: against 6.49. Under ``monte_carlo`` its cost is its run count, 1.4-3.0x ``akmcs_cover``'s (66 on
-#: bar2, 71 nonconvex, 82 multimodal, 100 disjoint4, 192 bar10, 216 quadrotor), so there the adaptive
+#: against 0.57, disjoint4@300 0.54 against 0.61, quadrotor@300 0.49 against 0.58, bar10@300 5.25
+#: against 5.71. Under ``monte_carlo`` its cost is its run count, 1.3-2.3x ``akmcs_cover``'s (75 on
+#: bar2, 80 nonconvex, 93 multimodal, 133 disjoint4, 231 bar10, 231 quadrotor), so there the adaptive
 #: one buys more runs for the same cost. Under ``iterative`` (`training.problem.cost_of`) a looser run
 #: costs one all the same, the two cost their run counts, and this one is the more accurate on four
 #: of the six problems.

@@ -48,16 +48,17 @@ SAMPLERS = {
 }
 DEFAULT_SAMPLER = "akmcs_cover"
 """`mavguard-train fit`'s and the bench's default, by measurement (issue 11; 10 seeds, sigma0 0.05,
-the shipped model's misclassification in %), akmcs_cover against sac: bar2@100 0.64 against 0.59,
-nonconvex@150 1.43 against 2.20, multimodal@150 0.70 against 3.50, disjoint4@300 0.67 against
-7.07, quadrotor@300 0.75 against 0.64, bar10@300 6.49 against 4.96. Its mean cost, in runs at
-sigma0: bar2 66 against 583, quadrotor 216 against 479, bar10 192 against about 1,200 (sac seeds
+the shipped model's misclassification in %), akmcs_cover against sac: bar2@100 0.60 against 0.59,
+nonconvex@150 1.27 against 2.20, multimodal@150 0.57 against 3.50, disjoint4@300 0.61 against
+7.07, quadrotor@300 0.58 against 0.64, bar10@300 5.71 against 4.96. Its mean cost, in runs at
+sigma0: bar2 75 against 583, quadrotor 231 against 479, bar10 231 against about 1,200 (sac seeds
 0-1). Algorithm 1 (``sac``) puts its runs where its critic believes the boundary is and misses
 what the critic has not seen (multimodal's and disjoint4's other modes); the cover's Sobol share
-finds them, and a Gaussian process per QoI knows where it is unsure. On the quadrotor ``sac`` is
-better, and its runs at 0.2 eps_ref give the daemon's certificate a tighter critic bound (Table 1
-through the daemon's selector, seeds 0-2: bound 0.150 against 0.159, 0.68 of the safe requests
-pass unchanged against 0.63), so the flight model of the README and ``make demo`` names ``sac``."""
+finds them, and a Gaussian process per QoI knows where it is unsure. On the quadrotor ``sac``'s
+runs at 0.2 eps_ref give the daemon's certificate a tighter critic bound (Table 1 through the
+daemon's selector, seeds 0-2, against akmcs_cover with its loosest run then at 5 eps_ref: bound
+0.150 against 0.159, 0.68 of the safe requests pass unchanged against 0.63), so the flight model of
+the README and ``make demo`` names ``sac``."""
 
 
 def make_sampler(name: str) -> Sampler:
