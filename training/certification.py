@@ -47,11 +47,12 @@ Measured on seeds 0-2 of the six problems when this module was added (issue 11):
 bound on the quadrotor (0.109-0.275 to 0.069-0.096) and leaves the others their old bound (bar2 seed
 1 gets the field, at its old 0.199).
 
-akmcs_cover's quadrotor fits get no field (seeds 0-5; issue 11, branch cert2): two thirds of their
-runs are at eps_ref, 172-183 of them within 0.1 of the boundary, where a third of the observed labels
-are wrong against the truth, so the classifier's stand-in is "wrong" where the critic vouches and
-the second rule withholds the field. Tried and not kept, since each certified more truly invalid
-inputs than this rule on some fit (of 20,000 uniform inputs, the Table 1 daemon row):
+akmcs_cover's quadrotor fits, with its loosest run at 5 eps_ref, got no field (seeds 0-5; issue
+11): two thirds of their runs are at eps_ref, 172-183 of them within 0.1 of the boundary, where a
+third of the observed labels are wrong against the truth, so the classifier's stand-in is "wrong"
+where the critic vouches and the second rule withholds the field. Tried and not kept, since each
+certified more truly invalid inputs than this rule on some fit (of 20,000 uniform inputs, the
+Table 1 daemon row):
 
 - believing only the labels at eps_ref that noise flips with P <= 0.025 (`training.svm.label_flip_prob`):
   akmcs_cover seeds 0, 2, 3, 4 got the field (valid_unchanged 0.61-0.66 to 0.71-0.77 for seeds 2

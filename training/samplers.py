@@ -56,9 +56,8 @@ sigma0: bar2 75 against 583, quadrotor 231 against 479, bar10 231 against about 
 what the critic has not seen (multimodal's and disjoint4's other modes); the cover's Sobol share
 finds them, and a Gaussian process per QoI knows where it is unsure. On the quadrotor ``sac``'s
 runs at 0.2 eps_ref give the daemon's certificate a tighter critic bound (Table 1 through the
-daemon's selector, seeds 0-2, against akmcs_cover with its loosest run then at 5 eps_ref: bound
-0.150 against 0.159, 0.68 of the safe requests pass unchanged against 0.63), so the flight model of
-the README and ``make demo`` names ``sac``."""
+daemon's selector, seeds 0-2: bound 0.150 against 0.152, 0.68 of the truly valid requests pass
+unchanged against 0.65), so the flight model of the README and ``make demo`` names ``sac``."""
 
 
 def make_sampler(name: str) -> Sampler:
