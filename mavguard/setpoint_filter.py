@@ -139,6 +139,21 @@ def certifiable_share(model, error_bound: float, n: int = 2000) -> float | None:
     return float(ok.mean())
 
 
+LOW_CERTIFIABLE = 0.05
+"""Below this `certifiable_share`, `mavguard run` (at start) and `mavguard-train fit` say so."""
+
+
+def certifiable_note(model, error_bound: float) -> tuple[float | None, str | None]:
+    """`certifiable_share` and, below `LOW_CERTIFIABLE`, what it means for the flight."""
+    share = certifiable_share(model, error_bound)
+    if share is None or share >= LOW_CERTIFIABLE:
+        return share, None
+    source = model.error_stats.get("source", "training")
+    return share, (f"the critic's error bound {error_bound:.3f} (from the model's {source} errors) leaves "
+                   f"{share:.1%} of the trained box certifiable: most setpoints will be replaced "
+                   f"or get the fallback; a model trained on more runs has a tighter bound")
+
+
 def edge_bounds(angles_rad, euler_rates_rad_s, lo, hi, horizon_s: float, time_constant_s: float,
                 margin_rad: float, rate_lo, rate_hi) -> tuple[list[float], list[float]]:
     """The Euler-rate commands ``(lo, hi)`` (roll, pitch, yaw) that keep roll and pitch within
@@ -215,12 +230,9 @@ class SetpointFilter:
         self.selector = Selector(model, selector_settings(settings, self.error_bound, self.candidate_bound))
         if model.critic is None:
             self.notes.append("the model has no critic: setpoints are checked by the SVM alone; fault detection is off")
-        self.certifiable_share = certifiable_share(model, self.error_bound)
-        if self.certifiable_share is not None and self.certifiable_share < 0.05:
-            source = model.error_stats.get("source", "training")
-            self.notes.append(f"the critic's error bound {self.error_bound:.3f} (from the model's {source} errors) leaves "
-                              f"{self.certifiable_share:.1%} of the trained box certifiable: most setpoints will be replaced "
-                              f"or get the fallback; a model trained on more runs has a tighter bound")
+        self.certifiable_share, note = certifiable_note(model, self.error_bound)
+        if note:
+            self.notes.append(note)
         self.rng = np.random.default_rng(settings.seed)
         box, kernel = model.box, self.selector.kernel
         self._box_lo, self._box_hi = box.lo.tolist(), box.hi.tolist()  # floats for the edge look-ahead

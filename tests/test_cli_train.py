@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 
 from mavguard.model import load_model
+from mavguard.setpoint_filter import LOW_CERTIFIABLE
 from training.classifier import REGRESSION_SOURCES
 from training.samplers import DEFAULT_SAMPLER
 
@@ -109,11 +110,16 @@ def test_fit_json_carries_the_documented_keys_with_the_right_types(runs, workdir
     assert type(doc["runs"]) is int and doc["runs"] == 30
     assert isinstance(doc["cost"], float) and doc["cost"] > 0
     assert isinstance(doc["misclassification"], float) and 0.0 <= doc["misclassification"] <= 1.0
+    assert isinstance(doc["certifiable_share"], float) and 0.0 <= doc["certifiable_share"] <= 1.0
 
 
 def test_fit_human_output_mentions_misclassification_and_the_model(runs):
     out = _ok(runs["fit B"]).stdout
     assert "misclassification" in out and "B.mgm" in out
+    # A and B are the same fit: B says A's certifiable share, and warns (on stderr) if it is low
+    share = json.loads(runs["fit A --json"].stdout)["certifiable_share"]
+    assert f"can pass {share:.1%} of the trained box unchanged" in out
+    assert ("warning: the critic's error bound" in runs["fit B"].stderr) == (share < LOW_CERTIFIABLE)
     with pytest.raises(json.JSONDecodeError):
         json.loads(out)
 

@@ -9,8 +9,10 @@ from pathlib import Path
 
 import numpy as np
 
+from mavguard.config import DaemonConfig
 from mavguard.errors import ConfigError
 from mavguard.model import load_model, save_model
+from mavguard.setpoint_filter import certifiable_note, filter_bounds
 
 from .algorithm1 import SHIPPED_CRITICS
 from .classifier import CLASSIFIERS, DEFAULT_CLASSIFIER
@@ -102,18 +104,25 @@ def cmd_fit(args) -> int:
            "batch": config.batch, "executor": pool.spec, "journal": str(journal.path),
            "replayed_runs": model.meta["replayed_runs"], "failed_runs": model.meta["failed_runs"],
            "cancelled_runs": len(model.meta["cancelled_runs"])}
+    bound = filter_bounds(model, DaemonConfig().filter)[0]
+    doc["certifiable_share"], note = certifiable_note(model, bound)
     if args.json:
         _json_out(doc)
     else:
         mis_txt = "n/a (no truth)" if mis is None else f"{100 * mis:.2f} %"
         print(f"{problem.name}: {sampler.name} seed {args.seed}: {result.runs} runs, cost {result.cost:.1f} "
               f"({args.cost_model}); misclassification {mis_txt}\nmodel written to {out}")
+        if doc["certifiable_share"] is not None:
+            print(f"the daemon's filter, at its default settings, can pass {doc['certifiable_share']:.1%} of the trained "
+                  f"box unchanged (critic error bound {bound:.3f})")
         if doc["failed_runs"]:
             print(f"{len(doc['failed_runs'])} runs failed every attempt (listed in the model's metadata):", file=sys.stderr)
             for r in doc["failed_runs"]:
                 print(f"  run {r['index']} a={r['a']}: {r['error']}", file=sys.stderr)
         if doc["replayed_runs"]:
             print(f"{doc['replayed_runs']} runs taken from the journal {journal.path}, not run again")
+    if note:
+        print(f"warning: {note}", file=sys.stderr)
     return 0
 
 
