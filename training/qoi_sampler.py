@@ -286,8 +286,9 @@ class QoIAKMCSSampler(Sampler):
 #: multimodal@150 0.57 against 0.70, disjoint4@300 0.61 against 0.67, quadrotor@300 0.58 against
 #: 0.75, bar10@300 5.71 against 6.49, at 1.1-1.3x the monte_carlo cost (quadrotor 231 against 216);
 #: with 5 and the runs uncapped, stopped at 2's cost, the quadrotor's seeds 0-2 ended at 0.78, 1.24
-#: and 1.48 % (about 450 runs) against 2's 0.42, 0.70 and 0.57 %, disjoint4's seeds 0-4 at 0.60 %
-#: (330-430 runs) against 2's 0.65 %. With the loosest at 2, the cap on the
+#: and 1.48 % (about 450 runs) against 2's 0.42, 0.70 and 0.57 %, bar10's seeds 0-3 at 6.59 %
+#: (445-508 runs) against 2's 5.70 %, disjoint4's seeds 0-4 at 0.60 % (330-430 runs) against 2's
+#: 0.65 %. With the loosest at 2, the cap on the
 #: sigma floor (2 eps_ref) binds nowhere; it is kept for a looser ``eps_max_factor``. Tuning seeds
 #: 100-102, 2 against 5 and 1: bar10 5.62 / 6.02 / 5.36, quadrotor 0.51 / 0.72 / 0.40, nonconvex
 #: 1.02 / 0.95 / 1.15.
