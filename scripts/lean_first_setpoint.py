@@ -31,16 +31,11 @@ import time
 from pathlib import Path
 
 import mavguard  # noqa: F401  (MAVLink 2 before pymavlink)
+from mavguard.ports import free_port
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 BIN = Path(sys.executable).parent
 RATES = (0.1, 0.0, 0.0)
-
-
-def _port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def _status_kb(pid: int) -> dict:
@@ -69,7 +64,7 @@ def _arrived(truth: Path, sent: set) -> tuple[bool, bool]:
 
 
 def one_run(model: str, scenario: str, workdir: Path, timeout_s: float = 120.0) -> dict:
-    p_sim, p_out = _port(), _port()
+    p_sim, p_out = free_port(), free_port()
     truth = workdir / f"truth-{p_sim}.jsonl"
     env = dict(os.environ, OPENBLAS_NUM_THREADS="1", OMP_NUM_THREADS="1")
     sim = subprocess.Popen([str(BIN / "mavguard-sim"), "--connect", f"udpin:127.0.0.1:{p_sim}", "--scenario", scenario,
