@@ -11,12 +11,12 @@ import numpy as np
 import pytest
 
 from mavguard.model import EnvelopeModel
-from training.algorithm1 import run
+from training.algorithm1 import REWARD_FLOOR, reward_of, run
 from training.evaluate import misclassification, table1
 from training.problems import get_problem
 from training.samplers import make_sampler
 from training.svm import ConstantClassifier, svm_params
-from training.trainer import TrainConfig, error_stats, fit
+from training.trainer import TrainConfig, error_stats, fit, saturated_qois
 
 BUDGET = 40
 CONFIG = TrainConfig(budget_runs=BUDGET, pool_size=5000, check_size=500, critic_steps=300)
@@ -100,6 +100,49 @@ def test_sac_last_runs_lie_nearer_the_boundary_than_random_runs(name, budget):
     assert median["sac"] < 0.5 * median["random"], (
         f"{name}: median |f_hat| of the last 50 runs: sac {median['sac']:.4f}, random {median['random']:.4f} "
         f"(ratio {median['sac'] / median['random']:.2f}, needs < 0.5)")
+
+
+# --- what the regressions see ------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("name", ["nonconvex", "disjoint4", "quadrotor"])
+def test_saturated_qois_keep_every_label_and_floored_reward_and_clip_only_beyond_the_floor(name):
+    problem = get_problem(name)
+    a = problem.box.uniform(20_000, np.random.default_rng(3))
+    q = problem.run(a, np.full(len(a), 0.1), np.random.default_rng(4)).qois
+    s = saturated_qois(q, problem.envelope)
+    env = problem.envelope
+    assert np.array_equal(env.valid(s), env.valid(q))
+    assert np.array_equal(reward_of(env.f_hat(s)), reward_of(env.f_hat(q)))
+    moved = s != q
+    on = np.array([[lim.qoi == qoi for qoi in env.qois] for lim in env.limits])  # (limit, QoI)
+    for j in range(len(env.qois)):  # a QoI moves only where every limit on it is beyond the floor
+        assert np.all(np.abs(env.margins(q)[moved[:, j]][:, on[:, j]]) >= -REWARD_FLOOR)
+    if name == "quadrotor":  # its QoIs never leave the floor's reach: nothing moves
+        assert not moved.any()
+    else:  # the tan poles and the product's corners: some runs move, onto the floor's reach exactly
+        assert moved.any(axis=1).mean() > 0.01
+        assert np.allclose(np.abs(env.margins(s)[moved[:, 0]]), -REWARD_FLOOR)
+
+
+def test_a_qoi_critic_whose_first_fit_stalls_is_restarted_to_one_that_follows_the_runs():
+    # the 300 runs of `mavguard-train fit --problem disjoint4 --sampler akmcs_cover --seed 9`: from
+    # initialization 2, L-BFGS stops at the near-constant fit (its daemon certified nothing)
+    from pathlib import Path
+
+    from sklearn.neural_network import MLPRegressor
+
+    from training.trainer import QOI_ACTIVATION, QOI_ALPHA, QOI_HIDDEN, qoi_critic
+
+    runs = np.load(Path(__file__).parent / "data" / "runs" / "disjoint4-akmcs_cover-seed9.npz")
+    x, q = runs["x_unit"], saturated_qois(runs["qois"], get_problem("disjoint4").envelope)
+    target = ((q - q.mean(axis=0)) / q.std(axis=0))[:, 0]
+    one = MLPRegressor(hidden_layer_sizes=QOI_HIDDEN, activation=QOI_ACTIVATION, solver="lbfgs", alpha=QOI_ALPHA,
+                       max_iter=2000, tol=1e-7, random_state=2).fit(x, target)
+    assert 1.0 - np.mean((one.predict(x) - target) ** 2) < 0.05  # the stall this test is about
+    critic = qoi_critic(x, q, get_problem("disjoint4").envelope, seed=2)
+    r2 = 1.0 - np.mean((critic.qois(x)[:, 0] - q[:, 0]) ** 2) / np.var(q[:, 0])
+    assert r2 > 0.8, f"the shipped critic explains {r2:.3f} of its runs' variance"
 
 
 # --- error statistics (eq. 16-17) ---------------------------------------------------------------

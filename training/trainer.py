@@ -17,7 +17,7 @@ import numpy as np
 from mavguard.errors import SimulatorError
 from mavguard.model import CriticParams, EnvelopeModel
 
-from .algorithm1 import History, TrainConfig, reward_of, run
+from .algorithm1 import REWARD_FLOOR, History, TrainConfig, reward_of, run
 from .certification import at_reference, certification_bound
 from .classifier import (IntersectionSVC, ScaledSVC, cell_volumes, choose_source, fit_intersection, fit_to_regression,
                          margin_gp, positive_qois, qoi_gp, qoi_groups)
@@ -152,9 +152,10 @@ def _fit_critic(X: np.ndarray, Q: np.ndarray, r: np.ndarray, problem: Problem, s
                 eps: np.ndarray | None = None, gp=None) -> CriticParams:
     """The shipped critic's recipe, fitted to the runs ``X`` (QoIs ``Q``, rewards ``r``, tolerances
     ``eps``: ``qoi_distilled`` needs them for its GP, or the fitted ``gp`` of these runs); the
-    K-fold error estimate refits it without each fold."""
+    K-fold error estimate refits it without each fold. ``qoi`` regresses ``Q`` saturated at the
+    reward floor (`saturated_qois`)."""
     if config.shipped_critic == "qoi":
-        return qoi_critic(X, Q, problem.envelope, seed)
+        return qoi_critic(X, saturated_qois(Q, problem.envelope), problem.envelope, seed)
     if config.shipped_critic == "qoi_distilled":
         if gp is None:
             if eps is None:
@@ -182,6 +183,19 @@ QOI_ALPHA = 1.0
 truth (mean / q95 / max reward error): 1e-4 0.055 / 0.145 / 0.36 (it interpolates the noise), 1.0
 0.020 / 0.065 / 0.24, 3.0 0.064 / 0.23 / 0.54 (it smooths the limits away)."""
 
+QOI_MIN_R2 = 0.05
+"""A QoI regression whose worst QoI explains less than this share of its runs' variance has stalled:
+L-BFGS stops within a few hundred iterations at the near-constant fit (R^2 0.004-0.007). It did on
+disjoint4, whose product is odd in every input, with no first-order trend for a fit from small
+weights to follow: on akmcs_cover's seed-9 runs from 3 of 12 initializations, and on a 200-run
+fold of seed 0 from all 12 at this penalty, and from none at a third of it (R^2 0.98). A stalled
+fit is refitted from a new initialization with the penalty times ``QOI_RESTART_ALPHA``, up to
+``QOI_RESTARTS`` fits in all, and the best kept; a stall costs under a second. Fits that did not
+stall explained at least 0.13 (nonconvex, whose poles an MLP this smooth cannot follow), 0.44
+(multimodal), 0.86 (bar2), 0.91 (disjoint4), 0.95 (bar10) and 0.99 (quadrotor), seeds 0-9."""
+QOI_RESTARTS = 4
+QOI_RESTART_ALPHA = 0.3
+
 
 def qoi_critic(X: np.ndarray, Q: np.ndarray, envelope, seed: int, hidden=QOI_HIDDEN, alpha: float = QOI_ALPHA,
                max_iter: int = 2000) -> CriticParams:
@@ -193,7 +207,9 @@ def qoi_critic(X: np.ndarray, Q: np.ndarray, envelope, seed: int, hidden=QOI_HID
     certifiable. The QoIs themselves are smooth (the quadrotor's are the Euler rates and
     ``p = phi_dot - psi_dot sin(theta)``), so an MLP regression of them, standardized, with the
     known limits applied afterwards (``rbar = -|f_hat(q)|``), learns from the same runs what the
-    reward critic cannot. L-BFGS on the full batch: deterministic for a seed, a few seconds.
+    reward critic cannot. L-BFGS on the full batch: deterministic for a seed, a few seconds (a
+    stalled fit is restarted: `QOI_MIN_R2`). The shipped critic regresses the runs' QoIs
+    saturated at the reward floor (`saturated_qois`, in `_fit_critic`).
     Runs whose QoIs are not finite are left out (they have no value to regress). ``envelope``
     holds the limits; ``alpha`` and ``max_iter`` are the L2 penalty and L-BFGS's iteration cap
     (`training.distill` fits the same MLP to a GP's noise-free posterior mean).
@@ -208,14 +224,51 @@ def qoi_critic(X: np.ndarray, Q: np.ndarray, envelope, seed: int, hidden=QOI_HID
     mean = Qo.mean(axis=0)
     scale = Qo.std(axis=0)
     scale = np.where(scale > 1e-12, scale, 1.0)
-    reg = MLPRegressor(hidden_layer_sizes=tuple(hidden), activation=QOI_ACTIVATION, solver="lbfgs", alpha=alpha,
-                       max_iter=max_iter, tol=1e-7, random_state=int(seed) % (2**32))
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", ConvergenceWarning)  # the iteration cap is the budget
-        target = (Qo - mean) / scale
-        reg.fit(Xo, target[:, 0] if target.shape[1] == 1 else target)  # one QoI: sklearn wants a 1-d target
+    target = (Qo - mean) / scale
+    best, best_r2 = None, -np.inf
+    for k in range(QOI_RESTARTS):  # a restart only where the first fit stalled (see QOI_MIN_R2)
+        reg = MLPRegressor(hidden_layer_sizes=tuple(hidden), activation=QOI_ACTIVATION, solver="lbfgs",
+                           alpha=alpha * QOI_RESTART_ALPHA**k, max_iter=max_iter, tol=1e-7,
+                           random_state=(int(seed) + k * 1_000_003) % (2**32))
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", ConvergenceWarning)  # the iteration cap is the budget
+            reg.fit(Xo, target[:, 0] if target.shape[1] == 1 else target)  # one QoI: sklearn wants a 1-d target
+        pred = reg.predict(Xo).reshape(target.shape)
+        r2 = float(np.min(1.0 - np.mean((pred - target) ** 2, axis=0)))  # the worst QoI's (the targets have variance 1)
+        if r2 > best_r2:
+            best, best_r2 = reg, r2
+        if r2 >= QOI_MIN_R2:
+            break
+    reg = best
     layers = [(np.asarray(w, float).T.copy(), np.asarray(b, float).copy()) for w, b in zip(reg.coefs_, reg.intercepts_)]
     return CriticParams([layers], QOI_ACTIVATION, mean, scale, "qoi", envelope)
+
+
+def saturated_qois(Q: np.ndarray, envelope, reach: float = -REWARD_FLOOR) -> np.ndarray:
+    """``Q`` with each QoI clipped to where some limit on it is within ``reach`` margins: what the
+    QoI critic regresses.
+
+    Beyond that every limit on the QoI is ``reach`` or more away, on the same side as before, so
+    the clip keeps each run's label and its floored reward (`reward_of`) exactly. It keeps the
+    regression's scale from outliers the reward does not see: nonconvex's ``tan`` poles put runs at
+    ``f`` of -100 or less, disjoint4's product reaches 30 margins, and their weight in the
+    standardization and the squared loss flattens the fit near the boundary, where the daemon's
+    certificate needs it. Only the critic: the Gaussian processes of the sampler and the classifier
+    did worse on saturated QoIs (disjoint4 misclassified 1.3-2.5 % against 0.4-0.7 %, seeds 0-9),
+    since the clip's kink is no stationary process. Of the six built-in problems only nonconvex and
+    disjoint4 have runs beyond the floor's reach. With it and `QOI_MIN_R2`'s restarts (akmcs_cover,
+    seeds 0-9, Table 1's daemon row), disjoint4's critic bound went 1.60 -> 0.85 (mean), the truly
+    valid candidates passed unchanged 0.51 -> 0.75 and those left without a target 10 % -> 0 %;
+    nonconvex's 0.97 -> 0.86, 0.42 -> 0.55 and 20 % -> 15 %, but its certificate's targets that
+    are truly invalid went 1.5 % -> 2.4 % (the thin valid tongue at the pole, which neither its SVM
+    nor its critic follows).
+    """
+    Q = np.array(Q, float)
+    for i, name in enumerate(envelope.qois):
+        on = [lim for lim in envelope.limits if lim.qoi == name]
+        if on:
+            Q[:, i] = np.clip(Q[:, i], min(lim.value - reach * lim.s for lim in on), max(lim.value + reach * lim.s for lim in on))
+    return Q
 
 
 def distilled_critic(gp, X: np.ndarray, envelope, seed: int, config: DistillConfig = DistillConfig()) -> CriticParams:
