@@ -125,22 +125,23 @@ def test_saturated_qois_keep_every_label_and_floored_reward_and_clip_only_beyond
         assert np.allclose(np.abs(env.margins(s)[moved[:, 0]]), -REWARD_FLOOR)
 
 
-def test_a_qoi_critic_whose_first_fit_stalls_is_restarted_to_one_that_follows_the_runs():
-    # the 300 runs of `mavguard-train fit --problem disjoint4 --sampler akmcs_cover --seed 9`: from
-    # initialization 2, L-BFGS stops at the near-constant fit (its daemon certified nothing)
+def test_a_qoi_critic_whose_first_fit_stalls_is_refitted_to_one_that_follows_the_runs():
+    # the 200 runs of the third held-out fold of `mavguard-train fit --problem disjoint4 --seed 0`:
+    # at the critic's L2 penalty L-BFGS stops at the near-constant fit from every initialization
     from pathlib import Path
 
     from sklearn.neural_network import MLPRegressor
 
     from training.trainer import QOI_ACTIVATION, QOI_ALPHA, QOI_HIDDEN, qoi_critic
 
-    runs = np.load(Path(__file__).parent / "data" / "runs" / "disjoint4-akmcs_cover-seed9.npz")
+    runs = np.load(Path(__file__).parent / "data" / "runs" / "disjoint4-akmcs_cover-seed0-fold3.npz")
     x, q = runs["x_unit"], saturated_qois(runs["qois"], get_problem("disjoint4").envelope)
     target = ((q - q.mean(axis=0)) / q.std(axis=0))[:, 0]
-    one = MLPRegressor(hidden_layer_sizes=QOI_HIDDEN, activation=QOI_ACTIVATION, solver="lbfgs", alpha=QOI_ALPHA,
-                       max_iter=2000, tol=1e-7, random_state=2).fit(x, target)
-    assert 1.0 - np.mean((one.predict(x) - target) ** 2) < 0.05  # the stall this test is about
-    critic = qoi_critic(x, q, get_problem("disjoint4").envelope, seed=2)
+    for init in (3, 4):  # the stall this test is about
+        one = MLPRegressor(hidden_layer_sizes=QOI_HIDDEN, activation=QOI_ACTIVATION, solver="lbfgs", alpha=QOI_ALPHA,
+                           max_iter=2000, tol=1e-7, random_state=init).fit(x, target)
+        assert 1.0 - np.mean((one.predict(x) - target) ** 2) < 0.05
+    critic = qoi_critic(x, q, get_problem("disjoint4").envelope, seed=3)
     r2 = 1.0 - np.mean((critic.qois(x)[:, 0] - q[:, 0]) ** 2) / np.var(q[:, 0])
     assert r2 > 0.8, f"the shipped critic explains {r2:.3f} of its runs' variance"
 
