@@ -253,15 +253,17 @@ def saturated_qois(Q: np.ndarray, envelope, reach: float = -REWARD_FLOOR) -> np.
     regression's scale from outliers the reward does not see: nonconvex's ``tan`` poles put runs at
     ``f`` of -100 or less, disjoint4's product reaches 30 margins, and their weight in the
     standardization and the squared loss flattens the fit near the boundary, where the daemon's
-    certificate needs it. Only the critic: the Gaussian processes of the sampler and the classifier
-    did worse on saturated QoIs (disjoint4 misclassified 1.3-2.5 % against 0.4-0.7 %, seeds 0-9),
-    since the clip's kink is no stationary process. Of the six built-in problems only nonconvex and
-    disjoint4 have runs beyond the floor's reach. With it and `QOI_MIN_R2`'s restarts (akmcs_cover,
+    certificate needs it. Only the critic: the Gaussian processes did worse on saturated QoIs, since
+    the clip's kink is no stationary process (seeds 0-9). With the sampler's and the classifier's
+    saturated, disjoint4 misclassified 1.3-2.5 % against 0.4-0.7 %; with the classifier's alone,
+    1.52 % against 0.61 %. Offered as one more classifier source, ranked held out with the others,
+    disjoint4 never chose it and nonconvex chose it on 3 seeds, for the same mean (1.27 %). Of the
+    six built-in problems only nonconvex and disjoint4 have runs beyond the floor's reach. With it and `QOI_MIN_R2`'s restarts (akmcs_cover,
     seeds 0-9, Table 1's daemon row), disjoint4's critic bound went 1.60 -> 0.85 (mean), the truly
     valid candidates passed unchanged 0.51 -> 0.75 and those left without a target 10 % -> 0 %;
     nonconvex's 0.97 -> 0.86, 0.42 -> 0.55 and 20 % -> 15 %, but its certificate's targets that
-    are truly invalid went 1.5 % -> 2.4 % (the thin valid tongue at the pole, which neither its SVM
-    nor its critic follows).
+    are truly invalid went 1.5 % -> 2.4 % (on the flanks of the valid tongue at the pole, and at a
+    corner the SVM extrapolates as valid, where its SVM and its critic are wrong together).
     """
     Q = np.array(Q, float)
     for i, name in enumerate(envelope.qois):
