@@ -266,10 +266,10 @@ def saturated_qois(Q: np.ndarray, envelope, reach: float = -REWARD_FLOOR) -> np.
     corner the SVM extrapolates as valid, where its SVM and its critic are wrong together).
     """
     Q = np.array(Q, float)
-    for i, name in enumerate(envelope.qois):
-        on = [lim for lim in envelope.limits if lim.qoi == name]
-        if on:
-            Q[:, i] = np.clip(Q[:, i], min(lim.value - reach * lim.s for lim in on), max(lim.value + reach * lim.s for lim in on))
+    for name, idx in qoi_groups(envelope):
+        on = [envelope.limits[k] for k in idx]
+        i = envelope.qois.index(name)
+        Q[:, i] = np.clip(Q[:, i], min(lim.value - reach * lim.s for lim in on), max(lim.value + reach * lim.s for lim in on))
     return Q
 
 
