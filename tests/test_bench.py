@@ -41,8 +41,8 @@ def _run(argv, capsys):
     return json.loads(capsys.readouterr().out)
 
 
-# The suite's 300 s hang guard is not a timing check: this bench takes about 55 s on a quiet 2-core
-# machine and passed 300 s twice under load 9-10 (helpers' training beside it). A hang still fails.
+# The suite's 300 s hang guard is not a timing check: this bench took 118-130 s alone on this
+# 2-core machine (one process, one thread) and passed 300 s twice under load 9-10. A hang still fails.
 @pytest.mark.timeout(900)
 def test_reduced_bench_outputs_are_complete_consistent_and_resumable(bench, capsys):
     out, samplers, argv = bench

@@ -114,7 +114,7 @@ def test_the_bench_fans_its_cells_out_over_the_cluster(cluster):
     from training.bench import Cell, run_bench
 
     address, _ = cluster
-    cells = [Cell("bar2", "random", seed, 12) for seed in range(3)]
+    cells = [Cell("bar2", "random", seed, 12, small=True) for seed in range(3)]  # quick cells: the fan-out is checked, not the fits
     here = run_bench(cells, None)
     there = run_bench(cells, address)
     keys = ("problem", "sampler", "seed", "runs", "cost", "misclassification")

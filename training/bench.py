@@ -53,11 +53,13 @@ class Cell:
 
 def small_config() -> dict:
     """`TrainConfig` fields of a quick cell (``--small``): a smaller pool, regression and critic,
-    to check the bench and the trainer's plumbing, not to measure."""
+    and two of the classifier's sources (still ranked held out, one a Gaussian process, fitted
+    without restarts), to check the bench and the trainer's plumbing, not to measure."""
     from .classifier import RegressionSVMConfig
 
     return dict(pool_size=2000, check_size=200, critic_steps=200,
-                regression_svm=RegressionSVMConfig(pool=10_000, near=600, uniform=300, gammas=(8.0,), validation=1000))
+                regression_svm=RegressionSVMConfig(pool=10_000, near=600, uniform=300, gammas=(8.0,), validation=1000,
+                                                   sources=("critic", "gp"), gp_restarts=0))
 
 
 def budget_for(problem: str, dim: int, budget: int | None) -> int:
