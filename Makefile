@@ -24,12 +24,14 @@ venv: $(STAMP)
 # worker per core; a test file runs whole on one worker, so its module fixtures (a fit, a flight)
 # are built once; one BLAS/OpenMP thread each, as two workers with two threads each on two cores
 # wait on each other's spinning threads. Then the `realtime` tests (live flights, MAVProxy, run
-# timeouts) alone, so that no other test competes with them for the CPU. Both parts always run;
-# either failing fails. Each lists its 15 slowest tests, so a CI log shows where the time goes.
+# timeouts), two files at a time and none of the CPU-bound rest beside them: they judge delays by
+# the vehicle's and the simulator's clocks, and they passed so with a busy loop on one of the two
+# cores (271 s one at a time, 175-178 s two at a time). Both parts always run; either failing
+# fails. Each lists its 15 slowest tests, so a CI log shows where the time goes.
+THREADS := OMP_NUM_THREADS=1 MKL_NUM_THREADS=1 OPENBLAS_NUM_THREADS=1
 test: $(STAMP)
-	OMP_NUM_THREADS=1 MKL_NUM_THREADS=1 OPENBLAS_NUM_THREADS=1 \
-	$(BIN)/python -m pytest -q --durations=15 -n auto --dist loadfile -m "not realtime"; a=$$?; \
-	$(BIN)/python -m pytest -q --durations=15 -m realtime; b=$$?; \
+	$(THREADS) $(BIN)/python -m pytest -q --durations=15 -n auto --dist loadfile -m "not realtime"; a=$$?; \
+	$(THREADS) $(BIN)/python -m pytest -q --durations=15 -n 2 --dist loadfile -m realtime; b=$$?; \
 	test $$a -eq 0 && test $$b -eq 0
 
 demo: $(STAMP)
