@@ -109,7 +109,8 @@ def test_one_svm_per_qoi_draws_the_corners_where_the_quadrotors_limits_meet():
     def margins(x):
         return p.envelope.margins(p.truth(p.box.from_unit(x)))
 
-    cfg = RegressionSVMConfig(pool=30_000, near=1500, uniform=500, gammas=(2.0, 8.0), validation=3000)
+    # wide_points 1: the one SVM, whose widths do not follow the corners, gets no more points than the parts
+    cfg = RegressionSVMConfig(pool=30_000, near=1500, uniform=500, gammas=(2.0, 8.0), validation=3000, wide_points=1.0)
     test = np.random.default_rng(5).uniform(-1, 1, (20_000, 6))
     truth = margins(test).min(axis=1) >= 0
     assert qoi_groups(p.envelope) == [("p", [0, 1]), ("phi_dot", [2, 3]), ("theta_dot", [4, 5])]
@@ -305,3 +306,21 @@ def test_wider_kernels_are_tried_only_where_the_usual_widths_do_not_follow_the_r
     assert usual.svc.gamma == 8.0 and usual.agreement >= 0.99
     with pytest.raises(ValueError, match="gamma"):
         fit_to_regression(flat, 10, np.random.default_rng(4), RegressionSVMConfig(**unfit))
+
+
+def test_the_wider_kernels_are_fitted_to_more_points_and_follow_the_regression_better_for_them():
+    """Where the usual widths fail to follow the regression, the wider ones get ``wide_points``
+    times the ``near`` and ``uniform`` points; the usual ones keep ``near`` + ``uniform``."""
+    small = dict(pool=10_000, near=600, uniform=300, gammas=(8.0,), wide_gammas=(0.1,), validation=2000)
+    flat = lambda x: x.mean(axis=1)  # noqa: E731  (ten inputs: gamma 8 does not follow it)
+    pool = np.random.default_rng(4).uniform(-1.0, 1.0, size=(10_000, 10))  # fit_to_regression's pool
+    n_near = int(np.sum(np.abs(flat(pool)) < RegressionSVMConfig().band))
+    assert n_near > 2400  # enough for every count below
+    fewer = fit_to_regression(flat, 10, np.random.default_rng(4), RegressionSVMConfig(**small, wide_points=1.0))
+    more = fit_to_regression(flat, 10, np.random.default_rng(4), RegressionSVMConfig(**small, wide_points=4.0))
+    usual = fit_to_regression(flat, 10, np.random.default_rng(4),
+                              RegressionSVMConfig(**small, wide_below=0.0, wide_points=4.0))
+    assert fewer.svc.gamma == more.svc.gamma == 0.1 and usual.svc.gamma == 8.0
+    assert fewer.svc.shape_fit_[0] == 600 + 300 and more.svc.shape_fit_[0] == 2400 + 1200
+    assert usual.svc.shape_fit_[0] == 600 + 300  # the usual widths never see the wider ones' points
+    assert more.agreement > fewer.agreement

@@ -13,7 +13,8 @@ fits one to what the regression knows:
    quadrotor's yaw and roll angle do not enter its limits, and an isotropic kernel spends its
    support vectors on them: 4.5 % where the scaled one reaches 1.3-1.6 %);
 3. fit the RBF SVM to those labels for each ``gamma`` in ``gammas`` and keep the one that agrees
-   best with the regression on a fresh uniform validation set;
+   best with the regression on a fresh uniform validation set; where none agrees well, try wider
+   ones (``wide_gammas``) on twice the points (``wide_points``);
 4. (ours) where the limits bound two or more QoIs (the quadrotor's ``p``, ``phi_dot``,
    ``theta_dot``), do 1-3 for each QoI's limits alone and ship the intersection
    (`fit_intersection`, `mavguard.svm_model.SVMIntersection`): each SVM draws one smooth
@@ -106,6 +107,17 @@ class RegressionSVMConfig:
     ``gammas``' kernels. bar10 sac@300 seed 0 fitted to ``gp_additive`` (its own sign 3.51 %):
     gamma 2 12.45 % misclassified (6,574 support vectors, agreement 0.879), 0.5 5.93 %, 0.15
     4.82 % (0.958), 0.1 5.03 %, 0.05 5.04 % (2,171-3,065 SVs); C 1e4 or 1e5 no better."""
+    wide_points: float = 2.0
+    """Ours: the wider widths are fitted to this many times ``near`` and ``uniform`` points. Where
+    the usual widths fail to follow the regression (bar10), the points lie far apart for an SVM of
+    8,000 points too. bar10 akmcs_cover@300, the SVM refitted to the regression each fit shipped
+    (seeds 0 / 1; 6,000 + 2,000 points: 5.34 / 5.57 % misclassified, 2,016 / 2,383 support
+    vectors): 6,000 + 8,000 5.05 / 5.15 % (2,469 / 2,910); 12,000 + 4,000 4.48 / 5.08 % (3,585 /
+    4,233); band 0.3 instead of 0.1 6.26 / 6.28 %, with 12,000 near 5.47 % (seed 0). Over seeds 0-9
+    (`fit`, 2): 5.71 -> 5.25 %, every seed better, each fit about 1.5x as long. Every fit of the
+    other problems read agrees past ``wide_below`` with the usual widths (akmcs_cover seeds 0-9 of
+    the four others, the least part 0.9946 on the quadrotor; `make demo`'s sac seed 0), so there
+    nothing changes."""
     wide_below: float = 0.99
     """Tried on every QoI's part, 0.5 out-validated ``gammas`` on some quadrotor parts by a hair
     (seed 0's ``phi_dot``: 323 support vectors against 210, the same 0.63 % misclassified) and
@@ -237,16 +249,22 @@ def _fit_boundary(f, fp: np.ndarray, pool: np.ndarray, val: np.ndarray, valid_va
     ``fp`` on ``pool`` and valid on ``val`` where ``valid_val``; ``keep`` narrows the near points
     to a part of the pool (`fit_intersection`). ``None`` when the labels hold one class."""
     sel = np.abs(fp) < config.band if keep is None else (np.abs(fp) < config.band) & keep
-    near = pool[sel][: config.near]
-    x = np.vstack([near, pool[-config.uniform:]])
-    y = np.where(np.concatenate([fp[sel][: config.near], fp[-config.uniform:]]) >= 0, 1, -1)
+
+    def points(n_near, n_uniform):  # the near points first, then the uniform ones, and their labels
+        x = np.vstack([pool[sel][:n_near], pool[-n_uniform:]])
+        return x, np.where(np.concatenate([fp[sel][:n_near], fp[-n_uniform:]]) >= 0, 1, -1)
+
+    x, y = points(config.near, config.uniform)
     if len(np.unique(y)) < 2:
         return None
+    near = pool[sel][: config.near]
     scale = sensitivity_scale(f, near if len(near) >= 10 else x, config.scale_floor)
     best = None
     for i, gamma in enumerate(config.gammas + config.wide_gammas):
         if i >= len(config.gammas) and best is not None and best.agreement >= config.wide_below:
             break  # the usual widths follow the regression: a wider one would only cost support vectors
+        if i == len(config.gammas):  # the wider widths, on more points (`RegressionSVMConfig.wide_points`)
+            x, y = points(round(config.wide_points * config.near), round(config.wide_points * config.uniform))
         svc = SVC(kernel="rbf", C=config.C, gamma=gamma, cache_size=500).fit(x * scale, y)
         agree = float(np.mean((svc.decision_function(val * scale) >= 0) == valid_val))
         if best is None or agree > best.agreement:
