@@ -238,8 +238,14 @@ def test_a_changed_byte_in_the_arrays_is_refused_as_a_checksum_mismatch(model_by
 
 def test_a_header_that_means_the_same_but_is_not_as_written_is_refused(model_bytes):
     header, body = split(model_bytes)
-    for text in (json.dumps(header, sort_keys=True).encode(), json.dumps(header, sort_keys=True, separators=(",", ":")).encode() + b"\t",
-                 json.dumps(header, separators=(",", ":")).encode()):
+    (n,) = struct.unpack_from("<Q", model_bytes)
+    compact = json.dumps(header, separators=(",", ":")).encode()
+    texts = [json.dumps(header, sort_keys=True).encode(), json.dumps(header, sort_keys=True, separators=(",", ":")).encode() + b"\t",
+             compact, compact + b" " * 8]  # the writer pads with fewer than 8 spaces
+    # the compact text is the one written when its length needs no padding (one header in eight)
+    altered = [t for t in texts if t != model_bytes[8:8 + n]]
+    assert len(altered) >= 3
+    for text in altered:
         with pytest.raises(ModelFileError, match="altered"):
             model_from_bytes(frame(text, body))
 
