@@ -249,15 +249,16 @@ def _fit_boundary(f, fp: np.ndarray, pool: np.ndarray, val: np.ndarray, valid_va
     ``fp`` on ``pool`` and valid on ``val`` where ``valid_val``; ``keep`` narrows the near points
     to a part of the pool (`fit_intersection`). ``None`` when the labels hold one class."""
     sel = np.abs(fp) < config.band if keep is None else (np.abs(fp) < config.band) & keep
+    pool_near, fp_near = pool[sel], fp[sel]
 
     def points(n_near, n_uniform):  # the near points first, then the uniform ones, and their labels
-        x = np.vstack([pool[sel][:n_near], pool[-n_uniform:]])
-        return x, np.where(np.concatenate([fp[sel][:n_near], fp[-n_uniform:]]) >= 0, 1, -1)
+        x = np.vstack([pool_near[:n_near], pool[-n_uniform:]])
+        return x, np.where(np.concatenate([fp_near[:n_near], fp[-n_uniform:]]) >= 0, 1, -1)
 
     x, y = points(config.near, config.uniform)
     if len(np.unique(y)) < 2:
         return None
-    near = pool[sel][: config.near]
+    near = pool_near[: config.near]
     scale = sensitivity_scale(f, near if len(near) >= 10 else x, config.scale_floor)
     best = None
     for i, gamma in enumerate(config.gammas + config.wide_gammas):
