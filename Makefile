@@ -20,19 +20,18 @@ $(STAMP): pyproject.toml | $(BIN)/python
 
 venv: $(STAMP)
 
-# The suite in two parts. First every test not judged by the wall clock, on one pytest-xdist
-# worker per core; a test file runs whole on one worker, so its module fixtures (a fit, a flight)
-# are built once; one BLAS/OpenMP thread each, as two workers with two threads each on two cores
-# wait on each other's spinning threads. Then the `realtime` tests (live flights, MAVProxy, run
-# timeouts), two files at a time and none of the CPU-bound rest beside them: they judge delays by
-# the vehicle's and the simulator's clocks, and they passed so with a busy loop on one of the two
-# cores (271 s one at a time, 175-178 s two at a time). Both parts always run; either failing
-# fails. Each lists its 15 slowest tests, so a CI log shows where the time goes.
+# The whole suite in one pytest-xdist run on NPROC workers (one more than the cores: the extra one
+# fills the real-time tests' waits), a test file whole on one worker so its module fixtures (a fit,
+# a flight) are built once, one BLAS/OpenMP thread each (workers with two threads each on two cores
+# wait on each other's spinning threads). The `realtime` tests (live flights, MAVProxy, run
+# timeouts) share the workers with the CPU-bound rest: they judge delays by the vehicle's and the
+# simulator's clocks, and they passed with both cores busy (Dec 2026, 2 cores: 532 s in two parts,
+# the realtime ones apart; 424 s on 2 workers, 381 s on 3). The 25 slowest tests are listed, so a
+# CI log shows where the time goes.
 THREADS := OMP_NUM_THREADS=1 MKL_NUM_THREADS=1 OPENBLAS_NUM_THREADS=1
+NPROC   ?= $(shell echo $$(( $$(nproc 2>/dev/null || echo 1) + 1 )))
 test: $(STAMP)
-	$(THREADS) $(BIN)/python -m pytest -q --durations=15 -n auto --dist loadfile -m "not realtime"; a=$$?; \
-	$(THREADS) $(BIN)/python -m pytest -q --durations=15 -n 2 --dist loadfile -m realtime; b=$$?; \
-	test $$a -eq 0 && test $$b -eq 0
+	$(THREADS) $(BIN)/python -m pytest -q --durations=25 -n $(NPROC) --dist loadfile
 
 demo: $(STAMP)
 	$(BIN)/python examples/demo.py

@@ -73,7 +73,7 @@ def build_quadrotor_model(path, seed: int = 0, n_near: int = 1000, n_uniform: in
 MODEL_BUILDER_VERSION = 3
 
 
-#: The test files of make test's parallel part that take a quarter of a minute or more, longest first
+#: The CPU-bound test files of make test that take a quarter of a minute or more, longest first
 #: (their spans on one worker at load ~2 on 2 cores, Dec 2026: test_trainer 102 s, test_bench 85 s,
 #: test_refine 50 s ... test_distill 12 s): pytest-xdist hands whole files to its workers in this order,
 #: the next to whichever worker is nearly done (`make test`), so the short files that follow fill in at

@@ -31,7 +31,7 @@ from training.problems import get_problem
 from training.samplers import SAMPLERS, make_sampler
 
 #: The tests judged by the wall clock (a run timeout, a hang, a driver killed mid-fit) are marked
-#: `realtime` one by one; the rest (seeded loops, journals, commands) run in the parallel part.
+#: `realtime` one by one (`pytest -m realtime` selects them); the rest are seeded loops, journals, commands.
 realtime = pytest.mark.realtime
 
 SIM = r'''

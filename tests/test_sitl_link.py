@@ -30,7 +30,7 @@ from sitl_mock import (RealtimeServer, Scenario, Simulation, TruthWriter, open_l
 from sitl_mock.cli import main
 
 #: Real-time vehicles, MAVProxy and pymavlink peers are `realtime`, each test marked; the lockstep
-#: runs (virtual clock) and the command line run in the parallel part.
+#: runs (virtual clock) and the command line are not (`pytest -m realtime` selects the marked ones).
 realtime = pytest.mark.realtime
 
 REPO = Path(__file__).resolve().parents[1]
