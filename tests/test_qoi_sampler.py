@@ -99,22 +99,20 @@ def test_cover_keeps_a_batch_apart_from_the_runs_in_flight():
         assert np.min(np.linalg.norm(others - picks[j], axis=1)) >= r
 
 
-def test_cover_caps_the_sigma_floor_of_the_tolerance_at_sigma_cap_eps_ref():
+def test_cover_tolerance_is_eq12_bounded_with_no_sigma_floor():
     from training.qoi_sampler import COVER_CONFIG
 
-    # the cap binds only below eps_max: with the default's loosest run at 2 eps_ref, the cap's 2
-    # eps_ref binds nowhere, so the cap is checked with a loosest run of 5 eps_ref
-    assert COVER_CONFIG.eps_max_factor <= COVER_CONFIG.sigma_cap
-    s, res, _ = _cover_loop(runs=20, config=replace(COVER_CONFIG, eps_max_factor=5.0))
+    s, res, _ = _cover_loop(runs=20)
     c, ctx = s.config, s.ctx
+    assert c == COVER_CONFIG and c.sigma_factor == 0.0
     x = np.random.default_rng(7).uniform(-1.0, 1.0, size=(2000, 2))
     mu, sig = s.margin_posterior(x)
     eps = s.tolerance(x, ctx)
     lo, hi = c.eps_min_factor * 0.05, c.eps_max_factor * 0.05
-    np.testing.assert_allclose(eps, np.clip(np.maximum(c.d_t * np.abs(mu), np.minimum(c.sigma_factor * sig, c.sigma_cap * 0.05)), lo, hi))
-    capped = (c.sigma_factor * sig > c.sigma_cap * 0.05) & (c.d_t * np.abs(mu) < c.sigma_cap * 0.05)
-    assert capped.any()  # inputs where the uncapped floor would be looser: there the cap decides
-    np.testing.assert_allclose(eps[capped], max(lo, c.sigma_cap * 0.05))
+    np.testing.assert_allclose(eps, np.clip(c.d_t * np.abs(mu), lo, hi))  # eq. 12: bound(|d_t rbar|, eps_min, eps_max)
+    # inputs where qoi_akmcs's floor (sigma_factor 1) would loosen the run: the cover's keeps eq. 12's
+    looser = np.clip(np.maximum(c.d_t * np.abs(mu), sig), lo, hi) > eps
+    assert looser.any() and np.all(eps[looser] < hi)
 
 
 def test_akmcs_fixed_is_the_cover_with_every_run_at_eps_ref():

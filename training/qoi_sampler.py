@@ -12,10 +12,10 @@ a batch the ``n`` least.
 A QoI whose runs are all positive is regressed as ``log q`` (``log_positive``; there the relative
 noise is the same ``eps`` at every input), and mapped back.
 
-The tolerance is as loose as the regression allows: eq. 12's ``d_t |rbar|`` with ``rbar = -|mu_m|``
-(far from the boundary a loose run cannot flip a label), and never tighter than ``sigma_m``, the
-regression's own uncertainty there (a run much more precise than what is known at its input costs
-``(eps_ref / eps)^2`` and teaches little more), bounded to ``[eps_min, eps_max]``.
+The tolerance is eq. 12's ``d_t |rbar|`` with ``rbar = -|mu_m|`` (far from the boundary a loose run
+cannot flip a label), never tighter than ``sigma_factor * sigma_m``, the regression's own
+uncertainty there (a run much more precise than what is known at its input costs
+``(eps_ref / eps)^2``; ``qoi_akmcs``'s, not ``akmcs_cover``'s), bounded to ``[eps_min, eps_max]``.
 
 The hyper-parameters are refit by maximum likelihood every ``refit_every`` runs (warm-started);
 between, only the Cholesky factor is updated. ``regression(x_unit)`` is the posterior mean of
@@ -27,9 +27,9 @@ quadrotor the per-QoI intersection (akmcs_cover@300 seeds 0-2: 1.57 / 1.20 / 1.2
 
 ``akmcs_cover`` (`COVER_CONFIG`, ours) also covers the box: a scrambled Sobol design of a fifth of
 the run budget first, then every fifth run from the same sequence, the processes conditioned on
-every run, the tolerance's sigma floor halved and capped at ``2 eps_ref``, and no run looser than
-``2 eps_ref``. AK-MCS has none of these: it scores a fixed Monte Carlo population with one Kriging
-model refitted after each point.
+every run, the tolerance eq. 12's own (no sigma floor), and no run looser than ``2 eps_ref``.
+AK-MCS has none of these: it scores a fixed Monte Carlo population with one Kriging model refitted
+after each point.
 
 ``akmcs_fixed`` (`FIXED_CONFIG`) is ``akmcs_cover`` with every run at ``eps_ref``: for a simulator
 whose looser runs cost no less (the ``iterative`` cost model), where the adaptive tolerance only
@@ -62,12 +62,9 @@ class QoIAKMCSConfig:
     d_t: float = 1.0 / 3.0
     """eq. 12's tolerance per unit of estimated distance to the boundary (as Algorithm 1's)."""
     sigma_factor: float = 1.0
-    """The tolerance is at least this times the regression's ``sigma_m`` at the input."""
-    sigma_cap: float | None = None
-    """Ours (``akmcs_cover``): that floor is at most this times ``eps_ref`` (None: no cap). Without
-    it a regression that knows little everywhere keeps every run at ``eps_max``, whose noise keeps it
-    knowing little (multimodal@150 seed 101 of the tuning seeds, initial share 0.3: every run at
-    ``eps_max``, 16.35 %; capped at 2: 0.96 %)."""
+    """The tolerance is at least this times the regression's ``sigma_m`` at the input (0: eq. 12
+    alone, as ``akmcs_cover``). With a floor, a regression that knows little everywhere keeps every
+    run loose, and their noise keeps it knowing little (nonconvex's tan poles; `COVER_CONFIG`)."""
     eps_min_factor: float = 1.0
     """Tightest tolerance, times ``eps_ref``: no run costs more than one at ``eps_ref``. The GP
     weighs each run by its known noise and averages neighbours, so a looser run is worth its price;
@@ -247,8 +244,7 @@ class QoIAKMCSSampler(Sampler):
         if self.gps_ is None:
             return np.full(len(x_unit), hi)
         mu, sig = self.margin_posterior(x_unit)
-        floor = c.sigma_factor * sig if c.sigma_cap is None else np.minimum(c.sigma_factor * sig, c.sigma_cap * ctx.eps_ref)
-        return np.clip(np.maximum(c.d_t * np.abs(mu), floor), lo, hi)
+        return np.clip(np.maximum(c.d_t * np.abs(mu), c.sigma_factor * sig), lo, hi)  # eq. 12, floored at sigma_m
 
     def critic_estimate(self, x_unit):
         if self.gps_ is None:
@@ -272,28 +268,26 @@ class QoIAKMCSSampler(Sampler):
             self._fit()
 
 
-#: ``akmcs_cover``: qoi_akmcs with a space-filling share (ours; see the three fields' notes) and the
-#: tolerance's floor at half the regression's sigma. Chosen on seeds 100-102 (mean misclassification
-#: of the shipped model, %): with sigma_factor 1, multimodal@150 0.83, disjoint4@300 1.42, bar2@100
-#: 0.88, quadrotor@300 1.45; a larger share (initial 0.3, every 3rd) multimodal 6.60 (seed 101 never
-#: tightened a run: 16.35 % at a cost of 6), disjoint4 1.54, bar2 0.96; sigma_factor 0.5 multimodal
-#: 0.63, disjoint4 1.09 at about 1.5-3x the (small) cost; with the floor capped at 2 eps_ref as well
-#: multimodal 0.59, disjoint4 0.68 (cost 52 -> 101 of 300). bar2, quadrotor, nonconvex and bar10 were
-#: not tuned beyond sigma_factor 1. Without the cap, seeds 0-9: multimodal seed 9 ran every run at
-#: eps_max (3.95 %, cost 7.5). Its loosest tolerance is 2 eps_ref, not 5: looser runs are cheaper
-#: but their noise costs the regression more than the runs they buy. Seeds 0-9 (% against 5):
-#: bar2@100 0.60 against 0.64, nonconvex@150 1.27 against 1.43 (seed 5 4.06 -> 1.49),
-#: multimodal@150 0.57 against 0.70, disjoint4@300 0.61 against 0.67, quadrotor@300 0.58 against
-#: 0.75, bar10@300 5.71 against 6.49, at 1.1-1.3x the monte_carlo cost (quadrotor 231 against 216);
+#: ``akmcs_cover``: qoi_akmcs with a space-filling share (ours; see the three fields' notes) and eq.
+#: 12's tolerance with no sigma floor, bounded to [eps_ref, 2 eps_ref]. The share was chosen on seeds
+#: 100-102 (mean misclassification of the shipped model, %): a larger one (initial 0.3, every 3rd)
+#: multimodal 6.60 (seed 101 never tightened a run: 16.35 % at a cost of 6), disjoint4 1.54, bar2
+#: 0.96. The loosest tolerance is 2 eps_ref, not 5: looser runs are cheaper but their noise costs the
+#: regression more than the runs they buy (seeds 0-9 with the floor at half sigma_m: 2 against 5,
+#: bar2@100 0.60 against 0.64, nonconvex@150 1.27 against 1.43, multimodal@150 0.57 against 0.70,
+#: disjoint4@300 0.61 against 0.67, quadrotor@300 0.58 against 0.75, bar10@300 5.71 against 6.49;
 #: with 5 and the runs uncapped, stopped at 2's cost, the quadrotor's seeds 0-2 ended at 0.78, 1.24
-#: and 1.48 % (about 450 runs) against 2's 0.42, 0.70 and 0.57 %, bar10's seeds 0-3 at 6.59 %
-#: (445-508 runs) against 2's 5.70 %, disjoint4's seeds 0-4 at 0.60 % (330-430 runs) against 2's
-#: 0.65 %. With the loosest at 2, the cap on the
-#: sigma floor (2 eps_ref) binds nowhere; it is kept for a looser ``eps_max_factor``. Tuning seeds
-#: 100-102, 2 against 5 and 1: bar10 5.62 / 6.02 / 5.36, quadrotor 0.51 / 0.72 / 0.40, nonconvex
-#: 1.02 / 0.95 / 1.15.
-COVER_CONFIG = QoIAKMCSConfig(initial_fraction=0.2, explore_every=5, sequential=True, sigma_factor=0.5, sigma_cap=2.0,
-                              eps_max_factor=2.0)
+#: and 1.48 % against 0.42, 0.70 and 0.57 %). The floor at half ``sigma_m`` loosened every run where
+#: the regression is unsure, which nonconvex's tan poles make it everywhere (median run at 1.1-2
+#: eps_ref): the same runs' QoIs at their truth, at the same tolerances, gave its GP 0.40-0.86 %
+#: against 1.31-1.51 % (seeds 0-2). Without the floor (nonconvex tuning seeds 100-102: 0.77 / 1.20 /
+#: 0.66 against 1.02 / 0.95 / 1.15), seeds 0-9 against the floor at half sigma_m: nonconvex 0.97 ±
+#: 0.16 against 1.27 ± 0.24 (8 better) at 1.41x the monte_carlo cost (113 against 80), disjoint4
+#: 0.555 against 0.610 (8 better, one worse) at 1.65x (220 against 133), multimodal 0.53 against
+#: 0.57 (5 better, 5 worse) at 1.22x, the quadrotor's fits identical (the floor never bound there),
+#: bar2 0.67 against 0.60 (4 worse, one better, the cost the same), bar10 5.18 against 5.25 (7
+#: better) at 1.05x.
+COVER_CONFIG = QoIAKMCSConfig(initial_fraction=0.2, explore_every=5, sequential=True, sigma_factor=0.0, eps_max_factor=2.0)
 
 
 class QoIAKMCSCoverSampler(QoIAKMCSSampler):
@@ -309,14 +303,14 @@ class QoIAKMCSCoverSampler(QoIAKMCSSampler):
 #: ``akmcs_fixed``: ``akmcs_cover`` with no adaptive tolerance, every run at ``eps_ref``
 #: (``eps_max_factor`` 1 = ``eps_min_factor``). Measured on seeds 0-9, sigma0 0.05, the
 #: shipped model's mean misclassification in %, against ``akmcs_cover`` on the same seeds: bar2@100
-#: 0.68 against 0.60, nonconvex@150 1.52 against 1.27 (seed 1 6.26: the label SVM shipped on a
+#: 0.68 against 0.67, nonconvex@150 1.52 against 0.97 (seed 1 6.26: the label SVM shipped on a
 #: near tie of the held-out agreement, 0.946 against the regression's 0.941), multimodal@150 0.40
-#: against 0.57, disjoint4@300 0.54 against 0.61, quadrotor@300 0.49 against 0.58, bar10@300 5.25
-#: against 5.71. Under ``monte_carlo`` its cost is its run count, 1.3-2.3x ``akmcs_cover``'s (75 on
-#: bar2, 80 nonconvex, 93 multimodal, 133 disjoint4, 231 bar10, 231 quadrotor), so there the adaptive
-#: one buys more runs for the same cost. Under ``iterative`` (`training.problem.cost_of`) a looser run
-#: costs one all the same, the two cost their run counts, and this one is the more accurate on four
-#: of the six problems.
+#: against 0.53, disjoint4@300 0.54 against 0.56, quadrotor@300 0.49 against 0.58, bar10@300 5.25
+#: (before the wider kernels' points) against 5.18. Under ``monte_carlo`` its cost is its run count,
+#: 1.2-1.4x ``akmcs_cover``'s (76 on bar2, 113 nonconvex, 114 multimodal, 220 disjoint4, 231
+#: quadrotor, 242 bar10), so there the adaptive one buys more runs for the same cost. Under
+#: ``iterative`` (`training.problem.cost_of`) a looser run costs one all the same, the two cost their
+#: run counts, and this one is the more accurate on three of the six problems.
 FIXED_CONFIG = replace(COVER_CONFIG, eps_max_factor=1.0)
 
 
