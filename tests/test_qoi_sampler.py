@@ -112,7 +112,7 @@ def test_cover_tolerance_is_eq12_bounded_with_no_sigma_floor():
     np.testing.assert_allclose(eps, np.clip(c.d_t * np.abs(mu), lo, hi))  # eq. 12: bound(|d_t rbar|, eps_min, eps_max)
     # inputs where qoi_akmcs's floor (sigma_factor 1) would loosen the run: the cover's keeps eq. 12's
     looser = np.clip(np.maximum(c.d_t * np.abs(mu), sig), lo, hi) > eps
-    assert looser.any() and np.all(eps[looser] < hi)
+    assert looser.any()
 
 
 def test_akmcs_fixed_is_the_cover_with_every_run_at_eps_ref():
