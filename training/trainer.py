@@ -181,7 +181,24 @@ QOI_ACTIVATION = "tanh"
 QOI_ALPHA = 1.0
 """L2 penalty of the QoI regression. Tuned on 300 uniform noisy quadrotor runs against the noise-free
 truth (mean / q95 / max reward error): 1e-4 0.055 / 0.145 / 0.36 (it interpolates the noise), 1.0
-0.020 / 0.065 / 0.24, 3.0 0.064 / 0.23 / 0.54 (it smooths the limits away)."""
+0.020 / 0.065 / 0.24, 3.0 0.064 / 0.23 / 0.54 (it smooths the limits away).
+
+On multimodal it smooths away the modes of ``sin(5 a1 / 2)``: on the default sampler's seed-0 runs
+the critic's sign misclassifies 17.2 % of the box at 1.0 and 0.77 % at 0.03. Tried and not kept:
+choosing the penalty per fit, among 1.0 / 0.3 / 0.1 / 0.03, by the 3-fold held-out reward error.
+The fold critics then reused the chosen penalty. Default sampler, seeds 0-9, the Table 1 daemon
+row, before -> after:
+
+- multimodal: true overestimate 0.86 -> 0.22, candidates without a target 24.6 -> 13.7 %, valid
+  forwarded 10 -> 49 %;
+- nonconvex: true overestimate 0.73 -> 1.35 (the flanks of the tan poles, where no run is),
+  truly invalid inputs certified 17 -> 155 of 200,000;
+- bar2: valid forwarded 79 -> 74 %;
+- disjoint4: 52 -> 59 %, certified invalid 2 -> 3;
+- quadrotor: 66.8 -> 67.5 %.
+
+The bound comes from the held-out errors against noisy observed rewards, so it did not follow the
+truth: multimodal seed 0's went 1.32 -> 1.79. Each fit took 4-10x longer (12 more MLP fits)."""
 
 QOI_MIN_R2 = 0.05
 """A QoI regression whose worst QoI explains less than this share of its runs' variance has stalled:
