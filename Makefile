@@ -27,7 +27,7 @@ venv: $(STAMP)
 # timeouts) share the workers with the CPU-bound rest: they judge delays by the vehicle's and the
 # simulator's clocks, and they passed with both cores busy (Dec 2026, 2 cores: 532 s in two parts,
 # the realtime ones apart; 424 s on 2 workers, 381-505 s on 3; on a faster machine of the same
-# kind, 193-342 s on 3 in four runs). The 25 slowest tests are listed, so a CI log shows where the
+# kind, 193-352 s on 3 in five runs). The 25 slowest tests are listed, so a CI log shows where the
 # time goes.
 THREADS := OMP_NUM_THREADS=1 MKL_NUM_THREADS=1 OPENBLAS_NUM_THREADS=1
 NPROC   ?= $(shell echo $$(( $$(nproc 2>/dev/null || echo 1) + 1 )))
