@@ -277,7 +277,8 @@ class QoIAKMCSSampler(Sampler):
 #: bar2@100 0.60 against 0.64, nonconvex@150 1.27 against 1.43, multimodal@150 0.57 against 0.70,
 #: disjoint4@300 0.61 against 0.67, quadrotor@300 0.58 against 0.75, bar10@300 5.71 against 6.49;
 #: with 5 and the runs uncapped, stopped at 2's cost, the quadrotor's seeds 0-2 ended at 0.78, 1.24
-#: and 1.48 % against 0.42, 0.70 and 0.57 %). The floor at half ``sigma_m`` loosened every run where
+#: and 1.48 % against 0.42, 0.70 and 0.57 %, bar10's seeds 0-3 at 6.59 % against 5.70 %, and
+#: disjoint4's seeds 0-4 a little better, 0.60 % against 0.65 %). The floor at half ``sigma_m`` loosened every run where
 #: the regression is unsure, which nonconvex's tan poles make it everywhere (median run at 1.1-2
 #: eps_ref): the same runs' QoIs at their truth, at the same tolerances, gave its GP 0.40-0.86 %
 #: against 1.31-1.51 % (seeds 0-2). Without the floor (nonconvex tuning seeds 100-102: 0.77 / 1.20 /

@@ -47,19 +47,15 @@ SAMPLERS = {
                       else missing_dependency("skactiveml_us", "scikit-activeml")),
 }
 DEFAULT_SAMPLER = "akmcs_cover"
-"""`mavguard-train fit`'s and the bench's default, by measurement (issue 11; 10 seeds, sigma0 0.05,
-the shipped model's misclassification in %), akmcs_cover (with its eq. 12 tolerance, `COVER_CONFIG`)
-against sac: bar2@100 0.67 against 0.59, nonconvex@150 0.97 against 2.20, multimodal@150 0.53
-against 3.50, disjoint4@300 0.56 against 7.07, quadrotor@300 0.58 against 0.64, bar10@300 5.18
-against 4.96 (sac's before bar10's wider kernels got twice the points,
-`RegressionSVMConfig.wide_points`). Its mean cost, in runs at sigma0: bar2 76 against 583,
-quadrotor 231 against 479, bar10 242 against about 1,200 (sac seeds 0-1). Algorithm 1 (``sac``)
-puts its runs where its critic believes the boundary is and misses what the critic has not seen
-(multimodal's and disjoint4's other modes); the cover's Sobol share finds them, and a Gaussian
-process per QoI knows where it is unsure. On the quadrotor ``sac``'s
-runs at 0.2 eps_ref give the daemon's certificate a tighter critic bound (Table 1 through the
-daemon's selector, seeds 0-2: bound 0.150 against 0.152, 0.68 of the truly valid requests pass
-unchanged against 0.65), so the flight model of the README and ``make demo`` names ``sac``."""
+"""`mavguard-train fit`'s and the bench's default, by measurement (issue 11): `COVER_CONFIG`, with
+its eq. 12 tolerance. Algorithm 1 (``sac``) puts its runs where its critic believes the boundary is
+and misses what the critic has not seen (multimodal's and disjoint4's other modes); the cover's
+Sobol share finds them, and a Gaussian process per QoI knows where it is unsure. The measurements
+behind the choice (10 seeds, sigma0 0.05: against ``sac``, and against ``greedy`` and ``random`` at
+the final budget and at equal cost, with where it is behind) have one home, the README's "Samplers"
+section, and ``mavguard-train bench`` reproduces them. The flight model of the README and ``make
+demo`` names ``sac``: on the quadrotor its runs at 0.2 eps_ref give the daemon's certificate a
+tighter critic bound (the same section)."""
 
 
 def make_sampler(name: str) -> Sampler:
