@@ -269,25 +269,25 @@ class QoIAKMCSSampler(Sampler):
 
 
 #: ``akmcs_cover``: qoi_akmcs with a space-filling share (ours; see the three fields' notes) and eq.
-#: 12's tolerance with no sigma floor, bounded to [eps_ref, 2 eps_ref]. The share was chosen on seeds
-#: 100-102 (mean misclassification of the shipped model, %): a larger one (initial 0.3, every 3rd)
-#: multimodal 6.60 (seed 101 never tightened a run: 16.35 % at a cost of 6), disjoint4 1.54, bar2
-#: 0.96. The loosest tolerance is 2 eps_ref, not 5: looser runs are cheaper but their noise costs the
-#: regression more than the runs they buy (seeds 0-9 with the floor at half sigma_m: 2 against 5,
-#: bar2@100 0.60 against 0.64, nonconvex@150 1.27 against 1.43, multimodal@150 0.57 against 0.70,
-#: disjoint4@300 0.61 against 0.67, quadrotor@300 0.58 against 0.75, bar10@300 5.71 against 6.49;
-#: with 5 and the runs uncapped, stopped at 2's cost, the quadrotor's seeds 0-2 ended at 0.78, 1.24
-#: and 1.48 % against 0.42, 0.70 and 0.57 %, bar10's seeds 0-3 at 6.59 % against 5.70 %, and
-#: disjoint4's seeds 0-4 a little better, 0.60 % against 0.65 %). The floor at half ``sigma_m`` loosened every run where
-#: the regression is unsure, which nonconvex's tan poles make it everywhere (median run at 1.1-2
-#: eps_ref): the same runs' QoIs at their truth, at the same tolerances, gave its GP 0.40-0.86 %
-#: against 1.31-1.51 % (seeds 0-2). Without the floor (nonconvex tuning seeds 100-102: 0.77 / 1.20 /
-#: 0.66 against 1.02 / 0.95 / 1.15), seeds 0-9 against the floor at half sigma_m: nonconvex 0.97 ±
-#: 0.16 against 1.27 ± 0.24 (8 better) at 1.41x the monte_carlo cost (113 against 80), disjoint4
-#: 0.555 against 0.610 (8 better, one worse) at 1.65x (220 against 133), multimodal 0.53 against
-#: 0.57 (5 better, 5 worse) at 1.22x, the quadrotor's fits identical (the floor never bound there),
-#: bar2 0.67 against 0.60 (4 worse, one better, the cost the same), bar10 5.18 against 5.25 (7
-#: better) at 1.05x.
+#: 12's tolerance with no sigma floor, bounded to [eps_ref, 2 eps_ref]. The share was chosen on
+#: seeds 100-102 (mean misclassification of the shipped model, %): a larger one (initial 0.3, every
+#: 3rd) multimodal 6.60 (seed 101 never tightened a run: 16.35 % at a cost of 6), disjoint4 1.54,
+#: bar2 0.96. The loosest tolerance is 2 eps_ref, not 5: looser runs are cheaper but their noise
+#: costs the regression more than the runs they buy (seeds 0-9 with the floor at half sigma_m: 2
+#: against 5, bar2@100 0.60 against 0.64, nonconvex@150 1.27 against 1.43, multimodal@150 0.57
+#: against 0.70, disjoint4@300 0.61 against 0.67, quadrotor@300 0.58 against 0.75, bar10@300 5.71
+#: against 6.49; with 5 and the runs uncapped, stopped at 2's cost, the quadrotor's seeds 0-2 ended
+#: at 0.78, 1.24 and 1.48 % against 0.42, 0.70 and 0.57 %, bar10's seeds 0-3 at 6.59 % against
+#: 5.70 %, and disjoint4's seeds 0-4 a little better, 0.60 % against 0.65 %). The floor at half
+#: ``sigma_m`` loosened every run where the regression is unsure, which nonconvex's tan poles make
+#: it everywhere (median run at 1.1-2 eps_ref): the same runs' QoIs at their truth, at the same
+#: tolerances, gave its GP 0.40-0.86 % against 1.31-1.51 % (seeds 0-2). Without the floor (nonconvex
+#: tuning seeds 100-102: 0.77 / 1.20 / 0.66 against 1.02 / 0.95 / 1.15), seeds 0-9 against the floor
+#: at half sigma_m: nonconvex 0.97 ± 0.16 against 1.27 ± 0.24 (8 better) at 1.41x the monte_carlo
+#: cost (113 against 80), disjoint4 0.555 against 0.610 (8 better, one worse) at 1.65x (220 against
+#: 133), multimodal 0.53 against 0.57 (5 better, 5 worse) at 1.22x, the quadrotor's fits identical
+#: (the floor never bound there), bar2 0.67 against 0.60 (4 worse, one better, the cost the same),
+#: bar10 5.18 against 5.25 (7 better) at 1.05x.
 COVER_CONFIG = QoIAKMCSConfig(initial_fraction=0.2, explore_every=5, sequential=True, sigma_factor=0.0, eps_max_factor=2.0)
 
 
