@@ -67,6 +67,25 @@ Table 1 daemon row):
   0.099), bar10 akmcs_cover seed 0 64 (22 at the largest);
 - letting runs above eps_ref join with their score raised by 2 noise sd of their margin: they are
   mostly at 5 eps_ref, and the bound went to 0.59-0.65 (akmcs_cover seeds 0-2), above the whole-range one.
+
+Where the second rule withholds the field, the daemon's whole-range bound is what leaves Table 1's
+candidates without a target (akmcs_cover seeds 0-9: every nonconvex and multimodal fit and 9 of 10
+bar2 fits lose the field to it; nonconvex's bound is then 0.38-2.92, and at 2.0 or more hardly any
+input clears it). Tried and not kept (akmcs_cover seeds 0-9, sigma0 0.05, the Table 1 daemon row):
+
+- the bound ``max(largest score, misclassified_rbar)`` in place of the whole-range rule, so that
+  the certificate vouches at no run where the classifier was seen wrong. Without a target went to
+  0 on all 30 fits (nonconvex 52.7 % → 0, multimodal 24.6 % → 0) and the truly valid forwarded rose
+  (bar2 0.79 → 0.86, multimodal 0.10 → 0.20, nonconvex 0.23 → 0.48), with no truly invalid input
+  certified on bar2 or multimodal. But nonconvex's certificate let 87 truly invalid inputs of
+  200,000 through against 17 (seeds 2, 3, 4 and 6: 16, 49, 7 and 1 where the shipped bound passed
+  none; targets misclassified up to 1.6 %). They lie in a sliver, a1 8.3-9.8 at a2 ≈ 5.0, below
+  the valid band under the tan pole: no run is there, and the SVM and the critic both put it on the
+  valid side, 1.0-1.2 from the boundary (the truth: 0.3-0.45 on the invalid side). Where both
+  learned from the same missing runs, no statistic of the runs can see their shared mistake;
+- the `qoi_distilled` critic on nonconvex (seeds 0-5): its own bound already let truly invalid
+  inputs through on three of six fits (2, 5 and 41 of 20,000 on seeds 1, 0 and 5, against 0, 0 and
+  17 with `qoi`), and it still left 36-74 % of the candidates without a target on four of them.
 """
 
 from __future__ import annotations
