@@ -144,3 +144,36 @@ def test_equal_cost_cells_give_each_sampler_a_run_budget_that_the_cost_budget_st
     runs = {(c.sampler, c.seed): c.budget for c in equal_cost_cells(cells, "akmcs_cover")}
     assert (runs[("greedy_ac", 0)], runs[("greedy_ac", 1)]) == (130, 163)
     assert ("akmcs_cover", 0) not in runs
+
+
+def _cell(sampler, seed, final, curve, cost):
+    """A finished cell as `training.bench.run_cell` writes it, with only what `summarize` reads."""
+    return {"problem": "bar2", "sampler": sampler, "seed": seed, "noise": 0.05, "budget": 100, "runs": 100,
+            "misclassification": final, "cost_monte_carlo": cost, "cost_iterative": 100.0, "support_vectors": 50,
+            "table1": None, "table1_daemon": None,
+            "curve": [[runs, c, runs, m, None] for runs, c, m in curve]}  # runs, monte_carlo, iterative, label SVM, regression
+
+
+def test_cost_to_reach_greedy_is_a_mean_only_when_every_seed_reaches_it_and_says_how_many_do():
+    from training.bench import summarize, summary_markdown
+
+    greedy = [_cell("greedy", k, m, [(50, 50.0, 0.03), (100, 100.0, m)], 100.0) for k, m in enumerate((0.01, 0.02))]
+    # greedy's mean final is 1.5 %: the fast sampler gets there at cost 20 and 30, the slow one on one seed only
+    fast = [_cell("fast", 0, 0.01, [(20, 20.0, 0.012), (40, 45.0, 0.01)], 45.0),
+            _cell("fast", 1, 0.01, [(20, 20.0, 0.02), (40, 30.0, 0.015)], 30.0)]
+    slow = [_cell("slow", 0, 0.01, [(50, 60.0, 0.01)], 60.0), _cell("slow", 1, 0.03, [(50, 60.0, 0.03)], 60.0)]
+    rows = {r["sampler"]: r for r in summarize(greedy + fast + slow)}
+    assert rows["fast"]["cost_to_greedy_final"] == pytest.approx(25.0)
+    assert rows["fast"]["cost_to_greedy_final_seeds"] == 2
+    assert rows["fast"]["cost_to_greedy_final_ratio"] == pytest.approx(0.25)
+    assert rows["slow"]["cost_to_greedy_final"] is None and rows["slow"]["cost_to_greedy_final_seeds"] == 1
+    assert rows["greedy"]["cost_to_greedy_final_seeds"] == 1  # its own mean: one seed above it
+    # the mean curve: fast's seeds are at 1.2 and 1.0 % from cost 30 on; greedy's mean is 1.5 % at 100;
+    # slow's stays at 2 %
+    assert rows["fast"]["mean_curve_cost_to_greedy_final"] == pytest.approx(30.0)
+    assert rows["greedy"]["mean_curve_cost_to_greedy_final"] == pytest.approx(100.0)
+    assert rows["slow"]["mean_curve_cost_to_greedy_final"] is None
+    md = summary_markdown(list(rows.values()), "fast")
+    line = {s: next(x for x in md.splitlines() if x.startswith(f"| bar2 | 0.05 | {s} | ")) for s in rows}
+    assert line["fast"].endswith("| 25.0 (0.25x greedy's) | 30.0 (0.30x greedy's) |")
+    assert line["slow"].endswith("| – (1 of 2 seeds reach it) | – |")

@@ -164,12 +164,35 @@ def cost_to_reach(cell: dict, target: float, model: str = "monte_carlo") -> floa
     return None
 
 
+def mean_curve_cost_to_reach(cells: list[dict], target: float, model: str = "monte_carlo") -> float | None:
+    """The total cost (``model``) at which the mean over ``cells`` (the seeds) of the misclassification
+    first reaches ``target``, else ``None``: the mean curve of Figs. 8-13 drawn against cost. At cost
+    ``c`` a seed counts with its classifier at the last refit it had paid for by ``c`` (the better of
+    the two, as `cost_to_reach`), its shipped model's from its final cost on, and as 100 % before its
+    first refit. Unlike the mean of `cost_to_reach`, one seed that never gets there does not leave it
+    undefined, only later."""
+    col = 1 if model == "monte_carlo" else 2
+    steps = []  # per seed: the costs at which its classifier changes, and the misclassification from there
+    for cell in cells:
+        pts = [(row[col], min(m for m in row[3:] if m is not None)) for row in cell["curve"]]
+        pts.append((cell["cost_" + model], cell["misclassification"]))
+        pts.sort(key=lambda p: p[0])
+        steps.append((np.array([p[0] for p in pts]), np.array([p[1] for p in pts])))
+    for c in np.unique(np.concatenate([cost for cost, _ in steps])):
+        at = [mis[np.searchsorted(cost, c, side="right") - 1] if cost[0] <= c else 1.0 for cost, mis in steps]
+        if float(np.mean(at)) <= target:
+            return float(c)
+    return None
+
+
 def summarize(cells: list[dict]) -> list[dict]:
     """Mean and standard deviation over the seeds of each (problem, sampler, sigma0)."""
     rows = []
     keys = sorted({(c["problem"], c["sampler"], c["noise"]) for c in cells})
-    greedy = {(k[0], k[2]): mean_sd([c["misclassification"] for c in cells if (c["problem"], c["sampler"], c["noise"]) == (k[0], "greedy", k[2])])[0]
-              for k in keys}
+    of_greedy = {(k[0], k[2]): [c for c in cells if (c["problem"], c["sampler"], c["noise"]) == (k[0], "greedy", k[2])]
+                 for k in keys}
+    greedy = {k: mean_sd([c["misclassification"] for c in cs])[0] for k, cs in of_greedy.items()}
+    greedy_cost = {k: mean_sd([c["cost_monte_carlo"] for c in cs])[0] for k, cs in of_greedy.items()}
     for prob, smp, noise in keys:
         cs = [c for c in cells if (c["problem"], c["sampler"], c["noise"]) == (prob, smp, noise)]
         mis_m, mis_sd = mean_sd([c["misclassification"] for c in cs])
@@ -193,7 +216,15 @@ def summarize(cells: list[dict]) -> list[dict]:
                                                   if uni else None)
         g = greedy.get((prob, noise))
         reach = [cost_to_reach(c, g) for c in cs] if g is not None and smp != REFERENCE else []
+        # the mean over the seeds only when every seed gets there (a mean of those that do would flatter);
+        # how many do, and the mean against greedy's own final cost (the issue's "<= 0.5x"), go with it
+        row["cost_to_greedy_final_seeds"] = sum(r is not None for r in reach) if reach else None
         row["cost_to_greedy_final"] = (mean_sd(reach)[0] if reach and all(r is not None for r in reach) else None)
+        row["mean_curve_cost_to_greedy_final"] = (mean_curve_cost_to_reach(cs, g) if g is not None and smp != REFERENCE
+                                                  else None)
+        gc = greedy_cost.get((prob, noise))
+        for key in ("cost_to_greedy_final", "mean_curve_cost_to_greedy_final"):
+            row[f"{key}_ratio"] = row[key] / gc if row[key] is not None and gc else None
         rows.append(row)
     return rows
 
@@ -206,21 +237,35 @@ def _num(x) -> str:
     return "–" if x is None else f"{x:.3f}"
 
 
+def _reach(row: dict, key: str) -> str:
+    """A cost-to-greedy cell: the cost and its ratio to greedy's final cost; for the mean over the
+    seeds, how many get there when not all do (– without greedy's row)."""
+    if row.get(key) is not None:
+        ratio = row.get(f"{key}_ratio")
+        return f"{row[key]:.1f}" + ("" if ratio is None else f" ({ratio:.2f}x greedy's)")
+    seeds = row.get(f"{key}_seeds")
+    return "–" if seeds is None else f"– ({seeds} of {row['seeds']} seeds reach it)"
+
+
 def summary_markdown(summary: list[dict], default_sampler: str) -> str:
     """The tables of summary.md: the final budget, the cost to reach greedy, Table 1."""
     out = [f"# mavguard-train bench\n\nDefault sampler: `{default_sampler}`. Misclassification: share of the problem's "
            "fixed 10,000 uniform test inputs the shipped model labels differently from the noise-free truth "
            "(`gp_reference`: anchors.md's GP regression of each QoI on a random design, classified by the limits; "
            "not a loadable model). Cost: in runs at sigma0 (monte_carlo: (sigma0/eps)^2 a run; iterative: "
-           "1 + log2(sigma0/eps)). Mean ± sd over the seeds.\n",
+           "1 + log2(sigma0/eps)). Mean ± sd over the seeds. Cost to reach greedy's final: the monte_carlo cost at "
+           "the first refit whose classifier is at or below greedy's mean final misclassification (else the final "
+           "cost if the shipped model is), the mean over the seeds when every seed reaches it; of the mean curve: "
+           "the cost at which the mean over the seeds of the misclassification (each seed's classifier at its last "
+           "refit by then) first reaches it.\n",
            "## Misclassification at the final budget\n",
            "| problem | sigma0 | sampler | seeds | runs | misclassification % | cost (monte_carlo) | cost (iterative) | SVs | "
-           "cost (monte_carlo) to reach greedy's final |",
-           "|---|---|---|---|---|---|---|---|---|---|"]
+           "cost (monte_carlo) to reach greedy's final | the same, of the mean curve |",
+           "|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in summary:
         sd = "" if r["misclassification_sd"] is None else f" ± {100 * r['misclassification_sd']:.2f}"
         svs = "–" if r["support_vectors_mean"] is None else f"{r['support_vectors_mean']:.0f}"
-        reach = "–" if r["cost_to_greedy_final"] is None else f"{r['cost_to_greedy_final']:.1f}"
+        reach = f"{_reach(r, 'cost_to_greedy_final')} | {_reach(r, 'mean_curve_cost_to_greedy_final')}"
         out.append(f"| {r['problem']} | {r['noise']:g} | {r['sampler']} | {r['seeds']} | {r['runs']:.0f} | "
                    f"{_pct(r['misclassification_mean'])}{sd} | {r['cost_monte_carlo_mean']:.1f} | {r['cost_iterative_mean']:.1f} | "
                    f"{svs} | {reach} |")
