@@ -151,32 +151,30 @@ def mean_sd(v) -> tuple[float | None, float | None]:
     return float(v.mean()), (float(v.std(ddof=1)) if v.size > 1 else 0.0)
 
 
+def curve_points(cell: dict, model: str = "monte_carlo") -> list[tuple[float, float]]:
+    """A cell's learning curve as (total cost under ``model``, misclassification) at each refit, in
+    the run order, then its shipped model at its final cost. A refit's misclassification is the
+    better of the loop's label SVM and the sampler's regression."""
+    col = 1 if model == "monte_carlo" else 2
+    return ([(row[col], min(m for m in row[3:] if m is not None)) for row in cell["curve"]]
+            + [(cell["cost_" + model], cell["misclassification"])])
+
+
 def cost_to_reach(cell: dict, target: float, model: str = "monte_carlo") -> float | None:
     """Total cost (``model``) at the first refit whose classifier is at or below ``target``
-    misclassification (the better of the loop's label SVM and the sampler's regression), else the
-    final cost if the shipped model is, else ``None``."""
-    col = 1 if model == "monte_carlo" else 2
-    for row in cell["curve"]:
-        if min(m for m in row[3:] if m is not None) <= target:
-            return row[col]
-    if cell["misclassification"] <= target:
-        return cell["cost_" + model]
-    return None
+    misclassification (`curve_points`), else the final cost if the shipped model is, else ``None``."""
+    return next((cost for cost, mis in curve_points(cell, model) if mis <= target), None)
 
 
 def mean_curve_cost_to_reach(cells: list[dict], target: float, model: str = "monte_carlo") -> float | None:
     """The total cost (``model``) at which the mean over ``cells`` (the seeds) of the misclassification
     first reaches ``target``, else ``None``: the mean curve of Figs. 8-13 drawn against cost. At cost
-    ``c`` a seed counts with its classifier at the last refit it had paid for by ``c`` (the better of
-    the two, as `cost_to_reach`), its shipped model's from its final cost on, and as 100 % before its
-    first refit. Unlike the mean of `cost_to_reach`, one seed that never gets there does not leave it
+    ``c`` a seed counts with its classifier at the last refit it had paid for by ``c`` (`curve_points`),
+    its shipped model's from its final cost on, and as 100 % before its first refit. Unlike the mean of `cost_to_reach`, one seed that never gets there does not leave it
     undefined, only later."""
-    col = 1 if model == "monte_carlo" else 2
     steps = []  # per seed: the costs at which its classifier changes, and the misclassification from there
     for cell in cells:
-        pts = [(row[col], min(m for m in row[3:] if m is not None)) for row in cell["curve"]]
-        pts.append((cell["cost_" + model], cell["misclassification"]))
-        pts.sort(key=lambda p: p[0])
+        pts = sorted(curve_points(cell, model), key=lambda p: p[0])
         steps.append((np.array([p[0] for p in pts]), np.array([p[1] for p in pts])))
     for c in np.unique(np.concatenate([cost for cost, _ in steps])):
         at = [mis[np.searchsorted(cost, c, side="right") - 1] if cost[0] <= c else 1.0 for cost, mis in steps]
@@ -215,13 +213,13 @@ def summarize(cells: list[dict]) -> list[dict]:
         row["table1_daemon_certified_invalid"] = (f"{sum(u['certified_invalid'] for u in uni)}/{sum(u['n'] for u in uni)}"
                                                   if uni else None)
         g = greedy.get((prob, noise))
-        reach = [cost_to_reach(c, g) for c in cs] if g is not None and smp != REFERENCE else []
+        ranked = g is not None and smp != REFERENCE
+        reach = [cost_to_reach(c, g) for c in cs] if ranked else []
         # the mean over the seeds only when every seed gets there (a mean of those that do would flatter);
         # how many do, and the mean against greedy's own final cost (the issue's "<= 0.5x"), go with it
         row["cost_to_greedy_final_seeds"] = sum(r is not None for r in reach) if reach else None
         row["cost_to_greedy_final"] = (mean_sd(reach)[0] if reach and all(r is not None for r in reach) else None)
-        row["mean_curve_cost_to_greedy_final"] = (mean_curve_cost_to_reach(cs, g) if g is not None and smp != REFERENCE
-                                                  else None)
+        row["mean_curve_cost_to_greedy_final"] = mean_curve_cost_to_reach(cs, g) if ranked else None
         gc = greedy_cost.get((prob, noise))
         for key in ("cost_to_greedy_final", "mean_curve_cost_to_greedy_final"):
             row[f"{key}_ratio"] = row[key] / gc if row[key] is not None and gc else None
