@@ -50,11 +50,15 @@ class PathCertificate:
     ``critic`` (``None``: nothing to check, every path clears) on inputs of ``box``.
 
     ``controls`` index the dimensions a segment moves; ``line_candidates`` is how many points the
-    selector puts on a request's segment (`PathMinima` reads their paths off it).
+    selector puts on a request's segment (`PathMinima` reads their paths off it). ``gate``: the
+    model's sign gate (`mavguard.sign_gate`), asked at an input, not along its path, once the rest
+    of the certificate holds (`gate_passes`; the costliest part: a kernel row and a triangular
+    product per QoI). ``None``: files without one.
     """
 
-    def __init__(self, critic, box, controls, anchor, path_points: int, line_candidates: int, lipschitz: float):
-        self.critic = critic
+    def __init__(self, critic, box, controls, anchor, path_points: int, line_candidates: int, lipschitz: float,
+                 gate=None):
+        self.critic, self.gate = critic, gate
         self.controls = np.asarray(controls, np.int64)
         self.anchor = np.asarray(anchor, float)
         self.path_points, self.line_candidates, self.lipschitz = path_points, line_candidates, lipschitz
@@ -69,6 +73,10 @@ class PathCertificate:
                                           side="right") - 1).astype(np.int64)
         self._path_key: bytes | None = None
         self._path: np.ndarray | None = None
+
+    def gate_passes(self, a) -> bool:
+        """The sign gate is sure the physical input ``a`` (one row) is valid; True without a gate."""
+        return self.gate is None or bool(self.gate.sure_valid(loops.to_unit(a[None, :], self.lo, self.span))[0])
 
     def rbar_unit(self, x_unit) -> np.ndarray:
         """The critic's ``rbar`` at inputs in the unit box."""

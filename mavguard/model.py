@@ -17,6 +17,7 @@ from .box import InputBox
 from .envelope import Envelope, Limit
 from .errors import ModelFileError
 from .model_file import decode, encode
+from .sign_gate import SignGate
 from .svm_model import SVMIntersection, SVMParams  # noqa: F401  (SVMParams: imported from here too)
 from .svm_model import check_svm_shapes, format_version_of, svm_from_parts, svm_to_parts
 
@@ -170,6 +171,9 @@ class EnvelopeModel:
     """Critic error statistics for eq. 16–17: ``mean_weighted_err``, ``sigma_err``, ``r_err_max``, ``n``."""
     meta: dict = field(default_factory=dict)
     """Problem, sampler, seed, runs, cost, training config; free-form JSON."""
+    gate: SignGate | None = None
+    """A Gaussian process per QoI that the certificate also asks (`mavguard.sign_gate`); ``None``
+    in files written before it and in models trained with ``--no-sign-gate``."""
 
     def __post_init__(self):
         if self.critic is not None and self.critic.output == "qoi":
@@ -177,6 +181,17 @@ class EnvelopeModel:
             if n_out != len(self.envelope.qois):
                 raise ValueError(f"the QoI critic estimates {n_out} QoIs; the envelope has {len(self.envelope.qois)}")
             self.critic.envelope = self.envelope
+        if self.gate is not None:
+            if len(self.gate.processes) != len(self.envelope.qois):
+                raise ValueError(f"the sign gate has {len(self.gate.processes)} QoI processes; the envelope has "
+                                 f"{len(self.envelope.qois)} QoIs")
+            self.gate.envelope = self.envelope
+
+    def sure_valid(self, a) -> np.ndarray:
+        """Per row of physical inputs ``a``: the sign gate is sure it is valid (True without a gate)."""
+        if self.gate is None:
+            return np.ones(len(np.atleast_2d(a)), bool)
+        return self.gate.sure_valid(self.box.to_unit(a))
 
     def decision_function(self, a) -> np.ndarray:
         """SVM decision value of physical inputs ``a`` ``(n, dim)`` (an intersection's: the least part's):
@@ -229,6 +244,9 @@ class EnvelopeModel:
             "error_stats": self.error_stats,
             "meta": {k: v for k, v in self.meta.items() if k != "path"},
         }
+        if self.gate is not None:
+            header["gate"], gate_arrays = self.gate.to_parts()
+            arrays.update(gate_arrays)
         return header, arrays
 
     @classmethod
@@ -243,8 +261,9 @@ class EnvelopeModel:
                          for k in range(c["twins"])]
                 # version-1 files from before QoI critics hold reward critics
                 critic = CriticParams(twins, c["activation"], c["out_mean"], c["out_scale"], c.get("output", "reward"))
+            gate = None if header.get("gate") is None else SignGate.from_parts(header["gate"], arrays)
             model = cls(InputBox.from_dict(header["box"]), Envelope.from_dict(header["envelope"]), svm, critic,
-                        dict(header.get("error_stats", {})), dict(header.get("meta", {})))
+                        dict(header.get("error_stats", {})), dict(header.get("meta", {})), gate)
             _check_shapes(model)
         except (KeyError, ValueError, TypeError, AttributeError, IndexError) as exc:
             raise ModelFileError(path, f"inconsistent contents: {type(exc).__name__}: {exc}") from None
@@ -286,6 +305,8 @@ def _check_shapes(model: EnvelopeModel) -> None:
         n_out = len(model.envelope.qois) if model.critic.output == "qoi" else 1
         if width != n_out:
             raise ValueError(f"the critic gives {width} outputs where {n_out} are needed")
+    if model.gate is not None and model.gate.inputs.shape[1] != dim:
+        raise ValueError(f"the sign gate's runs have {model.gate.inputs.shape[1]} inputs where the box has {dim}")
 
 
 def _plain(value):

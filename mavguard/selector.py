@@ -10,7 +10,7 @@ critic's distance clears its maximum error ``r_err_max``. We certify an input ``
    state (ours: the state is a few ms old and noisy by the time the setpoint flies), and
 3. ``|rbar| >= error_bound`` at ``a`` *and along the segment from the anchor (the fallback input,
    zero rates) to ``a``* in the controllable dimensions, by the pair rule of `mavguard.certificate`
-   (``path_points = 0``: Theorem 2 at ``a`` alone).
+   (``path_points = 0``: Theorem 2 at ``a`` alone), and the model's sign gate, if any, is sure of ``a``.
 
 ``minimax`` mode (DESIGN.md): the candidates are the request, ``line_candidates`` points on the
 segment from the request to the anchor, and ``D`` perturbations ``request + N(0, sigma_alpha)`` of
@@ -138,7 +138,7 @@ class Selector:
         self.lipschitz = (s.margin_lipschitz if s.margin_lipschitz is not None
                           else (estimate_lipschitz(model, self.controls) if model.critic is not None else 0.0))
         self.certificate = PathCertificate(model.critic, model.box, self.controls, self.anchor, s.path_points,
-                                           s.line_candidates, self.lipschitz)
+                                           s.line_candidates, self.lipschitz, model.gate)
         self._lo, self._hi, self._cidx = model.box.lo, model.box.hi, self.controls
         self._bound = s.error_bound if s.candidate_bound is None else s.candidate_bound  # a replacement's
         self._line_t = np.arange(1, s.line_candidates + 1, dtype=float) / (s.line_candidates + 1)
@@ -172,7 +172,7 @@ class Selector:
         # the measured state is a few ms old and noisy: the input must stay valid at the perturbed
         # states too (at large pitch the Euler rates of a body-rate request swing fast with the angles)
         certified = in_box and valid and pmin >= self.settings.error_bound and float(dec.min()) >= DEC_GUARD
-        return Check(in_box, decision, rbar, pmin, bool(certified))
+        return Check(in_box, decision, rbar, pmin, bool(certified and cert.gate_passes(a)))  # the costliest, last
 
     def select(self, a, rng: np.random.Generator, control_bounds=None) -> Selection:
         """The safe input to send in place of request ``a`` (or ``Selection.a is None``).
@@ -228,8 +228,8 @@ class Selector:
                 paths.walk(order, i)  # the next pending paths, in this order
                 continue
             # the float32 kernels of the search round differently from the model's decision: confirm
-            if self.kernel.decisions64(cand[j], self.judged.w0)[0] >= DEC_GUARD:  # at the measured state
-                return j
+            if self.kernel.decisions64(cand[j], self.judged.w0)[0] >= DEC_GUARD and paths.cert.gate_passes(cand[j]):
+                return j  # the float64 SVM at the measured state, and the sign gate
             i += 1
         return None
 

@@ -138,6 +138,9 @@ class TrainConfig:
 
     regression_svm: RegressionSVMConfig = field(default_factory=RegressionSVMConfig)
     """How the ``regression`` classifier is fitted (`training.classifier`)."""
+    sign_gate: bool = True
+    """Ship a sign gate (ours, `mavguard.sign_gate`): a Gaussian process per QoI on all runs, which
+    the certificate asks to be sure, by 2 posterior sd, that every limit holds."""
     classifier: str = "regression"
     """The SVM the model file ships (`training.classifier`): ``regression`` (ours: fitted to the QoI
     critic's or a GP's labels where that beats the label SVM on held-out runs) or ``paper`` (the loop's

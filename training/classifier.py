@@ -64,6 +64,7 @@ from typing import Callable
 import numpy as np
 from sklearn.svm import SVC
 
+from mavguard.sign_gate import SIGN_GATE_K, QoIProcess, SignGate
 from mavguard.svm_model import SVMIntersection, SVMParams
 
 from .gp_kernels import qoi_kernel
@@ -330,11 +331,11 @@ def _standardized_gp(X: np.ndarray, y: np.ndarray, mean, sd, noise_sd: np.ndarra
 
 
 def qoi_gp(X: np.ndarray, Q: np.ndarray, eps: np.ndarray, seed: int, restarts: int = 1,
-           kernel: Callable = qoi_kernel, log: np.ndarray | None = None) -> Callable[[np.ndarray], np.ndarray]:
+           kernel: Callable = qoi_kernel, log: np.ndarray | None = None) -> "QoIGP":
     """A Gaussian process per QoI (``kernel(dim)``, `training.gp_kernels`: by default constant *
     ARD RBF + a small white term, on the unit box, QoIs standardized) fitted to the runs ``X``
-    (unit inputs) with QoIs ``Q`` at tolerances ``eps``; returns the posterior mean of the QoIs at
-    unit inputs, shape ``(n, n_qoi)``.
+    (unit inputs) with QoIs ``Q`` at tolerances ``eps``; returns a `QoIGP`, which called on unit
+    inputs gives the posterior mean of the QoIs, shape ``(n, n_qoi)``.
 
     Each run's noise is known, not fitted: the simulator's ``(eps * |y|)^2`` (Section VII.A), as
     `training.qoi_sampler` gives it; the white term (at most 0.1 of the standardized variance)
@@ -358,13 +359,46 @@ def qoi_gp(X: np.ndarray, Q: np.ndarray, eps: np.ndarray, seed: int, restarts: i
     sd = np.where(Y.std(axis=0) > 1e-12, Y.std(axis=0), 1.0)
     gps = [_standardized_gp(X, Y[:, j], mean[j], sd[j], noise[:, j], kernel(X.shape[1]), int(seed) + j, restarts)
            for j in range(Q.shape[1])]
+    return QoIGP(gps, mean, sd, log)
 
-    def predict(x_unit) -> np.ndarray:
+
+@dataclass
+class QoIGP:
+    """`qoi_gp`'s processes (scikit-learn's, one per QoI, of the standardized ``y = q`` or ``log q``
+    with mean ``mean`` and sd ``sd``); called on unit inputs, the posterior mean of the QoIs."""
+
+    gps: list
+    mean: np.ndarray
+    sd: np.ndarray
+    log: np.ndarray
+
+    def __call__(self, x_unit) -> np.ndarray:
         x = np.atleast_2d(np.asarray(x_unit, float))
-        y = np.stack([gp.predict(x) * sd[j] + mean[j] for j, gp in enumerate(gps)], axis=1)
-        return np.where(log, np.exp(np.where(log, y, 0.0)), y)
+        y = np.stack([gp.predict(x) * self.sd[j] + self.mean[j] for j, gp in enumerate(self.gps)], axis=1)
+        return np.where(self.log, np.exp(np.where(self.log, y, 0.0)), y)
 
-    return predict
+    def sign_gate(self, k: float = SIGN_GATE_K) -> SignGate:
+        """The model file's sign gate (`mavguard.sign_gate`) from these processes: the fitted kernel's
+        parameters, ``alpha`` and ``L^-1`` as scikit-learn's ``predict`` uses them. Only for `qoi_kernel`
+        processes of the QoIs themselves (the ``gp`` source), which is what the daemon evaluates."""
+        from scipy.linalg import solve_triangular
+
+        if np.any(self.log):
+            raise ValueError("a sign gate regresses the QoIs themselves, not their logs")
+        procs = []
+        for j, gp in enumerate(self.gps):
+            kern = gp.kernel_
+            try:
+                constant, rbf, white = kern.k1.k1.constant_value, kern.k1.k2, kern.k2.noise_level
+            except AttributeError:
+                raise ValueError(f"a sign gate needs constant * RBF + white processes, got {kern}") from None
+            whiten = solve_triangular(gp.L_, np.eye(len(gp.L_)), lower=True)
+            procs.append(QoIProcess(float(constant), np.atleast_1d(rbf.length_scale), float(white), gp.alpha_, whiten,
+                                    float(self.mean[j]), float(self.sd[j])))
+        inputs = self.gps[0].X_train_
+        if any(not np.array_equal(gp.X_train_, inputs) for gp in self.gps[1:]):
+            raise ValueError("a sign gate's processes must share their runs")
+        return SignGate(inputs, procs, k)
 
 
 def positive_qois(Q: np.ndarray) -> np.ndarray:

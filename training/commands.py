@@ -85,7 +85,8 @@ def cmd_fit(args) -> int:
     with open_executor(args.executor) as pool:
         config = TrainConfig(budget_runs=args.budget, budget_cost=args.budget_cost, eps_ref=args.noise, converge_tol=args.converge,
                              batch=args.batch if args.batch is not None else pool.width, shipped_critic=args.critic,
-                             retries=args.retries, run_timeout_s=args.run_timeout, classifier=args.classifier)
+                             retries=args.retries, run_timeout_s=args.run_timeout, classifier=args.classifier,
+                             sign_gate=not args.no_sign_gate)
         journal = Journal(journal_path(out), _journal_header(args, problem, sampler, config), fresh=args.fresh)
         show = (not args.json) and sys.stderr.isatty()
         progress, close = _progress_bar(args.budget, show, problem)
@@ -297,6 +298,10 @@ def add_subcommands(sub) -> None:
     p.add_argument("--classifier", default=DEFAULT_CLASSIFIER, choices=CLASSIFIERS,
                    help=f"the SVM the model ships (default {DEFAULT_CLASSIFIER}: fitted to a regression of the QoIs where "
                    "that beats the label SVM on held-out runs; paper: the label-only SVM of Algorithm 1)")
+    p.add_argument("--no-sign-gate", action="store_true",
+                   help="ship no sign gate: by default the model carries a Gaussian process per QoI on the runs, and the "
+                   "daemon certifies a setpoint only where it is sure, by 2 posterior sd, that every limit holds (it refuses "
+                   "inputs far from every run, where the critic's error bound was never measured)")
     p.add_argument("--executor", default=None, metavar="local:N|dask://HOST:PORT",
                    help="where simulation runs execute: in process (default), N local worker processes, or an existing Dask "
                    "cluster's scheduler")

@@ -200,4 +200,4 @@ def _unit_model(model: EnvelopeModel) -> EnvelopeModel:
     """The same SVM and critic over the normalized box ``[-1, 1]^n`` (where they live anyway), so
     that one ``sigma_alpha`` perturbs every dimension by the same share of its range."""
     box = InputBox(model.box.names, (-1.0,) * model.box.dim, (1.0,) * model.box.dim)
-    return EnvelopeModel(box, model.envelope, model.svm, model.critic, model.error_stats, model.meta)
+    return dataclasses.replace(model, box=box)  # the sign gate's runs are in these coordinates already

@@ -33,11 +33,13 @@ from mavguard.errors import ConfigError
 from mavguard.model import EnvelopeModel, SVMIntersection
 
 from .algorithm1 import History, TrainConfig, reward_of
+from .classifier import qoi_gp
 from .flightdata import FlightDataSettings, FlightSamples, check_quadrotor
 from .problem import Problem
 from .samplers import SAMPLERS, make_sampler
 from .svm import ConstantClassifier, fit_svm, label_flip_prob, svm_params
-from .trainer import _critic_rewards, _fit_critic, critic_error_stats, cross_validated_rewards, error_stats, fit
+from .trainer import (_critic_rewards, _fit_critic, attach_sign_gate, critic_error_stats, cross_validated_rewards,
+                      error_stats, fit)
 
 #: error statistics compared before and after in the summary
 STAT_KEYS = ("n", "mean_err", "sigma_err", "q95_err", "r_err_max", "mean_weighted_err")
@@ -184,6 +186,8 @@ def refine(model: EnvelopeModel, problem: Problem, flights: FlightSamples, setti
                        "supersede_radius": settings.supersede_radius, "seed": settings.seed,
                        "flight_settings": {f.name: getattr(settings.flight, f.name) for f in fields(FlightDataSettings)}}
     new = EnvelopeModel(model.box, env, svm_params(svc, X, valid), critic, stats, meta)
+    attach_sign_gate(new, qoi_gp(X, Q, E, settings.seed, config.regression_svm.gp_restarts) if config.sign_gate else None,
+                     config)  # on the refined runs, flights included
     summary = diff_summary(model, new, flights, settings)
     summary.update({"logs": flights.logs, "flight_samples": int(len(x_real)), "simulation_runs": int(len(sim.x_unit)),
                     "superseded_runs": int((~kept).sum()), "simulation_source": sim.source,

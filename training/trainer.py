@@ -53,7 +53,8 @@ def fit(problem: Problem, sampler: Sampler, config: TrainConfig = TrainConfig(),
                              "a model needs at least 2 (the journal and the warnings say why each run failed)")
     X, F, E, _ = hist.arrays()
     sac = getattr(sampler, "sac", None)
-    gp = _runs_gp(hist, seed, config) if config.shipped_critic == "qoi_distilled" else None  # shared with the classifier
+    # shared with the classifier and the sign gate
+    gp = _runs_gp(hist, seed, config) if config.shipped_critic == "qoi_distilled" or config.sign_gate else None
     if config.shipped_critic == "reward" and sac is not None:  # the paper's: the SAC's own Q_theta
         critic = CriticParams.from_export(sac.export_critic())
     else:  # samplers without a critic still ship one: the daemon needs rbar(a)
@@ -65,7 +66,19 @@ def fit(problem: Problem, sampler: Sampler, config: TrainConfig = TrainConfig(),
     model = _build_model(problem, sampler, config, seed, hist, classifier, critic, loop.cost, cv,
                          heldout_misclassified(cv, report, F))
     model.meta["classifier"] = report
+    attach_sign_gate(model, gp, config)
     return FitResult(model, hist, classifier, loop.runs, loop.cost)
+
+
+def attach_sign_gate(model: EnvelopeModel, gp, config: TrainConfig) -> None:
+    """Give ``model`` its sign gate (`mavguard.sign_gate`) from ``gp`` (`qoi_gp`'s ``gp`` source on
+    all its runs) where ``config.sign_gate`` asks for one, and say so in its metadata."""
+    if not config.sign_gate:
+        model.meta["sign_gate"] = None
+        return
+    model.gate = gp.sign_gate()
+    model.gate.envelope = model.envelope
+    model.meta["sign_gate"] = {"k": model.gate.k, "runs": int(len(model.gate.inputs)), "source": "gp"}
 
 
 GP_SOURCES = {"gp": (qoi_kernel, False), "gp_additive": (additive_kernel, False), "gp_log": (qoi_kernel, True)}

@@ -1,0 +1,126 @@
+"""The sign gate: a Gaussian process per QoI on the training runs, which the certificate also asks
+(issue 11).
+
+Theorem 2 trusts the SVM's side where the critic's distance to the boundary clears one error
+bound ``b``. That bound is measured at the runs; far from every run the critic can be wrong by more
+than it. On disjoint4 (``prod(a) > 2`` in ``[-3, 3]^4``, whose valid orthants meet the invalid ones
+in thin walls near the box's corners) the default sampler's certificate let 6 of 200,000 uniform
+inputs through that are truly invalid (akmcs_cover@300, seeds 0-9): there its critic put them 1.7-3.6
+from the boundary, the truth 0.05-0.8 on the invalid side, and the SVM (fitted to a GP's labels,
+agreeing with it on 99.7 % of the box) rounded the wall off. The QoI critic of `make demo`'s
+sampler did the same once on the quadrotor (sac@300 seed 5, at pitch -0.98 and yaw rate 3.8).
+
+A Gaussian process knows where it has not been: its posterior standard deviation grows away from
+the runs. The gate ships one per QoI (``training.classifier.qoi_gp``'s ``gp`` source: constant *
+ARD RBF + white, each run's noise known, hyper-parameters by maximum likelihood) and certifies an
+input only where every limit's margin is valid by ``k`` posterior standard deviations:
+``m_i(mu) - k s_i >= 0``, with ``s_i`` the QoI's sd over the limit's scale. ``k = 2`` is AK-MCS's
+``U = |mu| / sigma >= 2`` (Echard, Gayton & Lemaire 2011), the rule its sampler stops on; here it
+refuses rather than samples. Measured before it shipped (the Table 1 daemon row's 20,000 uniform
+inputs per fit): disjoint4 akmcs_cover seeds 3, 4, 7 certified 1, 1, 4 truly invalid and 0, 0, 0
+with the gate, at the cost of 0, 0 and 2 of 2,411 / 2,166 / 2,346 truly valid certified; the
+quadrotor sac seed 5 1 and 0, at no cost (5,225 of 5,225). It does not see what the runs give no
+hint of: nonconvex akmcs_cover@150 seed 5's 17 (a sliver under a tan pole with no run near, where
+the GP too is sure) stay.
+
+Only the certificate asks the gate; the SVM still decides the side and the critic the distance.
+The gate needs numpy only: ``mu = k(x, X) alpha`` and ``var = c + w - |V k(x, X)|^2`` with
+``V = L^-1`` of the training covariance's Cholesky factor, as scikit-learn's ``predict`` computes
+them (``tests/test_sign_gate.py`` checks the two agree).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .envelope import Envelope
+
+SIGN_GATE_K = 2.0
+"""Posterior standard deviations a margin must clear (AK-MCS's ``U >= 2``)."""
+
+
+@dataclass
+class QoIProcess:
+    """One QoI's Gaussian process in the unit box, standardized: ``q = y_mean + y_sd * g(x)`` with
+    ``g`` the posterior of ``constant * RBF(length_scale) + white``."""
+
+    constant: float
+    length_scale: np.ndarray
+    white: float
+    alpha: np.ndarray
+    """``K^-1 y`` of the standardized runs, ``(n,)``."""
+    whiten: np.ndarray
+    """``L^-1``, ``(n, n)`` lower triangular: ``K = L L^T`` with the runs' noise on its diagonal."""
+    y_mean: float
+    y_sd: float
+
+    def __post_init__(self):
+        self.length_scale = np.asarray(self.length_scale, float).reshape(-1)
+        self.alpha = np.asarray(self.alpha, float).reshape(-1)
+        self.whiten = np.asarray(self.whiten, float)
+
+
+@dataclass
+class SignGate:
+    """Is every limit's margin valid by ``k`` posterior standard deviations? (module docstring)
+
+    ``inputs``: the runs the processes were conditioned on, unit coordinates ``(n, dim)``, shared by
+    every QoI's process (one per QoI of ``envelope``, in its order)."""
+
+    inputs: np.ndarray
+    processes: list
+    k: float = SIGN_GATE_K
+    envelope: Envelope | None = None
+    """The limits the margins are taken against (set by `mavguard.model.EnvelopeModel`)."""
+
+    def __post_init__(self):
+        self.inputs = np.ascontiguousarray(self.inputs, float)
+        n = len(self.inputs)
+        for j, p in enumerate(self.processes):
+            if p.alpha.shape != (n,) or p.whiten.shape != (n, n) or p.length_scale.shape not in ((1,), (self.inputs.shape[1],)):
+                raise ValueError(f"sign gate process {j}: alpha {p.alpha.shape}, whiten {p.whiten.shape}, length scale "
+                                 f"{p.length_scale.shape} do not fit {n} runs of {self.inputs.shape[1]} inputs")
+        if not self.k >= 0.0:
+            raise ValueError(f"the sign gate's k must be >= 0, got {self.k}")
+
+    def posterior(self, x_unit) -> tuple[np.ndarray, np.ndarray]:
+        """Posterior mean and standard deviation of every QoI at unit inputs, each ``(n, n_qoi)``."""
+        x = np.atleast_2d(np.asarray(x_unit, float))
+        mus, sds = [], []
+        for p in self.processes:
+            d = (x[:, None, :] - self.inputs[None, :, :]) / p.length_scale
+            kx = p.constant * np.exp(-0.5 * np.einsum("ijk,ijk->ij", d, d))  # (n, runs)
+            v = kx @ p.whiten.T
+            var = np.maximum(p.constant + p.white - np.einsum("ij,ij->i", v, v), 0.0)
+            mus.append(p.y_mean + p.y_sd * (kx @ p.alpha))
+            sds.append(p.y_sd * np.sqrt(var))
+        return np.stack(mus, axis=1), np.stack(sds, axis=1)
+
+    def sure_valid(self, x_unit) -> np.ndarray:
+        """Per row: every limit's margin at the posterior mean clears ``k`` of its sd (bool ``(n,)``)."""
+        env = self.envelope
+        if env is None:
+            raise ValueError("a sign gate needs the envelope's limits (EnvelopeModel sets them)")
+        mu, sd = self.posterior(x_unit)
+        return np.all(env.margins(mu) - self.k * sd[:, env._idx] / env._scale >= 0.0, axis=1)
+
+    # ------------------------------------------------------------------ the model file's part
+    def to_parts(self) -> tuple[dict, dict]:
+        """``(header, arrays)`` for the model file (`mavguard.model.EnvelopeModel.to_parts`)."""
+        arrays = {"gate.inputs": self.inputs}
+        parts = []
+        for j, p in enumerate(self.processes):
+            arrays[f"gate.{j}.alpha"] = p.alpha
+            arrays[f"gate.{j}.whiten"] = p.whiten
+            arrays[f"gate.{j}.length_scale"] = p.length_scale
+            parts.append({"constant": float(p.constant), "white": float(p.white), "y_mean": float(p.y_mean),
+                          "y_sd": float(p.y_sd)})
+        return {"k": float(self.k), "kernel": "constant * RBF + white", "processes": parts}, arrays
+
+    @classmethod
+    def from_parts(cls, header: dict, arrays: dict) -> "SignGate":
+        procs = [QoIProcess(h["constant"], arrays[f"gate.{j}.length_scale"], h["white"], arrays[f"gate.{j}.alpha"],
+                            arrays[f"gate.{j}.whiten"], h["y_mean"], h["y_sd"]) for j, h in enumerate(header["processes"])]
+        return cls(arrays["gate.inputs"], procs, float(header["k"]))
