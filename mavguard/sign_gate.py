@@ -84,19 +84,25 @@ class SignGate:
                                  f"{p.length_scale.shape} do not fit {n} runs of {self.inputs.shape[1]} inputs")
         if not self.k >= 0.0:
             raise ValueError(f"the sign gate's k must be >= 0, got {self.k}")
+        # every QoI's process at once (the daemon asks one input at a time: few numpy calls, not few flops)
+        ps = self.processes
+        self._ls = np.stack([np.broadcast_to(p.length_scale, self.inputs.shape[1]) for p in ps])  # (q, dim)
+        self._scaled = self.inputs[None, :, :] / self._ls[:, None, :]  # (q, runs, dim)
+        self._sq = np.einsum("qnd,qnd->qn", self._scaled, self._scaled)
+        self._c, self._w = (np.array([getattr(p, f) for p in ps], float) for f in ("constant", "white"))
+        self._alpha = np.stack([p.alpha for p in ps])  # (q, runs)
+        self._whiten_t = np.ascontiguousarray(np.stack([p.whiten.T for p in ps]))  # (q, runs, runs)
+        self._y_mean, self._y_sd = (np.array([getattr(p, f) for p in ps], float) for f in ("y_mean", "y_sd"))
 
     def posterior(self, x_unit) -> tuple[np.ndarray, np.ndarray]:
         """Posterior mean and standard deviation of every QoI at unit inputs, each ``(n, n_qoi)``."""
-        x = np.atleast_2d(np.asarray(x_unit, float))
-        mus, sds = [], []
-        for p in self.processes:
-            d = (x[:, None, :] - self.inputs[None, :, :]) / p.length_scale
-            kx = p.constant * np.exp(-0.5 * np.einsum("ijk,ijk->ij", d, d))  # (n, runs)
-            v = kx @ p.whiten.T
-            var = np.maximum(p.constant + p.white - np.einsum("ij,ij->i", v, v), 0.0)
-            mus.append(p.y_mean + p.y_sd * (kx @ p.alpha))
-            sds.append(p.y_sd * np.sqrt(var))
-        return np.stack(mus, axis=1), np.stack(sds, axis=1)
+        xs = np.atleast_2d(np.asarray(x_unit, float))[None, :, :] / self._ls[:, None, :]  # (q, n, dim)
+        d2 = np.einsum("qmd,qmd->qm", xs, xs)[:, :, None] + self._sq[:, None, :] - 2.0 * xs @ self._scaled.transpose(0, 2, 1)
+        kx = self._c[:, None, None] * np.exp(-0.5 * np.maximum(d2, 0.0))  # (q, n, runs)
+        v = kx @ self._whiten_t
+        var = np.maximum(self._c[:, None] + self._w[:, None] - np.einsum("qmn,qmn->qm", v, v), 0.0)
+        mu = self._y_mean[:, None] + self._y_sd[:, None] * np.einsum("qmn,qn->qm", kx, self._alpha)
+        return mu.T, (self._y_sd[:, None] * np.sqrt(var)).T
 
     def sure_valid(self, x_unit) -> np.ndarray:
         """Per row: every limit's margin at the posterior mean clears ``k`` of its sd (bool ``(n,)``)."""

@@ -111,6 +111,15 @@ def test_fit_json_carries_the_documented_keys_with_the_right_types(runs, workdir
     assert isinstance(doc["cost"], float) and doc["cost"] > 0
     assert isinstance(doc["misclassification"], float) and 0.0 <= doc["misclassification"] <= 1.0
     assert isinstance(doc["certifiable_share"], float) and 0.0 <= doc["certifiable_share"] <= 1.0
+    assert doc["sign_gate"] == {"k": 2.0, "runs": 30, "source": "gp"}  # shipped by default, on every run
+
+
+def test_fit_no_sign_gate_ships_a_model_without_one(workdir, capsys, monkeypatch):
+    from mavguard.model import load_model
+
+    argv = ["fit", "--problem", "bar2", "--sampler", "random", "--budget", "20", "--no-sign-gate", "--out", "ng.mgm", "--json"]
+    doc = json.loads(_ok(_run_in_process(argv, workdir, capsys, monkeypatch)).stdout)
+    assert doc["sign_gate"] is None and load_model(workdir / "ng.mgm").gate is None
 
 
 def test_fit_human_output_mentions_misclassification_and_the_model(runs):
@@ -119,6 +128,7 @@ def test_fit_human_output_mentions_misclassification_and_the_model(runs):
     # A and B are the same fit: B says A's certifiable share, and warns (on stderr) if it is low
     share = json.loads(runs["fit A --json"].stdout)["certifiable_share"]
     assert f"can pass {share:.1%} of the trained box unchanged" in out
+    assert "where its sign gate is sure by 2 sd on 30 runs" in out
     assert ("warning: the critic's error bound" in runs["fit B"].stderr) == (share < LOW_CERTIFIABLE)
     with pytest.raises(json.JSONDecodeError):
         json.loads(out)

@@ -1,6 +1,10 @@
 """The certification bound a model file carries: the critic's held-out error measured near the
 boundary, where Theorem 2's certificate is decided (issue 11).
 
+Whatever this bound, it is measured at the runs. Far from every run the critic can be wrong by more
+(disjoint4's thin walls near the box's corners); the model's sign gate (`mavguard.sign_gate`), a
+Gaussian process per QoI that the certificate also asks, refuses what the runs do not settle.
+
 Theorem 2 trusts the SVM's side of an input where ``|rbar| >= b``; it can only fail where the truth
 crosses the boundary, so ``b`` must cover the critic's error *there*. The whole-range rule
 (``mean_err + 4 sigma_err`` over every run, `mavguard.setpoint_filter.error_bound_of`) mixes in the

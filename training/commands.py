@@ -104,7 +104,7 @@ def cmd_fit(args) -> int:
            "misclassification": mis, "support_vectors": int(len(model.svm.support_vectors)),
            "batch": config.batch, "executor": pool.spec, "journal": str(journal.path),
            "replayed_runs": model.meta["replayed_runs"], "failed_runs": model.meta["failed_runs"],
-           "cancelled_runs": len(model.meta["cancelled_runs"])}
+           "cancelled_runs": len(model.meta["cancelled_runs"]), "sign_gate": model.meta.get("sign_gate")}
     bound = filter_bounds(model, DaemonConfig().filter)[0]
     doc["certifiable_share"], note = certifiable_note(model, bound)
     if args.json:
@@ -114,8 +114,10 @@ def cmd_fit(args) -> int:
         print(f"{problem.name}: {sampler.name} seed {args.seed}: {result.runs} runs, cost {result.cost:.1f} "
               f"({args.cost_model}); misclassification {mis_txt}\nmodel written to {out}")
         if doc["certifiable_share"] is not None:
+            gate = (f", and where its sign gate is sure by {model.gate.k:g} sd on {len(model.gate.inputs)} runs"
+                    if model.gate is not None else "")
             print(f"the daemon's filter, at its default settings, can pass {doc['certifiable_share']:.1%} of the trained "
-                  f"box unchanged (critic error bound {bound:.3f})")
+                  f"box unchanged (critic error bound {bound:.3f}{gate})")
         if doc["failed_runs"]:
             print(f"{len(doc['failed_runs'])} runs failed every attempt (listed in the model's metadata):", file=sys.stderr)
             for r in doc["failed_runs"]:

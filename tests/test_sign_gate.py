@@ -1,0 +1,116 @@
+"""The sign gate (mavguard.sign_gate): scikit-learn's posterior in plain numpy, its rule, its place
+in the model file, and the certificate's use of it."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from mavguard.model import load_model, save_model
+from mavguard.selector import Selector, SelectorSettings
+from training.classifier import qoi_gp
+from training.problems import get_problem
+from training.samplers import make_sampler
+from training.trainer import TrainConfig, fit
+
+
+def _runs(problem, n: int, seed: int, eps: float = 0.05):
+    """``n`` uniform runs of ``problem``'s truth with relative noise ``eps`` (unit inputs, QoIs, tolerances)."""
+    rng = np.random.default_rng(seed)
+    a = problem.box.uniform(n, rng)
+    q = problem.truth(a)
+    return problem.box.to_unit(a), q * (1.0 + eps * rng.standard_normal(q.shape)), np.full(n, eps)
+
+
+@pytest.fixture(scope="module")
+def quadrotor():
+    return get_problem("quadrotor")
+
+
+@pytest.fixture(scope="module")
+def gp(quadrotor):
+    """A GP per QoI on 150 noisy uniform quadrotor runs (the trainer's ``gp`` source)."""
+    return qoi_gp(*_runs(quadrotor, 150, 0), seed=0)
+
+
+def test_the_gates_posterior_is_scikit_learns_predict(gp):
+    gate = gp.sign_gate()
+    x = np.random.default_rng(1).uniform(-1.2, 1.2, (400, 6))  # inside the box and a little out
+    mu, sd = gate.posterior(x)
+    for j, p in enumerate(gp.gps):
+        m, s = p.predict(x, return_std=True)
+        np.testing.assert_allclose(mu[:, j], m * gp.sd[j] + gp.mean[j], rtol=0, atol=1e-8 * gp.sd[j])
+        np.testing.assert_allclose(sd[:, j], s * gp.sd[j], rtol=0, atol=1e-6 * gp.sd[j])
+
+
+def test_the_gate_is_sure_where_every_limit_clears_k_sd_of_its_margin(gp, quadrotor):
+    env = quadrotor.envelope
+    x = np.random.default_rng(2).uniform(-1.0, 1.0, (2000, 6))
+    mu = np.stack([p.predict(x) * gp.sd[j] + gp.mean[j] for j, p in enumerate(gp.gps)], axis=1)
+    sd = np.stack([p.predict(x, return_std=True)[1] * gp.sd[j] for j, p in enumerate(gp.gps)], axis=1)
+    for k in (0.0, 2.0, 5.0):
+        gate = dataclasses.replace(gp.sign_gate(k), envelope=env)
+        want = np.ones(len(x), bool)
+        for i, lim in enumerate(env.limits):
+            j = env.qois.index(lim.qoi)
+            want &= env.margins(mu)[:, i] - k * sd[:, j] / lim.s >= 0.0
+        np.testing.assert_array_equal(gate.sure_valid(x), want)
+    sure = [dataclasses.replace(gp.sign_gate(k), envelope=env).sure_valid(x).mean() for k in (0.0, 2.0, 5.0)]
+    assert sure[0] > sure[1] > sure[2] > 0.0  # each sd asked for refuses more
+
+
+def test_a_gate_of_the_logs_or_of_another_kernel_is_refused(quadrotor):
+    x, q, e = _runs(quadrotor, 40, 3)
+    with pytest.raises(ValueError, match="logs"):
+        qoi_gp(x, np.abs(q) + 1.0, e, seed=0, log=np.ones(3, bool)).sign_gate()
+
+
+def test_the_gate_survives_the_model_file_and_a_file_without_one_loads_as_before(quadrotor_model, gp, tmp_path):
+    plain = save_model(quadrotor_model, tmp_path / "plain.mgm")
+    assert load_model(plain).gate is None
+    gated = dataclasses.replace(quadrotor_model, gate=gp.sign_gate())
+    back = load_model(save_model(gated, tmp_path / "gated.mgm"))
+    a = quadrotor_model.box.uniform(500, np.random.default_rng(4))
+    np.testing.assert_array_equal(back.sure_valid(a), gated.sure_valid(a))
+    assert back.gate.k == 2.0 and 0.0 < back.sure_valid(a).mean() < 1.0
+    assert quadrotor_model.sure_valid(a).all()  # no gate: nothing refused by it
+
+
+def test_the_certificate_is_the_old_one_and_the_gate(quadrotor_model, quadrotor):
+    """A request is certified with the gate exactly where it was without it and the gate is sure;
+    a replacement the selector picks is one the gate is sure of. (A gate on 30 runs: on 150 it is
+    sure of every input this model's critic vouches for.)"""
+    s = SelectorSettings(error_bound=0.05, candidate_bound=0.05)
+    gated = dataclasses.replace(quadrotor_model, gate=qoi_gp(*_runs(quadrotor, 30, 9), seed=0).sign_gate())
+    old, new = Selector(quadrotor_model, s), Selector(gated, s)
+    a = quadrotor_model.box.uniform(600, np.random.default_rng(5))
+    before = np.array([old.check(v).certified for v in a])
+    after = np.array([new.check(v).certified for v in a])
+    np.testing.assert_array_equal(after, before & gated.sure_valid(a))
+    assert before.sum() > after.sum() > 0  # the gate refuses some of what the critic vouched for, not all
+    rng = np.random.default_rng(6)
+    picked = [new.select(v, rng).a for v in a[~after][:60]]
+    picked = np.array([p for p in picked if p is not None])
+    assert len(picked) > 0 and gated.sure_valid(picked).all()
+
+
+def test_a_gate_sure_of_nothing_leaves_nothing_certified_and_nothing_to_send(quadrotor_model, gp):
+    sel = Selector(dataclasses.replace(quadrotor_model, gate=gp.sign_gate(k=1e9)), SelectorSettings(error_bound=0.05))
+    a = quadrotor_model.box.uniform(50, np.random.default_rng(7))
+    rng = np.random.default_rng(8)
+    assert not any(sel.check(v).certified for v in a)
+    assert all(sel.select(v, rng).a is None for v in a)
+
+
+def test_fit_ships_a_gate_on_its_runs_unless_told_not_to():
+    bar2 = get_problem("bar2")
+    config = TrainConfig(budget_runs=30, pool_size=5000, check_size=500)
+    res = fit(bar2, make_sampler("random"), config, seed=0)
+    gate = res.model.gate
+    assert gate is not None and res.model.meta["sign_gate"] == {"k": 2.0, "runs": 30, "source": "gp"}
+    np.testing.assert_array_equal(np.sort(gate.inputs, axis=0), np.sort(np.asarray(res.history.x_unit), axis=0))
+    off = fit(bar2, make_sampler("random"), dataclasses.replace(config, sign_gate=False), seed=0).model
+    assert off.gate is None and off.meta["sign_gate"] is None
+    np.testing.assert_array_equal(off.svm.support_vectors, res.model.svm.support_vectors)  # the gate changes nothing else
