@@ -80,7 +80,8 @@ MODEL_BUILDER_VERSION = 3
 #: the end and no long file left to the end keeps one worker busy while the other idles.
 LONGEST_FIRST = ("test_trainer.py", "test_bench.py", "test_refine.py", "test_cli_train.py", "test_scale.py",
                  "test_model_file.py", "test_replay.py", "test_cli_problems.py", "test_daemon_lockstep.py",
-                 "test_selector.py", "test_sac.py", "test_anchors.py", "test_detection_flights.py", "test_distill.py")
+                 "test_selector.py", "test_sign_gate.py", "test_sac.py", "test_anchors.py", "test_detection_flights.py",
+                 "test_distill.py")
 
 
 def pytest_configure(config):

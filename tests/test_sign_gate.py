@@ -114,3 +114,13 @@ def test_fit_ships_a_gate_on_its_runs_unless_told_not_to():
     off = fit(bar2, make_sampler("random"), dataclasses.replace(config, sign_gate=False), seed=0).model
     assert off.gate is None and off.meta["sign_gate"] is None
     np.testing.assert_array_equal(off.svm.support_vectors, res.model.svm.support_vectors)  # the gate changes nothing else
+
+
+def test_a_gate_on_more_runs_than_its_cap_takes_a_seeded_subset_of_them(monkeypatch):
+    import training.trainer as trainer
+
+    monkeypatch.setattr(trainer, "SIGN_GATE_MAX_RUNS", 20)
+    res = fit(get_problem("bar2"), make_sampler("random"), TrainConfig(budget_runs=30, pool_size=5000, check_size=500), seed=0)
+    gate, runs = res.model.gate, np.asarray(res.history.x_unit)
+    assert gate.inputs.shape == (20, 2) and res.model.meta["sign_gate"]["runs"] == 20
+    assert all(np.any(np.all(runs == x, axis=1)) for x in gate.inputs)  # each one of the runs

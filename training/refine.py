@@ -33,7 +33,6 @@ from mavguard.errors import ConfigError
 from mavguard.model import EnvelopeModel, SVMIntersection
 
 from .algorithm1 import History, TrainConfig, reward_of
-from .classifier import qoi_gp
 from .flightdata import FlightDataSettings, FlightSamples, check_quadrotor
 from .problem import Problem
 from .samplers import SAMPLERS, make_sampler
@@ -186,8 +185,7 @@ def refine(model: EnvelopeModel, problem: Problem, flights: FlightSamples, setti
                        "supersede_radius": settings.supersede_radius, "seed": settings.seed,
                        "flight_settings": {f.name: getattr(settings.flight, f.name) for f in fields(FlightDataSettings)}}
     new = EnvelopeModel(model.box, env, svm_params(svc, X, valid), critic, stats, meta)
-    attach_sign_gate(new, qoi_gp(X, Q, E, settings.seed, config.regression_svm.gp_restarts) if config.sign_gate else None,
-                     config)  # on the refined runs, flights included
+    attach_sign_gate(new, X, Q, E, settings.seed, config)  # on the refined runs, flights included
     summary = diff_summary(model, new, flights, settings)
     summary.update({"logs": flights.logs, "flight_samples": int(len(x_real)), "simulation_runs": int(len(sim.x_unit)),
                     "superseded_runs": int((~kept).sum()), "simulation_source": sim.source,

@@ -54,7 +54,8 @@ def fit(problem: Problem, sampler: Sampler, config: TrainConfig = TrainConfig(),
     X, F, E, _ = hist.arrays()
     sac = getattr(sampler, "sac", None)
     # shared with the classifier and the sign gate
-    gp = _runs_gp(hist, seed, config) if config.shipped_critic == "qoi_distilled" or config.sign_gate else None
+    gate_on_all = config.sign_gate and len(X) <= SIGN_GATE_MAX_RUNS
+    gp = _runs_gp(hist, seed, config) if config.shipped_critic == "qoi_distilled" or gate_on_all else None
     if config.shipped_critic == "reward" and sac is not None:  # the paper's: the SAC's own Q_theta
         critic = CriticParams.from_export(sac.export_critic())
     else:  # samplers without a critic still ship one: the daemon needs rbar(a)
@@ -66,16 +67,28 @@ def fit(problem: Problem, sampler: Sampler, config: TrainConfig = TrainConfig(),
     model = _build_model(problem, sampler, config, seed, hist, classifier, critic, loop.cost, cv,
                          heldout_misclassified(cv, report, F))
     model.meta["classifier"] = report
-    attach_sign_gate(model, gp, config)
+    attach_sign_gate(model, X, np.asarray(hist.qois, float), E, seed, config, gp)
     return FitResult(model, hist, classifier, loop.runs, loop.cost)
 
 
-def attach_sign_gate(model: EnvelopeModel, gp, config: TrainConfig) -> None:
-    """Give ``model`` its sign gate (`mavguard.sign_gate`) from ``gp`` (`qoi_gp`'s ``gp`` source on
-    all its runs) where ``config.sign_gate`` asks for one, and say so in its metadata."""
+SIGN_GATE_MAX_RUNS = 600
+"""Most runs a sign gate is conditioned on. Its file part and the daemon's cost per input grow as
+the square of its runs (``L^-1`` per QoI: 2.2 MB and about 0.1 ms at the quadrotor's 300); beyond
+this a seeded random subset is taken (a process on fewer runs is less sure: it refuses more, not less)."""
+
+
+def attach_sign_gate(model: EnvelopeModel, X, Q, E, seed: int, config: TrainConfig, gp=None) -> None:
+    """Give ``model`` its sign gate (`mavguard.sign_gate`): `qoi_gp`'s ``gp`` source on its runs
+    ``X, Q, E`` (``gp``, if already fitted on all of them), on at most `SIGN_GATE_MAX_RUNS`, where
+    ``config.sign_gate`` asks for one; and say so in its metadata."""
     if not config.sign_gate:
         model.meta["sign_gate"] = None
         return
+    ok = np.flatnonzero(np.all(np.isfinite(Q), axis=1))
+    if len(ok) > SIGN_GATE_MAX_RUNS:
+        ok, gp = np.sort(np.random.default_rng([seed, 23]).choice(ok, SIGN_GATE_MAX_RUNS, replace=False)), None
+    if gp is None:
+        gp = qoi_gp(X[ok], Q[ok], E[ok], seed, config.regression_svm.gp_restarts)
     model.gate = gp.sign_gate()
     model.gate.envelope = model.envelope
     model.meta["sign_gate"] = {"k": model.gate.k, "runs": int(len(model.gate.inputs)), "source": "gp"}
