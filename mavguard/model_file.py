@@ -17,6 +17,10 @@ mavguard's metadata in ``__metadata__``, whose values safetensors restricts to s
   YAML path for a user problem, sampler, seed, runs, cost, training config);
 - ``sha256``: hex SHA-256 of the header's canonical JSON without this entry, then the tensor data.
 
+Either version may hold a sign gate (`mavguard.sign_gate`): ``"gate"`` in ``model`` and the arrays
+``gate.inputs`` and ``gate.J.alpha``, ``gate.J.whiten``, ``gate.J.length_scale`` per QoI ``J``; a
+reader from before it ignores them.
+
 The two versions differ only in the classifier. Version 2 holds one SVM: the arrays
 ``svm.support_vectors`` and ``svm.dual_coef``, and ``"svm": {"intercept", "gamma", "scale"?}`` in
 ``model``. Version 3 holds an SVM intersection (`mavguard.svm_model.SVMIntersection`, one SVM per

@@ -39,6 +39,8 @@ from .envelope import Envelope
 
 SIGN_GATE_K = 2.0
 """Posterior standard deviations a margin must clear (AK-MCS's ``U >= 2``)."""
+KERNEL = "constant * RBF + white"
+"""The only kernel a gate holds (the file names it, so that another is refused, not misread)."""
 
 
 @dataclass
@@ -123,10 +125,12 @@ class SignGate:
             arrays[f"gate.{j}.length_scale"] = p.length_scale
             parts.append({"constant": float(p.constant), "white": float(p.white), "y_mean": float(p.y_mean),
                           "y_sd": float(p.y_sd)})
-        return {"k": float(self.k), "kernel": "constant * RBF + white", "processes": parts}, arrays
+        return {"k": float(self.k), "kernel": KERNEL, "processes": parts}, arrays
 
     @classmethod
     def from_parts(cls, header: dict, arrays: dict) -> "SignGate":
+        if header.get("kernel") != KERNEL:
+            raise ValueError(f"a sign gate of kernel {header.get('kernel')!r}; this mavguard evaluates {KERNEL!r} only")
         procs = [QoIProcess(h["constant"], arrays[f"gate.{j}.length_scale"], h["white"], arrays[f"gate.{j}.alpha"],
                             arrays[f"gate.{j}.whiten"], h["y_mean"], h["y_sd"]) for j, h in enumerate(header["processes"])]
         return cls(arrays["gate.inputs"], procs, float(header["k"]))

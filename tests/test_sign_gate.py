@@ -124,3 +124,13 @@ def test_a_gate_on_more_runs_than_its_cap_takes_a_seeded_subset_of_them(monkeypa
     gate, runs = res.model.gate, np.asarray(res.history.x_unit)
     assert gate.inputs.shape == (20, 2) and res.model.meta["sign_gate"]["runs"] == 20
     assert all(np.any(np.all(runs == x, axis=1)) for x in gate.inputs)  # each one of the runs
+
+
+def test_a_file_whose_gate_has_another_kernel_is_refused(quadrotor_model, gp):
+    from mavguard.errors import ModelFileError
+    from mavguard.model import EnvelopeModel
+
+    header, arrays = dataclasses.replace(quadrotor_model, gate=gp.sign_gate()).to_parts()
+    header["gate"]["kernel"] = "Matern"
+    with pytest.raises(ModelFileError, match="Matern"):
+        EnvelopeModel.from_parts(header, arrays)
