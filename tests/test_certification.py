@@ -133,7 +133,7 @@ def test_on_bar2_the_daemon_row_forwards_safe_requests_and_no_invalid_one_with_t
     """A sac fit of 80 runs writes the field; Table 1's daemon row then forwards most truly valid
     candidates as they are (the whole-range bound, 0.73, forwards none) and no truly invalid one,
     and the certificate passes no invalid one of 6,000 uniform inputs -- which it does with the
-    bound at 0, so the count can fail."""
+    bound at 0 and no sign gate, so the count can fail."""
     from training.bench import small_config
     from training.evaluate import table1
     from training.problems import get_problem
@@ -149,5 +149,11 @@ def test_on_bar2_the_daemon_row_forwards_safe_requests_and_no_invalid_one_with_t
     assert t["valid_unchanged"] > 0.5 and t["no_target"] < 300
     old = dataclasses.replace(model, error_stats={k: v for k, v in model.error_stats.items() if k != "certification"})
     assert table1(old, problem, n=300, selector="daemon")["valid_unchanged"] < t["valid_unchanged"]
+    # with the bound at 0 and without the sign gate (which alone refuses them here) it passes some,
+    # and the share of the truly valid ones forwarded counts those alone
     zero = dataclasses.replace(model, error_stats={**model.error_stats, "certification": {"bound": 0.0, "max": 0.0}})
-    assert table1(zero, problem, n=300, selector="daemon")["certified_uniform"]["certified_invalid"] > 0
+    bare = table1(dataclasses.replace(zero, gate=None), problem, n=300, selector="daemon")
+    assert bare["certified_uniform"]["certified_invalid"] > 0 and bare["targets_invalid"] > 0
+    assert bare["valid_unchanged"] <= 1.0
+    assert table1(zero, problem, n=300, selector="daemon")["certified_uniform"]["certified_invalid"] < \
+        bare["certified_uniform"]["certified_invalid"]

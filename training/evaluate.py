@@ -63,6 +63,7 @@ def table1(model: EnvelopeModel, problem: Problem, n: int = TABLE1_CANDIDATES, c
         sel, unit, extra = daemon_selector(model)
     kinds: Counter = Counter()
     lost: Counter = Counter()  # truly valid candidates the daemon does not forward as they are, by reason
+    forwarded_valid = 0  # truly valid candidates it does forward as they are
     targets = []
     truly = problem.true_valid(a)
     for x, ok in zip(problem.box.to_unit(a) if unit else a, truly):
@@ -71,6 +72,7 @@ def table1(model: EnvelopeModel, problem: Problem, n: int = TABLE1_CANDIDATES, c
             lost[lost_reason(sel, x, check)] += 1
         if check is not None and check.certified:  # the daemon's fast path: forwarded as it is
             kind, t = "certified", x
+            forwarded_valid += bool(ok)
         else:
             pick = sel.select(x, rng)
             kind, t = pick.kind, pick.a
@@ -92,7 +94,7 @@ def table1(model: EnvelopeModel, problem: Problem, n: int = TABLE1_CANDIDATES, c
     }
     if selector == "daemon":
         out.update(extra, selector="daemon", kinds=dict(sorted(kinds.items())), valid_lost=dict(sorted(lost.items())),
-                   valid_unchanged=float(kinds["certified"] / max(int(truly.sum()), 1)),
+                   valid_unchanged=float(forwarded_valid / max(int(truly.sum()), 1)),
                    boundary_overestimate=boundary_overestimate(model, problem, n=20 * n),
                    certified_uniform=certified_uniform(sel, unit, problem, n=20 * n))
     return out
