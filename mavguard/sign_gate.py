@@ -94,6 +94,8 @@ class SignGate:
         self._c, self._w = (np.array([getattr(p, f) for p in ps], float) for f in ("constant", "white"))
         self._alpha = np.stack([p.alpha for p in ps])  # (q, runs)
         self._whiten_t = np.ascontiguousarray(np.stack([p.whiten.T for p in ps]))  # (q, runs, runs)
+        for j, p in enumerate(ps):  # one copy of the largest arrays: each process reads its own from the stack
+            p.whiten = self._whiten_t[j].T
         self._y_mean, self._y_sd = (np.array([getattr(p, f) for p in ps], float) for f in ("y_mean", "y_sd"))
 
     def posterior(self, x_unit) -> tuple[np.ndarray, np.ndarray]:
