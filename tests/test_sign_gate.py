@@ -17,11 +17,10 @@ from training.trainer import TrainConfig, fit
 
 
 def _runs(problem, n: int, seed: int, eps: float = 0.05):
-    """``n`` uniform runs of ``problem``'s truth with relative noise ``eps`` (unit inputs, QoIs, tolerances)."""
+    """``n`` uniform runs of ``problem``'s simulator at tolerance ``eps`` (unit inputs, QoIs, tolerances)."""
     rng = np.random.default_rng(seed)
     a = problem.box.uniform(n, rng)
-    q = problem.truth(a)
-    return problem.box.to_unit(a), q * (1.0 + eps * rng.standard_normal(q.shape)), np.full(n, eps)
+    return problem.box.to_unit(a), problem.run(a, eps, rng).qois, np.full(n, eps)
 
 
 @pytest.fixture(scope="module")
