@@ -170,8 +170,8 @@ def mean_curve_cost_to_reach(cells: list[dict], target: float, model: str = "mon
     """The total cost (``model``) at which the mean over ``cells`` (the seeds) of the misclassification
     first reaches ``target``, else ``None``: the mean curve of Figs. 8-13 drawn against cost. At cost
     ``c`` a seed counts with its classifier at the last refit it had paid for by ``c`` (`curve_points`),
-    its shipped model's from its final cost on, and as 100 % before its first refit. Unlike the mean of `cost_to_reach`, one seed that never gets there does not leave it
-    undefined, only later."""
+    its shipped model's from its final cost on, and as 100 % before its first refit. Unlike the mean
+    of `cost_to_reach`, one seed that never gets there does not leave it undefined, only later."""
     steps = []  # per seed: the costs at which its classifier changes, and the misclassification from there
     for cell in cells:
         pts = sorted(curve_points(cell, model), key=lambda p: p[0])
