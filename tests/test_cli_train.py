@@ -14,6 +14,7 @@ import pytest
 
 from mavguard.model import load_model
 from mavguard.setpoint_filter import LOW_CERTIFIABLE
+from mavguard.sign_gate import SIGN_GATE_K
 from training.classifier import REGRESSION_SOURCES
 from training.samplers import DEFAULT_SAMPLER
 
@@ -50,6 +51,8 @@ ERRORS = {
     "unknown sampler": (["fit", "--problem", "bar2", "--sampler", "no_such_sampler", "--budget", "5", "--out", "m.mgm"],
                         "no_such_sampler"),
     "negative budget": (["fit", "--problem", "bar2", "--sampler", "random", "--budget", "-5", "--out", "neg.mgm"], "budget"),
+    "negative sign gate k": (["fit", "--problem", "bar2", "--sampler", "random", "--budget", "5", "--sign-gate-k", "-1",
+                              "--out", "k.mgm"], "sign-gate-k"),
     "zero budget": (["fit", "--problem", "bar2", "--sampler", "random", "--budget", "0", "--out", "zero.mgm"], "budget"),
     "--out is a directory": (["fit", "--problem", "bar2", "--sampler", "random", "--budget", "5", "--out", "a_directory"],
                              "a_directory"),
@@ -111,7 +114,7 @@ def test_fit_json_carries_the_documented_keys_with_the_right_types(runs, workdir
     assert isinstance(doc["cost"], float) and doc["cost"] > 0
     assert isinstance(doc["misclassification"], float) and 0.0 <= doc["misclassification"] <= 1.0
     assert isinstance(doc["certifiable_share"], float) and 0.0 <= doc["certifiable_share"] <= 1.0
-    assert doc["sign_gate"] == {"k": 2.0, "runs": 30, "source": "gp"}  # shipped by default, on every run
+    assert doc["sign_gate"] == {"k": SIGN_GATE_K, "runs": 30, "source": "gp"}  # shipped by default, on every run
 
 
 def test_fit_no_sign_gate_ships_a_model_without_one(workdir, capsys, monkeypatch):
@@ -122,13 +125,21 @@ def test_fit_no_sign_gate_ships_a_model_without_one(workdir, capsys, monkeypatch
     assert doc["sign_gate"] is None and load_model(workdir / "ng.mgm").gate is None
 
 
+def test_fit_sign_gate_k_is_the_k_the_file_carries(workdir, capsys, monkeypatch):
+    argv = ["fit", "--problem", "bar2", "--sampler", "random", "--budget", "20", "--sign-gate-k", "3.5", "--out", "k35.mgm",
+            "--json"]
+    doc = json.loads(_ok(_run_in_process(argv, workdir, capsys, monkeypatch)).stdout)
+    assert doc["sign_gate"] == {"k": 3.5, "runs": 20, "source": "gp"} and 3.5 != SIGN_GATE_K
+    assert load_model(workdir / "k35.mgm").gate.k == 3.5
+
+
 def test_fit_human_output_mentions_misclassification_and_the_model(runs):
     out = _ok(runs["fit B"]).stdout
     assert "misclassification" in out and "B.mgm" in out
     # A and B are the same fit: B says A's certifiable share, and warns (on stderr) if it is low
     share = json.loads(runs["fit A --json"].stdout)["certifiable_share"]
     assert f"can pass {share:.1%} of the trained box unchanged" in out
-    assert "where its sign gate is sure by 2 sd on 30 runs" in out
+    assert f"where its sign gate is sure by {SIGN_GATE_K:g} sd on 30 runs" in out
     assert ("warning: the critic's error bound" in runs["fit B"].stderr) == (share < LOW_CERTIFIABLE)
     with pytest.raises(json.JSONDecodeError):
         json.loads(out)

@@ -27,6 +27,8 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.spatial import cKDTree
 
+from mavguard.sign_gate import SIGN_GATE_K
+
 from .baselines import GreedySampler
 from .dispatch import Dispatcher, PendingRun
 from .executors import RunPool
@@ -140,7 +142,10 @@ class TrainConfig:
     """How the ``regression`` classifier is fitted (`training.classifier`)."""
     sign_gate: bool = True
     """Ship a sign gate (ours, `mavguard.sign_gate`): a Gaussian process per QoI on all runs, which
-    the certificate asks to be sure, by 2 posterior sd, that every limit holds."""
+    the certificate asks to be sure, by ``sign_gate_k`` posterior sd, that every limit holds."""
+    sign_gate_k: float = SIGN_GATE_K
+    """Posterior sd the gate's margins must clear (`mavguard.sign_gate.SIGN_GATE_K`): larger refuses
+    more far from the runs."""
     classifier: str = "regression"
     """The SVM the model file ships (`training.classifier`): ``regression`` (ours: fitted to the QoI
     critic's or a GP's labels where that beats the label SVM on held-out runs) or ``paper`` (the loop's
@@ -151,6 +156,8 @@ class TrainConfig:
             raise ValueError(f"classifier {self.classifier!r} is not 'regression' or 'paper'")
         if self.shipped_critic not in SHIPPED_CRITICS:
             raise ValueError(f"shipped_critic {self.shipped_critic!r} is not one of {SHIPPED_CRITICS}")
+        if not self.sign_gate_k >= 0.0:  # before the runs, not after them (NaN too)
+            raise ValueError(f"sign_gate_k must be >= 0 posterior sd, got {self.sign_gate_k}")
 
 
 #: Algorithm 1 exactly as printed: one actor proposal per run, snapped to the pool (eq. 13), the

@@ -13,6 +13,7 @@ from mavguard.config import DaemonConfig
 from mavguard.errors import ConfigError
 from mavguard.model import load_model, save_model
 from mavguard.setpoint_filter import certifiable_note, filter_bounds
+from mavguard.sign_gate import SIGN_GATE_K
 
 from .algorithm1 import SHIPPED_CRITICS
 from .classifier import CLASSIFIERS, DEFAULT_CLASSIFIER
@@ -78,6 +79,8 @@ def cmd_fit(args) -> int:
         raise ConfigError("--out", f"{out} is a directory", "a file path, e.g. models/quadrotor.mgm")
     if args.batch is not None and args.batch < 1:
         raise ConfigError("--batch", f"{args.batch} runs in flight", "a positive number, e.g. the executor's width")
+    if not args.sign_gate_k >= 0:  # NaN too
+        raise ConfigError("--sign-gate-k", f"{args.sign_gate_k}", "0 or more posterior standard deviations, e.g. 2")
     if args.retries < 0:
         raise ConfigError("--retries", f"{args.retries}", "0 or more")
     if args.run_timeout is not None and not args.run_timeout > 0:
@@ -86,7 +89,7 @@ def cmd_fit(args) -> int:
         config = TrainConfig(budget_runs=args.budget, budget_cost=args.budget_cost, eps_ref=args.noise, converge_tol=args.converge,
                              batch=args.batch if args.batch is not None else pool.width, shipped_critic=args.critic,
                              retries=args.retries, run_timeout_s=args.run_timeout, classifier=args.classifier,
-                             sign_gate=not args.no_sign_gate)
+                             sign_gate=not args.no_sign_gate, sign_gate_k=args.sign_gate_k)
         journal = Journal(journal_path(out), _journal_header(args, problem, sampler, config), fresh=args.fresh)
         show = (not args.json) and sys.stderr.isatty()
         progress, close = _progress_bar(args.budget, show, problem)
@@ -302,8 +305,11 @@ def add_subcommands(sub) -> None:
                    "that beats the label SVM on held-out runs; paper: the label-only SVM of Algorithm 1)")
     p.add_argument("--no-sign-gate", action="store_true",
                    help="ship no sign gate: by default the model carries a Gaussian process per QoI on the runs, and the "
-                   "daemon certifies a setpoint only where it is sure, by 2 posterior sd, that every limit holds (it refuses "
-                   "inputs far from every run, where the critic's error bound was never measured)")
+                   "daemon certifies a setpoint only where it is sure, by --sign-gate-k posterior sd, that every limit holds "
+                   "(it refuses inputs far from every run, where the critic's error bound was never measured)")
+    p.add_argument("--sign-gate-k", type=float, default=SIGN_GATE_K, metavar="K",
+                   help=f"posterior sd the sign gate's margins must clear (default {SIGN_GATE_K:g}; larger is stricter far "
+                   "from the runs and passes fewer setpoints unchanged; 0 trusts the process's mean)")
     p.add_argument("--executor", default=None, metavar="local:N|dask://HOST:PORT",
                    help="where simulation runs execute: in process (default), N local worker processes, or an existing Dask "
                    "cluster's scheduler")

@@ -89,7 +89,7 @@ def attach_sign_gate(model: EnvelopeModel, X, Q, E, seed: int, config: TrainConf
         ok, gp = np.sort(np.random.default_rng([seed, 23]).choice(ok, SIGN_GATE_MAX_RUNS, replace=False)), None
     if gp is None:
         gp = qoi_gp(X[ok], Q[ok], E[ok], seed, config.regression_svm.gp_restarts)
-    model.gate = gp.sign_gate()
+    model.gate = gp.sign_gate(config.sign_gate_k)
     model.gate.envelope = model.envelope
     model.meta["sign_gate"] = {"k": model.gate.k, "runs": int(len(model.gate.inputs)), "source": "gp"}
 
