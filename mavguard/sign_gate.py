@@ -14,14 +14,14 @@ A Gaussian process knows where it has not been: its posterior standard deviation
 the runs. The gate ships one per QoI (``training.classifier.qoi_gp``'s ``gp`` source: constant *
 ARD RBF + white, each run's noise known, hyper-parameters by maximum likelihood) and certifies an
 input only where every limit's margin is valid by ``k`` posterior standard deviations:
-``m_i(mu) - k s_i >= 0``, with ``s_i`` the QoI's sd over the limit's scale. ``k = 2`` is AK-MCS's
-``U = |mu| / sigma >= 2`` (Echard, Gayton & Lemaire 2011), the rule its sampler stops on; here it
-refuses rather than samples. Measured before it shipped (the Table 1 daemon row's 20,000 uniform
-inputs per fit): disjoint4 akmcs_cover seeds 3, 4, 7 certified 1, 1, 4 truly invalid and 0, 0, 0
-with the gate, at the cost of 0, 0 and 2 of 2,411 / 2,166 / 2,346 truly valid certified; the
-quadrotor sac seed 5 1 and 0, at no cost (5,225 of 5,225). It does not see what the runs give no
-hint of: nonconvex akmcs_cover@150 seed 5's 17 (a sliver under a tan pole with no run near, where
-the GP too is sure) stay.
+``m_i(mu) - k s_i >= 0``, with ``s_i`` the QoI's sd over the limit's scale. AK-MCS stops sampling
+at ``U = |mu| / sigma >= 2`` (Echard, Gayton & Lemaire 2011); a certificate refuses rather than
+samples, and 2 was not strict enough for it (`SIGN_GATE_K`). Measured before it shipped, at
+k = 2 (the Table 1 daemon row's 20,000 uniform inputs per fit): disjoint4 akmcs_cover seeds 3, 4, 7
+certified 1, 1, 4 truly invalid and 0, 0, 0 with the gate, at the cost of 0, 0 and 2 of 2,411 /
+2,166 / 2,346 truly valid certified; the quadrotor sac seed 5 1 and 0, at no cost (5,225 of
+5,225). It does not see what the runs give no hint of: nonconvex akmcs_cover@150 seed 5's 17 (a
+sliver under a tan pole with no run near, where the GP too is sure) stay, 15 at k = 4.
 
 Only the certificate asks the gate; the SVM still decides the side and the critic the distance.
 The gate needs numpy only: ``mu = k(x, X) alpha`` and ``var = c + w - |V k(x, X)|^2`` with
@@ -37,8 +37,19 @@ import numpy as np
 
 from .envelope import Envelope
 
-SIGN_GATE_K = 2.0
-"""Posterior standard deviations a margin must clear (AK-MCS's ``U >= 2``)."""
+SIGN_GATE_K = 4.0
+"""Posterior standard deviations a margin must clear. Ours: AK-MCS's ``U >= 2`` is where a sampler
+may stop asking, not where a certificate may vouch. On the Table 1 daemon row's 20,000 uniform
+inputs per fit (akmcs_cover, seeds 0-9; truly invalid certified / inputs certified, summed), k = 2,
+3, 4: bar10@300 11 / 10,480, 4 / 9,790, 0 / 8,110; nonconvex@150 17 / 20,364, 17 / 19,781, 15 /
+18,531 (seed 5's sliver under a tan pole, which no k sees); bar2@100 0 / 71,857, 0 / 71,273, 0 /
+66,870 (seeds 2, 5 and 8 lose 15-21 % of theirs); disjoint4@300 0 / 24,451 to 24,440; multimodal@150
+and the quadrotor@300 (akmcs_cover and sac) within 0.1 %. The share of truly valid Table 1 candidates
+forwarded unchanged: bar10 0.094 -> 0.073, bar2 0.786 -> 0.731, nonconvex 0.233 -> 0.215, the rest
+as at k = 2 (`make demo`'s model 0.802 at each k). Chosen on those seeds; on bar10 seeds 10-19,
+looked at after, k = 2, 3, 4 certified 22, 3 and 1 truly invalid (none sound) at 15,176, 13,325 and
+9,751 inputs. A refused setpoint is replaced by a certified one, and shows in the counters; a
+certified invalid one flies unseen. ``mavguard-train fit --sign-gate-k`` sets another."""
 KERNEL = "constant * RBF + white"
 """The only kernel a gate holds (the file names it, so that another is refused, not misread)."""
 

@@ -10,6 +10,7 @@ import pytest
 
 from mavguard.model import load_model, save_model
 from mavguard.selector import Selector, SelectorSettings
+from mavguard.sign_gate import SIGN_GATE_K
 from training.classifier import qoi_gp
 from training.problems import get_problem
 from training.samplers import make_sampler
@@ -69,11 +70,11 @@ def test_a_gate_of_the_logs_or_of_another_kernel_is_refused(quadrotor):
 def test_the_gate_survives_the_model_file_and_a_file_without_one_loads_as_before(quadrotor_model, gp, tmp_path):
     plain = save_model(quadrotor_model, tmp_path / "plain.mgm")
     assert load_model(plain).gate is None
-    gated = dataclasses.replace(quadrotor_model, gate=gp.sign_gate())
+    gated = dataclasses.replace(quadrotor_model, gate=gp.sign_gate(k=3.0))  # not the default: the file keeps its own
     back = load_model(save_model(gated, tmp_path / "gated.mgm"))
     a = quadrotor_model.box.uniform(500, np.random.default_rng(4))
     np.testing.assert_array_equal(back.sure_valid(a), gated.sure_valid(a))
-    assert back.gate.k == 2.0 and 0.0 < back.sure_valid(a).mean() < 1.0
+    assert back.gate.k == 3.0 and 0.0 < back.sure_valid(a).mean() < 1.0
     assert quadrotor_model.sure_valid(a).all()  # no gate: nothing refused by it
 
 
@@ -108,7 +109,7 @@ def test_fit_ships_a_gate_on_its_runs_unless_told_not_to():
     config = TrainConfig(budget_runs=30, pool_size=5000, check_size=500)
     res = fit(bar2, make_sampler("random"), config, seed=0)
     gate = res.model.gate
-    assert gate is not None and res.model.meta["sign_gate"] == {"k": 2.0, "runs": 30, "source": "gp"}
+    assert gate is not None and res.model.meta["sign_gate"] == {"k": SIGN_GATE_K, "runs": 30, "source": "gp"}
     np.testing.assert_array_equal(np.sort(gate.inputs, axis=0), np.sort(np.asarray(res.history.x_unit), axis=0))
     off = fit(bar2, make_sampler("random"), dataclasses.replace(config, sign_gate=False), seed=0).model
     assert off.gate is None and off.meta["sign_gate"] is None
