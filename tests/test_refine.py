@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 
@@ -86,12 +87,14 @@ def test_refine_on_a_saturating_vehicle_moves_the_boundary_toward_its_truth(quad
 
     problem = get_problem("quadrotor")
     base = fit(problem, make_sampler("random"), TrainConfig(budget_runs=150, critic_folds=2), seed=0).model
+    base = dataclasses.replace(base, gate=dataclasses.replace(base.gate, k=3.0))  # a file whose k is not today's default
     save_model(base, tmp_path / "base.mgm")
     log = merged_tlog(exploration_scenario(tmp_path / "explore.yaml", seed=1, duration_s=60.0), tmp_path, seed=1)
     assert main(["refine", str(tmp_path / "base.mgm"), str(log), "--out", str(tmp_path / "refined.mgm"), "--json"]) == 0
     doc = json.loads(capsys.readouterr().out, parse_constant=lambda c: pytest.fail(f"{c} in the JSON"))
     old, new = load_model(tmp_path / "base.mgm"), load_model(tmp_path / "refined.mgm")
     assert doc["reproduced"] is True and doc["flight_samples"] > 150 and new.meta["refined"]["logs"] == ["merged.tlog"]
+    assert new.gate.k == 3.0 and len(new.gate.inputs) > len(old.gate.inputs)  # its own k, on the refined runs
 
     fl = flight_samples([log], problem.box)
     rng = np.random.default_rng(5)

@@ -80,7 +80,7 @@ def cmd_fit(args) -> int:
     if args.batch is not None and args.batch < 1:
         raise ConfigError("--batch", f"{args.batch} runs in flight", "a positive number, e.g. the executor's width")
     if not args.sign_gate_k >= 0:  # NaN too
-        raise ConfigError("--sign-gate-k", f"{args.sign_gate_k}", "0 or more posterior standard deviations, e.g. 2")
+        raise ConfigError("--sign-gate-k", f"{args.sign_gate_k}", f"0 or more posterior standard deviations, e.g. {SIGN_GATE_K:g}")
     if args.retries < 0:
         raise ConfigError("--retries", f"{args.retries}", "0 or more")
     if args.run_timeout is not None and not args.run_timeout > 0:

@@ -157,6 +157,8 @@ def refine(model: EnvelopeModel, problem: Problem, flights: FlightSamples, setti
     kind = "qoi" if config.shipped_critic == "qoi_distilled" else config.shipped_critic  # a distilled critic's output is "qoi"
     if model.critic is not None and kind != model.critic.output and model.critic.output in ("qoi", "reward"):
         config = replace(config, shipped_critic=model.critic.output)
+    if model.gate is not None:  # the refined model keeps the strictness its file had (a file from before 4: 2)
+        config = replace(config, sign_gate_k=model.gate.k)
     env = model.envelope
     x_real = model.box.to_unit(flights.a)
     dist = cKDTree(x_real).query(sim.x_unit)[0] if len(sim.x_unit) else np.zeros(0)
