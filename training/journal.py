@@ -15,7 +15,8 @@ attempt has one).
 ``index`` is the run's place in submission order (its noise stream is ``[seed, 7, index]``).
 Each line is flushed and synced to disk before the loop goes on. A last line cut short by a
 kill is dropped when the journal is reopened (that run is simply run again). The budgets are left
-out of the header so that a fit can also be resumed with a larger budget.
+out of the header so that a fit can also be resumed with a larger budget, and the settings in
+`AFTER_THE_RUNS` are recorded but not compared.
 """
 
 from __future__ import annotations
@@ -28,6 +29,19 @@ from pathlib import Path
 import numpy as np
 
 from mavguard.errors import MavguardError
+
+
+AFTER_THE_RUNS = ("sign_gate", "sign_gate_k")
+"""Training settings (``train_config`` keys) that shape only what is fitted once every run is in
+(the sign gate): a journal written with other values, or before they existed, holds the same runs.
+Without this a journal from before ``sign_gate_k`` was refused, and `make demo` with it."""
+
+
+def _compared(header: dict) -> dict:
+    """``header`` without `AFTER_THE_RUNS` in its ``train_config``."""
+    if not isinstance(header.get("train_config"), dict):
+        return header
+    return {**header, "train_config": {k: v for k, v in header["train_config"].items() if k not in AFTER_THE_RUNS}}
 
 
 class JournalError(MavguardError, ValueError):
@@ -84,8 +98,8 @@ class Journal:
                 raise JournalError(self.path, f"line {k + 1} is not JSON") from None
         if not good or "journal" not in good[0]:
             raise JournalError(self.path, "it has no header line")
-        if good[0]["journal"] != self.header:
-            theirs, ours = good[0]["journal"], self.header
+        theirs, ours = _compared(good[0]["journal"]), _compared(self.header)
+        if theirs != ours:
             diff = sorted(k for k in set(theirs) | set(ours) if theirs.get(k) != ours.get(k))
             raise JournalError(self.path, f"it was written for another fit (differs in {', '.join(diff)})")
         self.entries = good[1:]
