@@ -118,8 +118,6 @@ def test_fit_json_carries_the_documented_keys_with_the_right_types(runs, workdir
 
 
 def test_fit_no_sign_gate_ships_a_model_without_one(workdir, capsys, monkeypatch):
-    from mavguard.model import load_model
-
     argv = ["fit", "--problem", "bar2", "--sampler", "random", "--budget", "20", "--no-sign-gate", "--out", "ng.mgm", "--json"]
     doc = json.loads(_ok(_run_in_process(argv, workdir, capsys, monkeypatch)).stdout)
     assert doc["sign_gate"] is None and load_model(workdir / "ng.mgm").gate is None

@@ -12,6 +12,7 @@ from mavguard.model import load_model, save_model
 from mavguard.selector import Selector, SelectorSettings
 from mavguard.sign_gate import SIGN_GATE_K
 from training.classifier import qoi_gp
+from training.gp_kernels import additive_kernel
 from training.problems import get_problem
 from training.samplers import make_sampler
 from training.trainer import TrainConfig, fit
@@ -65,6 +66,8 @@ def test_a_gate_of_the_logs_or_of_another_kernel_is_refused(quadrotor):
     x, q, e = _runs(quadrotor, 40, 3)
     with pytest.raises(ValueError, match="logs"):
         qoi_gp(x, np.abs(q) + 1.0, e, seed=0, log=np.ones(3, bool)).sign_gate()
+    with pytest.raises(ValueError, match=r"constant \* RBF \+ white"):
+        qoi_gp(x, q, e, seed=0, kernel=additive_kernel).sign_gate()
 
 
 def test_the_gate_survives_the_model_file_and_a_file_without_one_loads_as_before(quadrotor_model, gp, tmp_path):
