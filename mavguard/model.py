@@ -216,7 +216,7 @@ class EnvelopeModel:
     # ------------------------------------------------------------------ the file's contents
     @property
     def format_version(self) -> int:
-        """The model file version that holds this model: 2 with one SVM, 3 with an SVM intersection."""
+        """The model file version that holds this model: 2 with one SVM, 3 with an SVM intersection, 4 where its SVM warps its inputs."""
         return format_version_of(self.svm)
 
     def to_parts(self) -> tuple[dict, dict]:

@@ -1,6 +1,6 @@
 """The model file's bytes (what `mavguard.model.save_model` writes and `load_model` reads).
 
-Format versions 2 and 3 are a safetensors file (the documented format, written and read here by
+Format versions 2, 3 and 4 are a safetensors file (the documented format, written and read here by
 hand: it is a few lines of struct and JSON, so the daemon's install needs no package for it; any
 safetensors reader opens the file)::
 
@@ -10,24 +10,27 @@ The header maps each array's name to ``{"dtype": "F64", "shape": [...], "data_of
 (float64, little-endian, C order; sorted by name and laid out back to back in that order) and holds
 mavguard's metadata in ``__metadata__``, whose values safetensors restricts to strings:
 
-- ``format``: ``"mavguard-model"``; ``format_version``: ``"2"`` or ``"3"``;
+- ``format``: ``"mavguard-model"``; ``format_version``: ``"2"``, ``"3"`` or ``"4"``;
 - ``model``: one JSON document: the input box, the envelope (QoIs and limits), the SVM's intercept
   and gamma (and its per-dimension ``scale`` where it is not all ones), the critic's shape,
   activation, output kind and output scaling, the error statistics, and ``meta`` (problem and its
   YAML path for a user problem, sampler, seed, runs, cost, training config);
 - ``sha256``: hex SHA-256 of the header's canonical JSON without this entry, then the tensor data.
 
-Either version may hold a sign gate (`mavguard.sign_gate`): ``"gate"`` in ``model`` and the arrays
+Any version may hold a sign gate (`mavguard.sign_gate`): ``"gate"`` in ``model`` and the arrays
 ``gate.inputs`` and ``gate.J.alpha``, ``gate.J.whiten``, ``gate.J.length_scale`` per QoI ``J``; a
 reader from before it ignores them.
 
-The two versions differ only in the classifier. Version 2 holds one SVM: the arrays
+The versions differ only in the classifier. Version 2 holds one SVM: the arrays
 ``svm.support_vectors`` and ``svm.dual_coef``, and ``"svm": {"intercept", "gamma", "scale"?}`` in
 ``model``. Version 3 holds an SVM intersection (`mavguard.svm_model.SVMIntersection`, one SVM per
 QoI): ``"svm": {"parts": [{"qoi", "intercept", "gamma", "scale"?}, ...]}`` and the arrays
 ``svm.K.support_vectors``, ``svm.K.dual_coef`` of each part ``K = 0, 1, ...``. A model with one
 SVM is always written as version 2 (a reader of version 2 alone refuses version 3 by its number),
-and a file whose classifier is not its version's is refused.
+and a file whose classifier is not its version's is refused. Version 4 is either layout with a
+``"warp": [[p...], [q...]]`` in the SVM's (or a part's) description: its inputs are warped
+(`mavguard.svm_model.kumaraswamy_warp`) before the kernel, which a reader of versions 2 and 3 would
+not do, so it refuses the file by its number.
 
 The header must be byte for byte the canonical JSON (sorted keys, no spaces, ASCII) of what it
 holds, so every changed byte is refused: by the checksum, or as a header not as written. Loading
@@ -50,14 +53,15 @@ from .errors import ModelFileError
 FORMAT = "mavguard-model"
 FORMAT_VERSION = 2
 """The version of a model with one SVM (and what `mavguard-train convert` writes)."""
-FORMAT_VERSIONS = (2, 3)
-"""The versions this mavguard reads and writes: 3 holds an SVM intersection (module docstring)."""
+FORMAT_VERSIONS = (2, 3, 4)
+"""The versions this mavguard reads and writes: 3 holds an SVM intersection, 4 an SVM (or an
+intersection) that warps its inputs (module docstring)."""
 V1_MAGIC = b"MVGMODEL"
 """How a version-1 file starts (magic, u16 version, JSON header, torch payload, SHA-256)."""
 CONVERT_HINT = "convert it with `mavguard-train convert OLD NEW` (on a machine with `pip install 'mavguard[train]'`)"
 _MAX_HEADER = 100_000_000  # safetensors' own limit
-_READS = "versions " + " and ".join(str(v) for v in FORMAT_VERSIONS)
-_HOLDS = {2: "one SVM", 3: "an SVM intersection"}
+_READS = "versions " + ", ".join(str(v) for v in FORMAT_VERSIONS[:-1]) + f" and {FORMAT_VERSIONS[-1]}"
+_HOLDS = {2: "one SVM", 3: "an SVM intersection", 4: "an SVM of warped inputs"}
 
 
 def _canonical(header: dict) -> bytes:
@@ -94,7 +98,7 @@ def encode(description: dict, arrays: dict, version: int = FORMAT_VERSION) -> by
 
 
 def decode(data: bytes, path="model") -> tuple[dict, dict]:
-    """``(description, arrays)`` of a version-2 or version-3 file, checked (module docstring);
+    """``(description, arrays)`` of a version-2, 3 or 4 file, checked (module docstring);
     ``ModelFileError`` naming ``path`` for anything else."""
     not_model = "not a mavguard model file (train one with `mavguard-train fit ... --out MODEL`)"
     if data.startswith(V1_MAGIC):
@@ -143,12 +147,21 @@ def decode(data: bytes, path="model") -> tuple[dict, dict]:
         raise ModelFileError(path, f"inconsistent contents: the model metadata is not JSON ({exc})") from None
     if not isinstance(description, dict):
         raise ModelFileError(path, "inconsistent contents: the model metadata is not a JSON object")
-    svm = description.get("svm")
-    holds = 3 if isinstance(svm, dict) and "parts" in svm else 2
+    holds = _holds(description.get("svm"))
     if version != str(holds):
         raise ModelFileError(path, f"model format version {version}; but it holds {_HOLDS[holds]}, which version "
                                    f"{holds} holds: the file was altered or written wrongly")
     return description, arrays
+
+
+def _holds(svm) -> int:
+    """The version whose classifier the ``"svm"`` description is (module docstring)."""
+    if not isinstance(svm, dict):
+        return 2
+    parts = svm.get("parts")
+    if "warp" in svm or (isinstance(parts, list) and any(isinstance(p, dict) and "warp" in p for p in parts)):
+        return 4
+    return 3 if "parts" in svm else 2
 
 
 def _spans(header: dict, path) -> list:

@@ -13,6 +13,10 @@ An SVM intersection (`mavguard.svm_model.SVMIntersection`, ours) is factored par
 (`FactoredIntersection`): its decision is the least part's, and its state half is the parts'
 halves stacked, so `JudgedStates` and the selector use either kernel alike. `factored_kernel`
 builds the one the model's classifier needs.
+
+An SVM that warps its inputs (`mavguard.svm_model.kumaraswamy_warp`, one map per input) factors
+alike: the warp of an input's state and of its controls are apart. Its controls are mapped in
+numpy, not in the compiled loops (which map them affinely): no vehicle's model warps today.
 """
 
 from __future__ import annotations
@@ -20,7 +24,7 @@ from __future__ import annotations
 import numpy as np
 
 from . import loops
-from .svm_model import SVMIntersection
+from .svm_model import SVMIntersection, kumaraswamy_warp
 
 DEC_GUARD = 1e-9
 """What a factored decision must reach to count as valid: it rounds differently from the model's
@@ -66,6 +70,9 @@ class FactoredKernel:
         # the controls' kernel coordinates, ``(a - klo) kscale - 1`` = unit * scale (the unit ones for scale 1)
         self.kscale_c = self.scale_c * self.ks_c
         self.klo_c = self.lo_c + (self.ks_c - 1.0) / self.kscale_c
+        warp = None if svm.warp is None else np.asarray(svm.warp, float)
+        self.warp_c, self.warp_s = (None, None) if warp is None else (warp[:, self.controls], warp[:, self.states])
+        """The controls' and the states' warp exponents ``[p, q]`` (``None``: the SVM has no warp)."""
 
     @staticmethod
     def factor(sv, gamma) -> np.ndarray:
@@ -94,7 +101,9 @@ class FactoredKernel:
 
     def state_weights(self, states_unit) -> np.ndarray:
         """``dual_coef * k_s(state rows)``, ``(n_sv, n_rows)``: the state half of the decisions
-        (the rows in the unit box; the model's per-dimension scale is applied here)."""
+        (the rows in the unit box; the model's warp and per-dimension scale are applied here)."""
+        if self.warp_s is not None:
+            states_unit = kumaraswamy_warp(states_unit, *self.warp_s)
         if np.any(self.ks_s != 1.0):
             states_unit = states_unit * self.ks_s
         return self.dual_coef[:, None] * self.kernel(states_unit, self.state_factor).T
@@ -102,17 +111,33 @@ class FactoredKernel:
     def decisions(self, controls_unit, states_unit) -> np.ndarray:
         """Decisions of every control row combined with every state row, ``(n_c, n_s)``, unit box
         (equal to the model's decision up to float64 rounding)."""
-        kc = self.kernel(np.asarray(controls_unit, float) * self.ks_c, self.control_factor)
+        kc = self.kernel(self._warped_c(np.asarray(controls_unit, float)) * self.ks_c, self.control_factor)
         return kc @ self.state_weights(np.asarray(states_unit, float)) + self.intercept
+
+    def _warped_c(self, controls_unit) -> np.ndarray:
+        return controls_unit if self.warp_c is None else kumaraswamy_warp(controls_unit, *self.warp_c)
+
+    def _warped_kernel_c(self, rows) -> np.ndarray:
+        """The controls of ``rows`` (physical units) as the warped kernel sees them, as `loops._kernel_unit`
+        maps them to the unit box, then warped and scaled."""
+        return self._warped_c((rows[:, self.controls] - self.lo_c) * self.scale_c - 1.0) * self.ks_c
 
     def decisions64(self, a, w) -> np.ndarray:
         """Float64 decisions of input ``a``'s controls (physical units) at each state row whose state
         half is ``w`` (`JudgedStates.weights`), ``(n_rows,)``."""
+        if self.warp_c is not None:
+            return self.kernel(self._warped_kernel_c(np.atleast_2d(a)), self.control_factor)[0] @ w + self.intercept
         return loops.dec_row64(a, self.controls, self.klo_c, self.kscale_c, self.control_rows, w, self.intercept)
 
     def search32(self, cand, w32) -> np.ndarray:
         """Float32 decisions, less the intercept, of every candidate row's controls (physical units)
         at each state row whose state half is ``w32``, ``(n_cand, n_rows)``."""
+        if self.warp_c is not None:
+            z = self._warped_kernel_c(cand)
+            xa = np.column_stack([z, (z * z).sum(1), np.ones(len(z))]).astype(np.float32)
+            e = xa @ self.control_factor32
+            np.minimum(e, 0.0, out=e)
+            return np.exp(e, out=e) @ w32
         e = loops.search_rows32(cand, self.controls, self.klo_c, self.kscale_c) @ self.control_factor32
         return np.exp(e, out=e) @ w32
 

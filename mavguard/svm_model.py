@@ -7,6 +7,14 @@ its corners and edges with its kernel: on the quadrotor, whose six limits are a 
 regression's own sign on about 1 % of the box, half of the model's error. An SVM per QoI fits one
 smooth boundary each and the minimum draws the corners exactly (`SVMIntersection`, ours; the
 trainer chooses it, `training.classifier`). Both are plain numpy, as the daemon needs.
+
+Either may see its inputs warped (ours, format version 4): each unit coordinate through its own
+Kumaraswamy CDF (`kumaraswamy_warp`), the warp the QoI regression it was fitted to learned
+(`training.gp_kernels.additive_kernel`). Where the boundary is steep at one end of an input and flat
+at the other (bar10's ``sum(l_i / E_i) = u0`` bends hard at small ``E_i``), an RBF SVM in the unit
+box spends thousands of support vectors on the bend and still rounds it off; in the warped inputs
+it is nearly flat (bar10 akmcs_cover@300 seed 5, fitted to the same warped regression, its own sign
+3.46 % misclassified: in the unit box 5.76 % with 4,050 support vectors, warped 3.71 % with 590).
 """
 
 from __future__ import annotations
@@ -16,12 +24,21 @@ from dataclasses import dataclass
 import numpy as np
 
 
+def kumaraswamy_warp(x, p, q) -> np.ndarray:
+    """Each unit coordinate (``[-1, 1]``) through ``2 (1 - (1 - s^p)^q) - 1`` with ``s = (x + 1) / 2``,
+    ``p`` and ``q`` per dimension: a monotone map of the box onto itself, the identity at ``p = q = 1``.
+    A coordinate outside the box is taken at the box's nearest face (the warp is defined on it)."""
+    s = np.clip((np.asarray(x, float) + 1.0) / 2.0, 0.0, 1.0)
+    return 1.0 - 2.0 * (1.0 - s ** np.asarray(p, float)) ** np.asarray(q, float)
+
+
 @dataclass
 class SVMParams:
     """An RBF SVM in the normalized input space:
-    ``s(x) = sum_i c_i exp(-gamma |scale * (x - sv_i)|^2) + b`` (``scale`` per input dimension,
+    ``s(x) = sum_i c_i exp(-gamma |scale * (w(x) - sv_i)|^2) + b`` (``scale`` per input dimension,
     ones unless the classifier learned which inputs matter; an ARD kernel, still a product over
-    dimensions).
+    dimensions). ``w`` is `kumaraswamy_warp` with ``warp = [p, q]`` (each of ``dim`` exponents), or
+    the identity without one; the support vectors are points of the warped box.
 
     ``s >= 0`` means valid (label +1).
     """
@@ -32,19 +49,30 @@ class SVMParams:
     gamma: float
     scale: np.ndarray | None = None
     """Per-dimension factor applied to the inputs and the support vectors (``None``: ones)."""
+    warp: np.ndarray | None = None
+    """``(2, dim)``: the Kumaraswamy exponents ``p`` and ``q`` of each input (``None``: no warp)."""
 
     def __post_init__(self):
         dim = np.asarray(self.support_vectors).shape[1]
         self.scale = np.ones(dim) if self.scale is None else np.asarray(self.scale, float).reshape(-1)
         if self.scale.shape != (dim,) or not np.all(np.isfinite(self.scale) & (self.scale > 0)):
             raise ValueError(f"SVM scale must be {dim} positive numbers, got {self.scale.tolist()}")
+        if self.warp is not None:
+            self.warp = np.asarray(self.warp, float)
+            if self.warp.shape != (2, dim) or not np.all(np.isfinite(self.warp) & (self.warp > 0)):
+                raise ValueError(f"SVM warp must be 2 rows of {dim} positive exponents, got {self.warp.tolist()}")
+
+    def warped(self, x_unit) -> np.ndarray:
+        """The inputs as the kernel sees them (unit box, warped where the SVM has a warp)."""
+        x = np.atleast_2d(np.asarray(x_unit, float))
+        return x if self.warp is None else kumaraswamy_warp(x, self.warp[0], self.warp[1])
 
     @property
     def isotropic(self) -> bool:
         return bool(np.all(self.scale == 1.0))
 
     def decision(self, x_unit) -> np.ndarray:
-        x = np.atleast_2d(np.asarray(x_unit, float))
+        x = self.warped(x_unit)
         sv = self.support_vectors
         if not self.isotropic:
             x, sv = x * self.scale, sv * self.scale
@@ -57,10 +85,10 @@ class SVMParams:
         return np.exp(d2, out=d2) @ self.dual_coef + self.intercept
 
     @classmethod
-    def from_sklearn(cls, svc, scale=None) -> "SVMParams":
+    def from_sklearn(cls, svc, scale=None, warp=None) -> "SVMParams":
         """From a fitted binary ``sklearn.svm.SVC`` with an RBF kernel and classes ``[-1, +1]``;
         ``scale``: the per-dimension factor the SVC's inputs were multiplied by (its support
-        vectors are stored unscaled)."""
+        vectors are stored unscaled); ``warp``: the exponents the inputs were warped by before."""
         classes = list(svc.classes_)
         if classes != [-1, 1]:
             raise ValueError(f"expected classes [-1, 1] (invalid, valid), got {classes}")
@@ -68,7 +96,7 @@ class SVMParams:
         sv = np.array(svc.support_vectors_, float)
         if scale is not None:
             sv = sv / np.asarray(scale, float)
-        return cls(sv, np.array(svc.dual_coef_[0], float), float(svc.intercept_[0]), gamma, scale)
+        return cls(sv, np.array(svc.dual_coef_[0], float), float(svc.intercept_[0]), gamma, scale, warp)
 
 
 @dataclass
@@ -105,7 +133,10 @@ class SVMIntersection:
 # (`mavguard.model.EnvelopeModel.to_parts` / `from_parts`; the format is `mavguard.model_file`'s)
 
 def format_version_of(svm) -> int:
-    """The model file version that carries ``svm``: 2 for one SVM, 3 for an intersection."""
+    """The model file version that carries ``svm``: 4 for warped inputs (a reader from before would
+    take the warped box for the unit one), else 2 for one SVM and 3 for an intersection."""
+    if any(p.warp is not None for p in (svm.parts if isinstance(svm, SVMIntersection) else (svm,))):
+        return 4
     return 3 if isinstance(svm, SVMIntersection) else 2
 
 
@@ -144,9 +175,10 @@ def check_svm_shapes(svm, dim: int) -> None:
 
 def _header(svm: SVMParams) -> dict:
     return {"intercept": svm.intercept, "gamma": svm.gamma,
-            **({} if svm.isotropic else {"scale": [float(v) for v in svm.scale]})}
+            **({} if svm.isotropic else {"scale": [float(v) for v in svm.scale]}),
+            **({} if svm.warp is None else {"warp": [[float(v) for v in row] for row in svm.warp]})}
 
 
 def _params(header: dict, arrays: dict, prefix: str) -> SVMParams:
     return SVMParams(arrays[f"{prefix}.support_vectors"], arrays[f"{prefix}.dual_coef"], float(header["intercept"]),
-                     float(header["gamma"]), header.get("scale"))
+                     float(header["gamma"]), header.get("scale"), header.get("warp"))

@@ -164,8 +164,10 @@ def test_a_file_whose_classifier_is_not_its_versions_is_refused(model, quadrotor
         model_from_bytes(encode(description, arrays, version=2))
     with pytest.raises(ModelFileError, match="format version 3; but it holds one SVM"):
         model_from_bytes(encode(*quadrotor_model.to_parts(), version=3))
-    with pytest.raises(ValueError, match="version 4"):
-        encode(description, arrays, version=4)
+    with pytest.raises(ModelFileError, match="format version 4; but it holds an SVM intersection"):
+        model_from_bytes(encode(description, arrays, version=4))  # 4 is a warped classifier's (tests/test_svm_warp.py)
+    with pytest.raises(ValueError, match="version 5"):
+        encode(description, arrays, version=5)
 
 
 # --- the factored kernel and the selector ---------------------------------------------------------
