@@ -1,6 +1,6 @@
 """An SVM that warps its inputs (mavguard.svm_model.kumaraswamy_warp, model format version 4)
 wherever mavguard reads the model's classifier: its decision, the model file, the factored kernel
-and the selector's decisions."""
+and the selector's decisions; and the trainer's SVM fitted in the warp its regression learned."""
 
 from __future__ import annotations
 
@@ -13,6 +13,8 @@ from mavguard.model import EnvelopeModel, SVMIntersection, SVMParams, load_model
 from mavguard.model_file import encode
 from mavguard.svm_kernel import DEC_GUARD, factored_kernel
 from mavguard.svm_model import kumaraswamy_warp
+from training.classifier import RegressionSVMConfig, fit_to_regression, qoi_gp
+from training.gp_kernels import additive_kernel, fitted_warp, kumaraswamy_unwarp
 from training.problems import get_problem
 
 WARP = np.array([[0.4, 1.0, 2.2, 0.7, 1.0, 3.0], [1.7, 1.0, 0.6, 2.5, 1.0, 1.2]])
@@ -46,6 +48,7 @@ def test_the_warp_maps_the_box_onto_itself_in_order_and_unwarps():
     np.testing.assert_allclose(z[[0, -1]], [[-1] * 6, [1] * 6], atol=1e-12)
     assert np.all(np.diff(z, axis=0) > 0)
     np.testing.assert_allclose(z[:, [1, 4]], x[:, [1, 4]], atol=1e-12)  # p = q = 1: the identity
+    np.testing.assert_allclose(kumaraswamy_unwarp(z, *WARP), x, atol=1e-9)
     np.testing.assert_array_equal(kumaraswamy_warp(x * 1.5, *WARP), kumaraswamy_warp(np.clip(x * 1.5, -1, 1), *WARP))
 
 
@@ -128,3 +131,28 @@ def test_the_factored_kernel_decides_as_the_warped_model(problem, quadrotor_mode
         dec32 = kernel.search32(a, w.astype(np.float32))[:, 0] + kernel.intercept
         np.testing.assert_allclose(dec32, mine, atol=2e-4)
         assert np.mean(mine >= DEC_GUARD) not in (0.0, 1.0)  # both sides of the boundary among the rows
+
+
+def test_the_trainer_fits_the_svm_in_the_warp_its_regression_learned():
+    # bar10 at 150 random runs: the warped additive GP's sign, and SVMs fitted to it (a small
+    # config: the test's time) in the unit box and in the GP's warp; the warped one follows it
+    # (each disagrees with the regression's sign on 5.8 % and 1.5 % of the test set)
+    p = get_problem("bar10")
+    rng = np.random.default_rng(3)
+    x = rng.uniform(-1, 1, (150, 10))
+    eps = np.full(150, 0.05)
+    q = np.asarray(p.run(p.box.from_unit(x), eps, rng).qois, float)
+    g = qoi_gp(x, q, eps, seed=0, restarts=0, kernel=additive_kernel)
+    warp = g.warp(0)
+    assert warp is not None and warp.shape == (2, 10) and np.array_equal(warp, fitted_warp(g.gps[0].kernel_))
+    assert qoi_gp(x, q, eps, seed=0, restarts=0, kernel=lambda d: additive_kernel(d, warp=False)).warp(0) is None
+    f = lambda u: p.envelope.f_hat(g(u))
+    test = p.box.to_unit(p.test_set)
+    cfg = RegressionSVMConfig(pool=20_000, near=1500, uniform=500, validation=5000)
+    off = {}
+    for name, w in (("unit", None), ("warped", warp)):
+        svc = fit_to_regression(f, 10, np.random.default_rng(4), cfg, warp=w)
+        off[name] = float(np.mean((svc.decision_function(test) >= 0) != (f(test) >= 0)))
+        np.testing.assert_allclose(svc.params().decision(test[:200]), svc.decision_function(test[:200]), atol=1e-8)
+        assert (svc.params().warp is None) == (w is None) and ("warp" in svc.report()) == (w is not None)
+    assert off["warped"] < 0.7 * off["unit"], off

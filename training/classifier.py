@@ -45,7 +45,12 @@ poles, where an MLP of the QoI is 80 % off). The regressions (``sources``):
   3.5-5.4 %), and the ranking keeps it there;
 - ``gp_additive`` (ours): `qoi_gp` with `training.gp_kernels.additive_kernel`, the QoI as a sum of
   one-input effects. Where it is one (bar10's ``sum(l_i / E_i)``) the ARD RBF of ``gp`` learns a
-  ten-dimensional surface from a few hundred runs; the sum learns ten curves. A specialist too;
+  ten-dimensional surface from a few hundred runs; the sum learns ten curves. A specialist too.
+  Each input is warped, and the SVM is fitted in the warped inputs the regression learned
+  (`_fit_boundary`; `mavguard.svm_model` ships the warp): bar10 akmcs_cover@300, seeds 0-9, 5.18 %
+  misclassified (unwarped) -> 2.83 %, with 836 support vectors on average against 3,476. An SVM
+  fitted to the warped regression in the unit box was worse than before on seeds 0-3 (4.61 /
+  4.64 / 5.10 / 5.21 -> 6.15 / 5.53 / 5.39 / 6.81 %): the warp must reach the daemon;
 - ``gp_log`` (ours): `qoi_gp` of ``log q`` for each QoI whose runs are all positive (the bars'),
   as `training.qoi_sampler` regresses it; the same as ``gp`` where no QoI is, and then not fitted.
   Not a specialist: it is ``gp`` with the noise model the simulator has (``eps |q|`` is ``eps`` in
@@ -65,9 +70,9 @@ import numpy as np
 from sklearn.svm import SVC
 
 from mavguard.sign_gate import SIGN_GATE_K, QoIProcess, SignGate
-from mavguard.svm_model import SVMIntersection, SVMParams
+from mavguard.svm_model import SVMIntersection, SVMParams, kumaraswamy_warp
 
-from .gp_kernels import qoi_kernel
+from .gp_kernels import fitted_warp, kumaraswamy_unwarp, qoi_kernel
 
 CLASSIFIERS = ("regression", "paper")
 """``regression``: the SVM fitted to the QoI regression's labels where it beats the label SVM on
@@ -156,17 +161,24 @@ class RegressionSVMConfig:
 
 @dataclass
 class ScaledSVC:
-    """A fitted ``SVC`` on inputs multiplied by ``scale``; ``decision_function`` takes unit inputs."""
+    """A fitted ``SVC`` on inputs warped by ``warp`` (`mavguard.svm_model.kumaraswamy_warp`; ``None``:
+    not warped), then multiplied by ``scale``; ``decision_function`` takes unit inputs."""
 
     svc: SVC
     scale: np.ndarray
     agreement: float = float("nan")
     """Share of the validation inputs on which it agrees with the regression."""
+    warp: np.ndarray | None = None
+
+    def _inputs(self, x_unit) -> np.ndarray:
+        x = np.atleast_2d(np.asarray(x_unit, float))
+        return (x if self.warp is None else kumaraswamy_warp(x, *self.warp)) * self.scale
 
     def decision_function(self, x_unit) -> np.ndarray:
-        return self.svc.decision_function(np.atleast_2d(np.asarray(x_unit, float)) * self.scale)
+        return self.svc.decision_function(self._inputs(x_unit))
 
-    # scikit-learn's fitted attributes, in the unit space (support vectors unscaled, as the model file holds them)
+    # scikit-learn's fitted attributes, in the unit space (support vectors unscaled, as the model file holds them;
+    # in the warped box where there is a warp)
     @property
     def support_vectors_(self) -> np.ndarray:
         return np.array(self.svc.support_vectors_, float) / self.scale
@@ -184,14 +196,15 @@ class ScaledSVC:
         return self.svc._gamma
 
     def predict(self, x_unit) -> np.ndarray:
-        return self.svc.predict(np.atleast_2d(np.asarray(x_unit, float)) * self.scale)
+        return self.svc.predict(self._inputs(x_unit))
 
     def params(self) -> SVMParams:
-        return SVMParams.from_sklearn(self.svc, self.scale)  # support vectors: ``support_vectors_``
+        return SVMParams.from_sklearn(self.svc, self.scale, self.warp)  # support vectors: ``support_vectors_``
 
     def report(self) -> dict:
         """What the model's metadata says of it (`training.trainer`)."""
-        return {"gamma": float(self.svc.gamma), "scale": [float(v) for v in self.scale], "agreement_with_regression": self.agreement}
+        return {"gamma": float(self.svc.gamma), "scale": [float(v) for v in self.scale], "agreement_with_regression": self.agreement,
+                **({} if self.warp is None else {"warp": np.round(self.warp, 4).tolist()})}
 
 
 @dataclass
@@ -236,19 +249,28 @@ def sensitivity_scale(f: Callable[[np.ndarray], np.ndarray], x_near: np.ndarray,
 
 
 def fit_to_regression(f: Callable[[np.ndarray], np.ndarray], dim: int, rng: np.random.Generator,
-                      config: RegressionSVMConfig = RegressionSVMConfig()) -> ScaledSVC | None:
+                      config: RegressionSVMConfig = RegressionSVMConfig(), warp: np.ndarray | None = None) -> ScaledSVC | None:
     """The SVM fitted to the labels of ``f`` (unit inputs -> estimated ``f_hat``), or ``None`` when
-    the regression sees one class only (nothing to fit)."""
+    the regression sees one class only (nothing to fit); in inputs warped by ``warp`` where given
+    (`_fit_boundary`)."""
     pool = rng.uniform(-1.0, 1.0, size=(config.pool, dim))
     val = rng.uniform(-1.0, 1.0, size=(config.validation, dim))
-    return _fit_boundary(f, np.nan_to_num(f(pool), nan=-1.0), pool, val, np.nan_to_num(f(val), nan=-1.0) >= 0, config)
+    return _fit_boundary(f, np.nan_to_num(f(pool), nan=-1.0), pool, val, np.nan_to_num(f(val), nan=-1.0) >= 0, config,
+                         warp=warp)
 
 
 def _fit_boundary(f, fp: np.ndarray, pool: np.ndarray, val: np.ndarray, valid_val: np.ndarray, config: RegressionSVMConfig,
-                  keep: np.ndarray | None = None) -> ScaledSVC | None:
+                  keep: np.ndarray | None = None, warp: np.ndarray | None = None) -> ScaledSVC | None:
     """Steps 1-3 of the module docstring for one boundary: ``f`` (unit inputs -> its margin) is
     ``fp`` on ``pool`` and valid on ``val`` where ``valid_val``; ``keep`` narrows the near points
-    to a part of the pool (`fit_intersection`). ``None`` when the labels hold one class."""
+    to a part of the pool (`fit_intersection`). ``None`` when the labels hold one class.
+
+    ``warp`` (ours): the warp ``[p, q]`` the regression learned of each input
+    (`training.gp_kernels.fitted_warp`); the same points are then seen warped, the scale measured
+    and the SVM fitted there (`mavguard.svm_model` says why)."""
+    if warp is not None:
+        f = (lambda z, f=f: f(kumaraswamy_unwarp(z, *warp)))
+        pool, val = kumaraswamy_warp(pool, *warp), kumaraswamy_warp(val, *warp)
     sel = np.abs(fp) < config.band if keep is None else (np.abs(fp) < config.band) & keep
     pool_near, fp_near = pool[sel], fp[sel]
 
@@ -270,7 +292,7 @@ def _fit_boundary(f, fp: np.ndarray, pool: np.ndarray, val: np.ndarray, valid_va
         svc = SVC(kernel="rbf", C=config.C, gamma=gamma, cache_size=500).fit(x * scale, y)
         agree = float(np.mean((svc.decision_function(val * scale) >= 0) == valid_val))
         if best is None or agree > best.agreement:
-            best = ScaledSVC(svc, scale, agree)
+            best = ScaledSVC(svc, scale, agree, warp)
     return best
 
 
@@ -281,7 +303,7 @@ def qoi_groups(envelope) -> list[tuple[str, list[int]]]:
 
 
 def fit_intersection(margins: Callable[[np.ndarray], np.ndarray], groups, dim: int, rng: np.random.Generator,
-                     config: RegressionSVMConfig = RegressionSVMConfig()) -> ScaledSVC | IntersectionSVC | None:
+                     config: RegressionSVMConfig = RegressionSVMConfig(), warps: dict | None = None) -> ScaledSVC | IntersectionSVC | None:
     """Ours: one SVM per QoI, each fitted (`_fit_boundary`) to the sign of the least margin of that
     QoI's limits, ``margins`` being unit inputs -> the regression's margin of every limit, ``(n,
     n_limits)``, and ``groups`` `qoi_groups`'s; the classifier is their minimum (eq. 3). A part's
@@ -292,7 +314,7 @@ def fit_intersection(margins: Callable[[np.ndarray], np.ndarray], groups, dim: i
     there, or fail only where another QoI's fail by more than ``band``) gives no part; with one part
     left that SVM is returned alone, with none (every limit holds everywhere, or one fails
     everywhere) ``None``. The pool, the validation inputs and the random stream are
-    `fit_to_regression`'s."""
+    `fit_to_regression`'s; ``warps`` maps a QoI to the warp its part is fitted in (`_fit_boundary`)."""
     pool = rng.uniform(-1.0, 1.0, size=(config.pool, dim))
     val = rng.uniform(-1.0, 1.0, size=(config.validation, dim))
     mp, mv = np.nan_to_num(margins(pool), nan=-1.0), np.nan_to_num(margins(val), nan=-1.0)
@@ -303,7 +325,7 @@ def fit_intersection(margins: Callable[[np.ndarray], np.ndarray], groups, dim: i
         others = np.delete(mp, ks, axis=1)
         keep = others.min(1) > -config.band if others.shape[1] else None
         part = _fit_boundary(lambda x, ks=ks: np.nan_to_num(margins(x), nan=-1.0)[:, ks].min(1), mp[:, ks].min(1), pool, val,
-                             mv[:, ks].min(1) >= 0, config, keep)
+                             mv[:, ks].min(1) >= 0, config, keep, (warps or {}).get(qoi))
         if part is not None:
             parts.append(part)
             qois.append(qoi)
@@ -376,6 +398,11 @@ class QoIGP:
         x = np.atleast_2d(np.asarray(x_unit, float))
         y = np.stack([gp.predict(x) * self.sd[j] + self.mean[j] for j, gp in enumerate(self.gps)], axis=1)
         return np.where(self.log, np.exp(np.where(self.log, y, 0.0)), y)
+
+    def warp(self, j: int) -> np.ndarray | None:
+        """The input warp QoI ``j``'s process learned (`training.gp_kernels.fitted_warp`), ``None``
+        where its kernel has none or it is regressed in log."""
+        return None if self.log[j] else fitted_warp(self.gps[j].kernel_)
 
     def sign_gate(self, k: float = SIGN_GATE_K) -> SignGate:
         """The model file's sign gate (`mavguard.sign_gate`) from these processes: the fitted kernel's

@@ -174,10 +174,11 @@ def _classifier_text(report: dict | None) -> str:
     if report.get("kind") == "regression":
         parts = report.get("parts")
         if parts:  # an intersection (`training.classifier.fit_intersection`)
-            each = ", ".join(f"{p['qoi']} {p['support_vectors']}" for p in parts)
+            each = ", ".join(f"{p['qoi']} {p['support_vectors']}" + (" warped" if "warp" in p else "") for p in parts)
             return (f"one SVM per QoI, valid where every one is, fitted to the regression '{report.get('source')}' "
                     f"(support vectors: {each})")
-        return f"an SVM fitted to the regression '{report.get('source')}'"
+        warped = " in the inputs as it warped them" if "warp" in report else ""
+        return f"an SVM fitted to the regression '{report.get('source')}'{warped}"
     why = report.get("why")
     return "the label-only SVM" + (f" ({why})" if why else " (requested)")
 

@@ -94,16 +94,23 @@ def attach_sign_gate(model: EnvelopeModel, X, Q, E, seed: int, config: TrainConf
     model.meta["sign_gate"] = {"k": model.gate.k, "runs": int(len(model.gate.inputs)), "source": "gp"}
 
 
-GP_SOURCES = {"gp": (qoi_kernel, False), "gp_additive": (additive_kernel, False), "gp_log": (qoi_kernel, True)}
-"""Each regression source that is `qoi_gp`: its kernel (`training.gp_kernels`), and whether it
-regresses the QoIs whose runs are all positive in log (`positive_qois`)."""
+GP_SOURCES = {"gp": (qoi_kernel, False, None), "gp_additive": (additive_kernel, False, 0), "gp_log": (qoi_kernel, True, None)}
+"""Each regression source that is `qoi_gp`: its kernel (`training.gp_kernels`), whether it
+regresses the QoIs whose runs are all positive in log (`positive_qois`), and its random restarts
+(``None``: ``config.regression_svm.gp_restarts``). The warped additive kernel has four
+hyper-parameters per input, and a random start among them is rarely the better one: bar10's runs
+of four akmcs_cover@300 fits (exponents then in (0.2, 5)), the sign misclassified with one restart
+3.46 / 2.77 / 2.81 / 2.89 %,
+with none 3.46 / 2.69 / 2.81 / 2.89 %, at about a third of the time (quadrotor, 200 runs: 28 s
+against 10 s, the unwarped sum 7 s with one restart)."""
 
 
 def _gp_source(name: str, X, Q, E, seed: int, config: TrainConfig, positive: np.ndarray):
     """`qoi_gp` of source ``name`` (`GP_SOURCES`) on the runs ``X, Q, E``; ``positive``: the QoIs
     positive on all runs (`positive_qois`), which a source in log regresses as ``log q``."""
-    kernel, in_log = GP_SOURCES[name]
-    return qoi_gp(X, Q, E, seed, config.regression_svm.gp_restarts, kernel=kernel, log=positive if in_log else None)
+    kernel, in_log, restarts = GP_SOURCES[name]
+    restarts = config.regression_svm.gp_restarts if restarts is None else restarts
+    return qoi_gp(X, Q, E, seed, restarts, kernel=kernel, log=positive if in_log else None)
 
 
 def _runs_gp(hist: History, seed: int, config: TrainConfig, name: str = "gp"):
@@ -142,18 +149,21 @@ def _regression_classifier(problem, config, seed, hist, label_svm, critic, cv, g
         report["why"] = "the label SVM agrees better with the held-out runs, weighted by their share of the box"
         return label_svm, report
     env = problem.envelope
+    rng, groups = np.random.default_rng([seed, 13]), qoi_groups(env)
+    warps = {}  # each QoI's input warp, where its regression learned one (`gp_additive`): its SVM is fitted in it
     if best in GP_SOURCES:
         g = gp if best == "gp" and gp is not None else _runs_gp(hist, seed, config, best)
         margins = (lambda x: env.margins(g(x)))
+        warps = {q: w for q, _ in groups if (w := g.warp(env.qois.index(q))) is not None}
     elif best == "gp_margin":
         margins = margin_gp(X, Q, E, env, seed, config.regression_svm.gp_restarts, per_limit=True)
     else:
         margins = (lambda x: env.margins(critic.qois(x)))
-    rng, groups = np.random.default_rng([seed, 13]), qoi_groups(env)
     if config.regression_svm.per_qoi and len(groups) > 1:
-        fitted = fit_intersection(margins, groups, problem.dim, rng, config.regression_svm)
-    else:
-        fitted = fit_to_regression(lambda x: margins(x).min(axis=-1), problem.dim, rng, config.regression_svm)
+        fitted = fit_intersection(margins, groups, problem.dim, rng, config.regression_svm, warps)
+    else:  # one SVM of every limit: a warp only where one QoI is constrained
+        fitted = fit_to_regression(lambda x: margins(x).min(axis=-1), problem.dim, rng, config.regression_svm,
+                                   warps.get(groups[0][0]) if len(groups) == 1 else None)
     if fitted is None:
         report["why"] = "the regression sees one class only"
         return label_svm, report
