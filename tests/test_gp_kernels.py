@@ -77,14 +77,19 @@ def test_scikit_learn_clones_it_and_round_trips_its_hyper_parameters():
     assert not np.allclose(moved(x), k(x))
 
 
+def bar10_runs(n: int = 150, seed: int = 3):
+    """bar10 and ``n`` random runs of it at sigma0: the problem, the unit inputs, QoIs and tolerances."""
+    p = get_problem("bar10")
+    rng = np.random.default_rng(seed)
+    x = rng.uniform(-1, 1, (n, 10))
+    eps = np.full(n, 0.05)
+    return p, x, np.asarray(p.run(p.box.from_unit(x), eps, rng).qois, float), eps
+
+
 def test_an_additive_qoi_is_learned_from_fewer_runs_than_the_ard_rbf_needs_and_fewer_still_warped():
     # bar10's u = sum(l_i / E_i): ten one-input curves; on 150 random runs at sigma0 the ARD RBF
     # takes much of what it misses for noise
-    p = get_problem("bar10")
-    rng = np.random.default_rng(3)
-    x = rng.uniform(-1, 1, (150, 10))
-    eps = np.full(150, 0.05)
-    q = np.asarray(p.run(p.box.from_unit(x), eps, rng).qois, float)
+    p, x, q, eps = bar10_runs()
     test = p.box.to_unit(p.test_set)
 
     def misclassified(kernel):

@@ -7,6 +7,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from sklearn.svm import SVC
+from test_gp_kernels import bar10_runs
 
 from mavguard.errors import ModelFileError
 from mavguard.model import EnvelopeModel, SVMIntersection, SVMParams, load_model, model_from_bytes, save_model
@@ -137,11 +138,7 @@ def test_the_trainer_fits_the_svm_in_the_warp_its_regression_learned():
     # bar10 at 150 random runs: the warped additive GP's sign, and SVMs fitted to it (a small
     # config: the test's time) in the unit box and in the GP's warp; the warped one follows it
     # (each disagrees with the regression's sign on 5.8 % and 1.5 % of the test set)
-    p = get_problem("bar10")
-    rng = np.random.default_rng(3)
-    x = rng.uniform(-1, 1, (150, 10))
-    eps = np.full(150, 0.05)
-    q = np.asarray(p.run(p.box.from_unit(x), eps, rng).qois, float)
+    p, x, q, eps = bar10_runs()
     g = qoi_gp(x, q, eps, seed=0, restarts=0, kernel=additive_kernel)
     warp = g.warp(0)
     assert warp is not None and warp.shape == (2, 10) and np.array_equal(warp, fitted_warp(g.gps[0].kernel_))

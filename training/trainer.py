@@ -98,11 +98,10 @@ GP_SOURCES = {"gp": (qoi_kernel, False, None), "gp_additive": (additive_kernel, 
 """Each regression source that is `qoi_gp`: its kernel (`training.gp_kernels`), whether it
 regresses the QoIs whose runs are all positive in log (`positive_qois`), and its random restarts
 (``None``: ``config.regression_svm.gp_restarts``). The warped additive kernel has four
-hyper-parameters per input, and a random start among them is rarely the better one: bar10's runs
+hyper-parameters per input, and a random start among them was not the better one: bar10's runs
 of four akmcs_cover@300 fits (exponents then in (0.2, 5)), the sign misclassified with one restart
-3.46 / 2.77 / 2.81 / 2.89 %,
-with none 3.46 / 2.69 / 2.81 / 2.89 %, at about a third of the time (quadrotor, 200 runs: 28 s
-against 10 s, the unwarped sum 7 s with one restart)."""
+3.46 / 2.77 / 2.81 / 2.89 %, with none 3.46 / 2.69 / 2.81 / 2.89 %, at about a third of the time
+(quadrotor, 200 runs: 28 s against 10 s, the unwarped sum 7 s with one restart)."""
 
 
 def _gp_source(name: str, X, Q, E, seed: int, config: TrainConfig, positive: np.ndarray):
