@@ -132,12 +132,8 @@ class FactoredKernel:
     def search32(self, cand, w32) -> np.ndarray:
         """Float32 decisions, less the intercept, of every candidate row's controls (physical units)
         at each state row whose state half is ``w32``, ``(n_cand, n_rows)``."""
-        if self.warp_c is not None:
-            z = self._warped_kernel_c(cand)
-            xa = np.column_stack([z, (z * z).sum(1), np.ones(len(z))]).astype(np.float32)
-            e = xa @ self.control_factor32
-            np.minimum(e, 0.0, out=e)
-            return np.exp(e, out=e) @ w32
+        if self.warp_c is not None:  # `kernel` in float32, the coordinates and their squares in float64 as the loops
+            return self.kernel(self._warped_kernel_c(cand), self.control_factor32) @ w32
         e = loops.search_rows32(cand, self.controls, self.klo_c, self.kscale_c) @ self.control_factor32
         return np.exp(e, out=e) @ w32
 

@@ -93,9 +93,13 @@ class AdditiveRBF(Kernel):
     def is_stationary(self):
         return self._unwarped()
 
-    def _per_input(self, dim: int) -> tuple[np.ndarray, ...]:
+    def _per_input(self, dim: int | None = None) -> tuple[np.ndarray, ...]:
+        """Amplitudes, length scales and the warp's ``p`` and ``q``, each broadcast to ``dim`` inputs
+        (by default the most any of them holds)."""
+        values = (self.amplitude, self.length_scale, self.warp_p, self.warp_q)
+        dim = max(np.size(v) for v in values) if dim is None else dim
         return tuple(np.broadcast_to(np.atleast_1d(np.asarray(v, float)), (dim,))
-                     for v in (self.amplitude, self.length_scale, self.warp_p, self.warp_q))
+                     for v in values)
 
     def _unwarped(self) -> bool:
         return (isinstance(self.warp_bounds, str) and self.warp_bounds == "fixed"
@@ -150,7 +154,7 @@ class AdditiveRBF(Kernel):
         return np.full(len(X), float(self._per_input(X.shape[1])[0].sum()))
 
     def __repr__(self):
-        a, length, p, q = self._per_input(max(np.size(v) for v in (self.amplitude, self.length_scale, self.warp_p, self.warp_q)))
+        a, length, p, q = self._per_input()
         warp = "" if self._unwarped() else f", warp_p={np.round(p, 2).tolist()}, warp_q={np.round(q, 2).tolist()}"
         return f"AdditiveRBF(amplitude={np.round(a, 3).tolist()}, length_scale={np.round(length, 3).tolist()}{warp})"
 
@@ -167,6 +171,5 @@ def fitted_warp(kernel) -> np.ndarray | None:
     k = getattr(kernel, "k1", None)
     if not isinstance(k, AdditiveRBF) or k._unwarped():
         return None
-    dim = max(np.size(k.amplitude), np.size(k.length_scale), np.size(k.warp_p), np.size(k.warp_q))
-    _, _, p, q = k._per_input(dim)
+    _, _, p, q = k._per_input()
     return np.vstack([p, q])
