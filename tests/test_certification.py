@@ -92,6 +92,26 @@ def test_no_bound_where_the_classifier_is_wrong_held_out_beyond_where_the_critic
     assert certification_bound(r, held, eps, EPS_REF, wrong) is None
 
 
+def test_with_a_sign_gate_the_bound_is_raised_to_where_the_classifier_is_wrong_instead_of_withheld():
+    """The model's sign gate refuses what no run settles; the raised bound keeps the certificate from
+    vouching at any run where the classifier was seen wrong (`certification_bound`'s ``gated``)."""
+    r, held, eps, _ = _runs()
+    wrong = np.zeros(len(r), bool)
+    cert0 = certification_bound(r, held, eps, EPS_REF, wrong)
+    assert certification_bound(r, held, eps, EPS_REF, wrong, gated=True) == cert0 and not cert0["raised"]
+    near = 3  # within the critic's own overestimate: the largest score already covers it
+    held[near], wrong[near] = -cert0["conformal"], True
+    assert certification_bound(r, held, eps, EPS_REF, wrong, gated=True)["bound"] == cert0["bound"]
+    far = 60
+    held[far], wrong[far] = -0.8, True
+    assert certification_bound(r, held, eps, EPS_REF, wrong) is None  # no gate: withheld, as before
+    raised = certification_bound(r, held, eps, EPS_REF, wrong, gated=True)
+    assert raised["raised"] and raised["bound"] == raised["max"] == raised["misclassified_rbar"] == 0.8
+    assert raised["misclassified_runs"] == 2
+    same = ("n", "coverage", "conformal", "band")  # the scores themselves are those of the ungated rule
+    assert {k: raised[k] for k in same} == {k: cert0[k] for k in same}
+
+
 def test_an_svm_fitted_to_a_regression_is_judged_by_that_regressions_k_fold_sign():
     from training.trainer import heldout_misclassified
 

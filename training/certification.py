@@ -41,11 +41,13 @@ them, up to ``band_max``). No bound is written -- the daemon keeps the whole-ran
   found it; runs at up to 5 eps_ref are observed with up to five times the noise. Where sac has few
   (multimodal, disjoint4, nonconvex at their budgets), the critic errs far more at inputs no run is
   near than at the runs: a bound from all runs let 8-107 truly invalid inputs of 20,000 through;
-- the classifier's held-out stand-in gets a run at or below eps_ref wrong where the held-out
-  critic says it is farther from the boundary than the 0.95 quantile of the overestimates: Theorem
-  2 presumes the classifier right wherever the critic vouches, and there it is not (bar10 and two
-  of three bar2 seeds; on bar10 a lower bound let 41 invalid inputs through where the whole-range
-  one let 8).
+- the model has no sign gate (`mavguard-train fit --no-sign-gate`) and the classifier's held-out
+  stand-in gets a run at or below eps_ref wrong where the held-out critic says it is farther from
+  the boundary than the 0.95 quantile of the overestimates: Theorem 2 presumes the classifier right
+  wherever the critic vouches, and there it is not (bar10 and two of three bar2 seeds; on bar10 a
+  lower bound let 41 invalid inputs through where the whole-range one let 8). With a gate (the
+  default) the bound is raised to the largest held-out ``|rbar|`` at such a run instead, so that
+  the certificate vouches at none of them (below).
 
 Measured on seeds 0-2 of the six problems when this module was added (issue 11): it lowers the
 bound on the quadrotor (0.109-0.275 to 0.069-0.096) and leaves the others their old bound (bar2 seed
@@ -54,9 +56,9 @@ bound on the quadrotor (0.109-0.275 to 0.069-0.096) and leaves the others their 
 akmcs_cover's quadrotor fits, with its loosest run at 5 eps_ref, got no field (seeds 0-5; issue
 11): two thirds of their runs are at eps_ref, 172-183 of them within 0.1 of the boundary, where a
 third of the observed labels are wrong against the truth, so the classifier's stand-in is "wrong"
-where the critic vouches and the second rule withholds the field. Tried and not kept, since each
-certified more truly invalid inputs than this rule on some fit (of 20,000 uniform inputs, the
-Table 1 daemon row):
+where the critic vouches and the second rule withheld the field (with the sign gate the bound is
+raised instead, below). Tried and not kept, since each certified more truly invalid inputs than
+this rule on some fit (of 20,000 uniform inputs, the Table 1 daemon row):
 
 - believing only the labels at eps_ref that noise flips with P <= 0.025 (`training.svm.label_flip_prob`):
   akmcs_cover seeds 0, 2, 3, 4 got the field (valid_unchanged 0.61-0.66 to 0.71-0.77 for seeds 2
@@ -72,21 +74,38 @@ Table 1 daemon row):
 - letting runs above eps_ref join with their score raised by 2 noise sd of their margin: they are
   mostly at 5 eps_ref, and the bound went to 0.59-0.65 (akmcs_cover seeds 0-2), above the whole-range one.
 
-Where the second rule withholds the field, the daemon's whole-range bound is what leaves Table 1's
+Where the second rule withheld the field, the daemon's whole-range bound was what left Table 1's
 candidates without a target (akmcs_cover seeds 0-9: every nonconvex and multimodal fit and 9 of 10
-bar2 fits lose the field to it; nonconvex's bound is then 0.38-2.92, and at 2.0 or more hardly any
-input clears it). Tried and not kept (akmcs_cover seeds 0-9, sigma0 0.05, the Table 1 daemon row):
+bar2 fits lost the field to it; nonconvex's bound was then 0.38-2.92, and at 2.0 or more hardly any
+input clears it). With a sign gate the bound is instead raised to ``max(largest score,
+misclassified_rbar)``, so that the certificate vouches at no run where the classifier was seen
+wrong, and the gate refuses what no run settles. Tried first without the gate, it let 87 truly
+invalid inputs of nonconvex's 200,000 through against 17 (seeds 2, 3, 4 and 6: 16, 49, 7 and 1,
+where the whole-range bound passed none; targets misclassified up to 1.6 %). They lie in a sliver,
+a1 8.3-9.8 at a2 ≈ 5.0, below the valid band under the tan pole: no run is there, and the SVM and
+the critic both put it on the valid side, 1.0-1.2 from the boundary (the truth: 0.3-0.45 on the
+invalid side). Where both learned from the same missing runs, no statistic of the runs can see
+their shared mistake; the gate, asked to be sure by 4 posterior sd, refuses that sliver. With it
+(akmcs_cover seeds 0-9, sigma0 0.05, the Table 1 daemon row, whole-range bound -> raised; issue
+11), of 200,000 uniform inputs:
 
-- the bound ``max(largest score, misclassified_rbar)`` in place of the whole-range rule, so that
-  the certificate vouches at no run where the classifier was seen wrong. Without a target went to
-  0 on all 30 fits (nonconvex 52.7 % → 0, multimodal 24.6 % → 0) and the truly valid forwarded rose
-  (bar2 0.79 → 0.86, multimodal 0.10 → 0.20, nonconvex 0.23 → 0.48), with no truly invalid input
-  certified on bar2 or multimodal. But nonconvex's certificate let 87 truly invalid inputs of
-  200,000 through against 17 (seeds 2, 3, 4 and 6: 16, 49, 7 and 1 where the shipped bound passed
-  none; targets misclassified up to 1.6 %). They lie in a sliver, a1 8.3-9.8 at a2 ≈ 5.0, below
-  the valid band under the tan pole: no run is there, and the SVM and the critic both put it on the
-  valid side, 1.0-1.2 from the boundary (the truth: 0.3-0.45 on the invalid side). Where both
-  learned from the same missing runs, no statistic of the runs can see their shared mistake;
+| problem | without a target | truly invalid certified | certified | truly valid forwarded |
+|---|---|---|---|---|
+| nonconvex@150 | 52.7 % -> 0 % | 15 -> 12 (seed 5) | 18,535 -> 34,239 | 0.215 -> 0.393 |
+| multimodal@150 | 24.6 % -> 0 % | 0 -> 0 | 6,370 -> 12,729 | 0.103 -> 0.199 |
+| bar2@100 | 0 % -> 0 % | 0 -> 0 | 66,870 -> 71,200 | 0.731 -> 0.786 |
+| quadrotor@300 | 0 % -> 0 % | 0 -> 0 | 49,837 -> 52,493 | 0.671 -> 0.705 |
+| disjoint4@300 | 0 % -> 0 % | 0 -> 0 | 24,440 -> 25,498 | 0.507 -> 0.535 |
+| bar10@300 | 2.1 % -> 2.1 % | 0 -> 1 (seed 2) | 8,110 -> 8,563 | 0.073 -> 0.076 |
+
+nonconvex's targets misclassified went 11 -> 9 of seed 5's 1,000 (none on the other seeds). bar10
+pays: its new bound is below the whole-range one on 6 of 10 fits, and seed 2's (0.198, against
+0.297) certifies one input the truth puts 0.015 inside the invalid side, where the critic says 0.24
+and the gate's smallest margin is 4.006 sd. On bar10 neither bound covers the critic's true
+overestimate near the boundary (0.36-0.43 on these fits): there the gate does the work.
+
+Tried and not kept (akmcs_cover seeds 0-9, sigma0 0.05, the Table 1 daemon row):
+
 - the `qoi_distilled` critic on nonconvex (seeds 0-5): its own bound already let truly invalid
   inputs through on three of six fits (2, 5 and 41 of 20,000 on seeds 1, 0 and 5, against 0, 0 and
   17 with `qoi`), and it still left 36-74 % of the candidates without a target on four of them.
@@ -120,7 +139,7 @@ def at_reference(eps, eps_ref: float) -> np.ndarray:
 
 def certification_bound(r, held, eps, eps_ref: float, misclassified, band: float = CERT_BAND,
                         min_runs: int = CERT_MIN_RUNS, gate_coverage: float = CERT_GATE_COVERAGE,
-                        band_max: float = CERT_BAND_MAX) -> dict | None:
+                        band_max: float = CERT_BAND_MAX, gated: bool = False) -> dict | None:
     """The model file's ``error_stats["certification"]`` from the runs' observed rewards ``r``,
     their held-out critic estimates ``held``, tolerances ``eps`` and ``misclassified`` (bool per run:
     the shipped classifier's held-out stand-in puts it on the other side of its observed label), or
@@ -130,11 +149,13 @@ def certification_bound(r, held, eps, eps_ref: float, misclassified, band: float
     overestimate of the ``n`` calibration runs, Theorem 2's maximum measured where it matters
     (conformal coverage ``n / (n + 1)``, ``coverage``). ``conformal``: the ``gate_coverage``
     quantile. ``misclassified_rbar``: the largest held-out ``|rbar|`` at a run at or below eps_ref
-    that the classifier gets wrong (``misclassified_runs`` of them). No bound when that is above
-    ``conformal`` -- the classifier errs where the critic would vouch for the input, which Theorem 2
-    presumes it does not -- nor with fewer than ``min_runs`` runs at or below eps_ref within
-    ``band_max`` of the boundary, nor without
-    ``misclassified`` (not known, e.g. `training.refine`'s refit)."""
+    that the classifier gets wrong (``misclassified_runs`` of them). Where that is above
+    ``conformal`` the classifier errs where the critic would vouch for the input, which Theorem 2
+    presumes it does not: ``gated`` (the model ships a sign gate) raises ``bound`` and ``max`` to
+    it (``raised``), so that the certificate vouches at no such run; without a gate there is no
+    bound. No bound either with fewer than ``min_runs`` runs at or below eps_ref within
+    ``band_max`` of the boundary, nor without ``misclassified`` (not known, e.g.
+    `training.refine`'s refit)."""
     r, held, eps = (np.asarray(v, float) for v in (r, held, eps))
     ok = np.isfinite(r) & np.isfinite(held)
     low = ok & at_reference(eps, eps_ref)
@@ -152,12 +173,14 @@ def certification_bound(r, held, eps, eps_ref: float, misclassified, band: float
     conformal = float(np.sort(score)[min(k, n) - 1])
     wrong = low & np.asarray(misclassified, bool)  # where the observed label is to be believed
     floor = float(np.abs(held[wrong]).max()) if wrong.any() else 0.0
-    if floor > conformal:
+    if floor > conformal and not gated:
         return None
     largest = float(score.max())
+    bound = max(largest, floor)
     return {
-        "bound": largest,
-        "max": largest,
+        "bound": bound,
+        "max": bound,
+        "raised": bound > largest,
         "coverage": float(n / (n + 1)),
         "conformal": conformal,
         "conformal_coverage": float(gate_coverage),

@@ -441,7 +441,7 @@ def critic_error_stats(r, rbar, cv, E, config, misclassified=None) -> dict:
     stats["runs_used"] = "all" if use.all() else "eps <= eps_ref"
     stats["all_runs"] = error_stats(r, held, E)
     stats["in_sample"] = error_stats(r, rbar, E)
-    cert = None if cv is None else certification_bound(r, cv, E, config.eps_ref, misclassified)  # held-out only
+    cert = None if cv is None else certification_bound(r, cv, E, config.eps_ref, misclassified, gated=config.sign_gate)  # held-out only
     if cert is not None:  # the daemon's bound for Theorem 2 (`mavguard.setpoint_filter.error_bound_of`)
         stats["certification"] = cert
     return stats
