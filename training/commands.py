@@ -119,8 +119,11 @@ def cmd_fit(args) -> int:
         if doc["certifiable_share"] is not None:
             gate = (f", and where its sign gate is sure by {model.gate.k:g} sd on {len(model.gate.inputs)} runs"
                     if model.gate is not None else "")
+            cert = model.error_stats.get("certification") or {}
+            raised = (f", raised to cover the {cert['misclassified_runs']} runs its classifier gets wrong held out"
+                      if cert.get("raised") else "")
             print(f"the daemon's filter, at its default settings, can pass {doc['certifiable_share']:.1%} of the trained "
-                  f"box unchanged (critic error bound {bound:.3f}{gate})")
+                  f"box unchanged (critic error bound {bound:.3f}{raised}{gate})")
         if doc["failed_runs"]:
             print(f"{len(doc['failed_runs'])} runs failed every attempt (listed in the model's metadata):", file=sys.stderr)
             for r in doc["failed_runs"]:
