@@ -441,7 +441,8 @@ def critic_error_stats(r, rbar, cv, E, config, misclassified=None) -> dict:
     stats["runs_used"] = "all" if use.all() else "eps <= eps_ref"
     stats["all_runs"] = error_stats(r, held, E)
     stats["in_sample"] = error_stats(r, rbar, E)
-    cert = None if cv is None else certification_bound(r, cv, E, config.eps_ref, misclassified, gated=config.sign_gate)  # held-out only
+    # held-out only; with a sign gate the bound is raised where the classifier errs, not withheld
+    cert = None if cv is None else certification_bound(r, cv, E, config.eps_ref, misclassified, gated=config.sign_gate)
     if cert is not None:  # the daemon's bound for Theorem 2 (`mavguard.setpoint_filter.error_bound_of`)
         stats["certification"] = cert
     return stats
