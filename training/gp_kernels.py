@@ -105,12 +105,17 @@ class AdditiveRBF(Kernel):
         return (isinstance(self.warp_bounds, str) and self.warp_bounds == "fixed"
                 and bool(np.all(np.asarray(self.warp_p) == 1) and np.all(np.asarray(self.warp_q) == 1)))
 
-    def _warp(self, X: np.ndarray):
-        """``w(X)`` and its derivatives in ``log p`` and ``log q`` (zero where the warp is not applied)."""
-        _, _, p, q = self._per_input(X.shape[1])
+    def _warped(self, X: np.ndarray) -> np.ndarray:
+        """``w(X)``: the inputs as the RBFs see them (``X`` itself where the warp is not applied)."""
         if self._unwarped():
-            return X, np.zeros_like(X), np.zeros_like(X)
-        w = kumaraswamy_warp(X, p, q)
+            return X
+        _, _, p, q = self._per_input(X.shape[1])
+        return kumaraswamy_warp(X, p, q)
+
+    def _warp_gradient(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The derivatives of ``w(X)`` in ``log p`` and ``log q``: asked only where the exponents are
+        fitted (not on a prediction's inputs)."""
+        _, _, p, q = self._per_input(X.shape[1])
         s = np.clip((X + 1.0) / 2.0, 0.0, 1.0)
         inside = (s > 1e-12) & (s < 1.0 - 1e-12)  # at the box's ends both derivatives are 0 (their limits)
         s = np.where(inside, s, 0.5)
@@ -118,12 +123,12 @@ class AdditiveRBF(Kernel):
         r = 1.0 - sp
         dp = np.where(inside, 2.0 * q * r ** (q - 1.0) * sp * np.log(s) * p, 0.0)
         dq = np.where(inside, -2.0 * r**q * np.log(r) * q, 0.0)
-        return w, dp, dq
+        return dp, dq
 
     def __call__(self, X, Y=None, eval_gradient=False):
         X = np.atleast_2d(np.asarray(X, float))
         a, length, _, _ = self._per_input(X.shape[1])
-        w, dp, dq = self._warp(X)
+        w = self._warped(X)
         if Y is None:
             diff = (w[:, None, :] - w[None, :, :]) / length  # (n, n, dim)
             d2 = diff**2
@@ -137,13 +142,15 @@ class AdditiveRBF(Kernel):
                 grads.append(Ea)
             if not self.hyperparameter_length_scale.fixed:
                 grads.append(Ea * d2)
-            for fixed, dw in ((self.hyperparameter_warp_p.fixed, dp), (self.hyperparameter_warp_q.fixed, dq)):
-                if not fixed:
-                    grads.append(-Ea * diff / length * (dw[:, None, :] - dw[None, :, :]))
+            fixed = (self.hyperparameter_warp_p.fixed, self.hyperparameter_warp_q.fixed)
+            if not all(fixed):
+                for fix, dw in zip(fixed, self._warp_gradient(X)):
+                    if not fix:
+                        grads.append(-Ea * diff / length * (dw[:, None, :] - dw[None, :, :]))
             return K, (np.concatenate(grads, axis=2) if grads else np.empty((len(X), len(X), 0)))
         if eval_gradient:
             raise ValueError("Gradient can only be evaluated when Y is None.")
-        v = self._warp(np.atleast_2d(np.asarray(Y, float)))[0]
+        v = self._warped(np.atleast_2d(np.asarray(Y, float)))
         K = np.zeros((len(w), len(v)))
         for i in range(w.shape[1]):  # one input at a time: no (n, m, dim) array for a long Y
             K += a[i] * np.exp(-0.5 * ((w[:, i, None] - v[None, :, i]) / length[i]) ** 2)
