@@ -59,6 +59,8 @@ class PathCertificate:
     def __init__(self, critic, box, controls, anchor, path_points: int, line_candidates: int, lipschitz: float,
                  gate=None):
         self.critic, self.gate = critic, gate
+        self.gate_waives = gate is not None and gate.sure_k is not None
+        """Whether the gate can stand in for the critic's error bound (`gate_sureness`)."""
         self.controls = np.asarray(controls, np.int64)
         self.anchor = np.asarray(anchor, float)
         self.path_points, self.line_candidates, self.lipschitz = path_points, line_candidates, lipschitz
@@ -77,6 +79,14 @@ class PathCertificate:
     def gate_passes(self, a) -> bool:
         """The sign gate is sure the physical input ``a`` (one row) is valid; True without a gate."""
         return self.gate is None or bool(self.gate.sure_valid(loops.to_unit(a[None, :], self.lo, self.span))[0])
+
+    def gate_sureness(self, a) -> tuple[bool, bool]:
+        """`gate_passes`, and whether the gate is sure of ``a`` by its ``sure_k`` too (where the
+        critic's error bound is not asked: `mavguard.sign_gate.SIGN_GATE_SURE_K`); ``(True, False)``
+        without a gate."""
+        if self.gate is None:
+            return True, False
+        return self.gate.sureness(loops.to_unit(a[None, :], self.lo, self.span))
 
     def rbar_unit(self, x_unit) -> np.ndarray:
         """The critic's ``rbar`` at inputs in the unit box."""

@@ -187,11 +187,12 @@ class EnvelopeModel:
                                  f"{len(self.envelope.qois)} QoIs")
             self.gate.envelope = self.envelope
 
-    def sure_valid(self, a) -> np.ndarray:
-        """Per row of physical inputs ``a``: the sign gate is sure it is valid (True without a gate)."""
+    def sure_valid(self, a, k: float | None = None) -> np.ndarray:
+        """Per row of physical inputs ``a``: the sign gate is sure it is valid, by ``k`` posterior sd
+        (default: the gate's own; True without a gate)."""
         if self.gate is None:
             return np.ones(len(np.atleast_2d(a)), bool)
-        return self.gate.sure_valid(self.box.to_unit(a))
+        return self.gate.sure_valid(self.box.to_unit(a), k)
 
     def decision_function(self, a) -> np.ndarray:
         """SVM decision value of physical inputs ``a`` ``(n, dim)`` (an intersection's: the least part's):

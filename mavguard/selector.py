@@ -10,7 +10,9 @@ critic's distance clears its maximum error ``r_err_max``. We certify an input ``
    state (ours: the state is a few ms old and noisy by the time the setpoint flies), and
 3. ``|rbar| >= error_bound`` at ``a`` *and along the segment from the anchor (the fallback input,
    zero rates) to ``a``* in the controllable dimensions, by the pair rule of `mavguard.certificate`
-   (``path_points = 0``: Theorem 2 at ``a`` alone), and the model's sign gate, if any, is sure of ``a``.
+   (``path_points = 0``: Theorem 2 at ``a`` alone), and the model's sign gate, if any, is sure of ``a``;
+   where the gate is sure of ``a`` by its ``sure_k`` the error bound is not asked (the path must
+   clear 0: `mavguard.sign_gate.SIGN_GATE_SURE_K`).
 
 ``minimax`` mode (DESIGN.md): the candidates are the request, ``line_candidates`` points on the
 segment from the request to the anchor, and ``D`` perturbations ``request + N(0, sigma_alpha)`` of
@@ -171,8 +173,16 @@ class Selector:
             rbar, pmin = cert.request_value(a)
         # the measured state is a few ms old and noisy: the input must stay valid at the perturbed
         # states too (at large pitch the Euler rates of a body-rate request swing fast with the angles)
-        certified = in_box and valid and pmin >= self.settings.error_bound and float(dec.min()) >= DEC_GUARD
-        return Check(in_box, decision, rbar, pmin, bool(certified and cert.gate_passes(a)))  # the costliest, last
+        certified = in_box and valid and float(dec.min()) >= DEC_GUARD
+        if certified:  # the sign gate, the costliest, last
+            strict = pmin >= self.settings.error_bound
+            # where the gate is sure by its sure_k the critic's bound is not asked: the path only has to clear 0
+            if strict or (cert.gate_waives and pmin >= 0.0):
+                sure, very = cert.gate_sureness(a)
+                certified = sure and (strict or very)
+            else:
+                certified = False
+        return Check(in_box, decision, rbar, pmin, bool(certified))
 
     def select(self, a, rng: np.random.Generator, control_bounds=None) -> Selection:
         """The safe input to send in place of request ``a`` (or ``Selection.a is None``).

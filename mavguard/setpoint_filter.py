@@ -131,13 +131,19 @@ def selector_settings(settings: FilterConfig, error_bound: float, candidate_boun
 
 def certifiable_share(model, error_bound: float, n: int = 2000) -> float | None:
     """Share of uniform inputs in the trained box that the SVM calls valid and the critic vouches
-    for (Theorem 2 at the point) and, where the model has one, the sign gate is sure of: how much
-    the filter can let through unchanged."""
+    for (Theorem 2 at the point) and, where the model has one, the sign gate is sure of (or sure by
+    its ``sure_k``, where the critic is not asked): how much the filter can let through unchanged."""
     if model.critic is None:
         return None
     a = model.box.uniform(n, np.random.default_rng(0))
-    ok = (model.decision_function(a) >= 0) & (np.abs(model.critic_reward(a)) >= error_bound)
+    valid = model.decision_function(a) >= 0
+    vouched = np.abs(model.critic_reward(a)) >= error_bound
+    ok = valid & vouched
     ok[ok] = model.sure_valid(a[ok])  # the gate only where the rest holds: it is the costly part
+    sure_k = None if model.gate is None else model.gate.sure_k
+    if sure_k is not None:
+        rest = valid & ~vouched
+        ok[rest] = model.sure_valid(a[rest], sure_k)
     return float(ok.mean())
 
 

@@ -23,7 +23,9 @@ certified 1, 1, 4 truly invalid and 0, 0, 0 with the gate, at the cost of 0, 0 a
 5,225). It does not see what the runs give no hint of: nonconvex akmcs_cover@150 seed 5's 17 (a
 sliver under a tan pole with no run near, where the GP too is sure) stay, 15 at k = 4.
 
-Only the certificate asks the gate; the SVM still decides the side and the critic the distance.
+Only the certificate asks the gate; the SVM still decides the side and the critic the distance,
+except where the gate is sure by ``sure_k`` sd (`SIGN_GATE_SURE_K`): there the critic's error bound
+is not asked of the request, which is then certified by the SVM and the processes alone.
 The gate needs numpy only: ``mu = k(x, X) alpha`` and ``var = c + w - |V k(x, X)|^2`` with
 ``V = L^-1`` of the training covariance's Cholesky factor, as scikit-learn's ``predict`` computes
 them (``tests/test_sign_gate.py`` checks the two agree).
@@ -50,6 +52,22 @@ as at k = 2 (`make demo`'s model 0.802 at each k). Chosen on those seeds; on bar
 looked at after, k = 2, 3, 4 certified 22, 3 and 1 truly invalid (none sound) at 15,176, 13,325 and
 9,751 inputs. A refused setpoint is replaced by a certified one, and shows in the counters; a
 certified invalid one flies unseen. ``mavguard-train fit --sign-gate-k`` sets another."""
+SIGN_GATE_SURE_K = 10.0
+"""Posterior standard deviations at which the certificate no longer asks the critic's error bound
+(`SignGate.sure_k`; `mavguard.selector.Selector.check`). Ours: Theorem 2's bound ``b`` is one
+number for the whole box, the critic's largest held-out overestimate near the boundary; where every
+QoI's process is sure by far more than the gate asks, that bound only refuses safe inputs (55 of
+the 374 truly valid Table 1 candidates of `make demo`'s model, at 0.082). It is not idle everywhere.
+Of 200,000 uniform inputs per fit, those the SVM calls valid and the gate at k = 4 is sure of but
+the truth puts on the invalid side (the bound, the path and the state perturbations not asked):
+nonconvex@150, akmcs_cover seeds 0-9, 642 (148, 301, 133 and 54 on seeds 1, 5, 7 and 9), in the
+slivers under the tan poles that no run reaches, where the process is sure of the wrong side by up
+to 8.04 sd (seed 1; 5.9-7.7 on 5, 7 and 9) and the critic's bound (0.42-1.26) is what refuses
+them; at 10 sd none. bar2, multimodal and `make demo`'s model: none at 4. What 10 gives back, of
+the truly valid inputs the bound refused: multimodal 28,000-40,000 of 39,000-49,000 a fit, the
+demo's model 4,246 of 9,083, bar2 none of 0-7,386 (its 100 runs leave the gate less sure).
+Chosen on those seeds. On nonconvex seeds 10-19, looked at after: at most 6.99 sd, none at 8 or
+more. The bench's Table 1 daemon row with it is in the README (issue 11)."""
 KERNEL = "constant * RBF + white"
 """The only kernel a gate holds (the file names it, so that another is refused, not misread)."""
 
@@ -87,6 +105,9 @@ class SignGate:
     k: float = SIGN_GATE_K
     envelope: Envelope | None = None
     """The limits the margins are taken against (set by `mavguard.model.EnvelopeModel`)."""
+    sure_k: float | None = None
+    """Where every margin clears this many sd the certificate does not ask the critic's error bound
+    (`SIGN_GATE_SURE_K`); ``None`` (files written before it, ``--sign-gate-sure-k 0``): it always does."""
 
     def __post_init__(self):
         self.inputs = np.ascontiguousarray(self.inputs, float)
@@ -97,6 +118,8 @@ class SignGate:
                                  f"{p.length_scale.shape} do not fit {n} runs of {self.inputs.shape[1]} inputs")
         if not self.k >= 0.0:
             raise ValueError(f"the sign gate's k must be >= 0, got {self.k}")
+        if self.sure_k is not None and not self.sure_k >= self.k:
+            raise ValueError(f"the sign gate's sure_k must be at least its k ({self.k}), got {self.sure_k}")
         # every QoI's process at once (the daemon asks one input at a time: few numpy calls, not few flops)
         ps = self.processes
         self._ls = np.stack([np.broadcast_to(p.length_scale, self.inputs.shape[1]) for p in ps])  # (q, dim)
@@ -119,13 +142,25 @@ class SignGate:
         mu = self._y_mean[:, None] + self._y_sd[:, None] * np.einsum("qmn,qn->qm", kx, self._alpha)
         return mu.T, (self._y_sd[:, None] * np.sqrt(var)).T
 
-    def sure_valid(self, x_unit) -> np.ndarray:
-        """Per row: every limit's margin at the posterior mean clears ``k`` of its sd (bool ``(n,)``)."""
+    def margins(self, x_unit) -> tuple[np.ndarray, np.ndarray]:
+        """Every limit's margin at the posterior mean and its sd in the margin's units, each ``(n, limits)``."""
         env = self.envelope
         if env is None:
             raise ValueError("a sign gate needs the envelope's limits (EnvelopeModel sets them)")
         mu, sd = self.posterior(x_unit)
-        return np.all(env.margins(mu) - self.k * sd[:, env._idx] / env._scale >= 0.0, axis=1)
+        return env.margins(mu), sd[:, env._idx] / env._scale
+
+    def sure_valid(self, x_unit, k: float | None = None) -> np.ndarray:
+        """Per row: every limit's margin at the posterior mean clears ``k`` (default: the gate's) of its
+        sd (bool ``(n,)``)."""
+        margin, sd = self.margins(x_unit)
+        return np.all(margin - (self.k if k is None else k) * sd >= 0.0, axis=1)
+
+    def sureness(self, x_unit) -> tuple[bool, bool]:
+        """For one input: is it sure by ``k``, and by ``sure_k`` (False without one)? One posterior."""
+        margin, sd = self.margins(x_unit)
+        sure = bool(np.all(margin - self.k * sd >= 0.0))
+        return sure, bool(sure and self.sure_k is not None and np.all(margin - self.sure_k * sd >= 0.0))
 
     # ------------------------------------------------------------------ the model file's part
     def to_parts(self) -> tuple[dict, dict]:
@@ -138,7 +173,10 @@ class SignGate:
             arrays[f"gate.{j}.length_scale"] = p.length_scale
             parts.append({"constant": float(p.constant), "white": float(p.white), "y_mean": float(p.y_mean),
                           "y_sd": float(p.y_sd)})
-        return {"k": float(self.k), "kernel": KERNEL, "processes": parts}, arrays
+        header = {"k": float(self.k), "kernel": KERNEL, "processes": parts}
+        if self.sure_k is not None:  # an older mavguard ignores it, and asks the bound everywhere: stricter
+            header["sure_k"] = float(self.sure_k)
+        return header, arrays
 
     @classmethod
     def from_parts(cls, header: dict, arrays: dict) -> "SignGate":
@@ -146,4 +184,5 @@ class SignGate:
             raise ValueError(f"a sign gate of kernel {header.get('kernel')!r}; this mavguard evaluates {KERNEL!r} only")
         procs = [QoIProcess(h["constant"], arrays[f"gate.{j}.length_scale"], h["white"], arrays[f"gate.{j}.alpha"],
                             arrays[f"gate.{j}.whiten"], h["y_mean"], h["y_sd"]) for j, h in enumerate(header["processes"])]
-        return cls(arrays["gate.inputs"], procs, float(header["k"]))
+        sure_k = header.get("sure_k")
+        return cls(arrays["gate.inputs"], procs, float(header["k"]), sure_k=None if sure_k is None else float(sure_k))

@@ -14,7 +14,7 @@ import pytest
 
 from mavguard.model import load_model
 from mavguard.setpoint_filter import LOW_CERTIFIABLE
-from mavguard.sign_gate import SIGN_GATE_K
+from mavguard.sign_gate import SIGN_GATE_K, SIGN_GATE_SURE_K
 from training.classifier import REGRESSION_SOURCES
 from training.samplers import DEFAULT_SAMPLER
 
@@ -53,6 +53,8 @@ ERRORS = {
     "negative budget": (["fit", "--problem", "bar2", "--sampler", "random", "--budget", "-5", "--out", "neg.mgm"], "budget"),
     "negative sign gate k": (["fit", "--problem", "bar2", "--sampler", "random", "--budget", "5", "--sign-gate-k", "-1",
                               "--out", "k.mgm"], "sign-gate-k"),
+    "sign gate sure k below its k": (["fit", "--problem", "bar2", "--sampler", "random", "--budget", "5",
+                                      "--sign-gate-sure-k", "3", "--out", "k.mgm"], "sign-gate-sure-k"),
     "zero budget": (["fit", "--problem", "bar2", "--sampler", "random", "--budget", "0", "--out", "zero.mgm"], "budget"),
     "--out is a directory": (["fit", "--problem", "bar2", "--sampler", "random", "--budget", "5", "--out", "a_directory"],
                              "a_directory"),
@@ -114,7 +116,7 @@ def test_fit_json_carries_the_documented_keys_with_the_right_types(runs, workdir
     assert isinstance(doc["cost"], float) and doc["cost"] > 0
     assert isinstance(doc["misclassification"], float) and 0.0 <= doc["misclassification"] <= 1.0
     assert isinstance(doc["certifiable_share"], float) and 0.0 <= doc["certifiable_share"] <= 1.0
-    assert doc["sign_gate"] == {"k": SIGN_GATE_K, "runs": 30, "source": "gp"}  # shipped by default, on every run
+    assert doc["sign_gate"] == {"k": SIGN_GATE_K, "sure_k": SIGN_GATE_SURE_K, "runs": 30, "source": "gp"}  # by default
 
 
 def test_fit_no_sign_gate_ships_a_model_without_one(workdir, capsys, monkeypatch):
@@ -127,8 +129,16 @@ def test_fit_sign_gate_k_is_the_k_the_file_carries(workdir, capsys, monkeypatch)
     argv = ["fit", "--problem", "bar2", "--sampler", "random", "--budget", "20", "--sign-gate-k", "3.5", "--out", "k35.mgm",
             "--json"]
     doc = json.loads(_ok(_run_in_process(argv, workdir, capsys, monkeypatch)).stdout)
-    assert doc["sign_gate"] == {"k": 3.5, "runs": 20, "source": "gp"} and 3.5 != SIGN_GATE_K
+    assert doc["sign_gate"] == {"k": 3.5, "sure_k": SIGN_GATE_SURE_K, "runs": 20, "source": "gp"} and 3.5 != SIGN_GATE_K
     assert load_model(workdir / "k35.mgm").gate.k == 3.5
+
+
+def test_fit_sign_gate_sure_k_0_ships_a_gate_that_asks_the_critics_bound_everywhere(workdir, capsys, monkeypatch):
+    argv = ["fit", "--problem", "bar2", "--sampler", "random", "--budget", "20", "--sign-gate-sure-k", "0", "--out",
+            "s0.mgm", "--json"]
+    doc = json.loads(_ok(_run_in_process(argv, workdir, capsys, monkeypatch)).stdout)
+    gate = load_model(workdir / "s0.mgm").gate
+    assert doc["sign_gate"]["sure_k"] is None and gate.sure_k is None and gate.k == SIGN_GATE_K
 
 
 def test_fit_human_output_mentions_misclassification_and_the_model(runs):

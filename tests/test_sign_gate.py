@@ -10,7 +10,7 @@ import pytest
 
 from mavguard.model import load_model, save_model
 from mavguard.selector import Selector, SelectorSettings
-from mavguard.sign_gate import SIGN_GATE_K
+from mavguard.sign_gate import SIGN_GATE_K, SIGN_GATE_SURE_K
 from training.classifier import qoi_gp
 from training.gp_kernels import additive_kernel
 from training.problems import get_problem
@@ -73,12 +73,35 @@ def test_a_gate_of_the_logs_or_of_another_kernel_is_refused(quadrotor):
 def test_the_gate_survives_the_model_file_and_a_file_without_one_loads_as_before(quadrotor_model, gp, tmp_path):
     plain = save_model(quadrotor_model, tmp_path / "plain.mgm")
     assert load_model(plain).gate is None
-    gated = dataclasses.replace(quadrotor_model, gate=gp.sign_gate(k=3.0))  # not the default: the file keeps its own
+    gated = dataclasses.replace(quadrotor_model, gate=gp.sign_gate(k=3.0, sure_k=7.0))  # not the defaults: the file keeps its own
     back = load_model(save_model(gated, tmp_path / "gated.mgm"))
     a = quadrotor_model.box.uniform(500, np.random.default_rng(4))
     np.testing.assert_array_equal(back.sure_valid(a), gated.sure_valid(a))
-    assert back.gate.k == 3.0 and 0.0 < back.sure_valid(a).mean() < 1.0
+    assert back.gate.k == 3.0 and back.gate.sure_k == 7.0 and 0.0 < back.sure_valid(a).mean() < 1.0
     assert quadrotor_model.sure_valid(a).all()  # no gate: nothing refused by it
+    header, arrays = gated.to_parts()
+    del header["gate"]["sure_k"]  # as a file written before it: the bound is asked everywhere
+    assert type(quadrotor_model).from_parts(header, arrays).gate.sure_k is None
+
+
+def test_a_gate_sure_by_less_than_its_k_is_refused(gp):
+    with pytest.raises(ValueError, match="sure_k"):
+        gp.sign_gate(k=4.0, sure_k=3.0)
+
+
+def test_where_the_gate_is_sure_by_its_sure_k_the_critics_bound_is_not_asked(quadrotor_model, gp):
+    """Certified: what the bound and the gate at k certify, and what the gate alone at sure_k does
+    with the bound at 0; no more."""
+    a = quadrotor_model.box.uniform(600, np.random.default_rng(10))
+
+    def certified(k, sure_k, bound):
+        model = dataclasses.replace(quadrotor_model, gate=gp.sign_gate(k, sure_k))
+        sel = Selector(model, SelectorSettings(error_bound=bound, candidate_bound=bound))
+        return np.array([sel.check(v).certified for v in a])
+
+    strict, alone, both = certified(4.0, None, 0.05), certified(8.0, None, 0.0), certified(4.0, 8.0, 0.05)
+    np.testing.assert_array_equal(both, strict | alone)
+    assert (alone & ~strict).any() and (strict & ~alone).any()  # each certifies some the other does not
 
 
 def test_the_certificate_is_the_old_one_and_the_gate(quadrotor_model, quadrotor):
@@ -112,7 +135,9 @@ def test_fit_ships_a_gate_on_its_runs_unless_told_not_to():
     config = TrainConfig(budget_runs=30, pool_size=5000, check_size=500)
     res = fit(bar2, make_sampler("random"), config, seed=0)
     gate = res.model.gate
-    assert gate is not None and res.model.meta["sign_gate"] == {"k": SIGN_GATE_K, "runs": 30, "source": "gp"}
+    assert gate is not None and res.model.meta["sign_gate"] == {"k": SIGN_GATE_K, "sure_k": SIGN_GATE_SURE_K, "runs": 30,
+                                                                 "source": "gp"}
+    assert gate.sure_k == SIGN_GATE_SURE_K
     np.testing.assert_array_equal(np.sort(gate.inputs, axis=0), np.sort(np.asarray(res.history.x_unit), axis=0))
     off = fit(bar2, make_sampler("random"), dataclasses.replace(config, sign_gate=False), seed=0).model
     assert off.gate is None and off.meta["sign_gate"] is None

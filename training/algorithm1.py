@@ -27,7 +27,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.spatial import cKDTree
 
-from mavguard.sign_gate import SIGN_GATE_K
+from mavguard.sign_gate import SIGN_GATE_K, SIGN_GATE_SURE_K
 
 from .baselines import GreedySampler
 from .dispatch import Dispatcher, PendingRun
@@ -146,6 +146,9 @@ class TrainConfig:
     sign_gate_k: float = SIGN_GATE_K
     """Posterior sd the gate's margins must clear (`mavguard.sign_gate.SIGN_GATE_K`): larger refuses
     more far from the runs."""
+    sign_gate_sure_k: float | None = SIGN_GATE_SURE_K
+    """Posterior sd at which the certificate no longer asks the critic's error bound
+    (`mavguard.sign_gate.SIGN_GATE_SURE_K`); ``None``: it always does."""
     classifier: str = "regression"
     """The SVM the model file ships (`training.classifier`): ``regression`` (ours: fitted to the QoI
     critic's or a GP's labels where that beats the label SVM on held-out runs) or ``paper`` (the loop's
@@ -158,6 +161,9 @@ class TrainConfig:
             raise ValueError(f"shipped_critic {self.shipped_critic!r} is not one of {SHIPPED_CRITICS}")
         if not self.sign_gate_k >= 0.0:  # before the runs, not after them (NaN too)
             raise ValueError(f"sign_gate_k must be >= 0 posterior sd, got {self.sign_gate_k}")
+        if self.sign_gate_sure_k is not None and not self.sign_gate_sure_k >= self.sign_gate_k:
+            raise ValueError(f"sign_gate_sure_k must be None or at least sign_gate_k ({self.sign_gate_k}), "
+                             f"got {self.sign_gate_sure_k}")
 
 
 #: Algorithm 1 exactly as printed: one actor proposal per run, snapped to the pool (eq. 13), the

@@ -404,7 +404,7 @@ class QoIGP:
         where its kernel has none or it is regressed in log."""
         return None if self.log[j] else fitted_warp(self.gps[j].kernel_)
 
-    def sign_gate(self, k: float = SIGN_GATE_K) -> SignGate:
+    def sign_gate(self, k: float = SIGN_GATE_K, sure_k: float | None = None) -> SignGate:
         """The model file's sign gate (`mavguard.sign_gate`) from these processes: the fitted kernel's
         parameters, ``alpha`` and ``L^-1`` as scikit-learn's ``predict`` uses them. Only for `qoi_kernel`
         processes of the QoIs themselves (the ``gp`` source), which is what the daemon evaluates."""
@@ -425,7 +425,7 @@ class QoIGP:
         inputs = self.gps[0].X_train_
         if any(not np.array_equal(gp.X_train_, inputs) for gp in self.gps[1:]):
             raise ValueError("a sign gate's processes must share their runs")
-        return SignGate(inputs, procs, k)
+        return SignGate(inputs, procs, k, sure_k=sure_k)
 
 
 def positive_qois(Q: np.ndarray) -> np.ndarray:

@@ -13,7 +13,7 @@ from mavguard.config import DaemonConfig
 from mavguard.errors import ConfigError
 from mavguard.model import load_model, save_model
 from mavguard.setpoint_filter import certifiable_note, filter_bounds
-from mavguard.sign_gate import SIGN_GATE_K
+from mavguard.sign_gate import SIGN_GATE_K, SIGN_GATE_SURE_K
 
 from .algorithm1 import SHIPPED_CRITICS
 from .classifier import CLASSIFIERS, DEFAULT_CLASSIFIER
@@ -81,6 +81,9 @@ def cmd_fit(args) -> int:
         raise ConfigError("--batch", f"{args.batch} runs in flight", "a positive number, e.g. the executor's width")
     if not args.sign_gate_k >= 0:  # NaN too
         raise ConfigError("--sign-gate-k", f"{args.sign_gate_k}", f"0 or more posterior standard deviations, e.g. {SIGN_GATE_K:g}")
+    if not (args.sign_gate_sure_k == 0 or args.sign_gate_sure_k >= args.sign_gate_k):
+        raise ConfigError("--sign-gate-sure-k", f"{args.sign_gate_sure_k}",
+                          f"at least --sign-gate-k ({args.sign_gate_k:g}), or 0 to ask the critic's error bound everywhere")
     if args.retries < 0:
         raise ConfigError("--retries", f"{args.retries}", "0 or more")
     if args.run_timeout is not None and not args.run_timeout > 0:
@@ -89,7 +92,8 @@ def cmd_fit(args) -> int:
         config = TrainConfig(budget_runs=args.budget, budget_cost=args.budget_cost, eps_ref=args.noise, converge_tol=args.converge,
                              batch=args.batch if args.batch is not None else pool.width, shipped_critic=args.critic,
                              retries=args.retries, run_timeout_s=args.run_timeout, classifier=args.classifier,
-                             sign_gate=not args.no_sign_gate, sign_gate_k=args.sign_gate_k)
+                             sign_gate=not args.no_sign_gate, sign_gate_k=args.sign_gate_k,
+                             sign_gate_sure_k=args.sign_gate_sure_k or None)
         journal = Journal(journal_path(out), _journal_header(args, problem, sampler, config), fresh=args.fresh)
         show = (not args.json) and sys.stderr.isatty()
         progress, close = _progress_bar(args.budget, show, problem)
@@ -119,6 +123,8 @@ def cmd_fit(args) -> int:
         if doc["certifiable_share"] is not None:
             gate = (f", and where its sign gate is sure by {model.gate.k:g} sd on {len(model.gate.inputs)} runs"
                     if model.gate is not None else "")
+            if model.gate is not None and model.gate.sure_k is not None:
+                gate += f"; or sure by {model.gate.sure_k:g} sd, without the bound"
             cert = model.error_stats.get("certification") or {}
             raised = (f", raised to cover the {cert['misclassified_runs']} runs its classifier gets wrong held out"
                       if cert.get("raised") else "")
@@ -314,6 +320,10 @@ def add_subcommands(sub) -> None:
     p.add_argument("--sign-gate-k", type=float, default=SIGN_GATE_K, metavar="K",
                    help=f"posterior sd the sign gate's margins must clear (default {SIGN_GATE_K:g}; larger is stricter far "
                    "from the runs and passes fewer setpoints unchanged; 0 trusts the process's mean)")
+    p.add_argument("--sign-gate-sure-k", type=float, default=SIGN_GATE_SURE_K, metavar="K",
+                   help=f"posterior sd at which the sign gate alone certifies a setpoint, without the critic's error bound "
+                   f"(default {SIGN_GATE_SURE_K:g}; must be at least --sign-gate-k; 0: the bound is asked everywhere, "
+                   "which refuses more safe setpoints near the boundary)")
     p.add_argument("--executor", default=None, metavar="local:N|dask://HOST:PORT",
                    help="where simulation runs execute: in process (default), N local worker processes, or an existing Dask "
                    "cluster's scheduler")

@@ -31,7 +31,7 @@ import numpy as np
 from mavguard.errors import MavguardError
 
 
-AFTER_THE_RUNS = ("sign_gate", "sign_gate_k")
+AFTER_THE_RUNS = ("sign_gate", "sign_gate_k", "sign_gate_sure_k")
 """Training settings (``train_config`` keys) that shape only what is fitted once every run is in
 (the sign gate): a journal written with other values, or before they existed, holds the same runs.
 Without this a journal from before ``sign_gate_k`` was refused, and `make demo` with it."""

@@ -158,7 +158,7 @@ def refine(model: EnvelopeModel, problem: Problem, flights: FlightSamples, setti
     if model.critic is not None and kind != model.critic.output and model.critic.output in ("qoi", "reward"):
         config = replace(config, shipped_critic=model.critic.output)
     if model.gate is not None:  # the refined model keeps the strictness its file had (a file from before 4: 2)
-        config = replace(config, sign_gate_k=model.gate.k)
+        config = replace(config, sign_gate_k=model.gate.k, sign_gate_sure_k=model.gate.sure_k)
     env = model.envelope
     x_real = model.box.to_unit(flights.a)
     dist = cKDTree(x_real).query(sim.x_unit)[0] if len(sim.x_unit) else np.zeros(0)

@@ -89,9 +89,10 @@ def attach_sign_gate(model: EnvelopeModel, X, Q, E, seed: int, config: TrainConf
         ok, gp = np.sort(np.random.default_rng([seed, 23]).choice(ok, SIGN_GATE_MAX_RUNS, replace=False)), None
     if gp is None:
         gp = qoi_gp(X[ok], Q[ok], E[ok], seed, config.regression_svm.gp_restarts)
-    model.gate = gp.sign_gate(config.sign_gate_k)
+    model.gate = gp.sign_gate(config.sign_gate_k, config.sign_gate_sure_k)
     model.gate.envelope = model.envelope
-    model.meta["sign_gate"] = {"k": model.gate.k, "runs": int(len(model.gate.inputs)), "source": "gp"}
+    model.meta["sign_gate"] = {"k": model.gate.k, "sure_k": model.gate.sure_k, "runs": int(len(model.gate.inputs)),
+                               "source": "gp"}
 
 
 GP_SOURCES = {"gp": (qoi_kernel, False, None), "gp_additive": (additive_kernel, False, 0), "gp_log": (qoi_kernel, True, None)}
