@@ -18,7 +18,9 @@ critic's distance clears its maximum error ``r_err_max``. We certify an input ``
 segment from the request to the anchor, and ``D`` perturbations ``request + N(0, sigma_alpha)`` of
 the controllable dimensions. Each is scored by its worst SVM decision over the states of 2.
 Among certified candidates whose worst case is valid the closest to the request wins; else the
-certified one with the best worst case; else nothing (the caller sends its fallback).
+certified one with the best worst case; where no candidate clears the candidate bound, the same
+search once more with the bound not asked of those the gate is sure of by its ``sure_k`` (as of a
+request); else nothing (the caller sends its fallback).
 
 ``paper`` mode is Algorithm 2 literally: among the ``D`` perturbations the SVM calls valid, the
 one of largest ``|rbar|`` if it beats the request's (eq. 15), returned only if the SVM calls it
@@ -213,20 +215,29 @@ class Selector:
         dec32 = kernel.search32(cand, self.judged.w32)  # (candidate, state) decisions less kernel.intercept
         worst, dist, order, rest, first = loops.rank(dec32, kernel.intercept, cand, self._cidx, lo_c, hi_c)
         paths = PathMinima(self.certificate, cand, first, self._bound, s.max_path_checks)
-        pick = self._first_certified(cand, order, paths)
-        if pick is not None:
-            kind = "request" if pick == 0 else "closest"
-        else:
-            pick = self._first_certified(cand, rest, paths)
-            kind = "best_worst_case"
+        pick, kind = self._first_of(cand, order, rest, paths, False)
+        if pick is None and self.certificate.gate_waives:
+            # none clears the candidate bound: where the gate is sure by its sure_k the bound is not
+            # asked, as of a request (`check`); only here, so that every other pick is as it was
+            pick, kind = self._first_of(cand, order, rest, PathMinima(self.certificate, cand, first, 0.0,
+                                                                      s.max_path_checks), True)
         if pick is None:
             return Selection(None, "none", float("nan"), float(worst.max()), float("nan"), len(cand))
         rbar = paths.rbar_at(pick)
         return Selection(cand[pick].copy(), kind, float(dist[pick]), float(worst[pick]), rbar, len(cand))
 
-    def _first_certified(self, cand, order, paths: PathMinima):
+    def _first_of(self, cand, order, rest, paths: PathMinima, sure: bool):
+        """The first certified candidate (`_first_certified`) among the robust ones ``order``, else
+        among the ``rest``, and its kind; ``(None, ...)`` when there is none."""
+        pick = self._first_certified(cand, order, paths, sure)
+        if pick is not None:
+            return pick, "request" if pick == 0 else "closest"
+        return self._first_certified(cand, rest, paths, sure), "best_worst_case"
+
+    def _first_certified(self, cand, order, paths: PathMinima, sure: bool = False):
         """First index in ``order`` whose path clears the candidate bound (end points evaluated and
-        paths walked as the search reaches them) and that the float64 SVM confirms."""
+        paths walked as the search reaches them) and that the float64 SVM confirms; ``sure``: that
+        the sign gate is sure of by its ``sure_k`` (``paths`` then against a bound of 0)."""
         i = 0
         while i < order.size:
             paths.settle(order, i)  # end points not evaluated yet (the first search's are, with the request's path)
@@ -238,7 +249,8 @@ class Selector:
                 paths.walk(order, i)  # the next pending paths, in this order
                 continue
             # the float32 kernels of the search round differently from the model's decision: confirm
-            if self.kernel.decisions64(cand[j], self.judged.w0)[0] >= DEC_GUARD and paths.cert.gate_passes(cand[j]):
+            if self.kernel.decisions64(cand[j], self.judged.w0)[0] >= DEC_GUARD and (
+                    paths.cert.gate_sureness(cand[j])[1] if sure else paths.cert.gate_passes(cand[j])):
                 return j  # the float64 SVM at the measured state, and the sign gate
             i += 1
         return None

@@ -104,6 +104,27 @@ def test_where_the_gate_is_sure_by_its_sure_k_the_critics_bound_is_not_asked(qua
     assert (alone & ~strict).any() and (strict & ~alone).any()  # each certifies some the other does not
 
 
+def test_where_no_candidate_clears_the_bound_a_replacement_the_gate_is_sure_of_by_sure_k_is_sent(quadrotor_model, gp):
+    """A bound nothing clears: without sure_k nothing is sent, with it a replacement the SVM calls
+    valid and the gate is sure of by sure_k; a pick that clears the bound is as before."""
+    a = quadrotor_model.box.uniform(40, np.random.default_rng(11))
+
+    def picks(sure_k, bound):
+        sel = Selector(dataclasses.replace(quadrotor_model, gate=gp.sign_gate(4.0, sure_k)),
+                       SelectorSettings(error_bound=bound, candidate_bound=bound))
+        rng = np.random.default_rng(12)
+        return [sel.select(v, rng).a for v in a]
+
+    assert all(p is None for p in picks(None, 1e6))
+    sent = np.array([p for p in picks(8.0, 1e6) if p is not None])
+    assert len(sent) > 0
+    gated = dataclasses.replace(quadrotor_model, gate=gp.sign_gate(4.0))
+    assert gated.sure_valid(sent, 8.0).all() and (gated.decision_function(sent) >= 0.0).all()
+    before, after = picks(None, 0.05), picks(8.0, 0.05)
+    assert sum(p is not None for p in before) > 0
+    assert all(b is None or np.array_equal(b, c) for b, c in zip(before, after))  # what cleared the bound is kept
+
+
 def test_the_certificate_is_the_old_one_and_the_gate(quadrotor_model, quadrotor):
     """A request is certified with the gate exactly where it was without it and the gate is sure;
     a replacement the selector picks is one the gate is sure of. (A gate on 30 runs: on 150 it is

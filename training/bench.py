@@ -275,7 +275,8 @@ def summary_markdown(summary: list[dict], default_sampler: str) -> str:
             "the line candidates lead to the valid input the critic puts farthest from the boundary, each certified "
             "at its own point). Without a target: the selector found nothing (the daemon sends its fallback). "
             "Valid forwarded: the share of the truly valid candidates the daemon forwards unchanged. Bound: the critic "
-            "error bound a request must clear (from the model file, as the daemon takes it); overestimate: the largest "
+            "error bound a request must clear (from the model file, as the daemon takes it; not asked where the sign "
+            "gate is sure by its sure_k sd); overestimate: the largest "
             "|rbar| - |f| of the critic where the truth is within 0.05 of the boundary (what Theorem 2's bound must "
             "cover), mean over the seeds. Invalid certified: truly invalid inputs the daemon's certificate alone passes, "
             "of 20 uniform inputs per candidate, summed over the seeds.\n",
