@@ -219,8 +219,8 @@ class Selector:
         if pick is None and self.certificate.gate_waives:
             # none clears the candidate bound: where the gate is sure by its sure_k the bound is not
             # asked, as of a request (`check`); only here, so that every other pick is as it was
-            pick, kind = self._first_of(cand, order, rest, PathMinima(self.certificate, cand, first, 0.0,
-                                                                      s.max_path_checks), True)
+            paths = PathMinima(self.certificate, cand, first, 0.0, s.max_path_checks)
+            pick, kind = self._first_of(cand, order, rest, paths, True)
         if pick is None:
             return Selection(None, "none", float("nan"), float(worst.max()), float("nan"), len(cand))
         rbar = paths.rbar_at(pick)

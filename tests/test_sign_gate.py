@@ -109,15 +109,21 @@ def test_where_no_candidate_clears_the_bound_a_replacement_the_gate_is_sure_of_b
     valid and the gate is sure of by sure_k; a pick that clears the bound is as before."""
     a = quadrotor_model.box.uniform(40, np.random.default_rng(11))
 
-    def picks(sure_k, bound):
+    def selections(sure_k, bound):
         sel = Selector(dataclasses.replace(quadrotor_model, gate=gp.sign_gate(4.0, sure_k)),
                        SelectorSettings(error_bound=bound, candidate_bound=bound))
         rng = np.random.default_rng(12)
-        return [sel.select(v, rng).a for v in a]
+        return [sel.select(v, rng) for v in a]
+
+    def picks(sure_k, bound):
+        return [s.a for s in selections(sure_k, bound)]
 
     assert all(p is None for p in picks(None, 1e6))
-    sent = np.array([p for p in picks(8.0, 1e6) if p is not None])
+    chosen = [s for s in selections(8.0, 1e6) if s.a is not None]
+    sent = np.array([s.a for s in chosen])
     assert len(sent) > 0
+    rbar = quadrotor_model.critic_reward(sent)  # the selection reports the critic at what it sends
+    np.testing.assert_allclose([s.rbar for s in chosen], rbar, rtol=1e-9, atol=1e-9)
     gated = dataclasses.replace(quadrotor_model, gate=gp.sign_gate(4.0))
     assert gated.sure_valid(sent, 8.0).all() and (gated.decision_function(sent) >= 0.0).all()
     before, after = picks(None, 0.05), picks(8.0, 0.05)
