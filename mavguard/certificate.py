@@ -80,6 +80,14 @@ class PathCertificate:
         """The sign gate is sure the physical input ``a`` (one row) is valid; True without a gate."""
         return self.gate is None or bool(self.gate.sure_valid(loops.to_unit(a[None, :], self.lo, self.span))[0])
 
+    def very_sure_of(self, cand, *orders) -> list:
+        """Each index array of ``orders`` into the rows ``cand`` cut to the rows the gate is sure of by
+        its ``sure_k`` (none without one), the gate evaluated once for every row."""
+        if not self.gate_waives:
+            return [o[:0] for o in orders]
+        very = self.gate.sure_valid(loops.to_unit(cand, self.lo, self.span), self.gate.sure_k)
+        return [o[very[o]] for o in orders]
+
     def gate_sureness(self, a) -> tuple[bool, bool]:
         """`gate_passes`, and whether the gate is sure of ``a`` by its ``sure_k`` too (where the
         critic's error bound is not asked: `mavguard.sign_gate.SIGN_GATE_SURE_K`); ``(True, False)``
@@ -87,6 +95,16 @@ class PathCertificate:
         if self.gate is None:
             return True, False
         return self.gate.sureness(loops.to_unit(a[None, :], self.lo, self.span))
+
+    def certifies(self, a, value: float, bound: float) -> bool:
+        """Whether input ``a``, whose path clears ``value`` (`path_min`), is certified against
+        ``bound``: ``value >= bound`` and the gate sure of it, or ``value >= 0`` and the gate sure by
+        its ``sure_k`` (the bound not asked). The gate, the costliest part, only where it can decide."""
+        strict = value >= bound
+        if not (strict or (self.gate_waives and value >= 0.0)):
+            return False
+        sure, very = self.gate_sureness(a)
+        return sure and (strict or very)
 
     def rbar_unit(self, x_unit) -> np.ndarray:
         """The critic's ``rbar`` at inputs in the unit box."""

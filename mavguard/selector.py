@@ -8,23 +8,20 @@ critic's distance clears its maximum error ``r_err_max``. We certify an input ``
 2. the SVM calls it valid at the measured state and at perturbations of it: ``+-sigma_state``
    along each measured axis and ``M`` random ``N(0, sigma_state)`` ones, drawn once per measured
    state (ours: the state is a few ms old and noisy by the time the setpoint flies), and
-3. ``|rbar| >= error_bound`` at ``a`` *and along the segment from the anchor (the fallback input,
-   zero rates) to ``a``* in the controllable dimensions, by the pair rule of `mavguard.certificate`
+3. ``|rbar| >= error_bound`` at ``a`` *and along the segment from the anchor (the fallback input, zero
+   rates) to ``a``* in the controllable dimensions, by the pair rule of `mavguard.certificate`
    (``path_points = 0``: Theorem 2 at ``a`` alone), and the model's sign gate, if any, is sure of ``a``;
-   where the gate is sure of ``a`` by its ``sure_k`` the error bound is not asked (the path must
-   clear 0: `mavguard.sign_gate.SIGN_GATE_SURE_K`).
+   sure by its ``sure_k``, the bound is not asked and the path clears 0 (`PathCertificate.certifies`).
 
-``minimax`` mode (DESIGN.md): the candidates are the request, ``line_candidates`` points on the
-segment from the request to the anchor, and ``D`` perturbations ``request + N(0, sigma_alpha)`` of
-the controllable dimensions. Each is scored by its worst SVM decision over the states of 2.
-Among certified candidates whose worst case is valid the closest to the request wins; else the
-certified one with the best worst case; where no candidate clears the candidate bound, the same
-search once more with the bound not asked of those the gate is sure of by its ``sure_k`` (as of a
-request); else nothing (the caller sends its fallback).
+``minimax`` mode (DESIGN.md): the candidates are the request, ``line_candidates`` points on the segment
+from the request to the anchor, and ``D`` perturbations ``request + N(0, sigma_alpha)`` of the
+controllable dimensions. Each is scored by its worst SVM decision over the states of 2. Among certified
+candidates whose worst case is valid the closest to the request wins; else the certified one with the
+best worst case; where none clears the candidate bound, the same search with the gate at its ``sure_k``
+in the bound's place (as for a request); else nothing (the caller sends its fallback).
 
-``paper`` mode is Algorithm 2 literally: among the ``D`` perturbations the SVM calls valid, the
-one of largest ``|rbar|`` if it beats the request's (eq. 15), returned only if the SVM calls it
-valid.
+``paper`` mode is Algorithm 2 literally: among the ``D`` perturbations the SVM calls valid, the one of
+largest ``|rbar|`` if it beats the request's (eq. 15), returned only if the SVM calls it valid.
 
 Speed: the SVM's kernel is factored over states and controls (`mavguard.svm_kernel`), its state half once per
 ATTITUDE; the search scores in float32, confirms its pick in float64 at the measured state; small loops compiled.
@@ -165,26 +162,16 @@ class Selector:
         a = np.ascontiguousarray(a, float).reshape(-1)  # one layout: the compiled loops are built for it
         in_box = loops.in_box(a, self._lo, self._hi)
         dec = self.kernel.decisions64(a, self.judged.weights(a[self._s]))  # at every judged state, column 0 measured
-        decision = float(dec[0])
-        valid = decision >= DEC_GUARD
-        rbar, pmin = float("nan"), float("nan")
-        cert = self.certificate
+        valid = (decision := float(dec[0])) >= DEC_GUARD
+        cert, rbar, pmin = self.certificate, float("nan"), float("nan")
         if cert.critic is None:
             pmin = float("inf")
         elif in_box and valid:  # one critic evaluation: the path ends at a
             rbar, pmin = cert.request_value(a)
         # the measured state is a few ms old and noisy: the input must stay valid at the perturbed
         # states too (at large pitch the Euler rates of a body-rate request swing fast with the angles)
-        certified = in_box and valid and float(dec.min()) >= DEC_GUARD
-        if certified:  # the sign gate, the costliest, last
-            strict = pmin >= self.settings.error_bound
-            # where the gate is sure by its sure_k the critic's bound is not asked: the path only has to clear 0
-            if strict or (cert.gate_waives and pmin >= 0.0):
-                sure, very = cert.gate_sureness(a)
-                certified = sure and (strict or very)
-            else:
-                certified = False
-        return Check(in_box, decision, rbar, pmin, bool(certified))
+        ok = in_box and valid and float(dec.min()) >= DEC_GUARD
+        return Check(in_box, decision, rbar, pmin, bool(ok and cert.certifies(a, pmin, self.settings.error_bound)))
 
     def select(self, a, rng: np.random.Generator, control_bounds=None) -> Selection:
         """The safe input to send in place of request ``a`` (or ``Selection.a is None``).
@@ -214,30 +201,21 @@ class Selector:
         self.judged.weights(a[self._s])  # every candidate is judged at the states its request is checked at
         dec32 = kernel.search32(cand, self.judged.w32)  # (candidate, state) decisions less kernel.intercept
         worst, dist, order, rest, first = loops.rank(dec32, kernel.intercept, cand, self._cidx, lo_c, hi_c)
-        paths = PathMinima(self.certificate, cand, first, self._bound, s.max_path_checks)
-        pick, kind = self._first_of(cand, order, rest, paths, False)
-        if pick is None and self.certificate.gate_waives:
-            # none clears the candidate bound: where the gate is sure by its sure_k the bound is not
-            # asked, as of a request (`check`); only here, so that every other pick is as it was
-            paths = PathMinima(self.certificate, cand, first, 0.0, s.max_path_checks)
-            pick, kind = self._first_of(cand, order, rest, paths, True)
+        for bound, sure in ((self._bound, False), (0.0, True)):  # the second only where the first finds none
+            order, rest = self.certificate.very_sure_of(cand, order, rest) if sure else (order, rest)  # by sure_k
+            paths = PathMinima(self.certificate, cand, first, bound, s.max_path_checks)
+            kind = "request" if (pick := self._first_certified(cand, order, paths, sure)) == 0 else "closest"
+            if pick is None:
+                pick, kind = self._first_certified(cand, rest, paths, sure), "best_worst_case"
+            if pick is not None or not self.certificate.gate_waives:
+                break
         if pick is None:
             return Selection(None, "none", float("nan"), float(worst.max()), float("nan"), len(cand))
-        rbar = paths.rbar_at(pick)
-        return Selection(cand[pick].copy(), kind, float(dist[pick]), float(worst[pick]), rbar, len(cand))
-
-    def _first_of(self, cand, order, rest, paths: PathMinima, sure: bool):
-        """The first certified candidate (`_first_certified`) among the robust ones ``order``, else
-        among the ``rest``, and its kind; ``(None, ...)`` when there is none."""
-        pick = self._first_certified(cand, order, paths, sure)
-        if pick is not None:
-            return pick, "request" if pick == 0 else "closest"
-        return self._first_certified(cand, rest, paths, sure), "best_worst_case"
+        return Selection(cand[pick].copy(), kind, float(dist[pick]), float(worst[pick]), paths.rbar_at(pick), len(cand))
 
     def _first_certified(self, cand, order, paths: PathMinima, sure: bool = False):
-        """First index in ``order`` whose path clears the candidate bound (end points evaluated and
-        paths walked as the search reaches them) and that the float64 SVM confirms; ``sure``: that
-        the sign gate is sure of by its ``sure_k`` (``paths`` then against a bound of 0)."""
+        """First index in ``order`` whose path clears ``paths.bound`` (end points and paths evaluated as the
+        search reaches them) that the float64 SVM confirms and the gate is sure of (``sure``: known to be)."""
         i = 0
         while i < order.size:
             paths.settle(order, i)  # end points not evaluated yet (the first search's are, with the request's path)
@@ -250,8 +228,8 @@ class Selector:
                 continue
             # the float32 kernels of the search round differently from the model's decision: confirm
             if self.kernel.decisions64(cand[j], self.judged.w0)[0] >= DEC_GUARD and (
-                    paths.cert.gate_sureness(cand[j])[1] if sure else paths.cert.gate_passes(cand[j])):
-                return j  # the float64 SVM at the measured state, and the sign gate
+                    sure or paths.cert.gate_passes(cand[j])):  # the float64 SVM at the measured state, the gate
+                return j
             i += 1
         return None
 
