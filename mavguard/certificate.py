@@ -59,8 +59,6 @@ class PathCertificate:
     def __init__(self, critic, box, controls, anchor, path_points: int, line_candidates: int, lipschitz: float,
                  gate=None):
         self.critic, self.gate = critic, gate
-        self.gate_waives = gate is not None and gate.sure_k is not None
-        """Whether the gate can stand in for the critic's error bound (`gate_sureness`)."""
         self.controls = np.asarray(controls, np.int64)
         self.anchor = np.asarray(anchor, float)
         self.path_points, self.line_candidates, self.lipschitz = path_points, line_candidates, lipschitz
@@ -80,6 +78,11 @@ class PathCertificate:
         """The sign gate is sure the physical input ``a`` (one row) is valid; True without a gate."""
         return self.gate is None or bool(self.gate.sure_valid(loops.to_unit(a[None, :], self.lo, self.span))[0])
 
+    @property
+    def gate_waives(self) -> bool:
+        """Whether the gate can stand in for the critic's error bound: it has a ``sure_k`` (`certifies`)."""
+        return self.gate is not None and self.gate.sure_k is not None
+
     def very_sure_of(self, cand, *orders) -> list:
         """Each index array of ``orders`` into the rows ``cand`` cut to the rows the gate is sure of by
         its ``sure_k`` (none without one), the gate evaluated once for every row."""
@@ -88,14 +91,6 @@ class PathCertificate:
         very = self.gate.sure_valid(loops.to_unit(cand, self.lo, self.span), self.gate.sure_k)
         return [o[very[o]] for o in orders]
 
-    def gate_sureness(self, a) -> tuple[bool, bool]:
-        """`gate_passes`, and whether the gate is sure of ``a`` by its ``sure_k`` too (where the
-        critic's error bound is not asked: `mavguard.sign_gate.SIGN_GATE_SURE_K`); ``(True, False)``
-        without a gate."""
-        if self.gate is None:
-            return True, False
-        return self.gate.sureness(loops.to_unit(a[None, :], self.lo, self.span))
-
     def certifies(self, a, value: float, bound: float) -> bool:
         """Whether input ``a``, whose path clears ``value`` (`path_min`), is certified against
         ``bound``: ``value >= bound`` and the gate sure of it, or ``value >= 0`` and the gate sure by
@@ -103,7 +98,9 @@ class PathCertificate:
         strict = value >= bound
         if not (strict or (self.gate_waives and value >= 0.0)):
             return False
-        sure, very = self.gate_sureness(a)
+        if self.gate is None:
+            return True  # strict: without a gate nothing stands in for the bound
+        sure, very = self.gate.sureness(loops.to_unit(a[None, :], self.lo, self.span))  # one posterior for both
         return sure and (strict or very)
 
     def rbar_unit(self, x_unit) -> np.ndarray:
