@@ -229,15 +229,18 @@ def test_a_journal_of_another_fit_is_refused(tmp_path):
         Journal(path, {"seed": 2})
 
 
-def test_a_journal_is_the_same_fit_whatever_its_sign_gate(tmp_path):
-    """The gate is fitted once every run is in: another k or sure_k, or a journal from before the
-    setting existed, holds the same runs; any other training setting is another fit."""
+def test_a_journal_is_the_same_fit_whatever_its_sign_gate_or_critic_iterations(tmp_path):
+    """The gate and the shipped critic are fitted once every run is in: another k, sure_k or critic
+    iteration cap, or a journal from before the setting existed, holds the same runs; any other
+    training setting is another fit."""
     path = tmp_path / "j.jsonl"
     Journal(path, {"seed": 1, "train_config": {"pool_size": 5, "sign_gate": True}})  # as written before sign_gate_k
     Journal(path, {"seed": 1, "train_config": {"pool_size": 5, "sign_gate": True, "sign_gate_k": 4.0}})
     Journal(path, {"seed": 1, "train_config": {"pool_size": 5, "sign_gate": False, "sign_gate_k": 2.0}})
     Journal(path, {"seed": 1, "train_config": {"pool_size": 5, "sign_gate": True, "sign_gate_k": 4.0,
                                                "sign_gate_sure_k": 10.0}})  # as written since sure_k
+    Journal(path, {"seed": 1, "train_config": {"pool_size": 5, "sign_gate": True, "sign_gate_k": 4.0,
+                                               "sign_gate_sure_k": 10.0, "critic_iters": 200}})
     with pytest.raises(JournalError, match=r"differs in train_config"):
         Journal(path, {"seed": 1, "train_config": {"pool_size": 6, "sign_gate": True, "sign_gate_k": 4.0}})
 

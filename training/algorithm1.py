@@ -125,6 +125,10 @@ class TrainConfig:
     Theorem 2); below 2, or with fewer than 2 K runs, the in-sample error is all there is."""
     critic_steps: int = 3000
     """Gradient steps for the post-hoc critic of samplers that train none themselves."""
+    critic_iters: int = 2000
+    """L-BFGS iterations at most of the ``qoi`` critic's MLP, and of each of its K-fold refits
+    (`training.trainer.qoi_critic`). Most fits stop before it, at L-BFGS's tolerance (the noise-free
+    QoIs of 300 uniform quadrotor inputs: 211 iterations; of 16 bar2 inputs: 427, 0.25 s)."""
     shipped_critic: str = "qoi"
     """The critic the model file carries for the daemon: ``qoi`` (ours: an MLP regression of the
     QoIs, ``rbar = -|f_hat(q)|`` by the known limits; see `training.trainer.qoi_critic`) or

@@ -57,7 +57,7 @@ def small_config() -> dict:
     without restarts), to check the bench and the trainer's plumbing, not to measure."""
     from .classifier import RegressionSVMConfig
 
-    return dict(pool_size=2000, check_size=200, critic_steps=200,
+    return dict(pool_size=2000, check_size=200, critic_steps=200, critic_iters=200,
                 regression_svm=RegressionSVMConfig(pool=10_000, near=600, uniform=300, gammas=(8.0,), validation=1000,
                                                    sources=("critic", "gp"), gp_restarts=0))
 

@@ -191,7 +191,7 @@ def _fit_critic(X: np.ndarray, Q: np.ndarray, r: np.ndarray, problem: Problem, s
     K-fold error estimate refits it without each fold. ``qoi`` regresses ``Q`` saturated at the
     reward floor (`saturated_qois`)."""
     if config.shipped_critic == "qoi":
-        return qoi_critic(X, saturated_qois(Q, problem.envelope), problem.envelope, seed)
+        return qoi_critic(X, saturated_qois(Q, problem.envelope), problem.envelope, seed, max_iter=config.critic_iters)
     if config.shipped_critic == "qoi_distilled":
         if gp is None:
             if eps is None:
