@@ -182,7 +182,7 @@ def test_unsafe_setpoint_never_reaches_the_vehicle_and_a_safe_one_arrives_unchan
 def test_table1_requests_safe_ones_pass_unchanged_unsafe_ones_are_changed(flight, quadrotor_problem):
     states = [r for r in flight["truth"] if r["kind"] == "state"]
     received = _received(flight)
-    changes, safe_flags = [], []
+    changes, safe_flags, inside = [], [], []
     for k, req in enumerate(flight["table1"]):
         rec = received.get(TABLE1_TAG0 + k)
         if rec is None:
@@ -191,12 +191,15 @@ def test_table1_requests_safe_ones_pass_unchanged_unsafe_ones_are_changed(flight
         tr = st["true"]
         a_req = np.r_[tr["roll_rad"], tr["pitch_rad"], tr["yaw_rad"], body_to_euler_rates(tr["roll_rad"], tr["pitch_rad"], *req)]
         safe_flags.append(bool(quadrotor_problem.true_valid(a_req[None])[0]))
+        inside.append(quadrotor_problem.box.contains_row(a_req))  # body rates of +-4 leave the box's Euler rates
         changes.append(float(np.linalg.norm(np.array([rec["p_rad_s"], rec["q_rad_s"], rec["r_rad_s"]]) - req)))
         if (rec["sysid"], rec["compid"]) == (255, 190):
             assert changes[-1] < 1e-5  # forwarded means unchanged (float32 on the wire)
-    changes, safe_flags = np.array(changes), np.array(safe_flags)
+    changes, safe_flags, inside = np.array(changes), np.array(safe_flags), np.array(inside)
+    boxed = safe_flags & inside  # the Table 1 population: the model's box, where it can vouch for a request at all
     print(f"table-1: {len(changes)} of {TABLE1_N} received, {safe_flags.sum()} safe; median change to a safe request "
           f"{np.median(changes[safe_flags]):.4f} rad/s, share unchanged {np.mean(changes[safe_flags] < 1e-5):.3f}; "
+          f"of the {boxed.sum()} safe inside the model's box {np.mean(changes[boxed] < 1e-5):.3f}; "
           f"median change to an unsafe one {np.median(changes[~safe_flags]):.3f} rad/s")
     assert len(changes) >= 0.98 * TABLE1_N
     assert np.median(changes[safe_flags]) < 1e-5
