@@ -360,7 +360,7 @@ def add_subcommands(sub) -> None:
     p.add_argument("--noise", default="0.05", metavar="SIGMA[,SIGMA...]",
                    help="eps_ref (default 0.05); with a list, greedy runs at each (Fig. 6) and the others at the first")
     p.add_argument("--small", action="store_true",
-                   help="quick cells (smaller pool, regression and Table 1) to check the bench itself, not to measure")
+                   help="quick cells (smaller pool, regression, critic and Table 1) to check the bench itself, not to measure")
     p.add_argument("--no-reference", dest="reference", action="store_false",
                    help="leave out gp_reference (anchors.md's GP regression of each QoI on a random design)")
     p.add_argument("--no-equal-cost", dest="equal_cost", action="store_false",
