@@ -358,3 +358,16 @@ def test_a_quadrotor_fit_ships_one_svm_per_qoi_and_its_file_and_evaluate_say_so(
                          timeout=300)
     assert out.returncode == 0, out.stderr
     assert "one SVM per QoI" in out.stdout and "p " in out.stdout and "theta_dot " in out.stdout
+
+
+def test_the_critic_iteration_cap_reaches_the_shipped_critics_fit_and_a_cap_below_one_is_refused():
+    """``critic_iters`` caps the QoI critic's L-BFGS (``bench --small`` sets 200): one iteration from
+    the same start leaves other weights than the default's fit, and the same runs."""
+    bar2 = get_problem("bar2")
+    base = TrainConfig(budget_runs=20, pool_size=2000, check_size=200, sign_gate=False, classifier="paper")
+    full, capped = (fit(bar2, make_sampler("random"), replace(base, critic_iters=it), seed=0) for it in (2000, 1))
+    assert np.array_equal(full.history.x_unit, capped.history.x_unit)
+    (w_full, _), (w_capped, _) = full.model.critic.critics[0][0], capped.model.critic.critics[0][0]
+    assert w_full.shape == w_capped.shape and not np.allclose(w_full, w_capped)
+    with pytest.raises(ValueError, match="critic_iters must be at least 1"):
+        TrainConfig(critic_iters=0)

@@ -163,6 +163,8 @@ class TrainConfig:
             raise ValueError(f"classifier {self.classifier!r} is not 'regression' or 'paper'")
         if self.shipped_critic not in SHIPPED_CRITICS:
             raise ValueError(f"shipped_critic {self.shipped_critic!r} is not one of {SHIPPED_CRITICS}")
+        if not self.critic_iters >= 1:
+            raise ValueError(f"critic_iters must be at least 1 L-BFGS iteration, got {self.critic_iters}")
         if not self.sign_gate_k >= 0.0:  # before the runs, not after them (NaN too)
             raise ValueError(f"sign_gate_k must be >= 0 posterior sd, got {self.sign_gate_k}")
         if self.sign_gate_sure_k is not None and not self.sign_gate_sure_k >= self.sign_gate_k:

@@ -34,7 +34,8 @@ from mavguard.errors import MavguardError
 AFTER_THE_RUNS = ("sign_gate", "sign_gate_k", "sign_gate_sure_k", "critic_iters")
 """Training settings (``train_config`` keys) that shape only what is fitted once every run is in
 (the sign gate, the shipped critic's iteration cap): a journal written with other values, or
-before they existed, holds the same runs. Without this a journal from before ``sign_gate_k`` was refused, and `make demo` with it."""
+before they existed, holds the same runs. Without this a journal from before ``sign_gate_k`` was
+refused, and `make demo` with it."""
 
 
 def _compared(header: dict) -> dict:
