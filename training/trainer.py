@@ -251,7 +251,7 @@ QOI_RESTART_ALPHA = 0.3
 
 
 def qoi_critic(X: np.ndarray, Q: np.ndarray, envelope, seed: int, hidden=QOI_HIDDEN, alpha: float = QOI_ALPHA,
-               max_iter: int = 2000) -> CriticParams:
+               max_iter: int = TrainConfig.critic_iters) -> CriticParams:
     """Ours, beyond the paper: a critic that estimates the QoIs, not the reward.
 
     The paper's critic regresses ``r = -|f_hat|`` directly (eq. 11). That target has a kink on
@@ -264,8 +264,9 @@ def qoi_critic(X: np.ndarray, Q: np.ndarray, envelope, seed: int, hidden=QOI_HID
     stalled fit is restarted: `QOI_MIN_R2`). The shipped critic regresses the runs' QoIs
     saturated at the reward floor (`saturated_qois`, in `_fit_critic`).
     Runs whose QoIs are not finite are left out (they have no value to regress). ``envelope``
-    holds the limits; ``alpha`` and ``max_iter`` are the L2 penalty and L-BFGS's iteration cap
-    (`training.distill` fits the same MLP to a GP's noise-free posterior mean).
+    holds the limits; ``alpha`` and ``max_iter`` are the L2 penalty and L-BFGS's iteration cap (by
+    default a fit's, `TrainConfig.critic_iters`; `training.distill` fits the same MLP to a GP's
+    noise-free posterior mean with its own).
     """
     from sklearn.exceptions import ConvergenceWarning
     from sklearn.neural_network import MLPRegressor
