@@ -55,6 +55,8 @@ ERRORS = {
                               "--out", "k.mgm"], "sign-gate-k"),
     "sign gate sure k below its k": (["fit", "--problem", "bar2", "--sampler", "random", "--budget", "5",
                                       "--sign-gate-sure-k", "3", "--out", "k.mgm"], "sign-gate-sure-k"),
+    "zero threads": (["fit", "--problem", "bar2", "--sampler", "random", "--budget", "5", "--threads", "0", "--out", "t.mgm"],
+                     "threads"),
     "zero budget": (["fit", "--problem", "bar2", "--sampler", "random", "--budget", "0", "--out", "zero.mgm"], "budget"),
     "--out is a directory": (["fit", "--problem", "bar2", "--sampler", "random", "--budget", "5", "--out", "a_directory"],
                              "a_directory"),
@@ -68,8 +70,8 @@ ERRORS = {
 def runs(workdir) -> dict:
     """The console-script runs of this module, concurrently where they do not depend on each other."""
     procs = {
-        "fit A --json": _start(FIT + ["--out", "A.mgm", "--json"], workdir),
-        "fit B": _start(FIT + ["--out", "B.mgm"], workdir),
+        "fit A --json": _start(FIT + ["--out", "A.mgm", "--json", "--threads", "2"], workdir),
+        "fit B": _start(FIT + ["--out", "B.mgm", "--threads", "1"], workdir),
         "evaluating a non-model file": _start(ERRORS["evaluating a non-model file"][0], workdir),
     }
     done = _finish({"fit A --json": procs.pop("fit A --json")})
@@ -153,7 +155,7 @@ def test_fit_human_output_mentions_misclassification_and_the_model(runs):
         json.loads(out)
 
 
-def test_two_fits_with_the_same_arguments_write_the_same_svm(runs, workdir):
+def test_two_fits_with_the_same_arguments_on_two_threads_and_on_one_write_the_same_model(runs, workdir):
     _ok(runs["fit A --json"]), _ok(runs["fit B"])
     a, b = load_model(workdir / "A.mgm"), load_model(workdir / "B.mgm")
     np.testing.assert_array_equal(a.svm.support_vectors, b.svm.support_vectors)

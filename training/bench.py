@@ -387,5 +387,3 @@ def run_bench(cells: list[Cell], executor: str | None = None, progress: bool = F
     return sorted(results, key=lambda r: order[cell_key(r)])
 
 
-def default_jobs() -> int:
-    return max(1, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1))

@@ -18,7 +18,7 @@ from mavguard.sign_gate import SIGN_GATE_K, SIGN_GATE_SURE_K
 from .algorithm1 import SHIPPED_CRITICS
 from .classifier import CLASSIFIERS, DEFAULT_CLASSIFIER
 from .evaluate import misclassification, table1
-from .executors import open_executor
+from .executors import open_executor, usable_cores
 from .journal import Journal, journal_path
 from .problem import COST_MODELS
 from .problems import get_problem
@@ -86,6 +86,8 @@ def cmd_fit(args) -> int:
                           f"at least --sign-gate-k ({args.sign_gate_k:g}), or 0 to ask the critic's error bound everywhere")
     if args.retries < 0:
         raise ConfigError("--retries", f"{args.retries}", "0 or more")
+    if args.threads is not None and args.threads < 1:
+        raise ConfigError("--threads", f"{args.threads}", "1 or more, e.g. the number of cores")
     if args.run_timeout is not None and not args.run_timeout > 0:
         raise ConfigError("--run-timeout", f"{args.run_timeout} s", "a positive number of seconds")
     with open_executor(args.executor) as pool:
@@ -98,7 +100,8 @@ def cmd_fit(args) -> int:
         show = (not args.json) and sys.stderr.isatty()
         progress, close = _progress_bar(args.budget, show, problem)
         try:
-            result = fit(problem, sampler, config, seed=args.seed, executor=pool, progress=progress, journal=journal)
+            result = fit(problem, sampler, config, seed=args.seed, executor=pool, progress=progress, journal=journal,
+                         threads=args.threads or usable_cores())
         finally:
             close()
     model = result.model
@@ -221,7 +224,7 @@ def cmd_bench(args) -> int:
              for seed in range(args.seeds) for noise in (noises if smp == "greedy" else noises[:1])]
     if args.jobs is not None and args.executor is not None:
         raise ConfigError("--jobs", "given with --executor", "one of them: --jobs N is --executor local:N")
-    executor = args.executor or f"local:{args.jobs if args.jobs is not None else bench.default_jobs()}"
+    executor = args.executor or f"local:{args.jobs if args.jobs is not None else usable_cores()}"
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     (out / "models").mkdir(exist_ok=True)
@@ -330,6 +333,9 @@ def add_subcommands(sub) -> None:
     p.add_argument("--batch", type=int, default=None, metavar="Q",
                    help="runs kept in flight at once (default: the executor's width; 1 in process). Q = 1 is the sequential "
                    "fit; with Q > 1 a new run is proposed as each one finishes, so the fit depends on the order they finish in")
+    p.add_argument("--threads", type=int, default=None, metavar="N",
+                   help="threads for the fits after the runs (the critic, the Gaussian processes, the K-fold models; default: "
+                   "one per core). The model file is the same for every N")
     p.add_argument("--retries", type=int, default=2, help="times a failed, hung or orphaned run is run again before it is "
                    "recorded as failed (default 2)")
     p.add_argument("--run-timeout", type=float, default=None, metavar="S",

@@ -22,12 +22,19 @@ from __future__ import annotations
 
 import concurrent.futures as cf
 import multiprocessing as mp
+import os
 from contextlib import contextmanager
 from typing import Callable
 
 from mavguard.errors import ConfigError
 
 EXECUTORS = "local:N, dask://HOST:PORT"
+
+
+def usable_cores() -> int:
+    """The cores this process may run on (its affinity mask where the system has one): the default
+    width of ``bench --jobs`` and of ``fit --threads``."""
+    return max(1, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1))
 
 
 class RunPool:

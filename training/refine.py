@@ -38,7 +38,7 @@ from .problem import Problem
 from .samplers import SAMPLERS, make_sampler
 from .svm import ConstantClassifier, fit_svm, label_flip_prob, svm_params
 from .trainer import (_critic_rewards, _fit_critic, attach_sign_gate, critic_error_stats, cross_validated_rewards,
-                      error_stats, fit)
+                      error_stats, fit, one_blas_thread)
 
 #: error statistics compared before and after in the summary
 STAT_KEYS = ("n", "mean_err", "sigma_err", "q95_err", "r_err_max", "mean_weighted_err")
@@ -147,7 +147,13 @@ def flight_flip_prob(envelope, qois: np.ndarray, sigma: np.ndarray) -> np.ndarra
 def refine(model: EnvelopeModel, problem: Problem, flights: FlightSamples, settings: RefineSettings = RefineSettings(),
            sim: SimulationRuns | None = None) -> RefineResult:
     """Refit ``model`` with the real runs ``flights`` joined to its simulation runs (``sim``, rebuilt
-    by `simulation_runs` when not given). Raises ``ConfigError`` for a non-quadrotor model."""
+    by `simulation_runs` when not given). Raises ``ConfigError`` for a non-quadrotor model. BLAS
+    runs one thread, as in `training.trainer.fit`: the refit is the same on every machine."""
+    with one_blas_thread():
+        return _refine(model, problem, flights, settings, sim)
+
+
+def _refine(model, problem, flights, settings, sim) -> RefineResult:
     check_quadrotor(model)
     if len(flights) == 0:
         raise ConfigError("LOG", "the logs hold no settled offboard body-rate setpoint while armed, inside the model's box",

@@ -43,9 +43,30 @@ class FitResult:
 
 
 def fit(problem: Problem, sampler: Sampler, config: TrainConfig = TrainConfig(), seed: int = 0,
-        executor: RunPool | None = None, progress=None, journal: Journal | None = None) -> FitResult:
+        executor: RunPool | None = None, progress=None, journal: Journal | None = None, threads: int = 1) -> FitResult:
     """Train an envelope model on ``problem`` with ``sampler`` (Algorithm 1 for ``sac``), running
-    up to ``config.batch`` runs at once on ``executor``, journaled to ``journal`` (see `run`)."""
+    up to ``config.batch`` runs at once on ``executor``, journaled to ``journal`` (see `run`).
+    The fits after the runs (the shipped critic, the runs' GP, the K-fold models) run on up to
+    ``threads`` threads at once (`in_threads`); the model does not depend on how many.
+
+    BLAS runs one thread throughout (ours): OpenBLAS's sums depend on its thread count, so a model
+    fitted with a second one differs in the last digits, and L-BFGS then takes another path. With
+    one, the model is the same on every machine and for every ``threads`` (the bench's workers ran
+    so already), and it is faster: the matrices are small, and BLAS threads waiting for a core cost
+    more than they save (quadrotor sac@300: 62 s one BLAS thread, 79 s two; 53 s with two fits at a time).
+    """
+    with one_blas_thread():
+        return _fit(problem, sampler, config, seed, executor, progress, journal, threads)
+
+
+def one_blas_thread():
+    """A context in which BLAS runs one thread (`fit`'s docstring says why; `training.refine` refits so too)."""
+    from threadpoolctl import threadpool_limits
+
+    return threadpool_limits(limits=1, user_api="blas")
+
+
+def _fit(problem, sampler, config, seed, executor, progress, journal, threads) -> FitResult:
     loop = run(problem, sampler, config, seed, executor, progress, journal)
     hist = loop.history
     if len(hist.x_unit) < 2:  # every run failed, or the budget left one: nothing to fit a model to
@@ -55,12 +76,23 @@ def fit(problem: Problem, sampler: Sampler, config: TrainConfig = TrainConfig(),
     sac = getattr(sampler, "sac", None)
     # shared with the classifier and the sign gate
     gate_on_all = config.sign_gate and len(X) <= SIGN_GATE_MAX_RUNS
-    gp = _runs_gp(hist, seed, config) if config.shipped_critic == "qoi_distilled" or gate_on_all else None
-    if config.shipped_critic == "reward" and sac is not None:  # the paper's: the SAC's own Q_theta
-        critic = CriticParams.from_export(sac.export_critic())
-    else:  # samplers without a critic still ship one: the daemon needs rbar(a)
-        critic = _fit_critic(X, np.asarray(hist.qois, float), reward_of(F), problem, seed, config, eps=E, gp=gp)
-    cv = _cross_validate(hist, problem, seed, config)
+    distilled = config.shipped_critic == "qoi_distilled"
+    own = config.shipped_critic == "reward" and sac is not None  # the paper's: the SAC's own Q_theta
+
+    def runs_gp():
+        return _runs_gp(hist, seed, config) if distilled or gate_on_all else None
+
+    def shipped_critic(gp=None):  # samplers without a critic still ship one: the daemon needs rbar(a)
+        if own:
+            return CriticParams.from_export(sac.export_critic())
+        return _fit_critic(X, np.asarray(hist.qois, float), reward_of(F), problem, seed, config, eps=E, gp=gp)
+
+    plan = _cv_plan(hist, problem, seed, config)
+    head = [runs_gp] if distilled else [runs_gp, shipped_critic]  # a distilled critic is fitted to the runs' GP
+    done = in_threads(head + ([] if plan is None else plan[0]), threads)
+    gp = done[0]
+    critic = shipped_critic(gp) if distilled else done[1]
+    cv = None if plan is None else plan[1]
     classifier, report = loop.classifier, {"kind": "paper"}
     if config.classifier == "regression":
         classifier, report = _regression_classifier(problem, config, seed, hist, loop.classifier, critic, cv, gp)
@@ -372,11 +404,25 @@ def cross_validated_rewards(hist: History, problem: Problem, seed: int, config: 
     return None if cv is None else cv["reward"]
 
 
-def _cross_validate(hist: History, problem: Problem, seed: int, config: TrainConfig, regressions: bool = True) -> dict | None:
+def _cross_validate(hist: History, problem: Problem, seed: int, config: TrainConfig, regressions: bool = True,
+                    threads: int = 1) -> dict | None:
     """K-fold predictions of each run by models fitted without it: the critic's ``reward``, the
     label SVM's ``svm_valid`` and, with ``regressions``, the signed ``f_hat`` of each of
     ``config.regression_svm.sources`` (``regressions``: name -> array; the critic only where it
-    regresses the QoIs); ``None`` with too few runs."""
+    regresses the QoIs); ``None`` with too few runs. Its fits run on up to ``threads`` threads
+    (`in_threads`); the predictions do not depend on how many."""
+    plan = _cv_plan(hist, problem, seed, config, regressions)
+    if plan is None:
+        return None
+    tasks, cv = plan
+    in_threads(tasks, threads)
+    return cv
+
+
+def _cv_plan(hist: History, problem: Problem, seed: int, config: TrainConfig, regressions: bool = True):
+    """`_cross_validate`'s fits as independent tasks, each fitting one model without one fold and
+    writing its predictions of that fold into the arrays of the returned dict (complete once every
+    task has run), or ``None`` with too few runs."""
     X, F, E, _ = hist.arrays()
     Q = np.asarray(hist.qois, float)
     n, folds = len(X), config.critic_folds
@@ -393,32 +439,69 @@ def _cross_validate(hist: History, problem: Problem, seed: int, config: TrainCon
     # lossy copy of the ``gp`` source (quadrotor sac@300 seeds 100-101: it ranked first by a hair and
     # the SVM fitted to it misclassified 1.18-1.57 % where the one fitted to ``gp`` does 1.03-1.07 %)
     qoi = config.shipped_critic == "qoi"
+    distilled = config.shipped_critic == "qoi_distilled"
     regs = {name: np.full(n, np.nan) for name in sources if name != "critic" or qoi}
     positive = positive_qois(Q)  # ``gp_log``'s QoIs, from all runs (each fold's runs are positive there too)
     if not positive.any():
         regs.pop("gp_log", None)  # it would be ``gp`` again
-    for k in range(folds):
+    f_hat, restarts = problem.envelope.f_hat, config.regression_svm.gp_restarts
+
+    def fold(k: int) -> list:
         test = perm[k::folds]
         train = np.setdiff1d(perm, test)
-        gp = None  # the fold's GP, shared by the ``gp`` source and the distilled critic (each fitted without the fold)
-        if "gp" in regs or config.shipped_critic == "qoi_distilled":
-            gp = qoi_gp(X[train], Q[train], E[train], seed + 1 + k, config.regression_svm.gp_restarts)
-        critic = _fit_critic(X[train], Q[train], r[train], problem, seed + 1 + k, config, eps=E[train], gp=gp)
-        pred[test] = _critic_rewards(critic, X[test])
-        if "critic" in regs:
-            regs["critic"][test] = problem.envelope.f_hat(critic.qois(X[test]))
-        if "gp" in regs:
-            regs["gp"][test] = problem.envelope.f_hat(gp(X[test]))
-        for name in [s for s in regs if s in GP_SOURCES and s != "gp"]:
-            g = _gp_source(name, X[train], Q[train], E[train], seed + 1 + k, config, positive)
-            regs[name][test] = problem.envelope.f_hat(g(X[test]))
-        if "gp_margin" in regs:
-            regs["gp_margin"][test] = margin_gp(X[train], Q[train], E[train], problem.envelope, seed + 1 + k,
-                                                config.regression_svm.gp_restarts)(X[test])
-        svc = fit_svm(X[train], valid[train], E[train], config.eps_ref, config.svm,
-                      p_wrong=None if p_wrong is None else p_wrong[train])
-        svm_valid[test] = (svc.decision_function(X[test]) >= 0) if svc is not None else bool(valid[train].all())
-    return {"reward": pred, "regressions": regs, "svm_valid": svm_valid}
+        s, Xt, Qt, Et = seed + 1 + k, X[train], Q[train], E[train]
+
+        def critic(gp=None):
+            fitted = _fit_critic(Xt, Qt, r[train], problem, s, config, eps=Et, gp=gp)
+            pred[test] = _critic_rewards(fitted, X[test])
+            if "critic" in regs:
+                regs["critic"][test] = f_hat(fitted.qois(X[test]))
+
+        def gp_source():  # the fold's GP, shared by the ``gp`` source and a distilled critic
+            gp = qoi_gp(Xt, Qt, Et, s, restarts)
+            if "gp" in regs:
+                regs["gp"][test] = f_hat(gp(X[test]))
+            if distilled:
+                critic(gp)
+
+        def other_source(name):
+            def task():
+                regs[name][test] = f_hat(_gp_source(name, Xt, Qt, Et, s, config, positive)(X[test]))
+            return task
+
+        def margin():
+            regs["gp_margin"][test] = margin_gp(Xt, Qt, Et, problem.envelope, s, restarts)(X[test])
+
+        def svm():
+            svc = fit_svm(Xt, valid[train], Et, config.eps_ref, config.svm, p_wrong=None if p_wrong is None else p_wrong[train])
+            svm_valid[test] = (svc.decision_function(X[test]) >= 0) if svc is not None else bool(valid[train].all())
+
+        tasks = [gp_source] if "gp" in regs or distilled else []
+        tasks += [other_source(name) for name in regs if name in GP_SOURCES and name != "gp"]
+        tasks += ([margin] if "gp_margin" in regs else []) + ([] if distilled else [critic]) + [svm]
+        return tasks
+
+    tasks = [t for k in range(folds) for t in fold(k)]
+    return tasks, {"reward": pred, "regressions": regs, "svm_valid": svm_valid}
+
+
+def in_threads(tasks, threads: int = 1) -> list:
+    """The results of calling each of ``tasks`` (no arguments), in order, on up to ``threads``
+    threads at once. Ours: the fits after the runs are independent and seeded each, so their
+    results do not depend on the threads; numpy's and LAPACK's kernels release the GIL, so two
+    threads fit about 1.6x as fast as one (two quadrotor GPs of 270 runs: 38 s against 24 s)."""
+    if threads <= 1 or len(tasks) <= 1:
+        return [task() for task in tasks]
+    from concurrent.futures import ThreadPoolExecutor
+
+    from sklearn.exceptions import ConvergenceWarning
+
+    # each fit ignores ConvergenceWarning inside ``warnings.catch_warnings``, which is not thread-safe:
+    # two of them entered and left on two threads can restore each other's filters; this one, held
+    # for the whole pool, stays in force whatever they do
+    with warnings.catch_warnings(), ThreadPoolExecutor(min(threads, len(tasks))) as pool:
+        warnings.simplefilter("ignore", ConvergenceWarning)
+        return list(pool.map(lambda task: task(), tasks))
 
 
 def critic_error_stats(r, rbar, cv, E, config, misclassified=None) -> dict:
