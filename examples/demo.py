@@ -55,9 +55,9 @@ def train() -> None:
             return
         except ModelFileError as exc:
             print(f"model: not reusing it: {exc}")
-    print("model: training (mavguard-train fit --problem quadrotor --sampler sac --budget 300 --seed 0) ...", flush=True)
+    print("model: training (mavguard-train fit --problem quadrotor --sampler sac --budget 400 --seed 0) ...", flush=True)
     t0 = time.monotonic()
-    subprocess.run(_tool("mavguard-train") + ["fit", "--problem", "quadrotor", "--sampler", "sac", "--budget", "300",
+    subprocess.run(_tool("mavguard-train") + ["fit", "--problem", "quadrotor", "--sampler", "sac", "--budget", "400",
                                               "--seed", "0", "--out", str(MODEL)], check=True, cwd=ROOT)
     print(f"model: written to {MODEL.relative_to(ROOT)} in {time.monotonic() - t0:.0f} s")
 
