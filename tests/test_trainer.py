@@ -371,3 +371,15 @@ def test_the_critic_iteration_cap_reaches_the_shipped_critics_fit_and_a_cap_belo
     assert w_full.shape == w_capped.shape and not np.allclose(w_full, w_capped)
     with pytest.raises(ValueError, match="critic_iters must be at least 1"):
         TrainConfig(critic_iters=0)
+
+
+def test_the_fits_after_the_runs_report_their_progress_up_to_the_last(bar2):
+    calls = []
+    fit(bar2, make_sampler("random"), replace(CONFIG, budget_runs=30), seed=0, threads=2,
+        fitting=lambda done, total: calls.append((done, total)))
+    totals = {t for _, t in calls}
+    assert len(totals) == 1  # one total throughout
+    (total,) = totals
+    done = [d for d, _ in calls]
+    # the start, each of the K-fold models, the runs' GP and the critic as it finishes, then the shipped SVM
+    assert done == list(range(total + 1)) and total > 2 * CONFIG.critic_folds

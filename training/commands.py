@@ -65,6 +65,25 @@ def _progress_bar(total: int, enabled: bool, problem):
     return update, bar.close
 
 
+def _fitting_bar(enabled: bool, runs_done):
+    """tqdm on stderr for the fits after the runs (`training.trainer.fit`'s ``fitting``), opened as
+    they start, once ``runs_done()`` has closed the runs' bar; and what closes it."""
+    if not enabled:
+        return None, lambda: None
+    from tqdm import tqdm
+
+    bar = []
+
+    def update(done, total):
+        if not bar:
+            runs_done()
+            bar.append(tqdm(total=total, desc="critic, Gaussian processes, K-fold, SVM", unit="fit", file=sys.stderr,
+                            dynamic_ncols=True))
+        bar[0].update(done - bar[0].n)
+
+    return update, lambda: bar and bar[0].close()
+
+
 def cmd_fit(args) -> int:
     if args.budget < 1:
         raise ConfigError("--budget", f"{args.budget} runs is no budget", "a positive number of runs, e.g. 100")
@@ -99,11 +118,13 @@ def cmd_fit(args) -> int:
         journal = Journal(journal_path(out), _journal_header(args, problem, sampler, config), fresh=args.fresh)
         show = (not args.json) and sys.stderr.isatty()
         progress, close = _progress_bar(args.budget, show, problem)
+        fitting, close_fitting = _fitting_bar(show, close)
         try:
             result = fit(problem, sampler, config, seed=args.seed, executor=pool, progress=progress, journal=journal,
-                         threads=args.threads or usable_cores())
+                         threads=args.threads or usable_cores(), fitting=fitting)
         finally:
             close()
+            close_fitting()
     model = result.model
     model.meta["cost_model"] = args.cost_model
     mis = misclassification(model, problem) if problem.truth is not None else None

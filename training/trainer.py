@@ -43,11 +43,13 @@ class FitResult:
 
 
 def fit(problem: Problem, sampler: Sampler, config: TrainConfig = TrainConfig(), seed: int = 0,
-        executor: RunPool | None = None, progress=None, journal: Journal | None = None, threads: int = 1) -> FitResult:
+        executor: RunPool | None = None, progress=None, journal: Journal | None = None, threads: int = 1,
+        fitting=None) -> FitResult:
     """Train an envelope model on ``problem`` with ``sampler`` (Algorithm 1 for ``sac``), running
     up to ``config.batch`` runs at once on ``executor``, journaled to ``journal`` (see `run`).
     The fits after the runs (the shipped critic, the runs' GP, the K-fold models) run on up to
     ``threads`` threads at once (`in_threads`); the model does not depend on how many.
+    ``fitting(done, total)``, if given, is called as each of them finishes (the last is the shipped SVM).
 
     BLAS runs one thread throughout (ours): OpenBLAS's sums depend on its thread count, so a model
     fitted with a second one differs in the last digits, and L-BFGS then takes another path. With
@@ -56,7 +58,7 @@ def fit(problem: Problem, sampler: Sampler, config: TrainConfig = TrainConfig(),
     more than they save (quadrotor sac@300: 62 s one BLAS thread, 79 s two; 53 s with two fits at a time).
     """
     with one_blas_thread():
-        return _fit(problem, sampler, config, seed, executor, progress, journal, threads)
+        return _fit(problem, sampler, config, seed, executor, progress, journal, threads, fitting)
 
 
 def one_blas_thread():
@@ -66,7 +68,7 @@ def one_blas_thread():
     return threadpool_limits(limits=1, user_api="blas")
 
 
-def _fit(problem, sampler, config, seed, executor, progress, journal, threads) -> FitResult:
+def _fit(problem, sampler, config, seed, executor, progress, journal, threads, fitting) -> FitResult:
     loop = run(problem, sampler, config, seed, executor, progress, journal)
     hist = loop.history
     if len(hist.x_unit) < 2:  # every run failed, or the budget left one: nothing to fit a model to
@@ -89,13 +91,19 @@ def _fit(problem, sampler, config, seed, executor, progress, journal, threads) -
 
     plan = _cv_plan(hist, problem, seed, config)
     head = [runs_gp] if distilled else [runs_gp, shipped_critic]  # a distilled critic is fitted to the runs' GP
-    done = in_threads(head + ([] if plan is None else plan[0]), threads)
+    tasks = head + ([] if plan is None else plan[0])
+    total = len(tasks) + 1
+    if fitting is not None:
+        fitting(0, total)
+    done = in_threads(tasks, threads, None if fitting is None else (lambda k: fitting(k, total)))
     gp = done[0]
     critic = shipped_critic(gp) if distilled else done[1]
     cv = None if plan is None else plan[1]
     classifier, report = loop.classifier, {"kind": "paper"}
     if config.classifier == "regression":
         classifier, report = _regression_classifier(problem, config, seed, hist, loop.classifier, critic, cv, gp)
+    if fitting is not None:
+        fitting(total, total)
     model = _build_model(problem, sampler, config, seed, hist, classifier, critic, loop.cost, cv,
                          heldout_misclassified(cv, report, F))
     model.meta["classifier"] = report
@@ -485,14 +493,19 @@ def _cv_plan(hist: History, problem: Problem, seed: int, config: TrainConfig, re
     return tasks, {"reward": pred, "regressions": regs, "svm_valid": svm_valid}
 
 
-def in_threads(tasks, threads: int = 1) -> list:
+def in_threads(tasks, threads: int = 1, finished=None) -> list:
     """The results of calling each of ``tasks`` (no arguments), in order, on up to ``threads``
-    threads at once. Ours: the fits after the runs are independent and seeded each, so their
+    threads at once; ``finished(k)``, if given, is called when ``k`` of them have. Ours: the fits after the runs are independent and seeded each, so their
     results do not depend on the threads; numpy's and LAPACK's kernels release the GIL, so two
     threads fit about 1.6x as fast as one (two quadrotor GPs of 270 runs: 38 s against 24 s)."""
+    finished = finished or (lambda k: None)
     if threads <= 1 or len(tasks) <= 1:
-        return [task() for task in tasks]
-    from concurrent.futures import ThreadPoolExecutor
+        results = []
+        for task in tasks:
+            results.append(task())
+            finished(len(results))
+        return results
+    from concurrent.futures import ThreadPoolExecutor, as_completed
 
     from sklearn.exceptions import ConvergenceWarning
 
@@ -501,7 +514,10 @@ def in_threads(tasks, threads: int = 1) -> list:
     # for the whole pool, stays in force whatever they do
     with warnings.catch_warnings(), ThreadPoolExecutor(min(threads, len(tasks))) as pool:
         warnings.simplefilter("ignore", ConvergenceWarning)
-        return list(pool.map(lambda task: task(), tasks))
+        futures = [pool.submit(task) for task in tasks]
+        for k, _ in enumerate(as_completed(futures), 1):
+            finished(k)
+        return [f.result() for f in futures]
 
 
 def critic_error_stats(r, rbar, cv, E, config, misclassified=None) -> dict:
