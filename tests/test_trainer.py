@@ -383,3 +383,30 @@ def test_the_fits_after_the_runs_report_their_progress_up_to_the_last(bar2):
     done = [d for d, _ in calls]
     # the start, each of the K-fold models, the runs' GP and the critic as it finishes, then the shipped SVM
     assert done == list(range(total + 1)) and total > 2 * CONFIG.critic_folds
+
+
+def test_in_threads_returns_results_in_the_tasks_order_and_raises_a_tasks_error():
+    import threading
+
+    from training.trainer import in_threads
+
+    gate = threading.Event()
+
+    def slow():  # finishes after the next one has
+        assert gate.wait(30.0)
+        return "first"
+
+    def fast():
+        gate.set()
+        return "second"
+
+    counts = []
+    assert in_threads([slow, fast], 2, counts.append) == ["first", "second"]
+    assert counts == [1, 2]
+    assert in_threads([lambda: 1, lambda: 2], 1) == [1, 2]
+
+    def broken():
+        raise ValueError("a fit failed")
+
+    with pytest.raises(ValueError, match="a fit failed"):
+        in_threads([lambda: 0, broken, lambda: 2], 2)

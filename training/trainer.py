@@ -495,9 +495,13 @@ def _cv_plan(hist: History, problem: Problem, seed: int, config: TrainConfig, re
 
 def in_threads(tasks, threads: int = 1, finished=None) -> list:
     """The results of calling each of ``tasks`` (no arguments), in order, on up to ``threads``
-    threads at once; ``finished(k)``, if given, is called when ``k`` of them have. Ours: the fits after the runs are independent and seeded each, so their
-    results do not depend on the threads; numpy's and LAPACK's kernels release the GIL, so two
-    threads fit about 1.6x as fast as one (two quadrotor GPs of 270 runs: 38 s against 24 s)."""
+    threads at once; ``finished(k)``, if given, is called when ``k`` of them have. The first task
+    to raise stops the rest (those not started are cancelled; a running fit cannot be stopped
+    and is waited for), and so does Ctrl-C.
+
+    Ours: the fits after the runs are independent and seeded each, so their results do not
+    depend on the threads, and numpy's and LAPACK's kernels release the GIL, so two threads
+    share the work (quadrotor sac@300, one BLAS thread: the whole fit 62 s on one, 47 s on two)."""
     finished = finished or (lambda k: None)
     if threads <= 1 or len(tasks) <= 1:
         results = []
@@ -509,15 +513,20 @@ def in_threads(tasks, threads: int = 1, finished=None) -> list:
 
     from sklearn.exceptions import ConvergenceWarning
 
+    pool = ThreadPoolExecutor(min(threads, len(tasks)))
     # each fit ignores ConvergenceWarning inside ``warnings.catch_warnings``, which is not thread-safe:
     # two of them entered and left on two threads can restore each other's filters; this one, held
     # for the whole pool, stays in force whatever they do
-    with warnings.catch_warnings(), ThreadPoolExecutor(min(threads, len(tasks))) as pool:
+    with warnings.catch_warnings():
         warnings.simplefilter("ignore", ConvergenceWarning)
-        futures = [pool.submit(task) for task in tasks]
-        for k, _ in enumerate(as_completed(futures), 1):
-            finished(k)
-        return [f.result() for f in futures]
+        try:
+            futures = [pool.submit(task) for task in tasks]
+            for k, future in enumerate(as_completed(futures), 1):
+                future.result()  # raises the task's exception
+                finished(k)
+            return [f.result() for f in futures]
+        finally:
+            pool.shutdown(wait=True, cancel_futures=True)
 
 
 def critic_error_stats(r, rbar, cv, E, config, misclassified=None) -> dict:
