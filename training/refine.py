@@ -148,7 +148,7 @@ def refine(model: EnvelopeModel, problem: Problem, flights: FlightSamples, setti
            sim: SimulationRuns | None = None) -> RefineResult:
     """Refit ``model`` with the real runs ``flights`` joined to its simulation runs (``sim``, rebuilt
     by `simulation_runs` when not given). Raises ``ConfigError`` for a non-quadrotor model. BLAS
-    runs one thread, as in `training.trainer.fit`: the refit is the same on every machine."""
+    runs one thread, as in `training.trainer.fit`: the refit does not depend on the cores."""
     with one_blas_thread():
         return _refine(model, problem, flights, settings, sim)
 

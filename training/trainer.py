@@ -53,9 +53,11 @@ def fit(problem: Problem, sampler: Sampler, config: TrainConfig = TrainConfig(),
 
     BLAS runs one thread throughout (ours): OpenBLAS's sums depend on its thread count, so a model
     fitted with a second one differs in the last digits, and L-BFGS then takes another path. With
-    one, the model is the same on every machine and for every ``threads`` (the bench's workers ran
-    so already), and it is faster: the matrices are small, and BLAS threads waiting for a core cost
-    more than they save (quadrotor sac@300: 62 s one BLAS thread, 79 s two; 53 s with two fits at a time).
+    one, the model is the same whatever the cores and ``threads`` (the bench's workers ran so
+    already; a CPU with other BLAS kernels can still differ), and it is faster: the matrices are
+    small, and BLAS threads waiting for a core cost more than they save (quadrotor sac@300, 2 cores:
+    79 s with two BLAS threads, 62 s with one, 47 s with two fits at a time; at 400 runs 123 s
+    against 90 s, the median of three each).
     """
     with one_blas_thread():
         return _fit(problem, sampler, config, seed, executor, progress, journal, threads, fitting)
