@@ -414,18 +414,17 @@ def cross_validated_rewards(hist: History, problem: Problem, seed: int, config: 
     return None if cv is None else cv["reward"]
 
 
-def _cross_validate(hist: History, problem: Problem, seed: int, config: TrainConfig, regressions: bool = True,
-                    threads: int = 1) -> dict | None:
+def _cross_validate(hist: History, problem: Problem, seed: int, config: TrainConfig, regressions: bool = True) -> dict | None:
     """K-fold predictions of each run by models fitted without it: the critic's ``reward``, the
     label SVM's ``svm_valid`` and, with ``regressions``, the signed ``f_hat`` of each of
     ``config.regression_svm.sources`` (``regressions``: name -> array; the critic only where it
-    regresses the QoIs); ``None`` with too few runs. Its fits run on up to ``threads`` threads
-    (`in_threads`); the predictions do not depend on how many."""
+    regresses the QoIs); ``None`` with too few runs. `fit` runs `_cv_plan`'s tasks itself, beside
+    its other fits."""
     plan = _cv_plan(hist, problem, seed, config, regressions)
     if plan is None:
         return None
     tasks, cv = plan
-    in_threads(tasks, threads)
+    in_threads(tasks)
     return cv
 
 
