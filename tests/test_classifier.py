@@ -146,6 +146,12 @@ def test_a_qoi_whose_limits_hold_everywhere_gives_no_part():
     groups = qoi_groups(p.envelope)
     two = fit_intersection(margins_with([4, 5]), groups, 6, np.random.default_rng(7), cfg)
     assert isinstance(two, IntersectionSVC) and two.qois == ("p", "phi_dot")
+    # the parts fitted two at a time are the same parts, in the same order, the missing one missing too
+    threaded = fit_intersection(margins_with([4, 5]), groups, 6, np.random.default_rng(7), cfg, threads=2)
+    assert threaded.qois == two.qois
+    for a, b in zip(threaded.parts, two.parts):
+        np.testing.assert_array_equal(a.svc.support_vectors_, b.svc.support_vectors_)
+        np.testing.assert_array_equal(a.svc.dual_coef_, b.svc.dual_coef_)
     alone = fit_intersection(margins_with([2, 3, 4, 5]), groups, 6, np.random.default_rng(7), cfg)
     assert isinstance(alone, ScaledSVC)
     everywhere = fit_intersection(lambda x: np.ones((len(x), 6)), groups, 6, np.random.default_rng(7), cfg)

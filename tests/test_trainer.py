@@ -388,7 +388,7 @@ def test_the_fits_after_the_runs_report_their_progress_up_to_the_last(bar2):
 def test_in_threads_returns_results_in_the_tasks_order_and_raises_a_tasks_error():
     import threading
 
-    from training.trainer import in_threads
+    from training.executors import in_threads
 
     gate = threading.Event()
 

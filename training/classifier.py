@@ -72,6 +72,7 @@ from sklearn.svm import SVC
 from mavguard.sign_gate import SIGN_GATE_K, QoIProcess, SignGate
 from mavguard.svm_model import SVMIntersection, SVMParams, kumaraswamy_warp
 
+from .executors import in_threads
 from .gp_kernels import fitted_warp, kumaraswamy_unwarp, qoi_kernel
 
 CLASSIFIERS = ("regression", "paper")
@@ -303,7 +304,8 @@ def qoi_groups(envelope) -> list[tuple[str, list[int]]]:
 
 
 def fit_intersection(margins: Callable[[np.ndarray], np.ndarray], groups, dim: int, rng: np.random.Generator,
-                     config: RegressionSVMConfig = RegressionSVMConfig(), warps: dict | None = None) -> ScaledSVC | IntersectionSVC | None:
+                     config: RegressionSVMConfig = RegressionSVMConfig(), warps: dict | None = None,
+                     threads: int = 1) -> ScaledSVC | IntersectionSVC | None:
     """Ours: one SVM per QoI, each fitted (`_fit_boundary`) to the sign of the least margin of that
     QoI's limits, ``margins`` being unit inputs -> the regression's margin of every limit, ``(n,
     n_limits)``, and ``groups`` `qoi_groups`'s; the classifier is their minimum (eq. 3). A part's
@@ -314,21 +316,23 @@ def fit_intersection(margins: Callable[[np.ndarray], np.ndarray], groups, dim: i
     there, or fail only where another QoI's fail by more than ``band``) gives no part; with one part
     left that SVM is returned alone, with none (every limit holds everywhere, or one fails
     everywhere) ``None``. The pool, the validation inputs and the random stream are
-    `fit_to_regression`'s; ``warps`` maps a QoI to the warp its part is fitted in (`_fit_boundary`)."""
+    `fit_to_regression`'s; ``warps`` maps a QoI to the warp its part is fitted in (`_fit_boundary`).
+    The parts are fitted on up to ``threads`` threads (`training.executors.in_threads`): they draw
+    nothing at random, so the result does not depend on how many."""
     pool = rng.uniform(-1.0, 1.0, size=(config.pool, dim))
     val = rng.uniform(-1.0, 1.0, size=(config.validation, dim))
     mp, mv = np.nan_to_num(margins(pool), nan=-1.0), np.nan_to_num(margins(val), nan=-1.0)
     if not np.any(mp.min(1) >= 0) or np.all(mp.min(1) >= 0):
         return None
-    parts, qois = [], []
-    for qoi, ks in groups:
+    def part(qoi, ks):
         others = np.delete(mp, ks, axis=1)
         keep = others.min(1) > -config.band if others.shape[1] else None
-        part = _fit_boundary(lambda x, ks=ks: np.nan_to_num(margins(x), nan=-1.0)[:, ks].min(1), mp[:, ks].min(1), pool, val,
-                             mv[:, ks].min(1) >= 0, config, keep, (warps or {}).get(qoi))
-        if part is not None:
-            parts.append(part)
-            qois.append(qoi)
+        return lambda: _fit_boundary(lambda x: np.nan_to_num(margins(x), nan=-1.0)[:, ks].min(1), mp[:, ks].min(1), pool, val,
+                                     mv[:, ks].min(1) >= 0, config, keep, (warps or {}).get(qoi))
+
+    fitted = in_threads([part(qoi, ks) for qoi, ks in groups], threads)
+    parts = [p for p in fitted if p is not None]
+    qois = [qoi for (qoi, _), p in zip(groups, fitted) if p is not None]
     if not parts:
         return None
     if len(parts) == 1:

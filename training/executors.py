@@ -1,5 +1,5 @@
 """Where simulation runs (and bench cells) execute: in this process, local worker processes, or a
-Dask cluster.
+Dask cluster; and `in_threads`, where a fit's own work after the runs does.
 
     inline            in this process, one at a time (no ``--executor``, or ``local:1``)
     local:N           a ``concurrent.futures.ProcessPoolExecutor`` of N worker processes (forkserver)
@@ -23,6 +23,7 @@ from __future__ import annotations
 import concurrent.futures as cf
 import multiprocessing as mp
 import os
+import warnings
 from contextlib import contextmanager
 from typing import Callable
 
@@ -35,6 +36,43 @@ def usable_cores() -> int:
     """The cores this process may run on (its affinity mask where the system has one): the default
     width of ``bench --jobs`` and of ``fit --threads``."""
     return max(1, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1))
+
+
+def in_threads(tasks, threads: int = 1, finished=None) -> list:
+    """The results of calling each of ``tasks`` (no arguments), in order, on up to ``threads``
+    threads at once; ``finished(k)``, if given, is called when ``k`` of them have. The first task
+    to raise stops the rest (those not started are cancelled; a running fit cannot be stopped
+    and is waited for), and so does Ctrl-C.
+
+    Ours, for the fits after a fit's runs (`training.trainer.fit`): they are independent and
+    seeded each, so their results do not depend on the threads, and numpy's and LAPACK's kernels
+    release the GIL, so two threads share the work (quadrotor sac@300, one BLAS thread: the whole
+    fit 62 s on one, 47 s on two)."""
+    finished = finished or (lambda k: None)
+    if threads <= 1 or len(tasks) <= 1:
+        results = []
+        for task in tasks:
+            results.append(task())
+            finished(len(results))
+        return results
+    from concurrent.futures import ThreadPoolExecutor, as_completed
+
+    from sklearn.exceptions import ConvergenceWarning
+
+    pool = ThreadPoolExecutor(min(threads, len(tasks)))
+    # each fit ignores ConvergenceWarning inside ``warnings.catch_warnings``, which is not thread-safe:
+    # two of them entered and left on two threads can restore each other's filters; this one, held
+    # for the whole pool, stays in force whatever they do
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ConvergenceWarning)
+        try:
+            futures = [pool.submit(task) for task in tasks]
+            for k, future in enumerate(as_completed(futures), 1):
+                future.result()  # raises the task's exception
+                finished(k)
+            return [f.result() for f in futures]
+        finally:
+            pool.shutdown(wait=True, cancel_futures=True)
 
 
 class RunPool:

@@ -22,7 +22,7 @@ from .certification import at_reference, certification_bound
 from .classifier import (IntersectionSVC, ScaledSVC, cell_volumes, choose_source, fit_intersection, fit_to_regression,
                          margin_gp, positive_qois, qoi_gp, qoi_groups)
 from .distill import DistillConfig, distill_data
-from .executors import RunPool
+from .executors import RunPool, in_threads
 from .gp_kernels import additive_kernel, qoi_kernel
 from .journal import Journal
 from .problem import Problem, cost_of
@@ -103,7 +103,7 @@ def _fit(problem, sampler, config, seed, executor, progress, journal, threads, f
     cv = None if plan is None else plan[1]
     classifier, report = loop.classifier, {"kind": "paper"}
     if config.classifier == "regression":
-        classifier, report = _regression_classifier(problem, config, seed, hist, loop.classifier, critic, cv, gp)
+        classifier, report = _regression_classifier(problem, config, seed, hist, loop.classifier, critic, cv, gp, threads)
     if fitting is not None:
         fitting(total, total)
     model = _build_model(problem, sampler, config, seed, hist, classifier, critic, loop.cost, cv,
@@ -162,7 +162,7 @@ def _runs_gp(hist: History, seed: int, config: TrainConfig, name: str = "gp"):
     return _gp_source(name, X, Q, E, seed, config, positive_qois(Q))
 
 
-def _regression_classifier(problem, config, seed, hist, label_svm, critic, cv, gp=None):
+def _regression_classifier(problem, config, seed, hist, label_svm, critic, cv, gp=None, threads: int = 1):
     """`training.classifier`'s SVM fitted to a regression of the QoIs: the best of
     ``config.regression_svm.sources`` (the QoI critic, a Gaussian process per QoI, one per limit of
     its bounded margin, an additive one per QoI, one of the positive QoIs' logs) on the held-out
@@ -172,8 +172,8 @@ def _regression_classifier(problem, config, seed, hist, label_svm, critic, cv, g
     ``f_hat`` (`heldout_margin_error`), which, unlike the share of agreeing labels, has the runs'
     label noise only in a constant offset. With limits on two or more QoIs the regression's
     margins are fitted one QoI at a time and the intersection ships (`fit_intersection`,
-    ``config.regression_svm.per_qoi``). ``gp``: `_runs_gp` if already fitted. Returns the
-    classifier and what decided (for the model's metadata)."""
+    ``config.regression_svm.per_qoi``, on ``threads`` threads). ``gp``: `_runs_gp` if already
+    fitted. Returns the classifier and what decided (for the model's metadata)."""
     report = {"kind": "paper", "requested": "regression"}
     regs = {} if cv is None else cv.get("regressions", {})
     if not regs or isinstance(label_svm, ConstantClassifier):
@@ -202,7 +202,7 @@ def _regression_classifier(problem, config, seed, hist, label_svm, critic, cv, g
     else:
         margins = (lambda x: env.margins(critic.qois(x)))
     if config.regression_svm.per_qoi and len(groups) > 1:
-        fitted = fit_intersection(margins, groups, problem.dim, rng, config.regression_svm, warps)
+        fitted = fit_intersection(margins, groups, problem.dim, rng, config.regression_svm, warps, threads)
     else:  # one SVM of every limit: a warp only where one QoI is constrained
         fitted = fit_to_regression(lambda x: margins(x).min(axis=-1), problem.dim, rng, config.regression_svm,
                                    warps.get(groups[0][0]) if len(groups) == 1 else None)
@@ -492,42 +492,6 @@ def _cv_plan(hist: History, problem: Problem, seed: int, config: TrainConfig, re
 
     tasks = [t for k in range(folds) for t in fold(k)]
     return tasks, {"reward": pred, "regressions": regs, "svm_valid": svm_valid}
-
-
-def in_threads(tasks, threads: int = 1, finished=None) -> list:
-    """The results of calling each of ``tasks`` (no arguments), in order, on up to ``threads``
-    threads at once; ``finished(k)``, if given, is called when ``k`` of them have. The first task
-    to raise stops the rest (those not started are cancelled; a running fit cannot be stopped
-    and is waited for), and so does Ctrl-C.
-
-    Ours: the fits after the runs are independent and seeded each, so their results do not
-    depend on the threads, and numpy's and LAPACK's kernels release the GIL, so two threads
-    share the work (quadrotor sac@300, one BLAS thread: the whole fit 62 s on one, 47 s on two)."""
-    finished = finished or (lambda k: None)
-    if threads <= 1 or len(tasks) <= 1:
-        results = []
-        for task in tasks:
-            results.append(task())
-            finished(len(results))
-        return results
-    from concurrent.futures import ThreadPoolExecutor, as_completed
-
-    from sklearn.exceptions import ConvergenceWarning
-
-    pool = ThreadPoolExecutor(min(threads, len(tasks)))
-    # each fit ignores ConvergenceWarning inside ``warnings.catch_warnings``, which is not thread-safe:
-    # two of them entered and left on two threads can restore each other's filters; this one, held
-    # for the whole pool, stays in force whatever they do
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", ConvergenceWarning)
-        try:
-            futures = [pool.submit(task) for task in tasks]
-            for k, future in enumerate(as_completed(futures), 1):
-                future.result()  # raises the task's exception
-                finished(k)
-            return [f.result() for f in futures]
-        finally:
-            pool.shutdown(wait=True, cancel_futures=True)
 
 
 def critic_error_stats(r, rbar, cv, E, config, misclassified=None) -> dict:
