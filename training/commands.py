@@ -285,7 +285,7 @@ def cmd_refine(args) -> int:
     problem = get_problem(args.problem or meta.get("problem", "quadrotor"), cost_model=meta.get("cost_model", "monte_carlo"),
                           eps_ref=float(meta.get("eps_ref", 0.05)))
     settings = RefineSettings(supersede_radius=args.supersede_radius, sim_runs=args.sim_runs, seed=args.seed,
-                              flight=FlightDataSettings(settle_s=args.settle_s, stride_s=args.stride_s))
+                              flight=FlightDataSettings(settle_s=args.settle_s, stride_s=args.stride_s), threads=usable_cores())
     flights = flight_samples(args.logs, model.box, settings.flight)
     result = refine(model, problem, flights, settings)
     save_model(result.model, out)

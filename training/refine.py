@@ -63,6 +63,8 @@ class RefineSettings:
     flown_jitter: float = 0.05
     """the flown region: each real input jittered by this (normalized), 20 times"""
     flight: FlightDataSettings = field(default_factory=FlightDataSettings)
+    threads: int = 1
+    """threads for the re-run fit's fits after its runs (`training.trainer.fit`); the result does not depend on it"""
 
 
 @dataclass
@@ -113,7 +115,7 @@ def simulation_runs(model: EnvelopeModel, problem: Problem, settings: RefineSett
     name = meta.get("sampler")
     if name in SAMPLERS and "train_config" in meta and "seed" in meta:
         config = train_config_of(meta)
-        result = fit(problem, make_sampler(name), config, seed=int(meta["seed"]))
+        result = fit(problem, make_sampler(name), config, seed=int(meta["seed"]), threads=settings.threads)
         X, _, E, _ = result.history.arrays()
         same = _same_svm(result.model.svm, model.svm)
         if not same:
