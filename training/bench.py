@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import csv
 import json
-import os
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -385,5 +384,3 @@ def run_bench(cells: list[Cell], executor: str | None = None, progress: bool = F
             sink.close()
     order = {cell_key(c): i for i, c in enumerate(cells)}
     return sorted(results, key=lambda r: order[cell_key(r)])
-
-

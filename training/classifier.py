@@ -324,6 +324,7 @@ def fit_intersection(margins: Callable[[np.ndarray], np.ndarray], groups, dim: i
     mp, mv = np.nan_to_num(margins(pool), nan=-1.0), np.nan_to_num(margins(val), nan=-1.0)
     if not np.any(mp.min(1) >= 0) or np.all(mp.min(1) >= 0):
         return None
+
     def part(qoi, ks):
         others = np.delete(mp, ks, axis=1)
         keep = others.min(1) > -config.band if others.shape[1] else None
@@ -331,8 +332,8 @@ def fit_intersection(margins: Callable[[np.ndarray], np.ndarray], groups, dim: i
                                      mv[:, ks].min(1) >= 0, config, keep, (warps or {}).get(qoi))
 
     fitted = in_threads([part(qoi, ks) for qoi, ks in groups], threads)
-    parts = [p for p in fitted if p is not None]
-    qois = [qoi for (qoi, _), p in zip(groups, fitted) if p is not None]
+    kept = [(qoi, p) for (qoi, _), p in zip(groups, fitted) if p is not None]
+    qois, parts = [q for q, _ in kept], [p for _, p in kept]
     if not parts:
         return None
     if len(parts) == 1:

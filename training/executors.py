@@ -55,11 +55,9 @@ def in_threads(tasks, threads: int = 1, finished=None) -> list:
             results.append(task())
             finished(len(results))
         return results
-    from concurrent.futures import ThreadPoolExecutor, as_completed
-
     from sklearn.exceptions import ConvergenceWarning
 
-    pool = ThreadPoolExecutor(min(threads, len(tasks)))
+    pool = cf.ThreadPoolExecutor(min(threads, len(tasks)))
     # each fit ignores ConvergenceWarning inside ``warnings.catch_warnings``, which is not thread-safe:
     # two of them entered and left on two threads can restore each other's filters; this one, held
     # for the whole pool, stays in force whatever they do
@@ -67,7 +65,7 @@ def in_threads(tasks, threads: int = 1, finished=None) -> list:
         warnings.simplefilter("ignore", ConvergenceWarning)
         try:
             futures = [pool.submit(task) for task in tasks]
-            for k, future in enumerate(as_completed(futures), 1):
+            for k, future in enumerate(cf.as_completed(futures), 1):
                 future.result()  # raises the task's exception
                 finished(k)
             return [f.result() for f in futures]

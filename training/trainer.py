@@ -71,6 +71,7 @@ def one_blas_thread():
 
 
 def _fit(problem, sampler, config, seed, executor, progress, journal, threads, fitting) -> FitResult:
+    fitting = fitting or (lambda done, total: None)
     loop = run(problem, sampler, config, seed, executor, progress, journal)
     hist = loop.history
     if len(hist.x_unit) < 2:  # every run failed, or the budget left one: nothing to fit a model to
@@ -95,17 +96,15 @@ def _fit(problem, sampler, config, seed, executor, progress, journal, threads, f
     head = [runs_gp] if distilled else [runs_gp, shipped_critic]  # a distilled critic is fitted to the runs' GP
     tasks = head + ([] if plan is None else plan[0])
     total = len(tasks) + 1
-    if fitting is not None:
-        fitting(0, total)
-    done = in_threads(tasks, threads, None if fitting is None else (lambda k: fitting(k, total)))
+    fitting(0, total)
+    done = in_threads(tasks, threads, lambda k: fitting(k, total))
     gp = done[0]
     critic = shipped_critic(gp) if distilled else done[1]
     cv = None if plan is None else plan[1]
     classifier, report = loop.classifier, {"kind": "paper"}
     if config.classifier == "regression":
         classifier, report = _regression_classifier(problem, config, seed, hist, loop.classifier, critic, cv, gp, threads)
-    if fitting is not None:
-        fitting(total, total)
+    fitting(total, total)
     model = _build_model(problem, sampler, config, seed, hist, classifier, critic, loop.cost, cv,
                          heldout_misclassified(cv, report, F))
     model.meta["classifier"] = report
